@@ -1,0 +1,95 @@
+#!/usr/bin/env python3
+"""Set-up and entry points of Scan to Rig. Standard library only: runs on a bare Python 3.11.
+
+    python3 dev.py main [ARGS]   create .venv if needed, then run the main job (python -m core main)
+    python3 dev.py test [ARGS]   create .venv if needed, then run the whole test suite (pytest ARGS)
+    python3 dev.py env           only create or update .venv
+    python3 dev.py lock          rewrite requirements.lock from .venv (after changing a pin)
+
+The environment is `.venv` beside this file. Its packages are the pins of pyproject.toml
+(project dependencies, the `blender` and `test` extras) constrained by requirements.lock, plus the
+MakeHuman asset wheel installed with --no-deps. A stamp of those files' hash skips the install when
+nothing changed.
+"""
+from __future__ import annotations
+
+import hashlib
+import os
+import subprocess
+import sys
+import tomllib
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent
+VENV = ROOT / ".venv"
+LOCK = ROOT / "requirements.lock"
+STAMP = VENV / ".scan_to_rig_stamp"
+
+
+def _venv_python() -> Path:
+    return VENV / ("Scripts/python.exe" if os.name == "nt" else "bin/python")
+
+
+def _requirements() -> tuple[list[str], list[str]]:
+    """(regular pins, pins installed with --no-deps) read from pyproject.toml."""
+    meta = tomllib.loads((ROOT / "pyproject.toml").read_text())
+    project = meta["project"]
+    reqs = list(project["dependencies"])
+    for extra in ("blender", "test"):
+        reqs += project["optional-dependencies"][extra]
+    return reqs, list(meta["tool"]["scan_to_rig"]["assets"])
+
+
+def _stamp() -> str:
+    h = hashlib.sha256()
+    for f in (ROOT / "pyproject.toml", LOCK):
+        h.update(f.read_bytes() if f.exists() else b"")
+    return h.hexdigest()
+
+
+def _run(cmd: list, **kw) -> None:
+    print("+", " ".join(str(c) for c in cmd), file=sys.stderr, flush=True)
+    subprocess.run([str(c) for c in cmd], check=True, **kw)
+
+
+def ensure_env() -> Path:
+    """Create .venv and install the pinned packages if needed; return its python."""
+    py = _venv_python()
+    if not py.exists():
+        _run([sys.executable, "-m", "venv", VENV])
+    if STAMP.exists() and STAMP.read_text() == _stamp():
+        return py
+    reqs, no_deps = _requirements()
+    pip = [py, "-m", "pip", "install", "--disable-pip-version-check", "-q"]
+    constraints = ["-c", LOCK] if LOCK.exists() else []
+    _run(pip + constraints + reqs)
+    _run(pip + ["--no-deps"] + no_deps)
+    STAMP.write_text(_stamp())
+    return py
+
+
+def main(argv: list[str]) -> int:
+    if not argv or argv[0] in {"-h", "--help"}:
+        print(__doc__)
+        return 0
+    cmd, rest = argv[0], argv[1:]
+    if cmd not in {"main", "test", "env", "lock"}:
+        print(f"dev.py: unknown command {cmd!r}\n{__doc__}", file=sys.stderr)
+        return 2
+    py = ensure_env()
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    if cmd == "env":
+        return 0
+    if cmd == "lock":
+        out = subprocess.run([py, "-m", "pip", "freeze", "--exclude-editable"], check=True,
+                             capture_output=True, text=True).stdout
+        LOCK.write_text("# Every package of .venv, pinned (written by `python3 dev.py lock`).\n" + out)
+        STAMP.write_text(_stamp())
+        return 0
+    if cmd == "main":
+        return subprocess.run([py, "-m", "core", "main", *rest], cwd=ROOT, env=env).returncode
+    return subprocess.run([py, "-m", "pytest", *rest], cwd=ROOT, env=env).returncode
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))

@@ -1,0 +1,32 @@
+"""Shared fixtures. The shipped model is loaded once per session; tests that need the MakeHuman
+assets or ../shared/data skip with a reason when those are absent."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from support import REPO, SHARED_DATA  # noqa: F401
+
+
+@pytest.fixture(scope="session")
+def model():
+    from core.model import DEFAULT_MODEL, load_model
+
+    if not DEFAULT_MODEL.exists():
+        pytest.skip(f"shipped model {DEFAULT_MODEL} is missing (python -m core build-model --out it)")
+    return load_model()
+
+
+@pytest.fixture(scope="session")
+def sampler():
+    from core import makehuman
+
+    try:
+        return makehuman.BodySampler(makehuman.asset_root())
+    except makehuman.AssetError as e:
+        pytest.skip(f"MakeHuman assets not installed: {e}")
+
+
+@pytest.fixture
+def rng():
+    return np.random.default_rng(1234)
