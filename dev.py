@@ -2,7 +2,8 @@
 """Set-up and entry points of Scan to Rig. Standard library only: runs on a bare Python 3.11.
 
     python3 dev.py main [ARGS]   create .venv if needed, then run the main job (python -m core main)
-    python3 dev.py test [ARGS]   create .venv if needed, then run the whole test suite (pytest ARGS)
+    python3 dev.py test [ARGS]   create .venv if needed, then run the whole test suite (pytest ARGS);
+                                 then the core tests again on numpy 2 in .venv-numpy2
     python3 dev.py env           only create or update .venv
     python3 dev.py lock          rewrite requirements.lock from .venv (after changing a pin)
 
@@ -22,22 +23,24 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent
 VENV = ROOT / ".venv"
+VENV_NP2 = ROOT / ".venv-numpy2"
 LOCK = ROOT / "requirements.lock"
-STAMP = VENV / ".scan_to_rig_stamp"
 
 
-def _venv_python() -> Path:
-    return VENV / ("Scripts/python.exe" if os.name == "nt" else "bin/python")
+def _venv_python(venv: Path) -> Path:
+    return venv / ("Scripts/python.exe" if os.name == "nt" else "bin/python")
 
 
-def _requirements() -> tuple[list[str], list[str]]:
+def _requirements(numpy2: bool = False) -> tuple[list[str], list[str]]:
     """(regular pins, pins installed with --no-deps) read from pyproject.toml."""
     meta = tomllib.loads((ROOT / "pyproject.toml").read_text())
-    project = meta["project"]
-    reqs = list(project["dependencies"])
-    for extra in ("blender", "test"):
-        reqs += project["optional-dependencies"][extra]
-    return reqs, list(meta["tool"]["scan_to_rig"]["assets"])
+    project, tool = meta["project"], meta["tool"]["scan_to_rig"]
+    reqs = list(project["dependencies"]) + project["optional-dependencies"]["test"]
+    if numpy2:
+        reqs = [r for r in reqs if not r.startswith("numpy==")] + tool["numpy2"]
+    else:
+        reqs += project["optional-dependencies"]["blender"]
+    return reqs, list(tool["assets"])
 
 
 def _stamp() -> str:
@@ -52,19 +55,27 @@ def _run(cmd: list, **kw) -> None:
     subprocess.run([str(c) for c in cmd], check=True, **kw)
 
 
-def ensure_env() -> Path:
-    """Create .venv and install the pinned packages if needed; return its python."""
-    py = _venv_python()
+def ensure_env(venv: Path = VENV, numpy2: bool = False) -> Path:
+    """Create `venv` and install the pinned packages if needed; return its python."""
+    py = _venv_python(venv)
+    stamp = venv / ".scan_to_rig_stamp"
     if not py.exists():
-        _run([sys.executable, "-m", "venv", VENV])
-    if STAMP.exists() and STAMP.read_text() == _stamp():
+        _run([sys.executable, "-m", "venv", venv])
+    if stamp.exists() and stamp.read_text() == _stamp():
         return py
-    reqs, no_deps = _requirements()
+    reqs, no_deps = _requirements(numpy2)
     pip = [py, "-m", "pip", "install", "--disable-pip-version-check", "-q"]
-    constraints = ["-c", LOCK] if LOCK.exists() else []
+    constraints = []
+    if LOCK.exists():
+        lock = LOCK
+        if numpy2:  # the lock pins numpy 1.26 (for Blender): keep every other pin
+            lock = venv / "constraints.txt"
+            lines = LOCK.read_text().splitlines()
+            lock.write_text("\n".join(l for l in lines if not l.startswith(("numpy==", "bpy=="))) + "\n")
+        constraints = ["-c", lock]
     _run(pip + constraints + reqs)
     _run(pip + ["--no-deps"] + no_deps)
-    STAMP.write_text(_stamp())
+    stamp.write_text(_stamp())
     return py
 
 
@@ -84,11 +95,17 @@ def main(argv: list[str]) -> int:
         out = subprocess.run([py, "-m", "pip", "freeze", "--exclude-editable"], check=True,
                              capture_output=True, text=True).stdout
         LOCK.write_text("# Every package of .venv, pinned (written by `python3 dev.py lock`).\n" + out)
-        STAMP.write_text(_stamp())
+        (VENV / ".scan_to_rig_stamp").write_text(_stamp())
         return 0
     if cmd == "main":
         return subprocess.run([py, "-m", "core", "main", *rest], cwd=ROOT, env=env).returncode
-    return subprocess.run([py, "-m", "pytest", *rest], cwd=ROOT, env=env).returncode
+    code = subprocess.run([py, "-m", "pytest", *rest], cwd=ROOT, env=env).returncode
+    if code != 0 or rest:
+        return code
+    print("\n== the core again, on numpy 2 (.venv-numpy2, no bpy) ==", file=sys.stderr, flush=True)
+    py2 = ensure_env(VENV_NP2, numpy2=True)
+    return subprocess.run([py2, "-m", "pytest", "-q", "--ignore=tests/addon", "-p", "no:cacheprovider"],
+                          cwd=ROOT, env=env).returncode
 
 
 if __name__ == "__main__":

@@ -21,7 +21,7 @@ from .model import BodyModel, load_model
 from .rig import RigDefinition, bone_frame, load_rig, load_skin_weights
 from .shape_space import ShapeSpace, build_shape_space
 
-REGRESSOR_NEIGHBOURS = 24
+REGRESSOR_NEIGHBOURS = 128
 
 
 def rig_targets(rig: RigDefinition, body: np.ndarray, helpers: np.ndarray, helper_names) -> np.ndarray:
@@ -36,29 +36,35 @@ def rig_targets(rig: RigDefinition, body: np.ndarray, helpers: np.ndarray, helpe
     return np.stack(out, axis=1).astype(np.float64)
 
 
-def fit_regressor(body: np.ndarray, targets: np.ndarray, k: int = REGRESSOR_NEIGHBOURS,
+def fit_regressor(body: np.ndarray, targets: np.ndarray, defs, k: int = REGRESSOR_NEIGHBOURS,
                   ridge: float = 1e-6) -> sp.csr_matrix:
-    """Sparse regressor (K, P) with rows summing to 1, so joint_k ~ sum_i r_ki v_i on every sample.
+    """Sparse regressor (K, P) with rows summing to 1, so point_k ~ sum_i r_ki v_i on every sample.
 
-    body: (S, P, 3) meshes; targets: (S, K, 3) points. Each row uses the k body vertices nearest
-    to the mean point; weights solve the ridge least squares under sum(r) = 1 (which makes the
-    regressor commute with translations).
+    body: (S, P, 3) meshes; targets: (S, K, 3) points; defs: K `PointDef`s. A point defined as a
+    mean of body vertices gets exactly that row. A helper-cube point (the cube is not part of the
+    body) uses the k body vertices nearest to its mean position, with weights from ridge least
+    squares under sum(r) = 1 (which makes the regressor commute with translations). With 128
+    neighbours the held-out error is about 1 mm (see tests/test_build_model.py).
     """
     mean_body = body.mean(axis=0)
-    mean_targets = targets.mean(axis=0)
-    _, nn = cKDTree(mean_body).query(mean_targets, k=k)
+    _, nn = cKDTree(mean_body).query(targets.mean(axis=0), k=k)
     rows, cols, vals = [], [], []
-    for j, idx in enumerate(nn):
-        V = body[:, idx].astype(np.float64).transpose(0, 2, 1).reshape(-1, k)   # (3S, k)
-        y = targets[:, j].reshape(-1)
-        # Centre on the first vertex so the sum-to-one constraint becomes unconstrained LS.
-        base = V[:, :1]
-        Vc = V[:, 1:] - base
-        yc = y - base[:, 0]
-        lam = ridge * np.trace(Vc.T @ Vc) / max(1, k - 1)
-        r_rest = np.linalg.solve(Vc.T @ Vc + lam * np.eye(k - 1), Vc.T @ yc)
-        r = np.concatenate([[1.0 - r_rest.sum()], r_rest])
-        rows += [j] * k
+    for j, (idx, d) in enumerate(zip(nn, defs)):
+        if d.cube is None:
+            idx = np.asarray(d.vertices)
+            r = np.full(len(idx), 1.0 / len(idx))
+        else:
+            V = body[:, idx].astype(np.float64).transpose(0, 2, 1).reshape(-1, k)   # (3S, k)
+            y = targets[:, j].reshape(-1)
+            # Centre on the first vertex so the sum-to-one constraint becomes unconstrained LS.
+            base = V[:, :1]
+            Vc = V[:, 1:] - base
+            yc = y - base[:, 0]
+            gram = Vc.T @ Vc
+            lam = ridge * np.trace(gram) / max(1, k - 1)
+            r_rest = np.linalg.solve(gram + lam * np.eye(k - 1), Vc.T @ yc)
+            r = np.concatenate([[1.0 - r_rest.sum()], r_rest])
+        rows += [j] * len(idx)
         cols += list(idx)
         vals += list(r)
     return sp.csr_matrix((vals, (rows, cols)), shape=(targets.shape[1], body.shape[1]))
@@ -99,7 +105,7 @@ def build_from_makehuman(samples: int = 1000, seed: int = 0, components: int | N
         f"({time.perf_counter() - t1:.1f} s)")
     rig = load_rig(root)
     targets = rig_targets(rig, corpus.body, corpus.joints, corpus.joint_names)
-    regressor = fit_regressor(corpus.body, targets)
+    regressor = fit_regressor(corpus.body, targets, rig.heads + rig.tails)
     P = corpus.body.shape[1]
     weights = load_skin_weights(root, rig.bone_names, P)
     base = sampler.mesh

@@ -14,5 +14,6 @@ def random_pose(model, rng, scale=0.6):
     lo, hi = model.dofs.lower, model.dofs.upper
     span = np.minimum(hi - lo, np.pi)
     centre = np.clip(0.0, lo, hi)
-    angles = np.clip(centre + scale * span * (rng.random(len(lo)) - 0.5) * 2, lo, hi)
+    # strictly inside the limits, so a joint-limit penalty is not evaluated on its kink
+    angles = np.clip(centre + scale * span * (rng.random(len(lo)) - 0.5) * 2, lo + 1e-3, hi - 1e-3)
     return np.concatenate([rng.normal(0, 0.5, 3), angles])
