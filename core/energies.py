@@ -27,9 +27,11 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.sparse as sp
 
 from .kinematics import joint_translation_jacobian
 from .model import BodyModel, Posed
+from .skinning import blend_transforms, skin_points
 
 
 @dataclass(frozen=True)
@@ -58,41 +60,97 @@ class VertexJacobian:
 
 
 class JacobianCache:
-    """Per vertex-set constants (dense skin weights, bone-below masks), reused across calls."""
+    """Constants of one vertex set, reused across evaluations (the fitting loop calls
+    `vertex_jacobian` with the same vertices many times): the rest-shape rows, dense skin weights,
+    and which bones lie below each DOF's joint."""
 
     def __init__(self, model: BodyModel, index: np.ndarray):
         self.index = np.asarray(index)
-        self.w = model.weights[self.index].toarray()                    # (N, B)
-        below = model.ancestors                                         # [b, j]: j is b or above b
-        self.below = below
-        self.w_below = self.w @ below                                   # (N, B): W_pj
-        self.head_jac = model.joint_basis[: model.n_bones]              # (B, 3, R)
+        N, R = len(self.index), model.n_components
+        self.mean = model.mean[self.index]                                        # (N, 3)
+        self.basis = np.ascontiguousarray(model.basis[:, self.index].transpose(1, 2, 0))  # (N, 3, R)
+        self.basis_mat = self.basis.reshape(3 * N, R)
+        self.w_sparse = model.weights[self.index]                                # (N, B) CSR
+        self.w = self.w_sparse.toarray()                                         # (N, B)
+        self.below = model.ancestors                                             # [b, j]: j is b or above b
+        self.below_dof = np.ascontiguousarray(self.below[:, model.dofs.bone])    # (B, D)
+        self.w_below_dof = self.w @ self.below_dof                               # (N, D): W_pj per DOF
+        self.head_jac = model.joint_basis[: model.n_bones]                       # (B, 3, R)
+        # Sparsity of the pose Jacobian's inner product: each nonzero skin weight (n, b) gives
+        # the 4 entries (g_b(p_n) w_nb, w_nb) of row n at columns b, B + b, 2B + b, 3B + b.
+        B = model.n_bones
+        w = self.w_sparse
+        self.nz_row = np.repeat(np.arange(N), np.diff(w.indptr))
+        self.nz_bone = w.indices.astype(np.int64)
+        self.nz_weight = w.data
+        self.z_indptr = 4 * w.indptr
+        self.z_indices = (self.nz_bone[:, None] + B * np.arange(4)[None]).ravel()
+
+    def rest(self, shape: np.ndarray) -> np.ndarray:
+        """Shaped rest positions (N, 3) of the vertex set."""
+        return self.mean + (self.basis_mat @ shape).reshape(-1, 3)
+
+
+def skinned_basis(A: np.ndarray, a: np.ndarray, basis: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+    """Phi_chi(p, i) (N, 3, R): the blended rotation part A (N, 3, 3) applied to the rest
+    eigenvectors basis (N, 3, R). Displacements get no translation `a` (seed eq. 6)."""
+    return np.matmul(A, basis, out=out)
+
+
+def _twist_operator(kin, below_dof: np.ndarray) -> np.ndarray:
+    """M (4B, 3D) such that [g_b(p) w_pb | w_pb] @ M = dM(p)/d theta, laid out (i, k).
+
+    Row j*B + b, column i*D + k holds skew(omega'_k)[i, j] if bone b lies below DOF k's joint;
+    row 3B + b holds -(omega'_k x q'_k)[i] there: the two parts of omega'_k x (g_b(p) - q'_k).
+    """
+    B, D = below_dof.shape
+    w = kin.omega
+    S = np.zeros((D, 3, 3))
+    S[:, 0, 1], S[:, 0, 2], S[:, 1, 2] = -w[:, 2], w[:, 1], -w[:, 0]
+    S[:, 1, 0], S[:, 2, 0], S[:, 2, 1] = w[:, 2], -w[:, 1], w[:, 0]
+    c = np.cross(w, kin.point)
+    M = np.empty((4 * B, 3 * D))
+    M[: 3 * B] = np.einsum("kij,bk->jbik", S, below_dof).reshape(3 * B, 3 * D)
+    M[3 * B:] = -np.einsum("bk,ki->bik", below_dof, c).reshape(B, 3 * D)
+    return M
 
 
 def vertex_jacobian(model: BodyModel, shape, pose, index, want_shape: bool = True,
-                    want_pose: bool = True, cache: JacobianCache | None = None) -> VertexJacobian:
-    """Posed vertices `index` and dM/d phi (N, 3, R), dM/d chi (N, 3, 3 + D), all in bulk."""
+                    want_pose: bool = True, cache: JacobianCache | None = None,
+                    out: np.ndarray | None = None) -> VertexJacobian:
+    """Posed vertices `index` and dM/d phi (N, 3, R), dM/d chi (N, 3, 3 + D), all in bulk.
+
+    out: optional (N, 3, n) buffer, n = R (if want_shape) + 3 + D (if want_pose), that receives
+    the blocks side by side; the returned blocks are then views of it.
+    """
     cache = cache if cache is not None else JacobianCache(model, index)
-    posed = model.pose(shape, pose, cache.index)
-    kin = posed.kin
-    N = len(cache.index)
+    shape = model._shape(shape)
+    kin = model.kinematics(shape, pose)
+    A, a = blend_transforms(cache.w_sparse, kin.R, kin.t)
+    rest = cache.rest(shape)
+    posed = Posed(skin_points(A, a, rest), A, a, kin, rest, cache.index)
+    N, R = len(cache.index), model.n_components
+    D = len(model.dofs.bone)
+    if out is None and (want_shape or want_pose):
+        out = np.empty((N, 3, R * want_shape + (3 + D) * want_pose))
     J_shape = J_pose = None
     if want_shape:
-        J_shape = model.posed_basis(posed).transpose(1, 2, 0)          # (N, 3, R) eq. 6
-        C = joint_translation_jacobian(kin, cache.below, cache.head_jac)  # (B, 3, R)
-        J_shape = J_shape + (cache.w @ C.reshape(len(C), -1)).reshape(N, 3, -1)
+        J_shape = skinned_basis(A, a, cache.basis, out=out[:, :, :R])           # eq. 6
+        C = joint_translation_jacobian(kin, cache.below, cache.head_jac)        # (B, 3, R)
+        J_shape += (cache.w_sparse @ C.reshape(len(C), -1)).reshape(N, 3, R)
     if want_pose:
         B = model.n_bones
-        D = len(model.dofs.bone)
-        # Each bone's transform of each vertex, weighted: Z[n, b] = w_nb g_b(p_n)      (N, B, 3)
-        gx = np.einsum("bij,nj->nbi", kin.R, posed.rest) + kin.t
-        Z = (cache.w[:, :, None] * gx).transpose(0, 2, 1).reshape(3 * N, B)
-        Y = (Z @ cache.below).reshape(N, 3, B)                           # sum over bones below j
-        jb = model.dofs.bone
-        diff = Y[:, :, jb] - cache.w_below[:, None, jb] * kin.point.T[None]     # (N, 3, D)
-        J_pose = np.empty((N, 3, 3 + D))
+        J_pose = out[:, :, R * want_shape:]
         J_pose[:, :, :3] = np.eye(3)
-        J_pose[:, :, 3:] = np.cross(kin.omega.T[None], diff, axisa=1, axisb=1, axisc=1)
+        # Sum over bones b below DOF k of w_pb omega'_k x (g_b(p) - q'_k): a sparse product of the
+        # weighted bone transforms of p (only where w_pb != 0) with the twist operator.
+        b, n = cache.nz_bone, cache.nz_row
+        gx = np.einsum("eij,ej->ei", kin.R[b], rest[n]) + kin.t[b]             # (nnz, 3)
+        data = np.empty((len(b), 4))
+        data[:, :3] = gx * cache.nz_weight[:, None]
+        data[:, 3] = cache.nz_weight
+        Z = sp.csr_matrix((data.ravel(), cache.z_indices, cache.z_indptr), shape=(N, 4 * B))
+        J_pose[:, :, 3:] = (Z @ _twist_operator(kin, cache.below_dof)).reshape(N, 3, D)
     return VertexJacobian(posed, J_shape, J_pose)
 
 

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .energies import Correspondences, JacobianCache, normal_residuals, point_residuals, vertex_jacobian
+from .energies import Correspondences, JacobianCache, vertex_jacobian
 from .model import BodyModel
 from .solver import Evaluation, SolverOptions, SolverResult, levenberg_marquardt
 
@@ -80,46 +80,94 @@ class FitProblem:
         return shape, poses
 
     # --- residuals -----------------------------------------------------------------------
+    def _view_columns(self, v: int) -> list[tuple[slice, slice]]:
+        """(columns of the view's compact Jacobian, columns of the full one) for view v."""
+        cols = []
+        if self.fit_shape:
+            cols.append((slice(0, self.R), slice(0, self.R)))
+        if self.fit_pose:
+            src = self.R * self.fit_shape
+            dst = src + v * self.np_
+            cols.append((slice(src, src + self.np_), slice(dst, dst + self.np_)))
+        return cols
+
+    def _data_layout(self):
+        """Per view: (first row, has point rows, has normal rows, correspondences); total rows."""
+        layout, row = [], 0
+        for view in self.views:
+            Nc = len(view.corr.vertex)
+            has_p = view.point_weight > 0
+            has_n = view.normal_weight > 0 and view.corr.normal is not None
+            layout.append((row, has_p, has_n, Nc))
+            row += 3 * Nc * has_p + Nc * has_n
+        return layout, row
+
     def evaluate(self, x: np.ndarray, jacobian: bool = True) -> Evaluation:
         shape, poses = self.unpack(x)
         n = self.n_params
-        rows_r, rows_J, rows_g = [], [], []
+        nv = self.R * self.fit_shape + self.np_ * self.fit_pose    # columns one view touches
+        prior_r, prior_J, prior_g = [], [], []
+        self._priors(shape, poses, jacobian, n, prior_r, prior_J, prior_g)
+        layout, n_data = self._data_layout()
+        m = n_data + sum(len(p) for p in prior_r)
+        r = np.empty(m)
+        g = np.empty(m, dtype=np.int64)
+        # With one view (or the shape alone) every entry of J gets written; otherwise each view's
+        # rows leave the other views' pose columns at zero.
+        J = None
+        if jacobian:
+            J = np.empty((m, n)) if len(self.views) == 1 or not self.fit_pose else np.zeros((m, n))
         group = 0
-        for v, (view, cache) in enumerate(zip(self.views, self.caches)):
-            vj = vertex_jacobian(self.model, shape, poses[v], view.corr.vertex,
-                                 want_shape=jacobian and self.fit_shape,
-                                 want_pose=jacobian and self.fit_pose, cache=cache)
+        for v, (view, cache, (row, has_p, has_n, Nc)) in enumerate(zip(self.views, self.caches, layout)):
+            cols = self._view_columns(v)
+            want = jacobian and nv > 0
+            w = view.corr.weights()
+            n_row = row + 3 * Nc * has_p
+            # dM (Nc, 3, nv): the shape block, then this view's pose block. Where those columns
+            # are adjacent in J, vertex_jacobian writes straight into the point rows of J.
+            in_place = want and has_p and all(a[1].stop == b[1].start for a, b in zip(cols, cols[1:]))
             dM = None
+            if in_place:
+                Jp = J[row: n_row].reshape(Nc, 3, n)
+                dM = Jp[:, :, cols[0][1].start: cols[-1][1].stop]
+            elif want:
+                dM = np.empty((Nc, 3, nv))
+            vj = vertex_jacobian(self.model, shape, poses[v], view.corr.vertex,
+                                 want_shape=want and self.fit_shape, want_pose=want and self.fit_pose,
+                                 cache=cache, out=dM)
+            diff = vj.posed.vertices - view.corr.target
+            if has_n:   # before the point rows are scaled in place: they may hold dM
+                nrm = view.corr.normal
+                s = np.sqrt(view.normal_weight * w)
+                r[n_row: n_row + Nc] = s * np.sum(diff * nrm, axis=1)
+                if want:
+                    # <dM, N> with N held fixed within this linearisation (seed eqs. 8, 10)
+                    proj = np.matmul((s[:, None] * nrm)[:, None, :], dM)[:, 0]
+                    for src, dst in cols:
+                        J[n_row: n_row + Nc, dst] = proj[:, src]
+            if has_p:
+                s = np.sqrt(view.point_weight * w)
+                r[row: n_row] = (s[:, None] * diff).ravel()
+                g[row: n_row] = group + np.repeat(np.arange(Nc), 3)
+                group += Nc
+                if want and in_place:
+                    if np.any(s != 1.0):
+                        dM *= s[:, None, None]
+                elif want:
+                    Jp = J[row: n_row].reshape(Nc, 3, n)
+                    for src, dst in cols:
+                        np.multiply(dM[:, :, src], s[:, None, None], out=Jp[:, :, dst])
+            if has_n:
+                g[n_row: n_row + Nc] = group + np.arange(Nc)
+                group += Nc
+        row = n_data
+        for pr, pj, pg in zip(prior_r, prior_J, prior_g):
+            k = len(pr)
+            r[row: row + k] = pr
+            g[row: row + k] = pg
             if jacobian:
-                blocks = []
-                if self.fit_shape:
-                    blocks.append(vj.shape)
-                if self.fit_pose:
-                    N = len(view.corr.vertex)
-                    full = np.zeros((N, 3, self.np_ * len(self.views)))
-                    full[:, :, v * self.np_: (v + 1) * self.np_] = vj.pose
-                    blocks.append(full)
-                dM = np.concatenate(blocks, axis=2) if blocks else np.zeros((len(view.corr.vertex), 3, 0))
-            M = vj.posed.vertices
-            Nc = len(view.corr.vertex)
-            if view.point_weight > 0:
-                r, J = point_residuals(M, view.corr, dM)
-                s = np.sqrt(view.point_weight)
-                rows_r.append(s * r)
-                rows_J.append(None if J is None else s * J)
-                rows_g.append(group + np.repeat(np.arange(Nc), 3))
-                group += Nc
-            if view.normal_weight > 0 and view.corr.normal is not None:
-                r, J = normal_residuals(M, view.corr, dM)
-                s = np.sqrt(view.normal_weight)
-                rows_r.append(s * r)
-                rows_J.append(None if J is None else s * J)
-                rows_g.append(group + np.arange(Nc))
-                group += Nc
-        self._priors(shape, poses, jacobian, n, rows_r, rows_J, rows_g)
-        r = np.concatenate(rows_r)
-        g = np.concatenate(rows_g).astype(np.int64)
-        J = np.concatenate(rows_J, axis=0) if jacobian else None
+                J[row: row + k] = pj
+            row += k
         return Evaluation(r, J, g)
 
     def _priors(self, shape, poses, jacobian, n, rows_r, rows_J, rows_g) -> None:

@@ -107,9 +107,13 @@ def levenberg_marquardt(problem, x0: np.ndarray, options: SolverOptions = Solver
             result.reason = f"stopped: {options.max_iterations} iterations"
             break
         it += 1
-        Jw = ev.J * w[:, None]
-        H = ev.J.T @ Jw
-        grad = Jw.T @ ev.r
+        if np.all(w == 1.0):
+            Js, rs = ev.J, ev.r
+        else:
+            sw = np.sqrt(w)
+            Js, rs = ev.J * sw[:, None], ev.r * sw
+        H = Js.T @ Js            # numpy recognises A.T @ A and does half the work (syrk)
+        grad = Js.T @ rs
         diag = np.diag(H).copy()
         diag[diag <= 0] = 1.0
         try:

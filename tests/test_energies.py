@@ -4,11 +4,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from core import model as model_module
+from core import energies
 from core.energies import (Correspondences, d_normal, d_normal_gradient, d_point, d_point_gradient,
                            vertex_jacobian)
 from core.fitting import FitProblem, Priors, View
-from core.skinning import normalize, skin_points
+from core.skinning import normalize
 from support import random_pose
 
 H = 1e-6          # central differences in float64: truncation ~h^2, round-off ~1e-16/h
@@ -125,10 +125,13 @@ def test_a_broken_derivative_is_caught(model, case, monkeypatch):
     """Translating the eigenvectors (treating them as positions, against eq. 6) must fail the check."""
     shape, pose, idx, (fd_shape, _) = case
 
-    def translated(self, posed):
-        basis = self.basis[:, posed.index]
-        return np.stack([skin_points(posed.A, posed.a, b) for b in basis])
+    original = energies.skinned_basis
 
-    monkeypatch.setattr(model_module.BodyModel, "posed_basis", translated)
+    def translated(A, a, basis, out=None):
+        result = original(A, a, basis, out=out)
+        result += a[:, :, None]
+        return result
+
+    monkeypatch.setattr(energies, "skinned_basis", translated)
     broken = vertex_jacobian(model, shape, pose, idx)
     assert _rel_err(broken.shape, fd_shape) > 1e-2
