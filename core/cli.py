@@ -60,6 +60,73 @@ def cmd_main(args) -> int:
     return 0
 
 
+def cmd_synth(args) -> int:
+    from .synth import synth_command
+
+    summary = synth_command(args.shape_seed, args.view, args.pose, args.camera, args.distance,
+                            args.noise, args.out, seed=args.seed)
+    print(json.dumps(summary, indent=2))
+    return 0
+
+
+def _progress_bar(desc: str):
+    """A tqdm bar on stderr driven by progress(fraction, message) callbacks."""
+    from tqdm import tqdm
+
+    bar = tqdm(total=1000, desc=desc, file=sys.stderr, bar_format="{desc}: {percentage:3.0f}%|{bar}| {postfix}")
+
+    def progress(fraction: float, message: str) -> bool:
+        bar.n = int(1000 * fraction)
+        bar.set_postfix_str(message)
+        bar.refresh()
+        return False
+
+    return bar, progress
+
+
+def _camera(args):
+    from .camera import Camera, load_intrinsics
+
+    if args.intrinsics:
+        return load_intrinsics(args.intrinsics)
+    return Camera.preset(args.camera)
+
+
+def cmd_personalize(args) -> int:
+    from .model import DEFAULT_MODEL, load_model
+    from .person import write_person
+    from .personalize import personalize_depth, personalize_scan
+
+    model_path = Path(args.model) if args.model else DEFAULT_MODEL
+    model = load_model(model_path)
+    if not args.scan and not args.front:
+        raise ScanToRigError("give --front (and --back) depth images, or --scan FILE")
+    bar, progress = _progress_bar("personalize")
+    try:
+        if args.scan:
+            result = personalize_scan(model, args.scan, progress=progress)
+            inputs = {"scan": str(args.scan)}
+        else:
+            camera = _camera(args)
+            pixels = (tuple(args.front_pixel) if args.front_pixel else None,
+                      tuple(args.back_pixel) if args.back_pixel else None)
+            result = personalize_depth(model, args.front, args.back, camera, pixels, progress=progress)
+            inputs = {"front": str(args.front), "back": str(args.back) if args.back else None,
+                      "intrinsics": str(args.intrinsics) if args.intrinsics else f"preset:{args.camera}"}
+    finally:
+        bar.close()
+    views = {}
+    for view, pose in zip(result.views, result.poses):
+        views[view.name] = {"pose": pose, "camera_from_model": view.cam_from_model,
+                            **{k: v for k, v in result.stats.get(view.name, {}).items()}}
+    person, obj = write_person(args.out, model, model_path, result.shape, views, result.stats, inputs)
+    _log(f"wrote {person} and {obj}: height {model.height(result.shape):.3f} m, residual median "
+         f"{result.stats['residual_median_mm']:.1f} mm, {result.stats['seconds']:.1f} s")
+    print(json.dumps({"person": str(person), "rest_mesh": str(obj), "height_m": round(model.height(result.shape), 4),
+                      "fit": {k: v for k, v in result.stats.items() if not isinstance(v, dict)}}, indent=2))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m core", description=(
         "Scan to Rig: personalized body rigs from depth images (Helten et al., 3DV 2013)."))
@@ -81,6 +148,34 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Print one JSON object describing a model file (default: the shipped model).")
     i.add_argument("model", nargs="?", metavar="MODEL.npz", help="model file (default: the shipped model)")
     i.set_defaults(func=cmd_info)
+
+    sy = sub.add_parser("synth", help="render Kinect-like depth of a held-out synthetic person, with truth",
+                        description="Render front/back depth images (16-bit PNG, mm) of a held-out MakeHuman "
+                                    "body (never in the model's corpus) with a Kinect-like noise model; "
+                                    "writes front.png, back.png, intrinsics.json, truth.json, truth_rest.obj.")
+    sy.add_argument("--shape-seed", type=int, required=True, metavar="K", help="held-out body number")
+    sy.add_argument("--view", choices=("front", "back", "both"), default="both")
+    sy.add_argument("--pose", default="scan", metavar="NAME", help="rest, scan, relaxed or walk (default scan)")
+    sy.add_argument("--camera", default="kinect1", help="camera preset: kinect1, kinect2, azure")
+    sy.add_argument("--distance", type=float, default=2.5, metavar="M", help="camera distance in metres (default 2.5)")
+    sy.add_argument("--noise", default="kinect1", help="kinect1, kinect2 or none (default kinect1)")
+    sy.add_argument("--seed", type=int, default=0, help="noise and pose-perturbation seed")
+    sy.add_argument("--out", required=True, metavar="DIR")
+    sy.set_defaults(func=cmd_synth)
+
+    pe = sub.add_parser("personalize", help="fit a personal body to two depth images or a full scan",
+                        description="Estimate the person's shape (and a pose per view) from a front and a back "
+                                    "depth image, one view, or a full scan; writes DIR/person.json and DIR/rest.obj.")
+    pe.add_argument("--front", metavar="F", help="front depth image (16-bit PNG in mm, .npy or .npz)")
+    pe.add_argument("--back", metavar="B", help="back depth image (the person turned around)")
+    pe.add_argument("--scan", metavar="FILE", help="full scan instead: mesh (OBJ/PLY/glTF) or point cloud (PLY/PCD/OBJ)")
+    pe.add_argument("--intrinsics", metavar="J", help="intrinsics JSON (default: the --camera preset)")
+    pe.add_argument("--camera", default="kinect1", help="camera preset when there is no --intrinsics (default kinect1)")
+    pe.add_argument("--front-pixel", type=int, nargs=2, metavar=("U", "V"), help="a pixel on the person in the front image")
+    pe.add_argument("--back-pixel", type=int, nargs=2, metavar=("U", "V"), help="a pixel on the person in the back image")
+    pe.add_argument("--model", metavar="M", help="body model file (default: the shipped model)")
+    pe.add_argument("--out", required=True, metavar="DIR")
+    pe.set_defaults(func=cmd_personalize)
 
     m = sub.add_parser("main", help="the main job (what the README's first command runs)",
                        description="Run the main job: load the body model (building it if absent) and summarise it.")

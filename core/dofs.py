@@ -1,7 +1,8 @@
 """Which joints move, about which axes, and how far: the pose vector's layout and joint limits.
 
-60 pose parameters: the root translation (3) and 57 angles. Ball joints turn about all three axes
-of their bone's rest frame (x, then y along the bone = twist, then z); hinges (knees, elbows) turn
+60 pose parameters: the root translation (3) and 57 angles. The root (Hips) turns about the model
+axes in the order z (yaw: turning around is one angle), x, y. Other ball joints turn about all
+three axes of their bone's rest frame (x, then y along the bone = twist, then z); hinges (knees, elbows) turn
 about the one frame axis closest to the anatomical flexion axis, chosen from the mean body's
 geometry, and their limits let them bend only the natural way. Clavicles have no twist, toes
 one hinge. The pelvis offset bones (LHipJoint, RHipJoint), fingers and thumbs are rigid: a
@@ -16,7 +17,7 @@ from .kinematics import DofSet
 # bone -> (axes, limit in degrees applied symmetrically to every axis, or per-axis dict)
 BALL = "xyz"
 JOINTS: dict[str, tuple[str, dict[str, float]]] = {
-    "Hips": (BALL, {"x": 360.0, "y": 360.0, "z": 360.0}),
+    "Hips": ("zxy", {"x": 360.0, "y": 360.0, "z": 360.0}),     # the root: model axes, yaw first
     "LowerBack": (BALL, {"x": 50.0, "y": 35.0, "z": 40.0}),
     "Spine": (BALL, {"x": 40.0, "y": 35.0, "z": 35.0}),
     "Spine1": (BALL, {"x": 40.0, "y": 35.0, "z": 35.0}),
@@ -61,7 +62,7 @@ def build_dofs(bone_names, parents: np.ndarray, frames: np.ndarray, heads: np.nd
                tails: np.ndarray) -> DofSet:
     """The DOF table for a rig with these bones (parents (B,)) and mean-body rest frames
     (B, 3, 3), heads (B, 3) and tails (B, 3)."""
-    bone, axis, lower, upper = [], [], [], []
+    bone, axis, axes_out, lower, upper = [], [], [], [], []
     for b, name in enumerate(bone_names):
         if name not in JOINTS:
             continue
@@ -84,6 +85,9 @@ def build_dofs(bone_names, parents: np.ndarray, frames: np.ndarray, heads: np.nd
         for a, (lo, hi) in entries:
             bone.append(b)
             axis.append(a)
+            # the root turns about the model's own axes; every other joint about its bone's axes
+            axes_out.append(np.eye(3)[a] if parents[b] < 0 else frames[b][:, a])
             lower.append(lo)
             upper.append(hi)
-    return DofSet(bone=np.array(bone), axis=np.array(axis), lower=np.array(lower), upper=np.array(upper))
+    return DofSet(bone=np.array(bone), axis=np.array(axis), axes=np.array(axes_out),
+                  lower=np.array(lower), upper=np.array(upper))

@@ -6,6 +6,7 @@ blocks that are not free stay at their given values. Residual rows, in order:
     per view: point rows sqrt(a_v w) (M(p) - T(q))        (3 per correspondence, robust group each)
               normal rows sqrt(b_v w) <M(p) - T(q), N(p)>  (1 per correspondence, robust group each)
     shape prior  sqrt(lambda_s) phi_i / sigma_i            (Mahalanobis with the eigenvalues)
+    placement    sqrt(lambda_c) (t_v - t_1) / sigma_c      (views 2..V: the person turned on the spot)
     pose prior   sqrt(lambda_p) (theta - mean) / sigma     (optional, angles only)
     joint limits sqrt(lambda_l) (theta - clip(theta, lower, upper))   (zero inside the limits)
 """
@@ -31,10 +32,15 @@ class View:
 
 @dataclass(frozen=True)
 class Priors:
-    """shape: lambda_s of the Mahalanobis shape prior; pose_mean / pose_sigma (D,) radians and
-    pose: lambda_p of an optional pose prior; limits: lambda_l of the joint-limit penalty."""
+    """shape: lambda_s of the Mahalanobis shape prior (a number, or one per component (R,)); pose_mean / pose_sigma (D,) radians and
+    pose: lambda_p of an optional pose prior; limits: lambda_l of the joint-limit penalty;
+    placement: lambda_c and placement_sigma (3,) metres: the root translations of views 2..V stay
+    near view 1's (all views share one frame: the camera did not move, the person turned on the
+    spot). This is what fixes the body's front-to-back thickness, which no single view sees."""
 
     shape: float = 0.0
+    placement: float = 0.0
+    placement_sigma: tuple = (0.05, 0.05, 0.02)
     pose: float = 0.0
     pose_mean: np.ndarray | None = None
     pose_sigma: np.ndarray | None = None
@@ -173,7 +179,7 @@ class FitProblem:
     def _priors(self, shape, poses, jacobian, n, rows_r, rows_J, rows_g) -> None:
         p = self.priors
         R = self.R
-        if p.shape > 0 and self.fit_shape:
+        if np.any(np.asarray(p.shape) > 0) and self.fit_shape:
             sigma = np.sqrt(self.model.variances)
             s = np.sqrt(p.shape)
             rows_r.append(s * shape / sigma)
@@ -188,6 +194,16 @@ class FitProblem:
             return
         off = R if self.fit_shape else 0
         D = len(self.model.dofs.bone)
+        if p.placement > 0 and len(poses) > 1:
+            s = np.sqrt(p.placement) / np.asarray(p.placement_sigma, float)
+            for v in range(1, len(poses)):
+                rows_r.append(s * (poses[v][:3] - poses[0][:3]))
+                if jacobian:
+                    J = np.zeros((3, n))
+                    J[np.arange(3), off + v * self.np_ + np.arange(3)] = s
+                    J[np.arange(3), off + np.arange(3)] = -s
+                rows_J.append(J if jacobian else None)
+                rows_g.append(np.full(3, -1))
         for v, pose in enumerate(poses):
             cols = off + v * self.np_ + 3 + np.arange(D)
             theta = pose[3:]

@@ -25,13 +25,16 @@ class DofSet:
     """Layout of the rotational part of the pose vector.
 
     bone: (D,) int, the bone each DOF turns (about that bone's head); axis: (D,) int in {0, 1, 2},
-    the bone-frame axis (x, y, z; y runs along the bone); lower, upper: (D,) radians, joint limits.
-    DOFs of one bone are contiguous and apply in order (x then y then z), like Blender's 'ZYX'
-    Euler mode (R = Rx @ Ry @ Rz in the bone frame).
+    which axis (x, y, z); axes: (D, 3) that axis as a unit vector in the model frame (rest);
+    lower, upper: (D,) radians, joint limits. DOFs of one bone are contiguous and apply in order.
+    For every bone but the root the axes are the bone's rest frame (y runs along the bone), in
+    order x, y, z, like Blender's 'ZYX' Euler mode (R = Rx @ Ry @ Rz in the bone frame). The root
+    turns about the model axes z, x, y (R = Rz @ Rx @ Ry): turning around is one angle, the yaw.
     """
 
     bone: np.ndarray
     axis: np.ndarray
+    axes: np.ndarray
     lower: np.ndarray
     upper: np.ndarray
 
@@ -74,20 +77,20 @@ def rodrigues(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
     return np.eye(3) + s * k + (1.0 - c) * (k @ k)
 
 
-def forward_kinematics(parents: np.ndarray, heads: np.ndarray, frames: np.ndarray,
-                       dofs: DofSet, pose: np.ndarray) -> Kinematics:
+def forward_kinematics(parents: np.ndarray, heads: np.ndarray, dofs: DofSet,
+                       pose: np.ndarray) -> Kinematics:
     """Bone transforms and spatial twists for one pose.
 
     parents: (B,) parent index, -1 for the root, parents before children; heads: (B, 3) rest joint
-    positions (m); frames: (B, 3, 3) rest bone frames whose columns are the DOF axes; pose:
-    (3 + D,) as in `DofSet`. The root's transform starts with the translation pose[:3].
+    positions (m); dofs: the DOF table with its axes; pose: (3 + D,) as in `DofSet`. The root's
+    transform starts with the translation pose[:3].
     """
     pose = np.asarray(pose, dtype=np.float64)
     if pose.shape != (dofs.size,):
         raise ValueError(f"pose has shape {pose.shape}, expected ({dofs.size},)")
     B = len(parents)
     D = len(dofs.bone)
-    axes = frames[dofs.bone, :, dofs.axis]            # (D, 3) rest DOF axes, model frame
+    axes = dofs.axes                                  # (D, 3) rest DOF axes, model frame
     rot = rodrigues(axes, pose[3:])                   # (D, 3, 3) each DOF's own rotation
     R = np.empty((B, 3, 3))
     t = np.empty((B, 3))

@@ -134,7 +134,7 @@ class BodyModel:
 
     def kinematics(self, shape, pose) -> Kinematics:
         heads, _ = self.joints(shape)
-        return forward_kinematics(self.parents, heads, self.frames, self.dofs, pose)
+        return forward_kinematics(self.parents, heads, self.dofs, pose)
 
     def pose(self, shape, pose, index=None) -> Posed:
         """Pose the shaped body with linear blend skinning (seed eq. 4); `index` picks vertices."""
@@ -145,6 +145,17 @@ class BodyModel:
         rest = self.rest_vertices(shape, index)
         return Posed(skin_points(A, a, rest), A, a, kin, rest,
                      None if index is None else np.asarray(index))
+
+    def pose_mesh(self, rest: np.ndarray, pose) -> Posed:
+        """Pose any rest mesh (P, 3) in the model's topology (e.g. a held-out body that is not in
+        the shape space): joints from the regressor on that mesh, then the same skinning."""
+        rest = np.asarray(rest, dtype=np.float64)
+        if rest.shape != (self.n_vertices, 3):
+            raise ValueError(f"rest mesh has shape {rest.shape}, expected ({self.n_vertices}, 3)")
+        heads = np.asarray(self.regressor[: self.n_bones] @ rest)
+        kin = forward_kinematics(self.parents, heads, self.dofs, pose)
+        A, a = blend_transforms(self.weights, kin.R, kin.t)
+        return Posed(skin_points(A, a, rest), A, a, kin, rest, None)
 
     def posed_joints(self, shape, pose) -> np.ndarray:
         """Posed bone heads (B, 3), metres: each head moves with its parent's transform."""
@@ -193,7 +204,8 @@ _SCHEMA = {
     "bone_names": ("U", 1), "parents": ("i", 1), "roll": ("f", 1), "frames": ("f", 3),
     "regressor_data": ("f", 1), "regressor_indices": ("iu", 1), "regressor_indptr": ("iu", 1),
     "weights_data": ("f", 1), "weights_indices": ("iu", 1), "weights_indptr": ("iu", 1),
-    "dof_bone": ("iu", 1), "dof_axis": ("iu", 1), "dof_lower": ("f", 1), "dof_upper": ("f", 1),
+    "dof_bone": ("iu", 1), "dof_axis": ("iu", 1), "dof_axes": ("f", 2), "dof_lower": ("f", 1),
+    "dof_upper": ("f", 1),
 }
 
 
@@ -213,6 +225,7 @@ def save_model(model: BodyModel, path: str | Path) -> Path:
         "weights_data": model.weights.data.astype(np.float32),
         "weights_indices": model.weights.indices, "weights_indptr": model.weights.indptr,
         "dof_bone": model.dofs.bone.astype(np.int32), "dof_axis": model.dofs.axis.astype(np.int8),
+        "dof_axes": model.dofs.axes.astype(np.float64),
         "dof_lower": model.dofs.lower, "dof_upper": model.dofs.upper,
     }
     with atomic_path(path, suffix=".npz") as tmp:
@@ -232,7 +245,7 @@ def _check_shapes(path, a: dict) -> None:
     D = a["dof_bone"].shape[0]
     expect = {
         "mean": (P, 3), "basis": (R, P, 3), "frames": (B, 3, 3), "parents": (B,), "roll": (B,),
-        "dof_axis": (D,), "dof_lower": (D,), "dof_upper": (D,),
+        "dof_axis": (D,), "dof_axes": (D, 3), "dof_lower": (D,), "dof_upper": (D,),
         "regressor_indptr": (2 * B + 1,), "weights_indptr": (P + 1,),
     }
     for name, shape in expect.items():
@@ -305,6 +318,7 @@ def load_model(path: str | Path | None = None) -> BodyModel:
         parents=a["parents"].astype(np.int64), roll=a["roll"].astype(np.float64),
         frames=a["frames"].astype(np.float64), regressor=regressor, weights=weights,
         dofs=DofSet(bone=a["dof_bone"].astype(np.int64), axis=a["dof_axis"].astype(np.int64),
+                    axes=a["dof_axes"].astype(np.float64),
                     lower=a["dof_lower"].astype(np.float64), upper=a["dof_upper"].astype(np.float64)),
         provenance=provenance,
     )

@@ -30,9 +30,11 @@ class Evaluation:
 class SolverOptions:
     """robust: "none", "huber" or "geman-mcclure"; robust_scale c in the residuals' units (metres
     for the point and normal terms); rel_tol: stop when an accepted step lowers the energy by less
-    than this fraction; max_iterations: accepted plus rejected steps."""
+    than this fraction; max_iterations: accepted steps; max_rejections: rejected trial steps in a
+    row (each raises the damping tenfold) before giving up."""
 
     max_iterations: int = 50
+    max_rejections: int = 12
     rel_tol: float = 1e-8
     abs_tol: float = 1e-28
     robust: str = "none"
@@ -44,7 +46,7 @@ class SolverOptions:
 @dataclass
 class SolverResult:
     """x: the solution; energies: E after each accepted step (first entry: at x0); iterations:
-    steps tried; reason: why it stopped; seconds: wall time."""
+    accepted steps; reason: why it stopped; seconds: wall time."""
 
     x: np.ndarray
     energies: list = field(default_factory=list)
@@ -99,6 +101,7 @@ def levenberg_marquardt(problem, x0: np.ndarray, options: SolverOptions = Solver
     result = SolverResult(x=x, energies=[energy])
     mu = options.damping
     it = 0
+    rejected = 0
     while True:
         if energy <= options.abs_tol:
             result.reason = "converged: energy is zero"
@@ -130,6 +133,7 @@ def levenberg_marquardt(problem, x0: np.ndarray, options: SolverOptions = Solver
             x, ev, energy, w = x_new, ev_new, energy_new, w_new
             result.energies.append(energy)
             mu = max(mu / 3.0, 1e-12)
+            rejected = 0
             if callback is not None and callback(it, x, energy):
                 result.reason = "cancelled"
                 break
@@ -137,8 +141,10 @@ def levenberg_marquardt(problem, x0: np.ndarray, options: SolverOptions = Solver
                 result.reason = f"converged: relative energy decrease {decrease:.1e} < {options.rel_tol:.0e}"
                 break
         else:
-            mu *= 4.0
-            if mu > options.max_damping:
+            it -= 1                      # a rejected trial is not an iteration
+            mu *= 10.0
+            rejected += 1
+            if mu > options.max_damping or rejected > options.max_rejections:
                 result.reason = "converged: no step lowers the energy (damping limit)"
                 break
     result.x = x

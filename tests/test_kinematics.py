@@ -14,7 +14,8 @@ def _chain(rng, B=5):
     frames = np.stack([np.linalg.qr(rng.normal(size=(3, 3)))[0] for _ in range(B)])
     frames *= np.sign(np.linalg.det(frames))[:, None, None]       # proper rotations
     bone = np.repeat(np.arange(B), 3)
-    dofs = DofSet(bone=bone, axis=np.tile([0, 1, 2], B), lower=-np.ones(3 * B), upper=np.ones(3 * B))
+    axis = np.tile([0, 1, 2], B)
+    dofs = DofSet(bone=bone, axis=axis, axes=frames[bone, :, axis], lower=-np.ones(3 * B), upper=np.ones(3 * B))
     return parents, heads, frames, dofs
 
 
@@ -33,7 +34,7 @@ def test_rodrigues_is_a_rotation(rng):
 
 def test_zero_pose_is_identity(rng):
     parents, heads, frames, dofs = _chain(rng)
-    kin = forward_kinematics(parents, heads, frames, dofs, np.zeros(dofs.size))
+    kin = forward_kinematics(parents, heads, dofs, np.zeros(dofs.size))
     assert np.allclose(kin.R, np.eye(3))
     assert np.allclose(kin.t, 0.0)
 
@@ -43,15 +44,15 @@ def test_spatial_twist_derivative_matches_finite_differences(seed):
     rng = np.random.default_rng(seed)
     parents, heads, frames, dofs = _chain(rng, B=6)
     pose = rng.normal(size=dofs.size) * 1.5                           # far from rest
-    kin = forward_kinematics(parents, heads, frames, dofs, pose)
+    kin = forward_kinematics(parents, heads, dofs, pose)
     anc = ancestors_matrix(parents)
     x = rng.normal(size=3)
     h = 1e-6
     for k in range(dofs.size):
         dp = np.zeros(dofs.size)
         dp[k] = h
-        kp = forward_kinematics(parents, heads, frames, dofs, pose + dp)
-        km = forward_kinematics(parents, heads, frames, dofs, pose - dp)
+        kp = forward_kinematics(parents, heads, dofs, pose + dp)
+        km = forward_kinematics(parents, heads, dofs, pose - dp)
         for b in range(len(parents)):
             fd = (_apply(kp, b, x) - _apply(km, b, x)) / (2 * h)
             if k < 3:
@@ -69,12 +70,12 @@ def test_joint_translation_jacobian_matches_finite_differences(rng):
     pose = rng.normal(size=dofs.size)
     R = 4
     head_jac = rng.normal(size=(len(parents), 3, R))
-    kin = forward_kinematics(parents, heads, frames, dofs, pose)
+    kin = forward_kinematics(parents, heads, dofs, pose)
     J = joint_translation_jacobian(kin, ancestors_matrix(parents), head_jac)
     h = 1e-6
     for r in range(R):
-        kp = forward_kinematics(parents, heads + h * head_jac[:, :, r], frames, dofs, pose)
-        km = forward_kinematics(parents, heads - h * head_jac[:, :, r], frames, dofs, pose)
+        kp = forward_kinematics(parents, heads + h * head_jac[:, :, r], dofs, pose)
+        km = forward_kinematics(parents, heads - h * head_jac[:, :, r], dofs, pose)
         assert np.allclose((kp.t - km.t) / (2 * h), J[:, :, r], atol=1e-8)
         # rotations do not depend on the joint positions
         assert np.allclose(kp.R, km.R)

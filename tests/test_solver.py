@@ -49,8 +49,8 @@ def test_recovers_shape_and_pose_exactly_without_noise(model, seed):
 def test_two_views_share_one_shape(model):
     rng, shape, pose_a, idx_a, tgt_a, n_a = _truth(model, 3, n=800)
     pose_b = random_pose(model, rng, scale=0.3)
-    hips_y = 3 + int(np.flatnonzero((model.dofs.bone == 0) & (model.dofs.axis == 1))[0])
-    pose_b[hips_y] += np.pi                                          # turned around
+    yaw = 3 + int(np.flatnonzero((model.dofs.bone == 0) & (model.dofs.axes[:, 2] == 1))[0])
+    pose_b[yaw] += np.pi                                             # turned around
     idx_b = rng.choice(model.n_vertices, 800, replace=False)
     posed_b = model.pose(shape, pose_b)
     views = [View(Correspondences(idx_a, tgt_a, n_a)),

@@ -1,0 +1,363 @@
+"""Personalization: one body shape phi and one pose per view from depth views or a full scan.
+
+The method (Helten et al. 2013, sect. 3.2, with the seed's derivatives):
+
+1. Initial alignment. Each view's person points (camera frame) are taken into a model-aligned
+   frame: "up" from the floor plane (or the camera's -y if there is no floor), "away from the
+   camera" as +Y (a person facing the camera faces -Y, as the model does), and the person's top
+   of head and centre matched to the mean body's. The back view is the same construction with the
+   root turned by pi about the vertical. That rigid transform is the view's camera_from_model.
+2. Iterations, coarse to fine: pose the model; find the model vertices that the view's camera
+   sees (z-buffer of the posed mesh); correspondences model -> data (visible vertices to their
+   nearest data point) and data -> model (data points to their nearest visible vertex), both with
+   a distance gate that shrinks over the iterations and a normal-compatibility test; then a few
+   Levenberg-Marquardt steps on d_point and d_normal with robust (Geman-McClure) weights, the
+   Mahalanobis shape prior and joint limits, one phi shared by all views.
+3. Statistics: the distance from every data point to the fitted surface (libigl's
+   point_mesh_squared_distance).
+
+A full scan is the same with one "view" that sees every vertex (model -> data uses all of them).
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from .camera import Camera, invert, transform
+from .energies import Correspondences
+from .fitting import Priors, View, fit
+from .model import BodyModel
+from .skinning import vertex_normals
+from .solver import SolverOptions
+
+
+@dataclass
+class ViewData:
+    """One view of the person in the model-aligned frame.
+
+    points (N, 3) and normals (N, 3) or None: the person's points (m); cam_from_model (4, 4):
+    takes this frame to the camera frame (identity for scans); camera: intrinsics for the
+    visibility test (None: every vertex counts as visible, as for a full scan); name: label."""
+
+    name: str
+    points: np.ndarray
+    normals: np.ndarray | None
+    cam_from_model: np.ndarray
+    camera: Camera | None = None
+    tree: cKDTree = field(init=False, repr=False)
+
+    def __post_init__(self):
+        self.tree = cKDTree(self.points)
+
+    @property
+    def camera_centre(self) -> np.ndarray:
+        return invert(self.cam_from_model)[:3, 3]
+
+
+@dataclass(frozen=True)
+class Stage:
+    """One coarse-to-fine stage: outer iterations, correspondence budget per direction, distance
+    gate (m), robust scale (m), shape prior weight, whether the shape is free, LM steps each."""
+
+    iterations: int
+    samples: int
+    gate: float
+    robust: float
+    shape_prior: float
+    fit_shape: bool = True
+    lm_steps: int = 4
+    components: int | None = None     # free shape components (the rest held by a stiff prior)
+
+
+DEFAULT_STAGES = (
+    Stage(iterations=2, samples=800, gate=0.25, robust=0.05, shape_prior=1e-2, fit_shape=False),
+    Stage(iterations=3, samples=1200, gate=0.12, robust=0.03, shape_prior=3e-3),
+    Stage(iterations=3, samples=2000, gate=0.06, robust=0.015, shape_prior=1e-3),
+    Stage(iterations=2, samples=3000, gate=0.04, robust=0.01, shape_prior=5e-4),
+)
+
+
+@dataclass
+class PersonFit:
+    """The result: shape (R,), poses (one (3 + D,) per view), views, statistics."""
+
+    shape: np.ndarray
+    poses: list
+    views: list
+    stats: dict
+
+
+# --- initial alignment ---------------------------------------------------------------------
+
+def align_view(points_cam: np.ndarray, body: np.ndarray, up_cam: np.ndarray | None = None) -> np.ndarray:
+    """cam_from_model (4, 4) that puts a person's camera-frame points (N, 3) upright and centred
+    on `body` (V, 3), the model as initially posed for this view (e.g. turned around for a back
+    view): model Z = up, model +Y = horizontally away from the camera, the top of the head at the
+    body's top, and the near side of the points (a camera sees only that) at the body's near side."""
+    up = np.array([0.0, -1.0, 0.0]) if up_cam is None else np.asarray(up_cam, float)
+    up = up / np.linalg.norm(up)
+    centre = np.median(points_cam, axis=0)
+    away = centre - up * (centre @ up)                       # horizontal direction to the person
+    away /= np.linalg.norm(away)
+    x = np.cross(away, up)
+    R_model_from_cam = np.stack([x, away, up])               # rows: model axes in camera coordinates
+    p = points_cam @ R_model_from_cam.T
+    shift = np.array([np.median(body[:, 0]) - np.median(p[:, 0]),
+                      np.percentile(body[:, 1], 5) - np.percentile(p[:, 1], 5),
+                      body[:, 2].max() - np.percentile(p[:, 2], 99.8)])
+    model_from_cam = np.eye(4)
+    model_from_cam[:3, :3] = R_model_from_cam
+    model_from_cam[:3, 3] = shift
+    return invert(model_from_cam)
+
+
+def yaw_index(model: BodyModel) -> int:
+    """Index in the pose vector of the root DOF that turns the body about the vertical (+Z)."""
+    root = int(np.flatnonzero(model.parents < 0)[0])
+    ks = np.flatnonzero(model.dofs.bone == root)
+    return 3 + int(ks[np.argmax(model.dofs.axes[ks, 2])])
+
+
+def turned_pose(model: BodyModel, angle: float) -> np.ndarray:
+    """The rest pose turned by `angle` radians about the vertical."""
+    pose = model.zero_pose()
+    pose[yaw_index(model)] = angle
+    return pose
+
+
+# Standing for a scan, people hold the trunk and head upright; limbs vary more. Radians.
+POSE_SIGMA = {"Hips": 1e3, "LowerBack": 0.1, "Spine": 0.1, "Spine1": 0.1, "Neck": 0.15, "Neck1": 0.15,
+              "Head": 0.2}
+LIMB_SIGMA = 0.5
+
+
+def scan_pose_sigma(model: BodyModel) -> np.ndarray:
+    """Per-DOF standard deviations (D,) of the scanning-pose prior around the rest pose."""
+    return np.array([POSE_SIGMA.get(model.bone_names[b], LIMB_SIGMA) for b in model.dofs.bone])
+
+
+# --- correspondences -----------------------------------------------------------------------
+
+def visible_vertices(model: BodyModel, vertices: np.ndarray, normals: np.ndarray, view: ViewData,
+                     resolution: int = 160) -> np.ndarray:
+    """Indices of posed vertices the view's camera sees: facing it and, where a renderer is
+    available, not hidden behind other parts (a z-buffer at `resolution` pixels wide)."""
+    if view.camera is None:
+        return np.arange(len(vertices))
+    to_cam = view.camera_centre - vertices
+    facing = np.einsum("ij,ij->i", normals, to_cam) > 0
+    try:
+        from .synth import render_depth
+    except ImportError:                                       # pragma: no cover - renderer optional
+        return np.flatnonzero(facing)
+    cam = view.camera.resized(resolution, None)
+    vc = transform(view.cam_from_model, vertices)
+    depth, _ = render_depth(vc, model.triangles, cam)
+    uv = np.round(cam.project(vc)).astype(int)
+    inside = (uv[:, 0] >= 0) & (uv[:, 0] < cam.width) & (uv[:, 1] >= 0) & (uv[:, 1] < cam.height) & (vc[:, 2] > 0)
+    seen = np.zeros(len(vertices), bool)
+    u, v = uv[inside, 0], uv[inside, 1]
+    d = depth[v, u]
+    seen[np.flatnonzero(inside)] = (d > 0) & (vc[inside, 2] <= d + 0.03)
+    return np.flatnonzero(facing & seen)
+
+
+def correspondences(vertices: np.ndarray, normals: np.ndarray, visible: np.ndarray, view: ViewData,
+                    samples: int, gate: float, rng) -> Correspondences:
+    """Model -> data and data -> model pairs (vertex, target, model normal) within `gate` metres
+    whose normals agree (cos > 0.2 when the data has normals)."""
+    vis = visible if len(visible) <= samples else rng.choice(visible, samples, replace=False)
+    d1, j1 = view.tree.query(vertices[vis], distance_upper_bound=gate)
+    ok1 = np.isfinite(d1)
+    pairs_v, pairs_t = [vis[ok1]], [view.points[j1[ok1]]]
+    dn = [view.normals[j1[ok1]]] if view.normals is not None else None
+    # data -> model against the visible vertices
+    tree = cKDTree(vertices[visible])
+    n_data = len(view.points)
+    di = np.arange(n_data) if n_data <= samples else rng.choice(n_data, samples, replace=False)
+    d2, j2 = tree.query(view.points[di], distance_upper_bound=gate)
+    ok2 = np.isfinite(d2)
+    pairs_v.append(visible[j2[ok2]])
+    pairs_t.append(view.points[di[ok2]])
+    if dn is not None:
+        dn.append(view.normals[di[ok2]])
+    vertex = np.concatenate(pairs_v)
+    target = np.concatenate(pairs_t)
+    normal = normals[vertex]
+    keep = np.ones(len(vertex), bool)
+    if dn is not None:
+        keep = np.einsum("ij,ij->i", normal, np.concatenate(dn)) > 0.2
+    return Correspondences(vertex=vertex[keep], target=target[keep], normal=normal[keep])
+
+
+# --- the fit -------------------------------------------------------------------------------
+
+def personalize(model: BodyModel, views: list[ViewData], poses0: list[np.ndarray],
+                stages=DEFAULT_STAGES, normal_weight: float = 1.0, seed: int = 0,
+                progress=None, shape0=None, placement: float = 0.1, pose_prior: float = 0.1) -> PersonFit:
+    """Fit one shape and a pose per view. progress(fraction, message) may return True to cancel."""
+    t0 = time.perf_counter()
+    rng = np.random.default_rng(seed)
+    shape = np.zeros(model.n_components) if shape0 is None else np.asarray(shape0, float)
+    poses = [np.asarray(p, float).copy() for p in poses0]
+    total = sum(s.iterations for s in stages)
+    done = 0
+    lm_iterations = 0
+    for stage in stages:
+        for _ in range(stage.iterations):
+            fit_views = []
+            for view, pose in zip(views, poses):
+                posed = model.pose(shape, pose)
+                normals = vertex_normals(posed.vertices, model.triangles)
+                vis = visible_vertices(model, posed.vertices, normals, view)
+                corr = correspondences(posed.vertices, normals, vis, view, stage.samples, stage.gate, rng)
+                fit_views.append(View(corr, point_weight=1.0, normal_weight=normal_weight))
+            if min(len(v.corr.vertex) for v in fit_views) < 50:
+                raise RuntimeError("too few correspondences between the body model and the points: "
+                                   "is the person in view and upright?")
+            prior = np.full(model.n_components, stage.shape_prior)
+            if stage.components is not None:
+                prior[stage.components:] = 1e3      # coarse to fine in shape: the leading components first
+            priors = Priors(shape=prior, limits=1.0, placement=placement, pose=pose_prior,
+                            pose_sigma=scan_pose_sigma(model))
+            options = SolverOptions(max_iterations=stage.lm_steps, rel_tol=1e-6, robust="geman-mcclure",
+                                    robust_scale=stage.robust)
+            shape, poses, res = fit(model, fit_views, shape, poses, fit_shape=stage.fit_shape,
+                                    priors=priors, options=options)
+            lm_iterations += res.iterations
+            done += 1
+            if progress is not None and progress(done / total, f"iteration {done}/{total}: "
+                                                 f"energy {res.energy:.4g}"):
+                raise KeyboardInterrupt("cancelled")
+    stats = fit_statistics(model, shape, poses, views)
+    stats.update(iterations=total, lm_iterations=lm_iterations, seconds=round(time.perf_counter() - t0, 3))
+    return PersonFit(shape=shape, poses=poses, views=views, stats=stats)
+
+
+def fit_statistics(model: BodyModel, shape, poses, views) -> dict:
+    """Distances (mm) from each view's points to the fitted, posed surface."""
+    import igl
+
+    out = {}
+    all_d = []
+    for view, pose in zip(views, poses):
+        V = model.pose(shape, pose).vertices
+        d2, _, _ = igl.point_mesh_squared_distance(view.points, V, model.triangles.astype(np.int64))
+        d = 1000 * np.sqrt(d2)
+        all_d.append(d)
+        out[view.name] = {"points": int(len(d)), "residual_mean_mm": round(float(d.mean()), 3),
+                          "residual_median_mm": round(float(np.median(d)), 3)}
+    d = np.concatenate(all_d)
+    out["residual_mean_mm"] = round(float(d.mean()), 3)
+    out["residual_median_mm"] = round(float(np.median(d)), 3)
+    return out
+
+
+# --- from files ----------------------------------------------------------------------------
+
+def view_from_depth(model: BodyModel, path, camera: Camera, name: str, initial_pose: np.ndarray,
+                    pixel=None, far: float = 6.0, frame: np.ndarray | None = None):
+    """Read a depth image, segment the person, align it: (ViewData, Segmentation, own alignment).
+
+    frame: a cam_from_model to express the points in (the first view's, so that all views share
+    one frame); by default the view's own alignment."""
+    from .depthio import normals_from_depth, read_depth
+    from .segment import segment_person
+
+    depth = read_depth(path, camera)
+    points = camera.unproject(depth)
+    valid = depth > 0
+    seg = segment_person(points, valid, camera, pixel=pixel, far=far, source=path,
+                         normals=normals_from_depth(points, valid))
+    up = None if seg.floor is None else np.asarray(seg.floor[:3])
+    own = align_view(seg.points, model.pose(None, initial_pose).vertices, up)
+    cam_from_model = own if frame is None else frame
+    model_from_cam = invert(cam_from_model)
+    view = ViewData(name, transform(model_from_cam, seg.points), seg.normals @ model_from_cam[:3, :3].T,
+                    cam_from_model, camera)
+    return view, seg, own
+
+
+def personalize_depth(model: BodyModel, front, back, camera: Camera, pixels=(None, None),
+                      progress=None, **kw) -> PersonFit:
+    """Personalize from a front depth image and (optionally, None) a back one.
+
+    The camera stays put between the two images, so both views share the front view's frame;
+    the back view starts turned around and placed by its own alignment."""
+    views, poses0, segs = [], [], []
+    frame = None
+    for name, path, turn, pixel in (("front", front, 0.0, pixels[0]), ("back", back, np.pi, pixels[1])):
+        if path is None:
+            continue
+        pose0 = turned_pose(model, turn)
+        view, seg, own = view_from_depth(model, path, camera, name, pose0, pixel, frame=frame)
+        if frame is None:
+            frame = own
+        else:   # start where this view's own alignment puts the body, in the shared frame
+            delta = invert(frame) @ own
+            pose0 = turned_pose(model, turn + np.arctan2(delta[1, 0], delta[0, 0]))
+            pose0[:3] = delta[:3, 3]
+        views.append(view)
+        poses0.append(pose0)
+        segs.append(seg)
+    result = personalize(model, views, poses0, progress=progress, **kw)
+    result.stats["segmentation"] = {v.name: {"points": int(len(s.points)), "distance_m": round(s.distance_m, 3),
+                                             "truncated": bool(s.truncated), "floor": s.floor is not None}
+                                    for v, s in zip(views, segs)}
+    return result
+
+
+def _scan_units(vertices: np.ndarray) -> float:
+    """Metres per scan unit, from the size of the body (a person is 1-2.5 m tall)."""
+    extent = float(np.max(vertices.max(0) - vertices.min(0)))
+    for scale in (1.0, 0.01, 0.001):
+        if 0.8 <= extent * scale <= 2.6:
+            return scale
+    raise ValueError(f"the scan is {extent:g} units across: not a person in metres, centimetres or millimetres")
+
+
+def personalize_scan(model: BodyModel, path, progress=None, **kw) -> PersonFit:
+    """Personalize from a full scan (mesh or point cloud, any of Y-up or Z-up, m/cm/mm): the up
+    axis and facing direction are found by trying Y-up and Z-up at four headings with a coarse
+    fit and keeping the best."""
+    from .depthio import read_scan
+    from .errors import InputError
+
+    vertices, faces = read_scan(path)
+    try:
+        scale = _scan_units(vertices)
+    except ValueError as e:
+        raise InputError(path, str(e)) from e
+    pts = vertices * scale
+    normals = vertex_normals(pts, faces) if faces is not None and len(faces) else None
+    if len(pts) > 60000:                                   # plenty for the fit; keeps KD-trees fast
+        keep = np.random.default_rng(0).choice(len(pts), 60000, replace=False)
+        pts = pts[keep]
+        normals = None if normals is None else normals[keep]
+    body = model.mean
+    candidates = []
+    ups = {"Z": np.eye(3), "Y": np.array([[1.0, 0, 0], [0, 0, -1], [0, 1, 0]])}   # rows: model axes
+    for up_name, R_up in ups.items():
+        for k in range(4):
+            c, s = np.cos(k * np.pi / 2), np.sin(k * np.pi / 2)
+            R = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]]) @ R_up
+            p = pts @ R.T
+            shift = np.median(body, 0) - np.median(p, 0)
+            shift[2] = body[:, 2].max() - p[:, 2].max()
+            model_from_scan = np.eye(4)
+            model_from_scan[:3, :3], model_from_scan[:3, 3] = R, shift
+            scan_from_model = invert(model_from_scan)
+            view = ViewData("scan", transform(model_from_scan, pts),
+                            None if normals is None else normals @ R.T, scan_from_model, None)
+            coarse = personalize(model, [view], [model.zero_pose()], stages=DEFAULT_STAGES[:1], **kw)
+            candidates.append((coarse.stats["residual_median_mm"], up_name, k, view, coarse))
+    best = min(candidates, key=lambda c: c[0])
+    _, up_name, k, view, coarse = best
+    result = personalize(model, [view], coarse.poses, stages=DEFAULT_STAGES[1:], progress=progress,
+                         shape0=coarse.shape, **kw)
+    result.stats["scan"] = {"units_m": scale, "up": up_name, "heading_deg": 90 * k,
+                            "points": int(len(pts))}
+    return result
