@@ -59,7 +59,10 @@ def test_two_views_share_one_shape(model):
                               [_start(model, pose_a, rng), _start(model, pose_b, rng)],
                               options=SolverOptions(max_iterations=60, rel_tol=1e-14))
     assert np.linalg.norm(x_shape - shape) / np.linalg.norm(shape) < 1e-6, res.reason
-    assert np.linalg.norm(poses[1] - pose_b) / np.linalg.norm(pose_b) < 1e-6
+    # The root's three angles are Euler-like: a turned body can have another, equivalent triple.
+    # The posed skeleton is what must come back.
+    for fitted, true in zip(poses, (pose_a, pose_b)):
+        assert np.abs(model.posed_joints(x_shape, fitted) - model.posed_joints(shape, true)).max() < 1e-6
 
 
 def test_noisy_targets_give_a_stated_accuracy(model):
