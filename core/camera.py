@@ -19,6 +19,8 @@ from .errors import InputError
 # pass the device's own file for the best fit.
 PRESETS = {
     "kinect1": dict(width=640, height=480, fx=585.0, fy=585.0, cx=319.5, cy=239.5),    # Kinect v1 depth
+    # Kinect v1 depth registered to the colour camera (OpenNI/PCL clouds, e.g. five_people.pcd)
+    "kinect1-registered": dict(width=640, height=480, fx=525.0, fy=525.0, cx=319.5, cy=239.5),
     "kinect2": dict(width=512, height=424, fx=365.5, fy=365.5, cx=255.5, cy=211.5),    # Kinect v2 ToF
     "azure": dict(width=640, height=576, fx=504.0, fy=504.0, cx=319.5, cy=287.5),      # Azure Kinect NFOV unbinned
 }

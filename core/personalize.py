@@ -264,13 +264,22 @@ def view_from_depth(model: BodyModel, path, camera: Camera, name: str, initial_p
 
     frame: a cam_from_model to express the points in (the first view's, so that all views share
     one frame); by default the view's own alignment."""
-    from .depthio import normals_from_depth, read_depth
-    from .segment import segment_person
+    from .depthio import read_depth
 
     depth = read_depth(path, camera)
     points = camera.unproject(depth)
-    valid = depth > 0
-    seg = segment_person(points, valid, camera, pixel=pixel, far=far, source=path,
+    return view_from_points(model, points, depth > 0, camera, name, initial_pose, pixel, far, frame, source=path)
+
+
+def view_from_points(model: BodyModel, points: np.ndarray, valid: np.ndarray, camera: Camera, name: str,
+                     initial_pose: np.ndarray, pixel=None, far: float = 6.0, frame: np.ndarray | None = None,
+                     source=None):
+    """Like `view_from_depth` for an organized grid of camera-frame points (H, W, 3) (e.g. a PCD
+    frame) with its valid mask (H, W)."""
+    from .depthio import normals_from_depth
+    from .segment import segment_person
+
+    seg = segment_person(points, valid, camera, pixel=pixel, far=far, source=source,
                          normals=normals_from_depth(points, valid))
     up = None if seg.floor is None else np.asarray(seg.floor[:3])
     own = align_view(seg.points, model.pose(None, initial_pose).vertices, up)
