@@ -23,11 +23,18 @@ from .solver import Evaluation, SolverOptions, SolverResult, levenberg_marquardt
 
 @dataclass(frozen=True)
 class View:
-    """One depth view's correspondences and the weights of its point and normal terms."""
+    """One depth view's correspondences and the weights of its point and normal terms.
+
+    pose_of: index of the pose this view's model is in (default: the view's own index), so that
+    extra terms can share a view's pose, e.g. plane constraints (normal term only, the plane's
+    normal as N) that keep the soles on the floor. robust: False keeps the rows quadratic (a
+    constraint that must hold, not data that may hold outliers)."""
 
     corr: Correspondences
     point_weight: float = 1.0
     normal_weight: float = 0.0
+    pose_of: int | None = None
+    robust: bool = True
 
 
 @dataclass(frozen=True)
@@ -56,8 +63,9 @@ class FitProblem:
         self.views = list(views)
         self.shape0 = np.asarray(shape, dtype=np.float64)
         self.poses0 = [np.asarray(p, dtype=np.float64) for p in poses]
-        if len(self.poses0) != len(self.views):
-            raise ValueError("one pose per view")
+        self.pose_index = [v.pose_of if v.pose_of is not None else i for i, v in enumerate(self.views)]
+        if max(self.pose_index) >= len(self.poses0):
+            raise ValueError("a view refers to a pose that is not given")
         self.fit_shape, self.fit_pose = fit_shape, fit_pose
         self.priors = priors
         self.caches = [JacobianCache(model, v.corr.vertex) for v in self.views]
@@ -66,7 +74,7 @@ class FitProblem:
     # --- parameter packing ---------------------------------------------------------------
     @property
     def n_params(self) -> int:
-        return self.R * self.fit_shape + self.np_ * len(self.views) * self.fit_pose
+        return self.R * self.fit_shape + self.np_ * len(self.poses0) * self.fit_pose
 
     def pack(self, shape=None, poses=None) -> np.ndarray:
         shape = self.shape0 if shape is None else shape
@@ -82,7 +90,7 @@ class FitProblem:
             shape, i = x[: self.R], self.R
         poses = self.poses0
         if self.fit_pose:
-            poses = [x[i + v * self.np_: i + (v + 1) * self.np_] for v in range(len(self.views))]
+            poses = [x[i + v * self.np_: i + (v + 1) * self.np_] for v in range(len(self.poses0))]
         return shape, poses
 
     # --- residuals -----------------------------------------------------------------------
@@ -93,7 +101,7 @@ class FitProblem:
             cols.append((slice(0, self.R), slice(0, self.R)))
         if self.fit_pose:
             src = self.R * self.fit_shape
-            dst = src + v * self.np_
+            dst = src + self.pose_index[v] * self.np_
             cols.append((slice(src, src + self.np_), slice(dst, dst + self.np_)))
         return cols
 
@@ -122,7 +130,7 @@ class FitProblem:
         # rows leave the other views' pose columns at zero.
         J = None
         if jacobian:
-            J = np.empty((m, n)) if len(self.views) == 1 or not self.fit_pose else np.zeros((m, n))
+            J = np.empty((m, n)) if len(self.poses0) == 1 or not self.fit_pose else np.zeros((m, n))
         group = 0
         for v, (view, cache, (row, has_p, has_n, Nc)) in enumerate(zip(self.views, self.caches, layout)):
             cols = self._view_columns(v)
@@ -138,7 +146,7 @@ class FitProblem:
                 dM = Jp[:, :, cols[0][1].start: cols[-1][1].stop]
             elif want:
                 dM = np.empty((Nc, 3, nv))
-            vj = vertex_jacobian(self.model, shape, poses[v], view.corr.vertex,
+            vj = vertex_jacobian(self.model, shape, poses[self.pose_index[v]], view.corr.vertex,
                                  want_shape=want and self.fit_shape, want_pose=want and self.fit_pose,
                                  cache=cache, out=dM)
             diff = vj.posed.vertices - view.corr.target
@@ -154,8 +162,8 @@ class FitProblem:
             if has_p:
                 s = np.sqrt(view.point_weight * w)
                 r[row: n_row] = (s[:, None] * diff).ravel()
-                g[row: n_row] = group + np.repeat(np.arange(Nc), 3)
-                group += Nc
+                g[row: n_row] = group + np.repeat(np.arange(Nc), 3) if view.robust else -1
+                group += Nc * view.robust
                 if want and in_place:
                     if np.any(s != 1.0):
                         dM *= s[:, None, None]
@@ -164,8 +172,8 @@ class FitProblem:
                     for src, dst in cols:
                         np.multiply(dM[:, :, src], s[:, None, None], out=Jp[:, :, dst])
             if has_n:
-                g[n_row: n_row + Nc] = group + np.arange(Nc)
-                group += Nc
+                g[n_row: n_row + Nc] = group + np.arange(Nc) if view.robust else -1
+                group += Nc * view.robust
         row = n_data
         for pr, pj, pg in zip(prior_r, prior_J, prior_g):
             k = len(pr)

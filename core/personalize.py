@@ -47,6 +47,7 @@ class ViewData:
     normals: np.ndarray | None
     cam_from_model: np.ndarray
     camera: Camera | None = None
+    floor: np.ndarray | None = None       # (a, b, c, d) in this frame: a x + b y + c z + d = 0, (a, b, c) up
     tree: cKDTree = field(init=False, repr=False)
 
     def __post_init__(self):
@@ -73,10 +74,10 @@ class Stage:
 
 
 DEFAULT_STAGES = (
-    Stage(iterations=2, samples=800, gate=0.25, robust=0.05, shape_prior=1e-2, fit_shape=False),
-    Stage(iterations=3, samples=1200, gate=0.12, robust=0.03, shape_prior=3e-3),
-    Stage(iterations=3, samples=2000, gate=0.06, robust=0.015, shape_prior=1e-3),
-    Stage(iterations=2, samples=3000, gate=0.04, robust=0.01, shape_prior=5e-4),
+    Stage(iterations=2, samples=800, gate=0.25, robust=0.05, shape_prior=3e-2, fit_shape=False),
+    Stage(iterations=3, samples=1200, gate=0.12, robust=0.03, shape_prior=1e-2),
+    Stage(iterations=3, samples=2000, gate=0.06, robust=0.015, shape_prior=3e-3),
+    Stage(iterations=2, samples=3000, gate=0.04, robust=0.01, shape_prior=1.5e-3),
 )
 
 
@@ -195,26 +196,45 @@ def correspondences(vertices: np.ndarray, normals: np.ndarray, visible: np.ndarr
 
 # --- the fit -------------------------------------------------------------------------------
 
+def sole_vertices(model: BodyModel, height: float = 0.01) -> np.ndarray:
+    """Vertices of the soles: within `height` m of the lowest point of the mean rest body."""
+    z = model.mean[:, 2]
+    return np.flatnonzero(z < z.min() + height)
+
+
+def floor_terms(posed_vertices: np.ndarray, soles: np.ndarray, floor: np.ndarray) -> Correspondences:
+    """Plane constraints that put the soles on the floor: targets on the plane, its normal as N."""
+    n, d = floor[:3], floor[3]
+    v = posed_vertices[soles]
+    target = v - np.outer(v @ n + d, n)
+    return Correspondences(vertex=soles, target=target, normal=np.tile(n, (len(soles), 1)))
+
+
 def personalize(model: BodyModel, views: list[ViewData], poses0: list[np.ndarray],
-                stages=DEFAULT_STAGES, normal_weight: float = 1.0, seed: int = 0,
-                progress=None, shape0=None, placement: float = 0.1, pose_prior: float = 0.1) -> PersonFit:
+                stages=DEFAULT_STAGES, normal_weight: float = 3.0, seed: int = 0,
+                progress=None, shape0=None, placement: float = 0.1, pose_prior: float = 0.1,
+                floor_weight: float = 5.0) -> PersonFit:
     """Fit one shape and a pose per view. progress(fraction, message) may return True to cancel."""
     t0 = time.perf_counter()
     rng = np.random.default_rng(seed)
     shape = np.zeros(model.n_components) if shape0 is None else np.asarray(shape0, float)
     poses = [np.asarray(p, float).copy() for p in poses0]
     total = sum(s.iterations for s in stages)
+    soles = sole_vertices(model)
     done = 0
     lm_iterations = 0
     for stage in stages:
         for _ in range(stage.iterations):
-            fit_views = []
-            for view, pose in zip(views, poses):
+            fit_views, floors = [], []
+            for k, (view, pose) in enumerate(zip(views, poses)):
                 posed = model.pose(shape, pose)
                 normals = vertex_normals(posed.vertices, model.triangles)
                 vis = visible_vertices(model, posed.vertices, normals, view)
                 corr = correspondences(posed.vertices, normals, vis, view, stage.samples, stage.gate, rng)
                 fit_views.append(View(corr, point_weight=1.0, normal_weight=normal_weight))
+                if view.floor is not None and floor_weight > 0:
+                    floors.append(View(floor_terms(posed.vertices, soles, view.floor), point_weight=0.0,
+                                       normal_weight=floor_weight, pose_of=k, robust=False))
             if min(len(v.corr.vertex) for v in fit_views) < 50:
                 raise RuntimeError("too few correspondences between the body model and the points: "
                                    "is the person in view and upright?")
@@ -225,7 +245,7 @@ def personalize(model: BodyModel, views: list[ViewData], poses0: list[np.ndarray
                             pose_sigma=scan_pose_sigma(model))
             options = SolverOptions(max_iterations=stage.lm_steps, rel_tol=1e-6, robust="geman-mcclure",
                                     robust_scale=stage.robust)
-            shape, poses, res = fit(model, fit_views, shape, poses, fit_shape=stage.fit_shape,
+            shape, poses, res = fit(model, fit_views + floors, shape, poses, fit_shape=stage.fit_shape,
                                     priors=priors, options=options)
             lm_iterations += res.iterations
             done += 1
@@ -285,8 +305,12 @@ def view_from_points(model: BodyModel, points: np.ndarray, valid: np.ndarray, ca
     own = align_view(seg.points, model.pose(None, initial_pose).vertices, up)
     cam_from_model = own if frame is None else frame
     model_from_cam = invert(cam_from_model)
+    floor = None
+    if seg.floor is not None:          # n.p + d = 0 in the camera  ->  (R^T n).x + (n.t + d) = 0 here
+        n_c, d_c = np.asarray(seg.floor[:3], float), float(seg.floor[3])
+        floor = np.append(cam_from_model[:3, :3].T @ n_c, n_c @ cam_from_model[:3, 3] + d_c)
     view = ViewData(name, transform(model_from_cam, seg.points), seg.normals @ model_from_cam[:3, :3].T,
-                    cam_from_model, camera)
+                    cam_from_model, camera, floor)
     return view, seg, own
 
 

@@ -1,0 +1,167 @@
+"""Personalization from synthetic front/back depth pairs of held-out bodies, from one view, from a
+full scan; the person.json file; and the command's clear errors on bad input."""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import trimesh
+
+from core.camera import load_intrinsics
+from core.depthio import read_depth, write_depth_png
+from core.meshio import read_mesh
+from core.person import load_person, sha256
+from core.personalize import personalize_depth, personalize_scan
+from core.synth import named_pose, synth_command
+from support import REPO
+
+
+def _rest_error_mm(model, shape, truth):
+    """Mean vertex error (mm) of the fitted rest mesh after removing the constant offset, which
+    depth cannot observe (the root translation absorbs it)."""
+    fit = model.rest_vertices(shape)
+    fit = fit - fit.mean(0) + truth.mean(0)
+    return 1000 * np.linalg.norm(fit - truth, axis=1).mean()
+
+
+@pytest.fixture(scope="module")
+def pairs(model, sampler, tmp_path_factory):
+    out = {}
+    for name, key, noise, dist in (("clean", 7, "none", 2.6), ("noisy", 8, "kinect1", 2.5)):
+        d = tmp_path_factory.mktemp(name)
+        synth_command(key, "both", "scan", "kinect1", dist, noise, d, seed=1, model=model, sampler=sampler)
+        truth, _ = read_mesh(d / "truth_rest.obj")
+        out[name] = (d, truth, json.loads((d / "truth.json").read_text()))
+    return out
+
+
+def _fit(model, d):
+    cam = load_intrinsics(d / "intrinsics.json")
+    return personalize_depth(model, d / "front.png", d / "back.png", cam)
+
+
+def test_noise_free_pair_recovers_shape_height_and_joints(model, pairs):
+    d, truth, info = pairs["clean"]
+    result = _fit(model, d)
+    err = _rest_error_mm(model, result.shape, truth)
+    height_err = 1000 * abs(model.height(result.shape) - np.ptp(truth[:, 2]))
+    # joints of the front view, in camera coordinates, against the truth
+    front = result.views[0]
+    joints = model.posed_joints(result.shape, result.poses[0]) @ front.cam_from_model[:3, :3].T + front.cam_from_model[:3, 3]
+    true_joints = np.array([info["views"]["front"]["joints"][n] for n in model.bone_names])
+    joint_err = 1000 * np.linalg.norm(joints - true_joints, axis=1).mean()
+    print(f"noise-free: rest vertex error {err:.1f} mm, height error {height_err:.1f} mm, "
+          f"front joints {joint_err:.1f} mm, residual {result.stats['residual_median_mm']} mm")
+    assert err < 12.0 and height_err < 20.0 and joint_err < 35.0
+    assert result.stats["residual_median_mm"] < 4.0
+
+
+def test_noisy_heldout_pair_meets_a_stated_accuracy(model, pairs):
+    d, truth, _ = pairs["noisy"]
+    result = _fit(model, d)
+    err = _rest_error_mm(model, result.shape, truth)
+    print(f"Kinect v1 noise: rest vertex error {err:.1f} mm, residual {result.stats['residual_median_mm']} mm")
+    assert err < 15.0
+    assert result.stats["residual_median_mm"] < 10.0
+    # far better than guessing the mean body
+    assert err < 0.6 * _rest_error_mm(model, np.zeros(model.n_components), truth)
+
+
+def test_one_view_is_enough_for_a_fit(model, pairs):
+    d, truth, _ = pairs["clean"]
+    result = personalize_depth(model, d / "front.png", None, load_intrinsics(d / "intrinsics.json"))
+    assert len(result.views) == 1 and result.views[0].name == "front"
+    assert _rest_error_mm(model, result.shape, truth) < 20.0
+
+
+def test_full_scan_in_another_frame_and_units(model, sampler, tmp_path):
+    """A noise-free scan, Y-up, in centimetres, turned and shifted like a scanner's own frame."""
+    _, verts = sampler.heldout(9)
+    truth = verts[: model.n_vertices]
+    posed = model.pose_mesh(truth, named_pose(model, "scan")).vertices
+    yaw = np.radians(30)
+    R = np.array([[np.cos(yaw), 0, np.sin(yaw)], [0, 1, 0], [-np.sin(yaw), 0, np.cos(yaw)]])
+    y_up = posed[:, [0, 2, 1]] * [1, 1, -1]                    # Z-up model frame -> Y-up
+    scan = (y_up @ R.T + [0.4, 0.9, -1.2]) * 100.0              # metres -> centimetres
+    path = tmp_path / "scan.ply"
+    trimesh.Trimesh(scan, model.triangles, process=False).export(path)
+    result = personalize_scan(model, path)
+    assert result.stats["scan"]["units_m"] == 0.01 and result.stats["scan"]["up"] == "Y"
+    err = _rest_error_mm(model, result.shape, truth)
+    oracle = _rest_error_mm(model, model.project(truth), truth)
+    print(f"scan: rest vertex error {err:.1f} mm (oracle {oracle:.1f} mm)")
+    assert err < 3 * oracle + 2.0
+
+
+def _cli(*args):
+    return subprocess.run([sys.executable, "-m", "core", *args], cwd=REPO, capture_output=True, text=True)
+
+
+def test_cli_writes_person_json_and_rest_obj(model, pairs, tmp_path):
+    d, truth, _ = pairs["clean"]
+    out = tmp_path / "out"
+    r = _cli("personalize", "--front", str(d / "front.png"), "--back", str(d / "back.png"),
+             "--intrinsics", str(d / "intrinsics.json"), "--out", str(out))
+    assert r.returncode == 0, r.stderr
+    doc = json.loads((out / "person.json").read_text())
+    for key in ("format", "format_version", "model", "shape", "height_m", "joints_rest", "views", "fit"):
+        assert key in doc
+    assert doc["model"]["sha256"] == sha256(REPO / "core" / "data" / "body_model.npz")
+    assert set(doc["views"]) == {"front", "back"} and len(doc["joints_rest"]) == 31
+    assert np.asarray(doc["views"]["back"]["camera_from_model"]).shape == (4, 4)
+    for key in ("iterations", "seconds", "residual_mean_mm", "residual_median_mm"):
+        assert key in doc["fit"]
+    person = load_person(out / "person.json", model)
+    assert np.allclose(person.shape, doc["shape"])
+    rest, _ = read_mesh(out / "rest.obj")
+    assert np.allclose(rest, model.rest_vertices(person.shape), atol=1e-5)
+    assert abs(doc["height_m"] - np.ptp(truth[:, 2])) < 0.03
+
+
+def _two_people(depth):
+    """The same person twice, left and right of the image centre (the centre sees the floor)."""
+    mask = (depth > 0) & (depth < 3.2)
+    out = np.where(mask, 0.0, depth)
+    v, u = np.nonzero(mask)
+    for shift in (-170, 170):
+        keep = (u + shift >= 0) & (u + shift < depth.shape[1])
+        out[v[keep], u[keep] + shift] = depth[v[keep], u[keep]]
+    return out
+
+
+def test_cli_bad_inputs_give_one_clear_line_and_write_nothing(pairs, tmp_path):
+    d, _, _ = pairs["noisy"]
+    intr = str(d / "intrinsics.json")
+    depth = read_depth(d / "front.png", load_intrinsics(intr))
+    write_depth_png(tmp_path / "empty.png", np.zeros_like(depth))
+    floor_only = np.where(depth > 3.0, depth, 0.0)               # the floor and nothing else
+    write_depth_png(tmp_path / "nobody.png", floor_only)
+    write_depth_png(tmp_path / "two.png", _two_people(depth))
+    write_depth_png(tmp_path / "small.png", depth[::2, ::2])
+    (tmp_path / "corrupt.png").write_bytes((d / "front.png").read_bytes()[:300])
+    cases = {
+        "missing.png": "not found",
+        "empty.png": "empty depth image",
+        "nobody.png": "nobody",
+        "two.png": "pixel",
+        "small.png": "320x240",
+        "corrupt.png": "corrupt.png",
+    }
+    for name, words in cases.items():
+        out = tmp_path / f"out_{name}"
+        r = _cli("personalize", "--front", str(tmp_path / name), "--intrinsics", intr, "--out", str(out))
+        assert r.returncode == 2, (name, r.stderr)
+        last = r.stderr.strip().splitlines()[-1]
+        assert last.startswith("error:") and name in last and "Traceback" not in r.stderr, (name, r.stderr)
+        assert words.lower() in r.stderr.lower(), (name, r.stderr)
+        assert not (out / "person.json").exists()
+    # a pixel on one of the two people makes the same image work
+    r = _cli("personalize", "--front", str(tmp_path / "two.png"), "--intrinsics", intr, "--front-pixel",
+             "150", "240", "--out", str(tmp_path / "out_two_pixel"))
+    assert r.returncode == 0, r.stderr
+    r = _cli("personalize", "--front", str(d / "front.png"), "--intrinsics", str(tmp_path / "nope.json"),
+             "--out", str(tmp_path / "o"))
+    assert r.returncode == 2 and "nope.json" in r.stderr
