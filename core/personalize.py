@@ -1,22 +1,30 @@
 """Personalization: one body shape phi and one pose per view from depth views or a full scan.
 
-The method (Helten et al. 2013, sect. 3.2, with the seed's derivatives):
+The method (Helten et al. 2013, sect. 3.2, with the seed's derivatives), and what we added:
 
-1. Initial alignment. Each view's person points (camera frame) are taken into a model-aligned
-   frame: "up" from the floor plane (or the camera's -y if there is no floor), "away from the
-   camera" as +Y (a person facing the camera faces -Y, as the model does), and the person's top
-   of head and centre matched to the mean body's. The back view is the same construction with the
-   root turned by pi about the vertical. That rigid transform is the view's camera_from_model.
-2. Iterations, coarse to fine: pose the model; find the model vertices that the view's camera
-   sees (z-buffer of the posed mesh); correspondences model -> data (visible vertices to their
-   nearest data point) and data -> model (data points to their nearest visible vertex), both with
-   a distance gate that shrinks over the iterations and a normal-compatibility test; then a few
-   Levenberg-Marquardt steps on d_point and d_normal with robust (Geman-McClure) weights, the
-   Mahalanobis shape prior and joint limits, one phi shared by all views.
+1. Initial alignment. The camera does not move between the front and the back image, so both
+   views share one frame: "up" from the floor plane (or the camera's -y without a floor), model
+   +Y horizontally away from the camera (a person facing the camera faces -Y, as the model does),
+   the top of the head and the near side of the points matched to the model's. The back view
+   starts turned by pi about the vertical. When a view shows the head and the floor, the initial
+   shape is the most probable one of that stature (`shape_for_height`).
+2. Iterations, coarse to fine (`DEFAULT_STAGES`: pose only first, then shape and pose with
+   shrinking distance gates, robust scales and shape prior): pose the model; find the vertices the
+   camera sees (z-buffer of the posed mesh); correspondences model -> data (visible vertices to
+   their nearest data point) and data -> model (data points to their nearest visible vertex), with
+   a normal-compatibility test; then a few Levenberg-Marquardt steps on d_point and d_normal with
+   Geman-McClure weights, one phi shared by all views, and these priors:
+   - the Mahalanobis shape prior (eigenvalues);
+   - an upright-standing pose prior (trunk and head near the rest pose, limbs freer);
+   - joint limits;
+   - the soles on the floor plane (when one was found): the feet are often cut off or merged
+     with the floor, and without it the legs' length drifts;
+   - the back view's root near the front view's (the person turns on the spot).
 3. Statistics: the distance from every data point to the fitted surface (libigl's
    point_mesh_squared_distance).
 
-A full scan is the same with one "view" that sees every vertex (model -> data uses all of them).
+A full scan is the same with one "view" that sees every vertex; its units (m, cm, mm), up axis
+(Y or Z) and heading are found by trying the candidates with a coarse fit.
 """
 from __future__ import annotations
 
@@ -74,10 +82,10 @@ class Stage:
 
 
 DEFAULT_STAGES = (
-    Stage(iterations=2, samples=800, gate=0.25, robust=0.05, shape_prior=3e-2, fit_shape=False),
-    Stage(iterations=3, samples=1200, gate=0.12, robust=0.03, shape_prior=1e-2),
-    Stage(iterations=3, samples=2000, gate=0.06, robust=0.015, shape_prior=3e-3),
-    Stage(iterations=2, samples=3000, gate=0.04, robust=0.01, shape_prior=1.5e-3),
+    Stage(iterations=2, samples=600, gate=0.25, robust=0.05, shape_prior=3e-2, fit_shape=False),
+    Stage(iterations=3, samples=800, gate=0.12, robust=0.03, shape_prior=1e-2),
+    Stage(iterations=3, samples=1200, gate=0.06, robust=0.015, shape_prior=3e-3),
+    Stage(iterations=3, samples=1500, gate=0.04, robust=0.01, shape_prior=1.5e-3),
 )
 
 
@@ -196,6 +204,24 @@ def correspondences(vertices: np.ndarray, normals: np.ndarray, visible: np.ndarr
 
 # --- the fit -------------------------------------------------------------------------------
 
+# The top of the head is seen at grazing angles, where depth cameras drop pixels, and people stand
+# a little lower than the rest mesh's straight pose: the segmented stature reads low by about 4 cm
+# on our synthetic Kinect v1 views. Part of that is added back for the initial shape.
+STATURE_BIAS = 0.03
+
+
+def shape_for_height(model: BodyModel, height: float) -> np.ndarray:
+    """The most probable shape (R,) of a given standing height (m): the minimum-Mahalanobis-norm
+    phi with top-of-head z minus sole z = height (linear in phi for fixed top and sole vertices).
+    Starting the fit there matters: from the mean body, a person 20 cm taller or shorter leaves
+    the feet or the head outside the correspondence gates."""
+    top, bottom = int(np.argmax(model.mean[:, 2])), int(np.argmin(model.mean[:, 2]))
+    h0 = model.mean[top, 2] - model.mean[bottom, 2]
+    g = model.basis[:, top, 2] - model.basis[:, bottom, 2]
+    lam = model.variances
+    return lam * g * (float(height) - h0) / float(g @ (lam * g))
+
+
 def sole_vertices(model: BodyModel, height: float = 0.01) -> np.ndarray:
     """Vertices of the soles: within `height` m of the lowest point of the mean rest body."""
     z = model.mean[:, 2]
@@ -279,7 +305,7 @@ def fit_statistics(model: BodyModel, shape, poses, views) -> dict:
 # --- from files ----------------------------------------------------------------------------
 
 def view_from_depth(model: BodyModel, path, camera: Camera, name: str, initial_pose: np.ndarray,
-                    pixel=None, far: float = 6.0, frame: np.ndarray | None = None):
+                    pixel=None, far: float = 6.0, frame: np.ndarray | None = None, shape=None):
     """Read a depth image, segment the person, align it: (ViewData, Segmentation, own alignment).
 
     frame: a cam_from_model to express the points in (the first view's, so that all views share
@@ -288,12 +314,13 @@ def view_from_depth(model: BodyModel, path, camera: Camera, name: str, initial_p
 
     depth = read_depth(path, camera)
     points = camera.unproject(depth)
-    return view_from_points(model, points, depth > 0, camera, name, initial_pose, pixel, far, frame, source=path)
+    return view_from_points(model, points, depth > 0, camera, name, initial_pose, pixel, far, frame,
+                            source=path, shape=shape)
 
 
 def view_from_points(model: BodyModel, points: np.ndarray, valid: np.ndarray, camera: Camera, name: str,
                      initial_pose: np.ndarray, pixel=None, far: float = 6.0, frame: np.ndarray | None = None,
-                     source=None):
+                     source=None, shape=None):
     """Like `view_from_depth` for an organized grid of camera-frame points (H, W, 3) (e.g. a PCD
     frame) with its valid mask (H, W)."""
     from .depthio import normals_from_depth
@@ -302,7 +329,7 @@ def view_from_points(model: BodyModel, points: np.ndarray, valid: np.ndarray, ca
     seg = segment_person(points, valid, camera, pixel=pixel, far=far, source=source,
                          normals=normals_from_depth(points, valid))
     up = None if seg.floor is None else np.asarray(seg.floor[:3])
-    own = align_view(seg.points, model.pose(None, initial_pose).vertices, up)
+    own = align_view(seg.points, model.pose(shape, initial_pose).vertices, up)
     cam_from_model = own if frame is None else frame
     model_from_cam = invert(cam_from_model)
     floor = None
@@ -322,11 +349,18 @@ def personalize_depth(model: BodyModel, front, back, camera: Camera, pixels=(Non
     the back view starts turned around and placed by its own alignment."""
     views, poses0, segs = [], [], []
     frame = None
+    shape0 = None
     for name, path, turn, pixel in (("front", front, 0.0, pixels[0]), ("back", back, np.pi, pixels[1])):
         if path is None:
             continue
         pose0 = turned_pose(model, turn)
-        view, seg, own = view_from_depth(model, path, camera, name, pose0, pixel, frame=frame)
+        view, seg, own = view_from_depth(model, path, camera, name, pose0, pixel, frame=frame,
+                                         shape=shape0)
+        stature = seg.top_above_floor_m
+        if shape0 is None and stature is not None and "top" not in seg.cut_sides and 1.2 < stature < 2.3:
+            # the first view that shows the head and the floor gives the height: start there
+            shape0 = shape_for_height(model, stature + STATURE_BIAS)
+            view, seg, own = view_from_depth(model, path, camera, name, pose0, pixel, frame=frame, shape=shape0)
         if frame is None:
             frame = own
         else:   # start where this view's own alignment puts the body, in the shared frame
@@ -336,7 +370,8 @@ def personalize_depth(model: BodyModel, front, back, camera: Camera, pixels=(Non
         views.append(view)
         poses0.append(pose0)
         segs.append(seg)
-    result = personalize(model, views, poses0, progress=progress, **kw)
+    result = personalize(model, views, poses0, progress=progress, shape0=shape0, **kw)
+    result.stats["initial_height_m"] = None if shape0 is None else round(model.height(shape0), 4)
     result.stats["segmentation"] = {v.name: {"points": int(len(s.points)), "distance_m": round(s.distance_m, 3),
                                              "truncated": bool(s.truncated), "floor": s.floor is not None}
                                     for v, s in zip(views, segs)}
@@ -383,9 +418,16 @@ def personalize_scan(model: BodyModel, path, progress=None, **kw) -> PersonFit:
             model_from_scan = np.eye(4)
             model_from_scan[:3, :3], model_from_scan[:3, 3] = R, shift
             scan_from_model = invert(model_from_scan)
+            shape0 = shape_for_height(model, float(np.ptp(p[:, 2])))
+            body = model.rest_vertices(shape0)
+            shift = np.median(body, 0) - np.median(p, 0)
+            shift[2] = body[:, 2].max() - p[:, 2].max()
+            model_from_scan[:3, 3] = shift
+            scan_from_model = invert(model_from_scan)
             view = ViewData("scan", transform(model_from_scan, pts),
                             None if normals is None else normals @ R.T, scan_from_model, None)
-            coarse = personalize(model, [view], [model.zero_pose()], stages=DEFAULT_STAGES[:1], **kw)
+            coarse = personalize(model, [view], [model.zero_pose()], stages=DEFAULT_STAGES[:1],
+                                 shape0=shape0, **kw)
             candidates.append((coarse.stats["residual_median_mm"], up_name, k, view, coarse))
     best = min(candidates, key=lambda c: c[0])
     _, up_name, k, view, coarse = best
