@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import InputError
+from .fileio import read_json
 
 # Typical factory intrinsics of the depth stream (pixels). Real units differ by a few pixels;
 # pass the device's own file for the best fit.
@@ -109,12 +110,7 @@ def validate_intrinsics(d: dict) -> list[str]:
 def load_intrinsics(path: str | Path) -> Camera:
     """Read an intrinsics JSON file; errors name the file and the field."""
     path = Path(path)
-    try:
-        d = json.loads(path.read_text())
-    except FileNotFoundError as e:
-        raise InputError(path, "intrinsics file not found") from e
-    except (OSError, ValueError, UnicodeDecodeError) as e:
-        raise InputError(path, f"not a JSON intrinsics file ({e})") from e
+    d = read_json(path, "intrinsics file")
     if not isinstance(d, dict):
         raise InputError(path, "intrinsics must be a JSON object with width, height, fx, fy, cx, cy, depth_scale")
     d = {**{"depth_scale": 0.001}, **d}

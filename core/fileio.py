@@ -53,6 +53,20 @@ def write_atomic(path: str | Path, write: Callable[[Path], None]) -> Path:
     return Path(path)
 
 
+def read_json(path: str | Path, what: str):
+    """Parse a JSON file; a missing or unparsable file is an InputError naming it and `what` it
+    should have been (e.g. "intrinsics file")."""
+    import json
+
+    path = Path(path)
+    try:
+        return json.loads(path.read_text())
+    except FileNotFoundError as e:
+        raise InputError(path, f"{what} not found") from e
+    except (OSError, ValueError, UnicodeDecodeError) as e:
+        raise InputError(path, f"not a JSON {what} ({e})") from e
+
+
 def write_text_atomic(path: str | Path, text: str) -> Path:
     """Write a text file atomically (UTF-8)."""
     return write_atomic(path, lambda tmp: tmp.write_text(text, encoding="utf-8"))

@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import InputError
-from .fileio import write_text_atomic
+from .fileio import read_json, write_text_atomic
 from .meshio import write_obj
 from .model import BodyModel
 
@@ -78,12 +78,7 @@ def load_person(path: str | Path, model: BodyModel | None = None, model_path: Pa
     """Read person.json; with a model, check it has the same number of components and, when the
     model file is given, the same sha256."""
     path = Path(path)
-    try:
-        doc = json.loads(path.read_text())
-    except FileNotFoundError as e:
-        raise InputError(path, "person file not found") from e
-    except (OSError, ValueError, UnicodeDecodeError) as e:
-        raise InputError(path, f"not a person.json file ({e})") from e
+    doc = read_json(path, "person file")
     if not isinstance(doc, dict) or doc.get("format") != FORMAT_NAME:
         raise InputError(path, f"not a {FORMAT_NAME} file")
     if doc.get("format_version") != FORMAT_VERSION:

@@ -83,8 +83,8 @@ class Stage:
 
 DEFAULT_STAGES = (
     Stage(iterations=2, samples=600, gate=0.25, robust=0.05, shape_prior=3e-2, fit_shape=False),
-    Stage(iterations=3, samples=800, gate=0.12, robust=0.03, shape_prior=1e-2),
-    Stage(iterations=3, samples=1200, gate=0.06, robust=0.015, shape_prior=3e-3),
+    Stage(iterations=3, samples=800, gate=0.12, robust=0.03, shape_prior=1e-2, lm_steps=3),
+    Stage(iterations=3, samples=1200, gate=0.06, robust=0.015, shape_prior=3e-3, lm_steps=3),
     Stage(iterations=3, samples=1500, gate=0.04, robust=0.01, shape_prior=1.5e-3),
 )
 
