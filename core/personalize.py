@@ -236,11 +236,65 @@ def floor_terms(posed_vertices: np.ndarray, soles: np.ndarray, floor: np.ndarray
     return Correspondences(vertex=soles, target=target, normal=np.tile(n, (len(soles), 1)))
 
 
+ARM_CANDIDATES = (None, 20.0, 6.0)   # initial arm abduction (deg): rest (~42), lowered, hanging
+
+
+def with_arms(model: BodyModel, pose: np.ndarray, abduction: float | None) -> np.ndarray:
+    """`pose` with both upper arms held `abduction` degrees from the body (None: unchanged)."""
+    if abduction is None:
+        return pose
+    from .synth import abduct_arms
+
+    pose = pose.copy()
+    abduct_arms(model, pose, abduction, abduction)
+    return pose
+
+
 def personalize(model: BodyModel, views: list[ViewData], poses0: list[np.ndarray],
                 stages=DEFAULT_STAGES, normal_weight: float = 3.0, seed: int = 0,
                 progress=None, shape0=None, placement: float = 0.1, pose_prior: float = 0.1,
-                floor_weight: float = 5.0) -> PersonFit:
-    """Fit one shape and a pose per view. progress(fraction, message) may return True to cancel."""
+                floor_weight: float = 5.0, arm_candidates=ARM_CANDIDATES) -> PersonFit:
+    """Fit one shape and a pose per view. progress(fraction, message) may return True to cancel.
+
+    The first stage runs once from each initial arm pose in `arm_candidates` (people do not all
+    hold their arms like the model's rest pose; ICP alone does not swing an arm 40 degrees) and
+    the one whose fit leaves the smallest data residual goes on."""
+    kw = dict(normal_weight=normal_weight, seed=seed, placement=placement, pose_prior=pose_prior,
+              floor_weight=floor_weight)
+    if arm_candidates and len(arm_candidates) > 1 and stages and not stages[0].fit_shape:
+        first, rest = (stages[0],), tuple(stages[1:])
+        tries = []
+        for arms in arm_candidates:
+            start = [with_arms(model, p, arms) for p in poses0]
+            t = _run_stages(model, views, start, first, shape0=shape0, statistics=False, **kw)
+            tries.append((_quick_score(model, t.shape, t.poses, views), arms, t))
+        _, arms, best = min(tries, key=lambda c: c[0])
+        # the pose prior is centred on the arm pose that won: the limbs stay free to settle
+        # near it rather than being pulled back to the model's rest pose
+        mean = with_arms(model, model.zero_pose(), arms)[3:]
+        result = _run_stages(model, views, best.poses, rest, shape0=best.shape, progress=progress,
+                             pose_mean=mean, **kw)
+        result.stats["initial_arm_abduction_deg"] = arms
+        return result
+    return _run_stages(model, views, poses0, stages, shape0=shape0, progress=progress, **kw)
+
+
+def _quick_score(model: BodyModel, shape, poses, views, samples: int = 3000) -> float:
+    """Median distances (m) both ways, data -> posed vertices and visible vertices -> data, summed:
+    a cheap ranking of fits (a body part held where there is no data scores badly too)."""
+    rng = np.random.default_rng(0)
+    score = 0.0
+    for view, pose in zip(views, poses):
+        V = model.pose(shape, pose).vertices
+        vis = visible_vertices(model, V, vertex_normals(V, model.triangles), view)
+        pts = view.points if len(view.points) <= samples else view.points[rng.choice(len(view.points), samples, replace=False)]
+        score += np.median(cKDTree(V[vis]).query(pts)[0]) + np.median(view.tree.query(V[vis])[0])
+    return float(score)
+
+
+def _run_stages(model: BodyModel, views, poses0, stages, normal_weight, seed, progress=None,
+                shape0=None, placement=0.1, pose_prior=0.1, floor_weight=5.0, pose_mean=None,
+                statistics: bool = True) -> PersonFit:
     t0 = time.perf_counter()
     rng = np.random.default_rng(seed)
     shape = np.zeros(model.n_components) if shape0 is None else np.asarray(shape0, float)
@@ -268,7 +322,7 @@ def personalize(model: BodyModel, views: list[ViewData], poses0: list[np.ndarray
             if stage.components is not None:
                 prior[stage.components:] = 1e3      # coarse to fine in shape: the leading components first
             priors = Priors(shape=prior, limits=1.0, placement=placement, pose=pose_prior,
-                            pose_sigma=scan_pose_sigma(model))
+                            pose_mean=pose_mean, pose_sigma=scan_pose_sigma(model))
             options = SolverOptions(max_iterations=stage.lm_steps, rel_tol=1e-6, robust="geman-mcclure",
                                     robust_scale=stage.robust)
             shape, poses, res = fit(model, fit_views + floors, shape, poses, fit_shape=stage.fit_shape,
@@ -278,7 +332,7 @@ def personalize(model: BodyModel, views: list[ViewData], poses0: list[np.ndarray
             if progress is not None and progress(done / total, f"iteration {done}/{total}: "
                                                  f"energy {res.energy:.4g}"):
                 raise KeyboardInterrupt("cancelled")
-    stats = fit_statistics(model, shape, poses, views)
+    stats = fit_statistics(model, shape, poses, views) if statistics else {}
     stats.update(iterations=total, lm_iterations=lm_iterations, seconds=round(time.perf_counter() - t0, 3))
     return PersonFit(shape=shape, poses=poses, views=views, stats=stats)
 
@@ -288,17 +342,22 @@ def fit_statistics(model: BodyModel, shape, poses, views) -> dict:
     import igl
 
     out = {}
-    all_d = []
+    all_d, all_m = [], []
     for view, pose in zip(views, poses):
         V = model.pose(shape, pose).vertices
         d2, _, _ = igl.point_mesh_squared_distance(view.points, V, model.triangles.astype(np.int64))
         d = 1000 * np.sqrt(d2)
+        vis = visible_vertices(model, V, vertex_normals(V, model.triangles), view)
+        dm = 1000 * view.tree.query(V[vis])[0]
         all_d.append(d)
+        all_m.append(dm)
         out[view.name] = {"points": int(len(d)), "residual_mean_mm": round(float(d.mean()), 3),
-                          "residual_median_mm": round(float(np.median(d)), 3)}
+                          "residual_median_mm": round(float(np.median(d)), 3),
+                          "model_to_data_median_mm": round(float(np.median(dm)), 3)}
     d = np.concatenate(all_d)
     out["residual_mean_mm"] = round(float(d.mean()), 3)
     out["residual_median_mm"] = round(float(np.median(d)), 3)
+    out["model_to_data_median_mm"] = round(float(np.median(np.concatenate(all_m))), 3)
     return out
 
 
@@ -427,7 +486,7 @@ def personalize_scan(model: BodyModel, path, progress=None, **kw) -> PersonFit:
             view = ViewData("scan", transform(model_from_scan, pts),
                             None if normals is None else normals @ R.T, scan_from_model, None)
             coarse = personalize(model, [view], [model.zero_pose()], stages=DEFAULT_STAGES[:1],
-                                 shape0=shape0, **kw)
+                                 shape0=shape0, arm_candidates=None, **kw)
             candidates.append((coarse.stats["residual_median_mm"], up_name, k, view, coarse))
     best = min(candidates, key=lambda c: c[0])
     _, up_name, k, view, coarse = best

@@ -410,7 +410,7 @@ def rest_arm_abduction(model) -> float:
     return math.degrees(math.atan2(abs(d[0]), -d[2]))
 
 
-def _abduct_arms(model, pose: np.ndarray, left: float, right: float) -> None:
+def abduct_arms(model, pose: np.ndarray, left: float, right: float) -> None:
     """Hold the upper arms `left`/`right` degrees away from the body (frontal plane)."""
     rest = rest_arm_abduction(model)
     _turn(model, pose, "LeftArm", Y, rest - left)      # +Y brings the left (+X) arm down
@@ -442,9 +442,9 @@ def named_pose(model, name: str, rng=None) -> np.ndarray:
         raise InputError(None, f"unknown pose {name!r} (choose from {', '.join(POSE_NAMES)})")
     pose = model.zero_pose()
     if name == "scan":
-        _abduct_arms(model, pose, 35.0, 35.0)
+        abduct_arms(model, pose, 35.0, 35.0)
     elif name == "relaxed":
-        _abduct_arms(model, pose, 14.0, 11.0)
+        abduct_arms(model, pose, 14.0, 11.0)
         _bend(model, pose, "LeftForeArm", 8.0)
         _bend(model, pose, "RightForeArm", 16.0)
         _turn(model, pose, "Head", Z, 6.0)
@@ -455,7 +455,7 @@ def named_pose(model, name: str, rng=None) -> np.ndarray:
         _turn(model, pose, "RightUpLeg", X, -3.0)
         _turn(model, pose, "Spine1", Z, 3.0)
     elif name == "walk":
-        _abduct_arms(model, pose, 12.0, 12.0)
+        abduct_arms(model, pose, 12.0, 12.0)
         _turn(model, pose, "LeftUpLeg", X, -22.0)    # -X: the thigh swings forward (-Y)
         _bend(model, pose, "LeftLeg", 5.0)
         _turn(model, pose, "RightUpLeg", X, 14.0)
