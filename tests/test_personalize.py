@@ -165,3 +165,28 @@ def test_cli_bad_inputs_give_one_clear_line_and_write_nothing(pairs, tmp_path):
     r = _cli("personalize", "--front", str(d / "front.png"), "--intrinsics", str(tmp_path / "nope.json"),
              "--out", str(tmp_path / "o"))
     assert r.returncode == 2 and "nope.json" in r.stderr
+
+
+def test_real_kinect_frame_one_view_fit(model):
+    """The real Kinect v1 frame (five_people.pcd): the nearest person, seen from the back, fits
+    with small residuals both ways (no ground truth exists for this frame)."""
+    from core.camera import Camera
+    from core.depthio import read_point_cloud
+    from core.personalize import personalize, turned_pose, view_from_points
+    from support import SHARED_DATA
+
+    path = SHARED_DATA / "real" / "five_people.pcd"
+    if not path.exists():
+        pytest.skip(f"{path} is absent (the shared data folder is not beside the repo)")
+    points, valid = read_point_cloud(path).as_grid()
+    pose0 = turned_pose(model, np.pi)
+    view, seg, _ = view_from_points(model, points, valid, Camera.preset("kinect1-registered"), "back", pose0,
+                                    pixel=(528, 278), far=10.0, source=path)
+    assert seg.truncated and "bottom" in seg.cut_sides
+    result = personalize(model, [view], [pose0])
+    stats = result.stats
+    print(f"real frame: residual median {stats['residual_median_mm']} mm, model->data median "
+          f"{stats['model_to_data_median_mm']} mm, height {model.height(result.shape):.3f} m, "
+          f"arms {stats.get('initial_arm_abduction_deg')} deg")
+    assert stats["residual_median_mm"] < 25.0 and stats["model_to_data_median_mm"] < 40.0
+    assert 1.5 < model.height(result.shape) < 1.95
