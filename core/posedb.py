@@ -1,0 +1,163 @@
+"""Pose database for the tracker's look-up (after Baak et al., ICCV 2011).
+
+Each entry holds a pose (root translation and heading removed) and a feature that can also be
+computed from a depth frame: the positions of the five end effectors (top of the head, both
+hands, both feet) relative to the pelvis, in a frame that turns with the body's heading, divided
+by the body's height. From depth, the same five points come from geodesic extrema of the
+person's point cloud (`core.features`), unlabelled, so the look-up compares under the best
+assignment of extrema to end effectors.
+
+File: `.npz` without pickle: format_name, format_version, poses (N, 3 + D) float32, features
+(N, 5, 3) float32, dof_layout (D + 3,) str (to check it fits the model), provenance (JSON str).
+"""
+from __future__ import annotations
+
+import itertools
+import json
+import zipfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .errors import InputError
+from .fileio import atomic_path
+from .model import BodyModel
+
+FORMAT_NAME = "scan_to_rig.posedb"
+FORMAT_VERSION = 1
+DEFAULT_POSEDB = Path(__file__).resolve().parent / "data" / "posedb_default.npz"
+END_EFFECTORS = ("Head", "LeftHandFinger1", "RightHandFinger1", "LeftToeBase", "RightToeBase")
+PERMUTATIONS = np.array(list(itertools.permutations(range(5))))       # (120, 5)
+
+
+def root_yaw(model: BodyModel, pose: np.ndarray) -> float:
+    """Heading (rad) of the pelvis about +Z: the model faces -Y at 0."""
+    kin = model.kinematics(None, pose)
+    R = kin.R[model.bone_index("Hips")]
+    fwd = -R[:, 1]                                  # the model's facing direction (-Y at rest)
+    return float(np.arctan2(fwd[0], -fwd[1]))       # fwd = Rz(yaw) (0, -1, 0)
+
+
+def canonical(model: BodyModel, pose: np.ndarray) -> np.ndarray:
+    """The pose with zero root translation and heading (the yaw DOF), for the database."""
+    from .personalize import yaw_index
+
+    p = np.asarray(pose, float).copy()
+    p[:3] = 0.0
+    p[yaw_index(model)] = 0.0
+    return p
+
+
+def end_effectors(model: BodyModel, shape, pose) -> np.ndarray:
+    """World positions (5, 3) of the end effectors: the tails of Head, the index fingers, the toes."""
+    kin = model.kinematics(shape, pose)
+    _, tails = model.joints(shape)
+    idx = [model.bone_index(n) for n in END_EFFECTORS]
+    return np.einsum("bij,bj->bi", kin.R[idx], tails[idx]) + kin.t[idx]
+
+
+def pose_feature(model: BodyModel, shape, pose, height: float | None = None) -> np.ndarray:
+    """The feature (5, 3) of a pose: end effectors minus the pelvis, heading removed, / height."""
+    height = model.height(shape) if height is None else height
+    heads = model.posed_joints(shape, pose)
+    pelvis = heads[model.bone_index("Hips")]
+    yaw = root_yaw(model, pose)
+    c, s = np.cos(-yaw), np.sin(-yaw)
+    Rz = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
+    return (end_effectors(model, shape, pose) - pelvis) @ Rz.T / height
+
+
+@dataclass
+class PoseDB:
+    """poses (N, 3 + D) canonical; features (N, 5, 3); provenance dict."""
+
+    poses: np.ndarray
+    features: np.ndarray
+    provenance: dict
+
+    def __len__(self) -> int:
+        return len(self.poses)
+
+    def query(self, feature: np.ndarray, k: int = 3) -> tuple[np.ndarray, np.ndarray]:
+        """Indices (k,) and distances (k,) of the entries nearest to an unlabelled feature (5, 3)
+        (sum of point distances under the best of the 120 assignments)."""
+        Q = np.asarray(feature, float)[PERMUTATIONS]                      # (120, 5, 3)
+        d = np.linalg.norm(self.features[:, None] - Q[None], axis=3).sum(axis=2)   # (N, 120)
+        best = d.min(axis=1)
+        k = min(k, len(best))
+        idx = np.argpartition(best, k - 1)[:k]
+        idx = idx[np.argsort(best[idx])]
+        return idx, best[idx]
+
+
+def build_posedb(model: BodyModel, poses: np.ndarray, provenance: dict, min_distance: float = 0.02) -> PoseDB:
+    """A database of canonical poses (near-duplicates closer than `min_distance` in feature space,
+    in units of body height, are dropped) with the features of the mean body."""
+    canon = np.array([canonical(model, p) for p in poses])
+    feats = np.array([pose_feature(model, None, p) for p in canon])
+    keep = []
+    flat = feats.reshape(len(feats), -1)
+    for i in range(len(feats)):      # greedy thinning; databases are thousands of entries
+        if not keep or np.min(np.linalg.norm(flat[keep] - flat[i], axis=1)) >= min_distance:
+            keep.append(i)
+    return PoseDB(poses=canon[keep].astype(np.float32), features=feats[keep].astype(np.float32),
+                  provenance={**provenance, "entries": len(keep), "candidates": len(poses)})
+
+
+def default_poses(model: BodyModel, n: int = 3000, seed: int = 0) -> np.ndarray:
+    """Poses the project makes itself: its named poses (rest, scan, relaxed, walk) with random
+    limb and trunk variations within the joint limits."""
+    from .synth import POSE_NAMES, clip_to_limits, named_pose
+
+    rng = np.random.default_rng(seed)
+    bases = [named_pose(model, name) for name in POSE_NAMES]
+    sigma = np.full(len(model.dofs.bone), 0.35)
+    for k, b in enumerate(model.dofs.bone):
+        name = model.bone_names[b]
+        if name in ("Hips",):
+            sigma[k] = 0.0
+        elif name in ("LowerBack", "Spine", "Spine1", "Neck", "Neck1", "Head"):
+            sigma[k] = 0.12
+        elif name.endswith(("Hand", "Foot", "ToeBase", "Shoulder")):
+            sigma[k] = 0.2
+    out = []
+    for i in range(n):
+        p = bases[i % len(bases)].copy()
+        p[3:] += rng.normal(size=len(sigma)) * sigma * rng.uniform(0.3, 1.5)
+        out.append(clip_to_limits(model, p))
+    return np.array(out)
+
+
+def save_posedb(db: PoseDB, model: BodyModel, path) -> Path:
+    layout = np.array(model.summary()["dof_layout"])
+    with atomic_path(path, suffix=".npz") as tmp:
+        with open(tmp, "wb") as f:
+            np.savez_compressed(f, format_name=np.array(FORMAT_NAME), format_version=np.array(FORMAT_VERSION),
+                                poses=db.poses, features=db.features, dof_layout=layout,
+                                provenance=np.array(json.dumps(db.provenance)))
+    return Path(path)
+
+
+def load_posedb(path=None, model: BodyModel | None = None) -> PoseDB:
+    """Read and check a pose database (default: the shipped one). Never unpickles."""
+    path = Path(path) if path is not None else DEFAULT_POSEDB
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            if "format_name" not in z.files or str(z["format_name"]) != FORMAT_NAME:
+                raise InputError(path, f"not a {FORMAT_NAME} file")
+            if int(z["format_version"]) != FORMAT_VERSION:
+                raise InputError(path, f"format version {int(z['format_version'])}, this program reads {FORMAT_VERSION}")
+            poses, feats, layout = z["poses"], z["features"], z["dof_layout"]
+            prov = json.loads(str(z["provenance"]))
+    except InputError:
+        raise
+    except FileNotFoundError as e:
+        raise InputError(path, "pose database not found") from e
+    except (OSError, ValueError, KeyError, zipfile.BadZipFile, EOFError) as e:
+        raise InputError(path, f"cannot read the pose database ({type(e).__name__}: {e})") from e
+    if poses.ndim != 2 or feats.shape != (len(poses), 5, 3) or not len(poses):
+        raise InputError(path, f"inconsistent arrays: poses {poses.shape}, features {feats.shape}")
+    if model is not None and list(layout) != model.summary()["dof_layout"]:
+        raise InputError(path, "its pose layout does not match the body model's")
+    return PoseDB(poses=poses.astype(np.float64), features=feats.astype(np.float64), provenance=prov)

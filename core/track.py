@@ -1,0 +1,181 @@
+"""The tracker: local pose optimisation from the previous frame, stabilised by a pose-database
+look-up (Helten et al. 2013, sect. 4, after Baak et al. 2011).
+
+Per frame: segment the person; take the points into the model frame of the (static) camera;
+hypotheses = the previous frame's pose and the database poses nearest to the frame's geodesic
+extrema (placed at the person's estimated pelvis and heading); refine each with a few pose-only
+ICP / Levenberg-Marquardt iterations on a fixed subset of model vertices (the person's shape is
+fixed); keep the hypothesis whose surface best explains the depth, measured both ways (data to
+model and visible model to data: a sparse, robust Hausdorff-like distance). The first frame has
+no previous pose: it starts from the database and from the rest pose.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from .camera import Camera, invert, transform
+from .energies import Correspondences, vertex_jacobian, JacobianCache
+from .fitting import Priors, View, fit
+from .model import BodyModel
+from .personalize import ViewData, align_view, correspondences, visible_vertices, yaw_index
+from .posedb import PoseDB, pose_feature, root_yaw
+from .skinning import normalize, vertex_normals
+from .solver import SolverOptions
+
+
+@dataclass
+class TrackFrame:
+    """One tracked frame: pose (3 + D,) in the model frame; joints (B, 3) in camera coordinates
+    (m); score (m, lower is better); hypothesis that won ("previous", "rest" or "db:<entry>")."""
+
+    index: int
+    time: float
+    pose: np.ndarray
+    joints: np.ndarray
+    score: float
+    hypothesis: str
+    seconds: float
+
+
+@dataclass
+class Tracker:
+    """State of one tracking run: the model, the person's shape, the camera and the database."""
+
+    model: BodyModel
+    shape: np.ndarray
+    camera: Camera
+    posedb: PoseDB | None
+    n_vertices: int = 2500
+    n_points: int = 2500
+    candidates: int = 2
+    iterations: int = 2
+    seed: int = 0
+    cam_from_model: np.ndarray | None = None
+    previous: np.ndarray | None = None
+    previous_centroid: np.ndarray | None = None
+    rng: np.random.Generator = field(init=False)
+
+    def __post_init__(self):
+        self.rng = np.random.default_rng(self.seed)
+        m = self.model
+        self.subset = np.sort(self.rng.choice(m.n_vertices, min(self.n_vertices, m.n_vertices), replace=False))
+        rest = m.rest_vertices(self.shape)
+        self.rest_normals = vertex_normals(rest, m.triangles)[self.subset]
+        self.cache = JacobianCache(m, self.subset)
+        self.height = m.height(self.shape)
+        self.pelvis_offset = None
+
+    # --- data -------------------------------------------------------------------------------
+    def view(self, points_cam: np.ndarray, normals_cam: np.ndarray, up=None) -> ViewData:
+        if self.cam_from_model is None:       # the camera is static: one frame for the whole run
+            body = self.model.pose(self.shape, self.model.zero_pose()).vertices
+            self.cam_from_model = align_view(points_cam, body, up)
+        M = invert(self.cam_from_model)
+        if len(points_cam) > self.n_points:
+            pick = self.rng.choice(len(points_cam), self.n_points, replace=False)
+            points_cam, normals_cam = points_cam[pick], normals_cam[pick]
+        return ViewData("frame", transform(M, points_cam), normals_cam @ M[:3, :3].T, self.cam_from_model, self.camera)
+
+    def _posed(self, pose):
+        vj = vertex_jacobian(self.model, self.shape, pose, self.subset, want_shape=False, want_pose=False,
+                             cache=self.cache)
+        normals = normalize(np.einsum("nij,nj->ni", vj.posed.A, self.rest_normals))
+        return vj.posed.vertices, normals
+
+    def _visible(self, vertices, normals, view, pose=None):
+        """Subset vertices (indices into the subset) facing the camera and, given the pose, not
+        hidden behind other body parts (z-buffer of the whole posed mesh at low resolution): an
+        arm behind the back must not be matched to the back's points."""
+        facing = np.einsum("ij,ij->i", normals, view.camera_centre - vertices) > 0
+        if pose is None:
+            return np.flatnonzero(facing)
+        full = self.model.pose(self.shape, pose).vertices
+        seen = np.zeros(self.model.n_vertices, bool)
+        seen[visible_vertices(self.model, full, vertex_normals(full, self.model.triangles), view, resolution=120)] = True
+        return np.flatnonzero(facing & seen[self.subset])
+
+    # --- hypotheses ---------------------------------------------------------------------------
+    def refine(self, pose: np.ndarray, view: ViewData, iterations: int) -> np.ndarray:
+        for gate, robust in ((0.2, 0.08), (0.1, 0.04), (0.06, 0.02))[:iterations]:
+            V, N = self._posed(pose)
+            vis = self._visible(V, N, view, pose)
+            if len(vis) < 50:
+                break
+            corr = correspondences(V, N, vis, view, 600, gate, self.rng)
+            if len(corr.vertex) < 50:
+                break
+            corr = Correspondences(vertex=self.subset[corr.vertex], target=corr.target, normal=corr.normal)
+            _, (pose,), _ = fit(self.model, [View(corr, 1.0, 3.0)], self.shape, [pose], fit_shape=False,
+                                priors=Priors(limits=1.0),
+                                options=SolverOptions(max_iterations=3, rel_tol=1e-5, robust="geman-mcclure",
+                                                      robust_scale=robust))
+        return pose
+
+    def score(self, pose: np.ndarray, view: ViewData, cap: float = 0.15) -> float:
+        """Mean distances both ways (m), each capped at `cap`: data -> visible model vertices and
+        visible model -> data. The cap keeps stray points from dominating, while a lost limb
+        (many points far off) still costs; a median would not see a lost arm."""
+        V, N = self._posed(pose)
+        vis = self._visible(V, N, view, pose)
+        if len(vis) < 10:
+            return np.inf
+        a = np.minimum(cKDTree(V[vis]).query(view.points)[0], cap)
+        b = np.minimum(view.tree.query(V[vis])[0], cap)
+        return float(a.mean() + b.mean())
+
+    def _database_hypotheses(self, view: ViewData, seg) -> list[tuple[str, np.ndarray]]:
+        if self.posedb is None or seg.pixels is None:
+            return []
+        from .features import geodesic_extrema
+
+        try:
+            ext_cam = geodesic_extrema(seg.points, seg.pixels)
+        except ValueError:
+            return []
+        ext = transform(invert(self.cam_from_model), ext_cam)
+        centroid = view.points.mean(axis=0)
+        base = self.previous if self.previous is not None else self.model.zero_pose()
+        if self.pelvis_offset is None:
+            pelvis = self.model.posed_joints(self.shape, base)[0]
+            V, N = self._posed(base)
+            self.pelvis_offset = pelvis - V[self._visible(V, N, view)].mean(axis=0)
+        pelvis = centroid + self.pelvis_offset
+        yaw = root_yaw(self.model, base)
+        c, s = np.cos(-yaw), np.sin(-yaw)
+        Rz = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
+        feature = (ext - pelvis) @ Rz.T / self.height
+        idx, _ = self.posedb.query(feature, self.candidates)
+        out = []
+        k_yaw = yaw_index(self.model)
+        for i in idx:
+            p = self.posedb.poses[i].astype(np.float64).copy()
+            p[k_yaw] = base[k_yaw]
+            p[:3] = 0.0
+            p[:3] = pelvis - self.model.posed_joints(self.shape, p)[0]
+            out.append((f"db:{int(i)}", p))
+        return out
+
+    def step(self, index: int, t: float, seg) -> TrackFrame:
+        t0 = time.perf_counter()
+        view = self.view(seg.points, seg.normals, None if seg.floor is None else np.asarray(seg.floor[:3]))
+        hyps = []
+        if self.previous is not None:
+            hyps.append(("previous", self.previous.copy()))
+        else:
+            rest = self.model.zero_pose()
+            hyps.append(("rest", rest))
+        hyps += self._database_hypotheses(view, seg)
+        best = None
+        for name, pose in hyps:
+            refined = self.refine(pose, view, self.iterations if name == "previous" else self.iterations + 1)
+            s = self.score(refined, view)
+            if best is None or s < best[0]:
+                best = (s, name, refined)
+        score, name, pose = best
+        self.previous = pose
+        joints = transform(self.cam_from_model, self.model.posed_joints(self.shape, pose))
+        return TrackFrame(index, t, pose, joints, score, name, time.perf_counter() - t0)
