@@ -4,7 +4,8 @@
 axes in the order z (yaw: turning around is one angle), x, y. Other ball joints turn about all
 three axes of their bone's rest frame (x, then y along the bone = twist, then z); hinges (knees, elbows) turn
 about the one frame axis closest to the anatomical flexion axis, chosen from the mean body's
-geometry, and their limits let them bend only the natural way. Clavicles have no twist, toes
+geometry, and their limits let them flex only the natural way (and straighten a little past
+MakeHuman's bent rest pose). Clavicles have no twist, toes
 one hinge. The pelvis offset bones (LHipJoint, RHipJoint), fingers and thumbs are rigid: a
 consumer depth camera does not resolve them.
 """
@@ -21,21 +22,23 @@ JOINTS: dict[str, tuple[str, dict[str, float]]] = {
     "LowerBack": (BALL, {"x": 50.0, "y": 35.0, "z": 40.0}),
     "Spine": (BALL, {"x": 40.0, "y": 35.0, "z": 35.0}),
     "Spine1": (BALL, {"x": 40.0, "y": 35.0, "z": 35.0}),
-    "Neck": (BALL, {"x": 45.0, "y": 50.0, "z": 40.0}),
-    "Neck1": (BALL, {"x": 30.0, "y": 40.0, "z": 30.0}),
-    "Head": (BALL, {"x": 45.0, "y": 50.0, "z": 40.0}),
+    "Neck": (BALL, {"x": 60.0, "y": 60.0, "z": 50.0}),
+    "Neck1": (BALL, {"x": 45.0, "y": 50.0, "z": 40.0}),
+    "Head": (BALL, {"x": 65.0, "y": 60.0, "z": 50.0}),
     "LeftShoulder": ("xz", {"x": 30.0, "z": 30.0}),
     "RightShoulder": ("xz", {"x": 30.0, "z": 30.0}),
     "LeftArm": (BALL, {"x": 170.0, "y": 100.0, "z": 170.0}),
     "RightArm": (BALL, {"x": 170.0, "y": 100.0, "z": 170.0}),
-    "LeftForeArm": ("hinge+y", {"hinge": 155.0, "y": 90.0}),
-    "RightForeArm": ("hinge+y", {"hinge": 155.0, "y": 90.0}),
+    # MakeHuman's rest pose bends the elbows ~40 deg and the knees ~7 deg: "extend" is how far
+    # they may straighten past the rest pose.
+    "LeftForeArm": ("hinge+y", {"hinge": 155.0, "extend": 45.0, "y": 90.0}),
+    "RightForeArm": ("hinge+y", {"hinge": 155.0, "extend": 45.0, "y": 90.0}),
     "LeftHand": (BALL, {"x": 80.0, "y": 40.0, "z": 80.0}),
     "RightHand": (BALL, {"x": 80.0, "y": 40.0, "z": 80.0}),
     "LeftUpLeg": (BALL, {"x": 130.0, "y": 70.0, "z": 80.0}),
     "RightUpLeg": (BALL, {"x": 130.0, "y": 70.0, "z": 80.0}),
-    "LeftLeg": ("hinge", {"hinge": 160.0}),
-    "RightLeg": ("hinge", {"hinge": 160.0}),
+    "LeftLeg": ("hinge", {"hinge": 160.0, "extend": 10.0}),
+    "RightLeg": ("hinge", {"hinge": 160.0, "extend": 10.0}),
     "LeftFoot": (BALL, {"x": 70.0, "y": 40.0, "z": 45.0}),
     "RightFoot": (BALL, {"x": 70.0, "y": 40.0, "z": 45.0}),
     "LeftToeBase": ("x", {"x": 60.0}),
@@ -74,8 +77,8 @@ def build_dofs(bone_names, parents: np.ndarray, frames: np.ndarray, heads: np.nd
             else:
                 motion = np.array([0.0, 1.0, 0.0])
             a, sign = _hinge(frames[b], heads[b], tails[b], motion)
-            lim = np.radians(limits["hinge"])
-            entries = [(a, (0.0, lim) if sign > 0 else (-lim, 0.0))]
+            lim, ext = np.radians(limits["hinge"]), np.radians(limits["extend"])
+            entries = [(a, (-ext, lim) if sign > 0 else (-lim, ext))]
             if axes.endswith("+y"):
                 lim_y = np.radians(limits["y"])
                 entries.append((1, (-lim_y, lim_y)))

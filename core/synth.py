@@ -396,8 +396,8 @@ def _bend(model, pose: np.ndarray, bone: str, degrees: float) -> None:
     """Flex a hinge (knee, elbow) further by `degrees` in its natural direction."""
     ks = _bone_dofs(model, bone)
     # the hinge is the DOF whose limits are one-sided; the elbow's second DOF is its twist (y)
-    k = next(k for k in ks if model.dofs.lower[k - 3] == 0.0 or model.dofs.upper[k - 3] == 0.0)
-    sign = 1.0 if model.dofs.upper[k - 3] > 0 else -1.0
+    k = next(k for k in ks if model.dofs.axis[k - 3] != 1)           # not the twist (y)
+    sign = 1.0 if model.dofs.upper[k - 3] > -model.dofs.lower[k - 3] else -1.0   # the long side flexes
     pose[k] += sign * math.radians(degrees)
 
 

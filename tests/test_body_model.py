@@ -120,9 +120,10 @@ def test_joint_limits_let_knees_and_elbows_bend_only_the_natural_way(model):
             b = model.bone_index(bone)
             k = int(np.flatnonzero((model.dofs.bone == b) & (model.dofs.axis != 1))[0])
             lo, hi = model.dofs.lower[k], model.dofs.upper[k]
-            assert min(abs(lo), abs(hi)) == 0 and max(abs(lo), abs(hi)) > np.radians(120), bone
+            # flexion one way (> 120 deg); the other way only straightening past the bent rest pose
+            assert min(abs(lo), abs(hi)) <= np.radians(45) and max(abs(lo), abs(hi)) > np.radians(120), bone
             pose = model.zero_pose()
-            pose[3 + k] = 0.5 * (hi if hi > 0 else lo)          # halfway into the allowed range
+            pose[3 + k] = 0.5 * (hi if hi > -lo else lo)        # halfway into the flexing range
             j = model.posed_joints(None, pose)
             c, r = model.bone_index(child), model.bone_index(root)
             closer = np.linalg.norm(j0[c] - j0[r]) - np.linalg.norm(j[c] - j[r])
