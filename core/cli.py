@@ -10,6 +10,8 @@ import json
 import sys
 from pathlib import Path
 
+import numpy as np
+
 from .errors import ScanToRigError
 
 
@@ -127,6 +129,87 @@ def cmd_personalize(args) -> int:
     return 0
 
 
+def cmd_synth_sequence(args) -> int:
+    from .sequence import parse_size, synth_sequence_command
+
+    width, height = parse_size(args.size) if args.size else (None, None)
+    bar, progress = _progress_bar("synth-sequence")
+    try:
+        summary = synth_sequence_command(bvh=args.bvh, shape_seed=args.shape_seed, person=args.person,
+                                         fps=args.fps, noise=args.noise, camera=args.camera, width=width,
+                                         height=height, distance=args.distance, frames=args.frames,
+                                         out_dir=args.out, seed=args.seed, turn=args.turn, progress=progress)
+    finally:
+        bar.close()
+    print(json.dumps(summary, indent=2, default=str))
+    return 0
+
+
+def cmd_track(args) -> int:
+    from .model import DEFAULT_MODEL, load_model
+    from .person import load_person
+    from .posedb import load_posedb
+    from .sequence import read_sequence
+    from .track import track_sequence, write_track
+
+    model_path = Path(args.model) if args.model else DEFAULT_MODEL
+    model = load_model(model_path)
+    person = load_person(args.person, model, model_path)
+    camera = _camera(args) if args.intrinsics else None
+    sequence = read_sequence(args.sequence, camera)
+    posedb = None if args.no_posedb else load_posedb(args.posedb, model)
+    bar, progress = _progress_bar("track")
+    try:
+        frames, tracker = track_sequence(model, person.shape, sequence, posedb,
+                                         tuple(args.pixel) if args.pixel else None, progress)
+    finally:
+        bar.close()
+    if not frames:
+        raise ScanToRigError(f"{args.sequence}: no frame could be tracked")
+    js, bvh = write_track(args.out, model, person.shape, frames, tracker, sequence.fps,
+                          {"sequence": str(args.sequence), "person": str(args.person)})
+    secs = sum(f.seconds for f in frames)
+    _log(f"wrote {js} and {bvh}: {len(frames)} frames, {len(frames) / secs:.1f} frames/s")
+    print(json.dumps({"track": str(js), "bvh": str(bvh), "frames": len(frames),
+                      "frames_per_second": round(len(frames) / secs, 2)}))
+    return 0
+
+
+def cmd_build_posedb(args) -> int:
+    from .model import load_model
+    from .posedb import build_posedb, default_poses, save_posedb
+
+    model = load_model(args.model)
+    if not args.bvh:
+        db = build_posedb(model, default_poses(model, args.samples, args.seed),
+                          {"source": "project", "samples": args.samples, "seed": args.seed})
+    else:
+        from .bvh import read_bvh
+        from .retarget import retarget
+
+        files = []
+        for item in args.bvh:
+            p = Path(item)
+            files += sorted(p.glob("*.bvh")) if p.is_dir() else [p]
+        if not files:
+            raise ScanToRigError(f"no .bvh files in {', '.join(args.bvh)}")
+        poses = []
+        for f in files:
+            motion = read_bvh(f)
+            step = max(1, int(round(motion.fps / args.fps)))
+            # the MotionBuilder conversion adds a T-pose as frame 0
+            first = 1 if any(n.endswith("HandIndex1") for n in motion.names) else 0
+            r = retarget(motion, model, frames=np.arange(first, motion.n_frames, step))
+            poses.append(r.poses)
+            _log(f"{f.name}: {motion.n_frames} frames at {motion.fps:g} fps, kept every {step}th; "
+                 f"unmatched BVH bones: {', '.join(r.unmatched_bvh) or 'none'}")
+        db = build_posedb(model, np.concatenate(poses), {"source": "bvh", "files": [f.name for f in files]})
+    save_posedb(db, model, args.out)
+    _log(f"wrote {args.out}: {len(db)} poses")
+    print(json.dumps({"out": str(args.out), "entries": len(db), "provenance": db.provenance}))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m core", description=(
         "Scan to Rig: personalized body rigs from depth images (Helten et al., 3DV 2013)."))
@@ -176,6 +259,51 @@ def build_parser() -> argparse.ArgumentParser:
     pe.add_argument("--model", metavar="M", help="body model file (default: the shipped model)")
     pe.add_argument("--out", required=True, metavar="DIR")
     pe.set_defaults(func=cmd_personalize)
+
+    ss = sub.add_parser("synth-sequence", help="render a depth sequence of a person moving as a BVH clip, with truth",
+                        description="Retarget a BVH clip onto a held-out body (or a personalized person) and render "
+                                    "16-bit PNG depth frames with Kinect-like noise; writes frame_NNNNN.png, "
+                                    "intrinsics.json, timestamps.txt and truth.json (joints per frame, camera frame).")
+    ss.add_argument("--bvh", required=True, metavar="FILE")
+    who = ss.add_mutually_exclusive_group()
+    who.add_argument("--shape-seed", type=int, metavar="K", help="held-out body K (default 0)")
+    who.add_argument("--person", metavar="person.json", help="a personalized person instead")
+    ss.add_argument("--fps", type=float, default=30.0)
+    ss.add_argument("--noise", default="kinect1", help="kinect1, kinect2 or none")
+    ss.add_argument("--camera", default="kinect1", help="camera preset")
+    ss.add_argument("--size", metavar="WxH", help="resample the camera, e.g. 320x240")
+    ss.add_argument("--frames", type=int, metavar="N", help="render at most N frames")
+    ss.add_argument("--distance", type=float, default=2.8, metavar="M", help="camera distance (default 2.8 m)")
+    ss.add_argument("--turn", type=float, default=0.0, metavar="DEG", help="turn the motion's heading (e.g. 90: across the view)")
+    ss.add_argument("--seed", type=int, default=0)
+    ss.add_argument("--out", required=True, metavar="DIR")
+    ss.set_defaults(func=cmd_synth_sequence)
+
+    tr = sub.add_parser("track", help="track a person through a depth sequence (work in progress)",
+                        description="Track the personalized person through a depth sequence (folder of 16-bit PNG "
+                                    "frames with intrinsics.json, or an .npz stack); writes DIR/track.json and "
+                                    "DIR/track.bvh. Work in progress: see the README's status.")
+    tr.add_argument("--sequence", required=True, metavar="DIR")
+    tr.add_argument("--person", required=True, metavar="person.json")
+    tr.add_argument("--posedb", metavar="FILE.npz", help="pose database (default: the shipped one)")
+    tr.add_argument("--no-posedb", action="store_true", help="local optimisation only")
+    tr.add_argument("--intrinsics", metavar="J", help="intrinsics JSON overriding the sequence's")
+    tr.add_argument("--camera", default="kinect1", help=argparse.SUPPRESS)
+    tr.add_argument("--pixel", type=int, nargs=2, metavar=("U", "V"), help="a pixel on the person in the first frame")
+    tr.add_argument("--model", metavar="M")
+    tr.add_argument("--out", required=True, metavar="DIR")
+    tr.set_defaults(func=cmd_track)
+
+    pd = sub.add_parser("build-posedb", help="build the tracker's pose database from BVH motion (or the project's own poses)",
+                        description="Retarget BVH clips onto the model's skeleton and store their poses with "
+                                    "end-effector features; without --bvh, poses the project makes itself.")
+    pd.add_argument("--bvh", nargs="*", metavar="DIR_OR_FILE", help="BVH files or folders of them")
+    pd.add_argument("--fps", type=float, default=30.0, help="keep poses at about this rate (default 30)")
+    pd.add_argument("--samples", type=int, default=3000, help="poses to generate without --bvh (default 3000)")
+    pd.add_argument("--seed", type=int, default=0)
+    pd.add_argument("--model", metavar="M", help="body model file (default: the shipped model)")
+    pd.add_argument("--out", required=True, metavar="FILE.npz")
+    pd.set_defaults(func=cmd_build_posedb)
 
     m = sub.add_parser("main", help="the main job (what the README's first command runs)",
                        description="Run the main job: load the body model (building it if absent) and summarise it.")

@@ -115,6 +115,12 @@ class Tracker:
                                                       robust_scale=robust))
         return pose
 
+    def initial_fit(self, pose: np.ndarray, view: ViewData, rounds: int = 3) -> np.ndarray:
+        """Repeated coarse-to-fine refinement for a start without a previous frame."""
+        for _ in range(rounds):
+            pose = self.refine(pose, view, 3)
+        return pose
+
     def score(self, pose: np.ndarray, view: ViewData, cap: float = 0.15) -> float:
         """Mean distances both ways (m), each capped at `cap`: data -> visible model vertices and
         visible model -> data. The cap keeps stray points from dominating, while a lost limb
@@ -170,8 +176,11 @@ class Tracker:
             hyps.append(("rest", rest))
         hyps += self._database_hypotheses(view, seg)
         best = None
+        first = self.previous is None
         for name, pose in hyps:
-            refined = self.refine(pose, view, self.iterations if name == "previous" else self.iterations + 1)
+            # the first frame has no previous pose: it gets a longer fit, coarse to fine
+            n_it = self.iterations if name == "previous" else self.iterations + 1
+            refined = self.refine(pose, view, n_it) if not first else self.initial_fit(pose, view)
             s = self.score(refined, view)
             if best is None or s < best[0]:
                 best = (s, name, refined)
@@ -179,3 +188,67 @@ class Tracker:
         self.previous = pose
         joints = transform(self.cam_from_model, self.model.posed_joints(self.shape, pose))
         return TrackFrame(index, t, pose, joints, score, name, time.perf_counter() - t0)
+
+
+# --- whole sequences and files ---------------------------------------------------------------
+
+TRACK_FORMAT = "scan_to_rig.track"
+TRACK_VERSION = 1
+
+
+def track_sequence(model: BodyModel, shape, sequence, posedb: PoseDB | None = None, pixel=None,
+                   progress=None, far: float = 6.0) -> tuple[list[TrackFrame], "Tracker"]:
+    """Track every frame of a `core.sequence.Sequence`. The person is chosen in the first frame
+    (the image centre, or `pixel`) and followed by the centre of the previous frame's person.
+    progress(fraction, message) may return True to stop: the frames done so far are returned."""
+    from .depthio import normals_from_depth
+    from .segment import segment_person
+
+    cam = sequence.camera
+    tracker = Tracker(model, np.asarray(shape, float), cam, posedb)
+    frames: list[TrackFrame] = []
+    t0 = time.perf_counter()
+    n = len(sequence)
+    for i in range(n):
+        depth = sequence.frame(i)
+        points, valid = cam.unproject(depth), depth > 0
+        if not valid.any():
+            continue                                  # a frame without readings: nothing to fit
+        seg = segment_person(points, valid, cam, pixel=pixel, far=far,
+                             source=f"{sequence.path} (frame {i})", normals=normals_from_depth(points, valid))
+        frames.append(tracker.step(i, float(sequence.timestamps[i]), seg))
+        pixel = (int(np.median(seg.pixels[:, 0])), int(np.median(seg.pixels[:, 1])))
+        fps = len(frames) / (time.perf_counter() - t0)
+        if progress is not None and progress((i + 1) / n, f"frame {i + 1}/{n}, {fps:.1f} frames/s"):
+            break
+    return frames, tracker
+
+
+def track_document(model: BodyModel, frames: list[TrackFrame], tracker: Tracker, fps: float, inputs: dict) -> dict:
+    return {
+        "format": TRACK_FORMAT, "format_version": TRACK_VERSION, "fps": fps,
+        "bone_names": list(model.bone_names), "dof_layout": model.summary()["dof_layout"],
+        "camera_from_model": np.asarray(tracker.cam_from_model).tolist(),
+        "inputs": inputs,
+        "frames": [{"index": f.index, "time": round(f.time, 6), "pose": [float(x) for x in f.pose],
+                    "joints": {n: [round(float(c), 5) for c in f.joints[b]] for b, n in enumerate(model.bone_names)},
+                    "fit_score_m": round(f.score, 6), "hypothesis": f.hypothesis,
+                    "seconds": round(f.seconds, 4)} for f in frames],
+    }
+
+
+def write_track(out_dir, model: BodyModel, shape, frames: list[TrackFrame], tracker: Tracker, fps: float,
+                inputs: dict):
+    """out_dir/track.json and out_dir/track.bvh (the motion on the person's skeleton), atomically."""
+    import json
+    from pathlib import Path
+
+    from .bvh import write_motion
+    from .fileio import write_text_atomic
+    from .retarget import pose_to_bvh_motion
+
+    out_dir = Path(out_dir)
+    poses = np.array([f.pose for f in frames])
+    bvh = write_motion(out_dir / "track.bvh", pose_to_bvh_motion(model, shape, poses, fps))
+    js = write_text_atomic(out_dir / "track.json", json.dumps(track_document(model, frames, tracker, fps, inputs)))
+    return js, bvh

@@ -83,3 +83,43 @@ def test_tracker_follows_a_slow_motion(model, body):
         errors.append(1000 * np.linalg.norm(frame.joints - view["joints"], axis=1).mean())
     print("tracked joint error per frame (mm):", np.round(errors, 1))
     assert max(errors) < 40.0
+
+
+def test_track_command_writes_track_json_and_bvh(model, sampler, tmp_path):
+    """synth-sequence (a CMU walk, 12 frames, 320x240) -> track -> track.json and track.bvh that
+    other tools can read; the joints settle near the truth after the first frames."""
+    import json
+    import subprocess
+    import sys
+
+    from core.bvh import read_bvh
+    from core.model import DEFAULT_MODEL
+    from core.person import write_person
+    from support import REPO, SHARED_DATA
+
+    clip = SHARED_DATA / "cmu" / "131_01.bvh"
+    if not clip.exists():
+        pytest.skip(f"{clip} is absent (the shared data folder is not beside the repo)")
+    seq = tmp_path / "seq"
+    r = subprocess.run([sys.executable, "-m", "core", "synth-sequence", "--bvh", str(clip), "--shape-seed", "4",
+                        "--size", "320x240", "--frames", "12", "--out", str(seq)], cwd=REPO, capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    _, verts = sampler.heldout(4)
+    shape = model.project(verts[: model.n_vertices])
+    write_person(tmp_path / "person", model, DEFAULT_MODEL, shape, {}, {}, {})
+    out = tmp_path / "track"
+    r = subprocess.run([sys.executable, "-m", "core", "track", "--sequence", str(seq), "--person",
+                        str(tmp_path / "person" / "person.json"), "--out", str(out)], cwd=REPO,
+                       capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    track = json.loads((out / "track.json").read_text())
+    truth = json.loads((seq / "truth.json").read_text())
+    assert track["format"] == "scan_to_rig.track" and len(track["frames"]) == 12
+    names = track["bone_names"]
+    errors = [1000 * np.linalg.norm(np.array([f["joints"][n] for n in names])
+                                    - np.array([truth["frames"][f["index"]]["joints"][n] for n in names]), axis=1).mean()
+              for f in track["frames"]]
+    print("track joint error per frame (mm):", np.round(errors))
+    assert np.median(errors[4:]) < 110.0       # measured 89 mm: the tracker is work in progress
+    motion = read_bvh(out / "track.bvh")
+    assert motion.n_frames == 12 and set(names) <= set(motion.names)
