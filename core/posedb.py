@@ -82,9 +82,11 @@ class PoseDB:
     def query(self, feature: np.ndarray, k: int = 3) -> tuple[np.ndarray, np.ndarray]:
         """Indices (k,) and distances (k,) of the entries nearest to an unlabelled feature (5, 3)
         (sum of point distances under the best of the 120 assignments)."""
-        Q = np.asarray(feature, float)[PERMUTATIONS]                      # (120, 5, 3)
-        d = np.linalg.norm(self.features[:, None] - Q[None], axis=3).sum(axis=2)   # (N, 120)
-        best = d.min(axis=1)
+        q = np.asarray(feature, float)
+        # distances between every entry's effector i and every extremum j, (N, 5, 5); then the
+        # cost of each assignment i -> PERMUTATIONS[p, i], summed over the five effectors
+        D = np.linalg.norm(self.features[:, :, None, :] - q[None, None], axis=3)
+        best = D[:, np.arange(5), PERMUTATIONS].sum(axis=2).min(axis=1)            # (N,)
         k = min(k, len(best))
         idx = np.argpartition(best, k - 1)[:k]
         idx = idx[np.argsort(best[idx])]

@@ -86,23 +86,29 @@ class Tracker:
         normals = normalize(np.einsum("nij,nj->ni", vj.posed.A, self.rest_normals))
         return vj.posed.vertices, normals
 
-    def _visible(self, vertices, normals, view, pose=None):
-        """Subset vertices (indices into the subset) facing the camera and, given the pose, not
-        hidden behind other body parts (z-buffer of the whole posed mesh at low resolution): an
-        arm behind the back must not be matched to the back's points."""
-        facing = np.einsum("ij,ij->i", normals, view.camera_centre - vertices) > 0
-        if pose is None:
-            return np.flatnonzero(facing)
+    def _unoccluded(self, pose, view) -> np.ndarray:
+        """(subset,) bool: not hidden behind other body parts (z-buffer of the whole posed mesh at
+        low resolution): an arm behind the back must not be matched to the back's points."""
         full = self.model.pose(self.shape, pose).vertices
         seen = np.zeros(self.model.n_vertices, bool)
         seen[visible_vertices(self.model, full, vertex_normals(full, self.model.triangles), view, resolution=120)] = True
-        return np.flatnonzero(facing & seen[self.subset])
+        return seen[self.subset]
+
+    def _visible(self, vertices, normals, view, unoccluded=None):
+        """Subset vertices (indices into the subset) facing the camera (and unoccluded, if given)."""
+        facing = np.einsum("ij,ij->i", normals, view.camera_centre - vertices) > 0
+        return np.flatnonzero(facing if unoccluded is None else facing & unoccluded)
 
     # --- hypotheses ---------------------------------------------------------------------------
-    def refine(self, pose: np.ndarray, view: ViewData, iterations: int) -> np.ndarray:
+    def refine(self, pose: np.ndarray, view: ViewData, iterations: int, occlusion_each: bool = False) -> np.ndarray:
+        """A few pose-only ICP iterations. Occlusion is found once per call (from frame to frame
+        the pose moves little) unless `occlusion_each` (a start from far away)."""
+        unoccluded = None
         for gate, robust in ((0.2, 0.08), (0.1, 0.04), (0.06, 0.02))[:iterations]:
+            if unoccluded is None or occlusion_each:
+                unoccluded = self._unoccluded(pose, view)
             V, N = self._posed(pose)
-            vis = self._visible(V, N, view, pose)
+            vis = self._visible(V, N, view, unoccluded)
             if len(vis) < 50:
                 break
             corr = correspondences(V, N, vis, view, 600, gate, self.rng)
@@ -118,7 +124,7 @@ class Tracker:
     def initial_fit(self, pose: np.ndarray, view: ViewData, rounds: int = 3) -> np.ndarray:
         """Repeated coarse-to-fine refinement for a start without a previous frame."""
         for _ in range(rounds):
-            pose = self.refine(pose, view, 3)
+            pose = self.refine(pose, view, 3, occlusion_each=True)
         return pose
 
     def score(self, pose: np.ndarray, view: ViewData, cap: float = 0.15) -> float:
@@ -126,7 +132,7 @@ class Tracker:
         visible model -> data. The cap keeps stray points from dominating, while a lost limb
         (many points far off) still costs; a median would not see a lost arm."""
         V, N = self._posed(pose)
-        vis = self._visible(V, N, view, pose)
+        vis = self._visible(V, N, view, self._unoccluded(pose, view))
         if len(vis) < 10:
             return np.inf
         a = np.minimum(cKDTree(V[vis]).query(view.points)[0], cap)
