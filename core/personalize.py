@@ -228,11 +228,11 @@ def sole_vertices(model: BodyModel, height: float = 0.01) -> np.ndarray:
     return np.flatnonzero(z < z.min() + height)
 
 
-def floor_terms(posed_vertices: np.ndarray, soles: np.ndarray, floor: np.ndarray) -> Correspondences:
-    """Plane constraints that put the soles on the floor: targets on the plane, its normal as N."""
+def floor_terms(soles: np.ndarray, positions: np.ndarray, floor: np.ndarray) -> Correspondences:
+    """Plane constraints that put vertices `soles` (posed at `positions` (N, 3)) on the floor
+    plane (a, b, c, d): targets on the plane, the plane's normal as N."""
     n, d = floor[:3], floor[3]
-    v = posed_vertices[soles]
-    target = v - np.outer(v @ n + d, n)
+    target = positions - np.outer(positions @ n + d, n)
     return Correspondences(vertex=soles, target=target, normal=np.tile(n, (len(soles), 1)))
 
 
@@ -313,7 +313,7 @@ def _run_stages(model: BodyModel, views, poses0, stages, normal_weight, seed, pr
                 corr = correspondences(posed.vertices, normals, vis, view, stage.samples, stage.gate, rng)
                 fit_views.append(View(corr, point_weight=1.0, normal_weight=normal_weight))
                 if view.floor is not None and floor_weight > 0:
-                    floors.append(View(floor_terms(posed.vertices, soles, view.floor), point_weight=0.0,
+                    floors.append(View(floor_terms(soles, posed.vertices[soles], view.floor), point_weight=0.0,
                                        normal_weight=floor_weight, pose_of=k, robust=False))
             if min(len(v.corr.vertex) for v in fit_views) < 50:
                 raise RuntimeError("too few correspondences between the body model and the points: "

@@ -21,7 +21,7 @@ from .camera import Camera, invert, transform
 from .energies import Correspondences, vertex_jacobian, JacobianCache
 from .fitting import Priors, View, fit
 from .model import BodyModel
-from .personalize import ViewData, align_view, correspondences, visible_vertices, yaw_index
+from .personalize import ViewData, align_view, correspondences, floor_terms, sole_vertices, visible_vertices, yaw_index
 from .posedb import PoseDB, pose_feature, root_yaw
 from .skinning import normalize, vertex_normals
 from .solver import SolverOptions
@@ -67,10 +67,11 @@ class Tracker:
         self.rest_normals = vertex_normals(rest, m.triangles)[self.subset]
         self.cache = JacobianCache(m, self.subset)
         self.height = m.height(self.shape)
+        self.soles = sole_vertices(m)
         self.pelvis_offset = None
 
     # --- data -------------------------------------------------------------------------------
-    def view(self, points_cam: np.ndarray, normals_cam: np.ndarray, up=None) -> ViewData:
+    def view(self, points_cam: np.ndarray, normals_cam: np.ndarray, up=None, floor_cam=None) -> ViewData:
         if self.cam_from_model is None:       # the camera is static: one frame for the whole run
             body = self.model.pose(self.shape, self.model.zero_pose()).vertices
             self.cam_from_model = align_view(points_cam, body, up)
@@ -78,7 +79,12 @@ class Tracker:
         if len(points_cam) > self.n_points:
             pick = self.rng.choice(len(points_cam), self.n_points, replace=False)
             points_cam, normals_cam = points_cam[pick], normals_cam[pick]
-        return ViewData("frame", transform(M, points_cam), normals_cam @ M[:3, :3].T, self.cam_from_model, self.camera)
+        floor = None
+        if floor_cam is not None:           # n.p + d = 0 in the camera -> (R^T n).x + (n.t + d) = 0 here
+            n_c, d_c = np.asarray(floor_cam[:3], float), float(floor_cam[3])
+            floor = np.append(self.cam_from_model[:3, :3].T @ n_c, n_c @ self.cam_from_model[:3, 3] + d_c)
+        return ViewData("frame", transform(M, points_cam), normals_cam @ M[:3, :3].T, self.cam_from_model,
+                        self.camera, floor)
 
     def _posed(self, pose):
         vj = vertex_jacobian(self.model, self.shape, pose, self.subset, want_shape=False, want_pose=False,
@@ -115,13 +121,21 @@ class Tracker:
             if len(corr.vertex) < 50:
                 break
             corr = Correspondences(vertex=self.subset[corr.vertex], target=corr.target, normal=corr.normal)
-            _, (pose,), _ = fit(self.model, [View(corr, 1.0, 3.0)], self.shape, [pose], fit_shape=False,
+            views = [View(corr, 1.0, 3.0)]
+            if view.floor is not None:
+                # one-sided floor contact: soles below the floor are pushed up onto it (feet may lift)
+                z = self.model.pose(self.shape, pose, self.soles).vertices
+                below = z @ view.floor[:3] + view.floor[3] < 0.005
+                if np.any(below):
+                    views.append(View(floor_terms(self.soles[below], z[below], view.floor), point_weight=0.0,
+                                      normal_weight=5.0, pose_of=0, robust=False))
+            _, (pose,), _ = fit(self.model, views, self.shape, [pose], fit_shape=False,
                                 priors=Priors(limits=1.0),
                                 options=SolverOptions(max_iterations=3, rel_tol=1e-5, robust="geman-mcclure",
                                                       robust_scale=robust))
         return pose
 
-    def initial_fit(self, pose: np.ndarray, view: ViewData, rounds: int = 3) -> np.ndarray:
+    def initial_fit(self, pose: np.ndarray, view: ViewData, rounds: int = 5) -> np.ndarray:
         """Repeated coarse-to-fine refinement for a start without a previous frame."""
         for _ in range(rounds):
             pose = self.refine(pose, view, 3, occlusion_each=True)
@@ -173,7 +187,8 @@ class Tracker:
 
     def step(self, index: int, t: float, seg) -> TrackFrame:
         t0 = time.perf_counter()
-        view = self.view(seg.points, seg.normals, None if seg.floor is None else np.asarray(seg.floor[:3]))
+        view = self.view(seg.points, seg.normals, None if seg.floor is None else np.asarray(seg.floor[:3]),
+                         seg.floor)
         hyps = []
         if self.previous is not None:
             hyps.append(("previous", self.previous.copy()))

@@ -120,6 +120,6 @@ def test_track_command_writes_track_json_and_bvh(model, sampler, tmp_path):
                                     - np.array([truth["frames"][f["index"]]["joints"][n] for n in names]), axis=1).mean()
               for f in track["frames"]]
     print("track joint error per frame (mm):", np.round(errors))
-    assert np.median(errors[4:]) < 110.0       # measured 89 mm: the tracker is work in progress
+    assert np.median(errors[4:]) < 60.0        # measured 36 mm: the tracker is work in progress
     motion = read_bvh(out / "track.bvh")
     assert motion.n_frames == 12 and set(names) <= set(motion.names)
