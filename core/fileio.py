@@ -67,6 +67,18 @@ def read_json(path: str | Path, what: str):
         raise InputError(path, f"not a JSON {what} ({e})") from e
 
 
+def read_document(path: str | Path, what: str, format_name: str, version: int,
+                  version_key: str = "format_version") -> dict:
+    """A JSON document of our own formats: checks its `format` and version, naming the file."""
+    path = Path(path)
+    doc = read_json(path, what)
+    if not isinstance(doc, dict) or doc.get("format") != format_name:
+        raise InputError(path, f"not a {format_name} file")
+    if doc.get(version_key) != version:
+        raise InputError(path, f"format version {doc.get(version_key)}, this program reads {version}")
+    return doc
+
+
 def write_text_atomic(path: str | Path, text: str) -> Path:
     """Write a text file atomically (UTF-8)."""
     return write_atomic(path, lambda tmp: tmp.write_text(text, encoding="utf-8"))

@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import InputError
-from .fileio import read_json, write_text_atomic
+from .fileio import read_document, write_text_atomic
 from .meshio import write_obj
 from .model import BodyModel
 
@@ -78,11 +78,7 @@ def load_person(path: str | Path, model: BodyModel | None = None, model_path: Pa
     """Read person.json; with a model, check it has the same number of components and, when the
     model file is given, the same sha256."""
     path = Path(path)
-    doc = read_json(path, "person file")
-    if not isinstance(doc, dict) or doc.get("format") != FORMAT_NAME:
-        raise InputError(path, f"not a {FORMAT_NAME} file")
-    if doc.get("format_version") != FORMAT_VERSION:
-        raise InputError(path, f"format version {doc.get('format_version')}, this program reads {FORMAT_VERSION}")
+    doc = read_document(path, "person file", FORMAT_NAME, FORMAT_VERSION)
     try:
         shape = np.asarray(doc["shape"], dtype=np.float64)
         views = {name: {**v, "pose": np.asarray(v["pose"], float),

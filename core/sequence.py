@@ -673,16 +673,12 @@ def _jsonable(x):
 def read_truth(path: str | Path) -> dict:
     """truth.json of a synthetic sequence (a folder or the file), with 'camera_from_model' (4, 4),
     'poses' (F, 3 + D) and 'joints' (F, B, 3) (camera frame) added as arrays."""
-    from .fileio import read_json
+    from .fileio import read_document
 
     path = Path(path)
     if path.is_dir():
         path = path / "truth.json"
-    doc = read_json(path, "sequence truth file")
-    if not isinstance(doc, dict) or doc.get("format") != TRUTH_FORMAT:
-        raise InputError(path, f"not a {TRUTH_FORMAT} file")
-    if doc.get("version") != TRUTH_VERSION:
-        raise InputError(path, f"version {doc.get('version')}, this program reads {TRUTH_VERSION}")
+    doc = read_document(path, "sequence truth file", TRUTH_FORMAT, TRUTH_VERSION, version_key="version")
     try:
         bones = doc["bone_names"]
         doc["camera_from_model"] = np.asarray(doc["camera_from_model"], dtype=np.float64).reshape(4, 4)
