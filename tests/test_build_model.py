@@ -139,7 +139,7 @@ def _cli(*args):
 def test_cli_lists_commands_and_each_has_help():
     top = _cli("--help")
     assert top.returncode == 0
-    for command in ("build-model", "info", "main"):
+    for command in ("build-model", "info", "synth", "personalize", "synth-sequence", "build-posedb", "track", "main"):
         assert command in top.stdout
         r = _cli(command, "--help")
         assert r.returncode == 0 and "usage" in r.stdout, command
