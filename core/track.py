@@ -18,6 +18,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from .camera import Camera, invert, transform
+from .errors import InputError
 from .energies import Correspondences, vertex_jacobian, JacobianCache
 from .fitting import Priors, View, fit
 from .model import BodyModel
@@ -56,7 +57,7 @@ class Tracker:
     seed: int = 0
     cam_from_model: np.ndarray | None = None
     previous: np.ndarray | None = None
-    previous_centroid: np.ndarray | None = None
+    skipped: list = field(default_factory=list)     # frames without a person: {"index", "reason"}
     rng: np.random.Generator = field(init=False)
 
     def __post_init__(self):
@@ -221,6 +222,7 @@ def track_sequence(model: BodyModel, shape, sequence, posedb: PoseDB | None = No
                    progress=None, far: float = 6.0) -> tuple[list[TrackFrame], "Tracker"]:
     """Track every frame of a `core.sequence.Sequence`. The person is chosen in the first frame
     (the image centre, or `pixel`) and followed by the centre of the previous frame's person.
+    Frames where nobody can be found are skipped and listed in `tracker.skipped`.
     progress(fraction, message) may return True to stop: the frames done so far are returned."""
     from .depthio import normals_from_depth
     from .segment import segment_person
@@ -235,8 +237,19 @@ def track_sequence(model: BodyModel, shape, sequence, posedb: PoseDB | None = No
         points, valid = cam.unproject(depth), depth > 0
         if not valid.any():
             continue                                  # a frame without readings: nothing to fit
-        seg = segment_person(points, valid, cam, pixel=pixel, far=far,
-                             source=f"{sequence.path} (frame {i})", normals=normals_from_depth(points, valid))
+        normals = normals_from_depth(points, valid)
+        source = f"{sequence.path} (frame {i})"
+        try:
+            seg = segment_person(points, valid, cam, pixel=pixel, far=far, source=source, normals=normals)
+        except InputError as first_error:
+            # The followed pixel can land beside the person (or on a piece the segmentation split
+            # off): look for the person again as in a first frame; a frame without one is skipped,
+            # the tracker keeps its last pose and says so, rather than losing the whole run.
+            try:
+                seg = segment_person(points, valid, cam, pixel=None, far=far, source=source, normals=normals)
+            except InputError:
+                tracker.skipped.append({"index": i, "reason": str(first_error)})
+                continue
         frames.append(tracker.step(i, float(sequence.timestamps[i]), seg))
         pixel = (int(np.median(seg.pixels[:, 0])), int(np.median(seg.pixels[:, 1])))
         fps = len(frames) / (time.perf_counter() - t0)
@@ -251,6 +264,7 @@ def track_document(model: BodyModel, frames: list[TrackFrame], tracker: Tracker,
         "bone_names": list(model.bone_names), "dof_layout": model.summary()["dof_layout"],
         "camera_from_model": np.asarray(tracker.cam_from_model).tolist(),
         "inputs": inputs,
+        "skipped_frames": tracker.skipped,
         "frames": [{"index": f.index, "time": round(f.time, 6), "pose": [float(x) for x in f.pose],
                     "joints": {n: [round(float(c), 5) for c in f.joints[b]] for b, n in enumerate(model.bone_names)},
                     "fit_score_m": round(f.score, 6), "hypothesis": f.hypothesis,

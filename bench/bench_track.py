@@ -1,0 +1,564 @@
+"""Benchmark of the tracker: joint error against synthetic ground truth, and speed on one core.
+
+Issue: "Sequences rendered from the CMU clips in ../shared/data/cmu at 30 fps, 320x240 and 640x480,
+Kinect v1 noise, 2-3 m, two held-out body shapes, the person personalized first from its own
+synthetic front/back pair (not from the true shape)."
+
+For every held-out body (``--bodies``, MakeHuman ``BodySampler.heldout(key)``):
+
+1. Personalization. ``core.synth.synth_command`` writes the body's front/back pair (pose "scan",
+   Kinect v1 640x480, Kinect v1 noise, at the body's distance) and ``personalize_depth`` fits the
+   shape. The tracker gets that fitted shape, never the true one.
+2. For every clip (``--clips``) and image size (``--sizes``; the 640x480 size only for the clips
+   of ``--big-clips``): ``synth_sequence_command`` renders the clip on the *true* body (30 fps,
+   Kinect v1 noise, at most ``--frames`` frames, the MotionBuilder conversion's T-pose frame
+   skipped by the renderer itself) into a temporary folder with truth.json; then, in the same
+   process and on the same frames,
+   - the tracker as shipped: ``track_sequence(model, shape, seq, posedb=load_posedb())``, and
+   - the baseline: the same tracker without the pose database (``posedb=None``: frame-to-frame
+     refinement from the previous pose only).
+   Only ``track_sequence`` is timed (frame decoding and segmentation included).
+
+   Three things keep a sequence trackable, all reported: (a) a turned clip (the runner) is placed
+   as synth_sequence_command places it and then shifted sideways so its crossing is centred on
+   the camera (--no-centre: start in the image centre and leave the view); (b) only the longest
+   run of frames in which the body is mostly in view is tracked (--in-view: the share of
+   truth.json's joints that project inside the image); (c) the tracker is given the first frame's person pixel (the depth pixel nearest
+   the projected true chest joint) instead of the image centre. If ``track_sequence`` raises at
+   frame N (segmentation loses the person), the error is printed and frames 0..N-1 are tracked
+   again and scored, so the row still has numbers and says where it broke.
+
+Joint error: per frame, the mean over all 31 model joints (posed bone heads, camera coordinates)
+of the distance between the tracked joint and truth.json's joint; then mean and median over
+frames, and the mean over the frames after the first 10 (the start-up frames excluded). Group
+errors (torso / arms / legs) and "lost limb" counts (frames where a hand (LeftHand/RightHand
+joint) or a foot (LeftFoot/RightFoot) is more than --lost-mm away) show *where* it fails.
+Note that part of every error is the personalized shape's own bone-length error (the joints of
+the fitted skeleton cannot all coincide with the true ones even in the true pose): the
+"shape floor" column is the joint error of the fitted shape in the *true* poses (truth.json's
+pose, joints placed with the same camera_from_model), a lower bound no tracker can beat with
+that shape.
+
+Threads are pinned to one (OMP/OpenBLAS/MKL set before numpy is imported) and the process is
+bound to one CPU, so frames per second are for one core.
+
+Usage (from the repository root)::
+
+    PYTHONPATH=. .venv/bin/python bench/bench_track.py [--frames 60] [--clips 131_01 09_01:90 75_17]
+        [--bodies 200 201] [--sizes 320x240 640x480] [--big-clips 131_01] [--out out/bench_track]
+
+A clip is NAME or NAME:TURN (TURN degrees about the vertical after facing the camera, e.g. 90 so
+a runner crosses the view).
+"""
+from __future__ import annotations
+
+import os
+
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ[_var] = "1"
+
+import argparse  # noqa: E402
+import json  # noqa: E402
+import platform  # noqa: E402
+import sys  # noqa: E402
+import tempfile  # noqa: E402
+import time  # noqa: E402
+import re  # noqa: E402
+import traceback  # noqa: E402
+from collections import Counter  # noqa: E402
+from dataclasses import replace  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from core.camera import Camera, transform  # noqa: E402
+from core.model import load_model  # noqa: E402
+from core.personalize import personalize_depth  # noqa: E402
+from core.posedb import load_posedb  # noqa: E402
+from core.sequence import (_retarget_bvh, parse_size, place_motion, read_sequence, read_truth,  # noqa: E402
+                           synth_sequence_command)
+from core.synth import synth_command  # noqa: E402
+from core.track import track_sequence  # noqa: E402
+
+DEFAULT_CMU = REPO.parent / "shared" / "data" / "cmu"
+DEFAULT_OUT = REPO / "out" / "bench_track"
+DEFAULT_CLIPS = ("131_01", "09_01:90", "75_17")
+CLIP_LABEL = {"131_01": "walk", "09_01": "run", "75_17": "sit", "131_03": "hop", "23_15": "jumping jacks",
+              "74_06": "kick", "115_06": "pick up box"}
+TORSO = ("Hips", "LHipJoint", "RHipJoint", "LowerBack", "Spine", "Spine1", "Neck", "Neck1", "Head",
+         "LeftShoulder", "RightShoulder")
+LIMBS = {"left hand": "LeftHand", "right hand": "RightHand", "left foot": "LeftFoot", "right foot": "RightFoot"}
+SKIP_FRAMES = 10
+
+
+# --- helpers -----------------------------------------------------------------------------------
+
+def table(headers, rows) -> str:
+    out = ["| " + " | ".join(headers) + " |", "|" + "|".join("---" for _ in headers) + "|"]
+    for r in rows:
+        out.append("| " + " | ".join(str(c) for c in r) + " |")
+    return "\n".join(out)
+
+
+def f1(x, nd=1) -> str:
+    return "-" if x is None or (isinstance(x, float) and not np.isfinite(x)) else f"{x:.{nd}f}"
+
+
+def pin_one_cpu() -> str:
+    try:
+        cpus = sorted(os.sched_getaffinity(0))
+        os.sched_setaffinity(0, {cpus[0]})
+        return f"bound to CPU {cpus[0]} (of {len(cpus)} available)"
+    except (AttributeError, OSError) as e:       # pragma: no cover - non-Linux
+        return f"not bound to one CPU ({e}); threads pinned to 1"
+
+
+def parse_clip(text: str) -> tuple[str, float]:
+    name, _, turn = text.partition(":")
+    return name, float(turn) if turn else 0.0
+
+
+def groups(model) -> dict[str, np.ndarray]:
+    names = list(model.bone_names)
+    torso = [i for i, n in enumerate(names) if n in TORSO]
+    legs = [i for i, n in enumerate(names) if any(k in n for k in ("UpLeg", "Leg", "Foot", "ToeBase"))]
+    arms = [i for i in range(len(names)) if i not in torso and i not in legs]
+    return {"torso": np.array(torso), "arms": np.array(arms), "legs": np.array(legs)}
+
+
+def truth_arrays(model, truth: dict) -> tuple[np.ndarray, np.ndarray]:
+    """(F, B, 3) true joints (camera frame, model bone order) and (F, 3 + D) true poses."""
+    names = list(model.bone_names)
+    J = np.array([[fr["joints"][n] for n in names] for fr in truth["frames"]], dtype=np.float64)
+    P = np.array([fr["pose"] for fr in truth["frames"]], dtype=np.float64)
+    return J, P
+
+
+def shape_floor(model, shape, truth: dict, true_joints: np.ndarray, true_poses: np.ndarray) -> float:
+    """Mean joint error (mm) of the fitted shape posed in the true poses: what the shape costs."""
+    T = np.asarray(truth["camera_from_model"], dtype=np.float64)      # the stored poses include the lift
+    errs = [np.linalg.norm(transform(T, model.posed_joints(shape, p)) - tj, axis=1).mean()
+            for p, tj in zip(true_poses, true_joints)]
+    return 1000 * float(np.mean(errs))
+
+
+def evaluate(model, frames, true_joints: np.ndarray, seconds: float, n_seq: int, lost_mm: float) -> dict:
+    g = groups(model)
+    idx = [f.index for f in frames]
+    tracked = np.array([f.joints for f in frames])                       # (F, B, 3)
+    err = 1000 * np.linalg.norm(tracked - true_joints[idx], axis=2)      # (F, B) mm
+    per_frame = err.mean(axis=1)
+    late = per_frame[np.array(idx) >= SKIP_FRAMES]
+    bi = {n: model.bone_index(n) for n in LIMBS.values()}
+    lost = {k: int(np.sum(err[:, bi[b]] > lost_mm)) for k, b in LIMBS.items()}
+    any_lost = np.zeros(len(frames), bool)
+    for b in bi.values():
+        any_lost |= err[:, b] > lost_mm
+    hyp = Counter("db" if f.hypothesis.startswith("db:") else f.hypothesis for f in frames)
+    worst = int(np.argmax(per_frame))
+    return {
+        "frames": len(frames), "sequence_frames": n_seq,
+        "mean_mm": float(per_frame.mean()), "median_mm": float(np.median(per_frame)),
+        "after10_mean_mm": float(late.mean()) if late.size else float("nan"),
+        "after10_median_mm": float(np.median(late)) if late.size else float("nan"),
+        "max_frame_mm": float(per_frame.max()), "worst_frame": idx[worst],
+        "groups_mm": {k: float(err[:, v].mean()) for k, v in g.items()},
+        "lost_frames": lost, "frames_any_limb_lost": int(any_lost.sum()),
+        "first_lost_frame": int(idx[int(np.argmax(any_lost))]) if any_lost.any() else None,
+        "seconds": seconds, "fps": len(frames) / seconds if seconds > 0 else float("nan"),
+        "hypotheses": dict(hyp),
+        "db_entries_used": len({f.hypothesis for f in frames if f.hypothesis.startswith("db:")}),
+        "per_frame_mm": [round(float(x), 2) for x in per_frame],
+        "mean_score_mm": 1000 * float(np.mean([f.score for f in frames])),
+    }
+
+
+def run_tracker(model, shape, seq, posedb, true_joints, lost_mm, label, pixel) -> dict:
+    """track_sequence on seq, timed. If it raises at frame N (> 0) -- the error names the frame --
+    it is run again on frames 0..N-1 and the row says where it broke."""
+    def progress(frac, msg):
+        print(f"\r    {label}: {msg}   ", end="", file=sys.stderr, flush=True)
+        return False
+
+    broke = None
+    while True:
+        t = time.perf_counter()
+        try:
+            frames, _ = track_sequence(model, shape, seq, posedb=posedb, pixel=pixel, progress=progress)
+            break
+        except Exception as e:
+            m = re.search(r"\(frame (\d+)\)", str(e))
+            n = int(m.group(1)) if m else 0
+            print(file=sys.stderr)
+            if n <= 0 or broke is not None:
+                raise
+            broke = {"frame": n, "error": f"{type(e).__name__}: {e}"}
+            print(f"    {label}: failed at frame {n}, tracking frames 0..{n - 1} again", file=sys.stderr)
+            seq = subsequence(seq, 0, n)
+    seconds = time.perf_counter() - t
+    print(file=sys.stderr)
+    if not frames:
+        raise RuntimeError("no frame tracked")
+    res = evaluate(model, frames, true_joints, seconds, len(seq), lost_mm)
+    res["broke"] = broke
+    return res
+
+
+def subsequence(seq, a: int, b: int):
+    """Frames a..b-1 of a folder sequence (frame indices restart at 0)."""
+    return replace(seq, frames=seq.frames[a:b], timestamps=seq.timestamps[a:b],
+                   numbers=None if seq.numbers is None else seq.numbers[a:b])
+
+
+def in_view_window(true_joints: np.ndarray, camera, share: float) -> tuple[int, int]:
+    """The longest run of consecutive frames in which at least `share` of the true joints project
+    inside the image (in front of the camera)."""
+    F, B, _ = true_joints.shape
+    P = true_joints.reshape(-1, 3)
+    z = np.maximum(P[:, 2], 1e-6)
+    uv = camera.project(np.column_stack([P[:, :2], z]))
+    inside = (P[:, 2] > 0) & (uv[:, 0] >= 0) & (uv[:, 0] <= camera.width - 1) & (uv[:, 1] >= 0) \
+        & (uv[:, 1] <= camera.height - 1)
+    good = inside.reshape(F, B).mean(axis=1) >= share
+    best, start = (0, 0), None
+    for i, g in enumerate(list(good) + [False]):
+        if g and start is None:
+            start = i
+        elif not g and start is not None:
+            if i - start > best[1] - best[0]:
+                best = (start, i)
+            start = None
+    return best
+
+
+def start_pixel(seq, joint_cam: np.ndarray) -> tuple[int, int]:
+    """A pixel with a depth reading on the person in the first frame: the nearest one to the
+    projected chest joint whose depth is within 0.3 m of the joint's."""
+    depth = seq.frame(0)
+    u, v = seq.camera.project(joint_cam[None])[0]
+    vv, uu = np.nonzero(np.abs(depth - joint_cam[2]) < 0.3)
+    if not len(uu):
+        return int(round(u)), int(round(v))
+    k = int(np.argmin((uu - u) ** 2 + (vv - v) ** 2))
+    return int(uu[k]), int(vv[k])
+
+
+# --- parts -------------------------------------------------------------------------------------
+
+def personalize_body(model, sampler, key: int, distance: float, args, work: Path) -> dict:
+    d = work / f"person_{key}"
+    synth_command(key, "both", "scan", "kinect1", float(distance), "kinect1", d, args.seed,
+                  model=model, sampler=sampler)
+    t = time.perf_counter()
+    fit = personalize_depth(model, d / "front.png", d / "back.png", Camera.preset("kinect1"))
+    seconds = time.perf_counter() - t
+    _, verts = sampler.heldout(key)
+    true_rest = np.asarray(verts[: model.n_vertices], dtype=np.float64)
+    fitted = model.rest_vertices(fit.shape)
+    aligned = fitted + (true_rest.mean(0) - fitted.mean(0))
+    true_h = float(np.ptp(true_rest[:, 2]))
+    return {"shape": fit.shape, "seconds": seconds, "distance_m": float(distance),
+            "vertex_mean_mm": 1000 * float(np.linalg.norm(aligned - true_rest, axis=1).mean()),
+            "true_height_m": true_h, "height_error_mm": 1000 * (model.height(fit.shape) - true_h)}
+
+
+def run_one(model, sampler, posedb, person: dict, key: int, clip: str, turn: float, size, args,
+            work: Path) -> dict:
+    row = {"clip": clip, "turn_deg": turn, "body": key, "size": f"{size[0]}x{size[1]}",
+           "distance_m": person.get("distance_m")}
+    d = work / f"seq_{clip}_{key}_{size[0]}x{size[1]}"
+    try:
+        if "error" in person:
+            raise RuntimeError(f"personalization failed: {person['error']}")
+        t = time.perf_counter()
+        bvh = Path(args.cmu) / f"{clip}.bvh"
+        common = dict(shape_seed=key, fps=30, noise="kinect1", camera="kinect1", width=size[0], height=size[1],
+                      distance=person["distance_m"], frames=args.frames, out_dir=d, seed=args.seed, model=model,
+                      sampler=sampler)
+        if turn and not args.no_centre:
+            # a turned clip crosses the view: place it as synth_sequence_command does, then shift the
+            # root sideways (model X = the camera's x axis) so the crossing is centred on the camera
+            _, verts = sampler.heldout(key)
+            rest = np.asarray(verts[: model.n_vertices], dtype=np.float64)
+            motion, info = _retarget_bvh(bvh, model, model.project(rest), 30.0, args.frames)
+            motion, _ = place_motion(model, rest, motion, turn)
+            x = motion[:, 0]
+            row["centre_shift_m"] = -0.5 * float(x.min() + x.max())
+            motion[:, 0] += row["centre_shift_m"]
+            summary = synth_sequence_command(poses=motion, poses_fps=30.0, place=False, **common)
+            row["skipped_tpose"] = bool(info.get("skipped_tpose"))
+        else:
+            summary = synth_sequence_command(bvh=bvh, turn=turn, **common)
+            row["skipped_tpose"] = bool(summary["motion"].get("skipped_tpose"))
+        row["render_s"] = time.perf_counter() - t
+        row["rendered_frames"] = summary["frames"]
+        row["frames_at_border"] = summary.get("frames_body_at_border", 0)
+        row["frames_body_missing"] = summary.get("frames_body_missing", 0)
+        seq = read_sequence(d)
+        truth = read_truth(d)
+        tj, tp = truth_arrays(model, truth)
+        a, b = in_view_window(tj, seq.camera, args.in_view)
+        row["window"] = [a, b]
+        seq, tj, tp = subsequence(seq, a, b), tj[a:b], tp[a:b]
+        pixel = start_pixel(seq, tj[0, model.bone_index("Spine1")])
+        row["start_pixel"] = list(pixel)
+        root = tj[:, model.bone_index("Hips")]
+        row["root_depth_m"] = [float(root[:, 2].min()), float(root[:, 2].max())]
+        row["root_x_range_m"] = float(np.ptp(root[:, 0]))
+        row["shape_floor_mm"] = shape_floor(model, person["shape"], truth, tj, tp)
+        for label, db in (("baseline", None), ("tracker", posedb)):
+            try:
+                row[label] = run_tracker(model, person["shape"], seq, db, tj, args.lost_mm,
+                                         f"{clip} body {key} {row['size']} {label}", pixel)
+            except Exception as e:
+                row[label] = {"error": f"{type(e).__name__}: {e}"}
+                if args.verbose:
+                    traceback.print_exc()
+    except Exception as e:
+        row["error"] = f"{type(e).__name__}: {e}"
+        if args.verbose:
+            traceback.print_exc()
+    if not args.keep_data:
+        import shutil
+
+        shutil.rmtree(d, ignore_errors=True)
+    return row
+
+
+# --- report ------------------------------------------------------------------------------------
+
+def ok(r, label="tracker") -> bool:
+    return "error" not in r and label in r and "error" not in r[label]
+
+
+def hyp_text(h: dict) -> str:
+    return ", ".join(f"{k} {v}" for k, v in sorted(h.items(), key=lambda kv: -kv[1]))
+
+
+def report(rows: list[dict], args) -> dict:
+    print("## Per clip / body / size\n")
+    print(f"Joint error = mean over the 31 joints of |tracked - true| (mm, camera coordinates), then mean / "
+          f"median over frames; 'after 10' = mean over frames {SKIP_FRAMES}.. ; fps = frames / wall time of "
+          f"`track_sequence` (one core); shape floor = the personalized shape in the true poses. "
+          f"Tracker = with the shipped pose database; baseline = `posedb=None`; ratios are tracker / baseline "
+          f"(error < 1: the database helps; speed < 1: it costs).\n")
+    hdr = ["clip", "body", "size", "dist (m)", "frames", "shape floor (mm)",
+           "tracker mean / median (mm)", "tracker after 10 (mm)", "tracker fps",
+           "baseline mean / median (mm)", "baseline after 10 (mm)", "baseline fps",
+           "error ratio (mean, after 10)", "speed ratio", "winning hypothesis (tracker)"]
+    out = []
+    for r in rows:
+        head = [f"{r['clip']} ({CLIP_LABEL.get(r['clip'], '?')}{', turn %g' % r['turn_deg'] if r['turn_deg'] else ''})",
+                r["body"], r["size"], f1(r.get("distance_m"), 2)]
+        if "error" in r:
+            out.append(head + [f"**failed: {r['error']}**"] + ["-"] * (len(hdr) - 5))
+            continue
+        t, b = r.get("tracker", {}), r.get("baseline", {})
+        cells = [str(t.get("frames", b.get("frames", "-"))), f1(r["shape_floor_mm"])]
+        for x in (t, b):
+            if "error" in x:
+                cells += [f"**failed: {x['error']}**", "-", "-"]
+            else:
+                cells += [f"{f1(x['mean_mm'])} / {f1(x['median_mm'])}", f1(x["after10_mean_mm"]), f1(x["fps"], 2)]
+        if ok(r) and ok(r, "baseline"):
+            cells += [f"{t['mean_mm'] / b['mean_mm']:.2f}, {t['after10_mean_mm'] / b['after10_mean_mm']:.2f}",
+                      f"{t['fps'] / b['fps']:.2f}", hyp_text(t["hypotheses"])]
+        else:
+            cells += ["-", "-", hyp_text(t.get("hypotheses", {})) or "-"]
+        out.append(head + cells)
+    print(table(hdr, out) + "\n")
+
+    print("## Where it fails: joint groups and lost limbs\n")
+    print(f"Mean error per joint group (mm) and the number of frames in which a hand (LeftHand / RightHand "
+          f"joint) or a foot (LeftFoot / RightFoot) is more than {args.lost_mm:g} mm from the truth "
+          f"(L hand / R hand / L foot / R foot; 'any' = frames with at least one; 'first' = first such frame). "
+          f"Worst = the frame with the largest mean joint error.\n")
+    hdr = ["clip", "body", "size", "run", "torso", "arms", "legs", "lost L/R hand, L/R foot", "any (first)",
+           "worst frame (mm)", "db entries used"]
+    out = []
+    for r in rows:
+        if "error" in r:
+            continue
+        for label in ("tracker", "baseline"):
+            x = r.get(label, {})
+            if "error" in x or not x:
+                continue
+            lf = x["lost_frames"]
+            out.append([r["clip"], r["body"], r["size"], label, f1(x["groups_mm"]["torso"]), f1(x["groups_mm"]["arms"]),
+                        f1(x["groups_mm"]["legs"]),
+                        f"{lf['left hand']} / {lf['right hand']}, {lf['left foot']} / {lf['right foot']}",
+                        f"{x['frames_any_limb_lost']}/{x['frames']} ({x['first_lost_frame'] if x['first_lost_frame'] is not None else '-'})",
+                        f"{x['worst_frame']} ({f1(x['max_frame_mm'])})", x["db_entries_used"]])
+    print(table(hdr, out) + "\n")
+
+    print("## Sequences\n")
+    print("Frames tracked = the longest run of frames in which the body is mostly in view (--in-view); "
+          "'broke at' = the frame where `track_sequence` raised (then the frames before it were tracked "
+          "again and scored).\n")
+    hdr = ["clip", "body", "size", "T-pose skipped", "rendered", "tracked window", "centre shift (m)",
+           "root depth range (m)", "root sideways travel (m)", "frames at the border / body missing",
+           "broke at (tracker / baseline)", "render (s)"]
+    out = []
+    for r in rows:
+        if "root_depth_m" not in r:
+            continue
+        brk = []
+        for label in ("tracker", "baseline"):
+            x = r.get(label, {})
+            brk.append(str(x["broke"]["frame"]) if x.get("broke") else ("error" if "error" in x else "-"))
+        out.append([r["clip"], r["body"], r["size"], r["skipped_tpose"], r["rendered_frames"],
+                    f"{r['window'][0]}..{r['window'][1] - 1}", f1(r.get("centre_shift_m"), 2),
+                    f"{r['root_depth_m'][0]:.2f} - {r['root_depth_m'][1]:.2f}", f1(r["root_x_range_m"], 2),
+                    f"{r['frames_at_border']} / {r['frames_body_missing']}", " / ".join(brk), f1(r["render_s"], 1)])
+        for label in ("tracker", "baseline"):
+            x = r.get(label, {})
+            if x.get("broke"):
+                print(f"- {r['clip']} body {r['body']} {r['size']} {label} broke at frame {x['broke']['frame']}: "
+                      f"{x['broke']['error']}")
+    print("\n" + table(hdr, out) + "\n")
+
+    # summary in the issue's framing: over all sequences, per size
+    print("## Summary (issue framing)\n")
+    print("Per image size, over the sequences that ran: the mean of the per-sequence values "
+          "(errors in mm; fps = total frames / total tracking time).\n")
+    summary = {}
+    hdr = ["size", "sequences", "frames", "run", "mean joint error", "median joint error",
+           "error after 10 frames", "shape floor", "frames/s", "hypotheses won"]
+    out = []
+    sizes = sorted({r["size"] for r in rows}, key=lambda s: parse_size(s)[0])
+    for size in sizes:
+        grp = [r for r in rows if r["size"] == size and ok(r) and ok(r, "baseline")]
+        failed = sum(1 for r in rows if r["size"] == size) - len(grp)
+        s = {"sequences": len(grp), "failed": failed}
+        for label in ("tracker", "baseline"):
+            xs = [r[label] for r in grp]
+            if not xs:
+                continue
+            frames = sum(x["frames"] for x in xs)
+            secs = sum(x["seconds"] for x in xs)
+            hyp = Counter()
+            for x in xs:
+                hyp.update(x["hypotheses"])
+            s[label] = {"mean_mm": float(np.mean([x["mean_mm"] for x in xs])),
+                        "median_mm": float(np.mean([x["median_mm"] for x in xs])),
+                        "after10_mean_mm": float(np.mean([x["after10_mean_mm"] for x in xs if np.isfinite(x["after10_mean_mm"])]
+                                                         or [np.nan])),
+                        "fps": frames / secs, "frames": frames, "hypotheses": dict(hyp)}
+            out.append([size, f"{len(grp)}" + (f" ({failed} failed)" if failed else ""), frames, label,
+                        f1(s[label]["mean_mm"]), f1(s[label]["median_mm"]), f1(s[label]["after10_mean_mm"]),
+                        f1(float(np.mean([r["shape_floor_mm"] for r in grp]))), f1(s[label]["fps"], 2),
+                        hyp_text(dict(hyp))])
+        if "tracker" in s and "baseline" in s:
+            s["error_ratio"] = s["tracker"]["mean_mm"] / s["baseline"]["mean_mm"]
+            s["after10_ratio"] = s["tracker"]["after10_mean_mm"] / s["baseline"]["after10_mean_mm"]
+            s["speed_ratio"] = s["tracker"]["fps"] / s["baseline"]["fps"]
+            out.append([size, "", "", "**tracker / baseline**", f"{s['error_ratio']:.2f}",
+                        f"{s['tracker']['median_mm'] / s['baseline']['median_mm']:.2f}", f"{s['after10_ratio']:.2f}",
+                        "", f"{s['speed_ratio']:.2f}", ""])
+        summary[size] = s
+    print(table(hdr, out) + "\n")
+    return summary
+
+
+# --- main --------------------------------------------------------------------------------------
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+                                 formatter_class=argparse.RawDescriptionHelpFormatter,
+                                 epilog="Prints Markdown tables; writes results.json to --out.")
+    ap.add_argument("--frames", type=int, default=60, help="at most this many frames per sequence (default 60)")
+    ap.add_argument("--clips", nargs="+", default=list(DEFAULT_CLIPS),
+                    help="CMU clips NAME or NAME:TURN (default 131_01 09_01:90 75_17)")
+    ap.add_argument("--bodies", type=int, nargs="+", default=[200, 201], help="held-out body keys (default 200 201)")
+    ap.add_argument("--sizes", nargs="+", default=["320x240", "640x480"], help="image sizes (default 320x240 640x480)")
+    ap.add_argument("--big-clips", nargs="*", default=["131_01"],
+                    help="clips that also run at sizes above 320x240 (default 131_01; 'all' for every clip)")
+    ap.add_argument("--min-distance", type=float, default=2.0, help="m (default 2.0)")
+    ap.add_argument("--max-distance", type=float, default=3.0, help="m (default 3.0)")
+    ap.add_argument("--seed", type=int, default=0, help="seed of distances and noise (default 0)")
+    ap.add_argument("--in-view", type=float, default=0.8,
+                    help="track the longest run of frames in which at least this share of the true joints project "
+                         "inside the image (default 0.8: a runner entering or leaving the view is cut off)")
+    ap.add_argument("--no-centre", action="store_true",
+                    help="do not centre a turned clip's sideways travel on the camera")
+    ap.add_argument("--lost-mm", type=float, default=200.0, help="a hand/foot this far off counts as lost (default 200)")
+    ap.add_argument("--cmu", default=str(DEFAULT_CMU), help="folder of the CMU BVH clips")
+    ap.add_argument("--out", default=str(DEFAULT_OUT), help="folder for results.json (default out/bench_track)")
+    ap.add_argument("--keep-data", action="store_true", help="keep the rendered sequences in OUT/data")
+    ap.add_argument("--verbose", action="store_true", help="tracebacks of failures")
+    args = ap.parse_args(argv)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    clips = [parse_clip(c) for c in args.clips]
+    sizes = [parse_size(s) for s in args.sizes]
+
+    t_start = time.perf_counter()
+    affinity = pin_one_cpu()
+    print("# Tracking benchmark\n")
+    print(f"Python {platform.python_version()}, numpy {np.__version__}, {platform.machine()}, "
+          f"{os.cpu_count()} CPUs; OMP/OPENBLAS/MKL_NUM_THREADS=1, {affinity}.\n")
+    t = time.perf_counter()
+    model = load_model()
+    from core.makehuman import BodySampler
+
+    sampler = BodySampler()
+    posedb = load_posedb(model=model)
+    print(f"Model: {model.n_vertices} vertices, {len(model.bone_names)} joints; pose database: {len(posedb)} "
+          f"entries; loaded in {time.perf_counter() - t:.1f} s. Clips: "
+          + ", ".join(f"{c}{':' + format(tu, 'g') if tu else ''}" for c, tu in clips)
+          + f"; bodies {args.bodies}; sizes {args.sizes} (above 320x240 only for "
+          f"{'every clip' if 'all' in args.big_clips else ', '.join(args.big_clips) or 'no clip'}); "
+          f"at most {args.frames} frames at 30 fps; Kinect v1 noise; seed {args.seed}.\n")
+
+    distances = np.random.default_rng([args.seed, 7]).uniform(args.min_distance, args.max_distance, len(args.bodies))
+    tmp = tempfile.TemporaryDirectory(prefix="bench_track_")
+    work = out / "data" if args.keep_data else Path(tmp.name)
+    work.mkdir(parents=True, exist_ok=True)
+    persons, rows = {}, []
+    try:
+        prow = []
+        for key, dist in zip(args.bodies, distances):
+            try:
+                persons[key] = personalize_body(model, sampler, key, dist, args, work)
+                p = persons[key]
+                prow.append([key, f1(dist, 2), f1(p["true_height_m"], 3), f1(p["vertex_mean_mm"]),
+                             f"{p['height_error_mm']:+.1f}", f1(p["seconds"], 2)])
+            except Exception as e:
+                persons[key] = {"error": f"{type(e).__name__}: {e}", "distance_m": float(dist)}
+                prow.append([key, f1(dist, 2), "-", "-", "-", f"failed: {persons[key]['error']}"])
+                if args.verbose:
+                    traceback.print_exc()
+            print(f"  personalized body {key}", file=sys.stderr, flush=True)
+        print("## Personalization (front/back pair, Kinect v1 640x480, same distance as the sequences)\n")
+        print(table(["body", "dist (m)", "true height (m)", "vertex error, aligned (mm)", "height error (mm)",
+                     "personalize_depth (s)"], prow) + "\n")
+        for clip, turn in clips:
+            for key in args.bodies:
+                for size in sizes:
+                    if size != (320, 240) and size[0] > 320 and "all" not in args.big_clips \
+                            and clip not in args.big_clips:
+                        continue
+                    print(f"  {clip} body {key} {size[0]}x{size[1]} ...", file=sys.stderr, flush=True)
+                    rows.append(run_one(model, sampler, posedb, persons[key], key, clip, turn, size, args, work))
+                    r = rows[-1]
+                    if "error" in r:
+                        print(f"    failed: {r['error']}", file=sys.stderr, flush=True)
+    finally:
+        tmp.cleanup()
+
+    summary = report(rows, args)
+    total = time.perf_counter() - t_start
+    results = {"args": vars(args), "affinity": affinity, "posedb_entries": len(posedb),
+               "persons": {str(k): {kk: (vv.tolist() if isinstance(vv, np.ndarray) else vv) for kk, vv in p.items()}
+                           for k, p in persons.items()},
+               "rows": rows, "summary": summary, "total_s": total}
+    (out / "results.json").write_text(json.dumps(results, indent=1, default=float) + "\n")
+    print(f"Total benchmark time {total:.0f} s. Results: `{out / 'results.json'}`.")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
