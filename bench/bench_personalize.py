@@ -46,13 +46,11 @@ from __future__ import annotations
 
 import os
 
-for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-    os.environ[_var] = "1"
+from common import REPO, f1, pin_one_cpu, table, yes  # first: pins BLAS threads before numpy loads
 
 import argparse  # noqa: E402
 import json  # noqa: E402
 import platform  # noqa: E402
-import statistics  # noqa: E402
 import sys  # noqa: E402
 import tempfile  # noqa: E402
 import time  # noqa: E402
@@ -60,9 +58,6 @@ import traceback  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
-
-REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
 
 from core.camera import Camera, transform  # noqa: E402
 from core.meshio import read_mesh  # noqa: E402
@@ -84,28 +79,12 @@ GOAL_SCAN_ORACLE_FACTOR = 1.1
 
 # --- helpers -----------------------------------------------------------------------------------
 
-def table(headers, rows) -> str:
-    out = ["| " + " | ".join(headers) + " |", "|" + "|".join("---" for _ in headers) + "|"]
-    for r in rows:
-        out.append("| " + " | ".join(str(c) for c in r) + " |")
-    return "\n".join(out)
 
 
-def f1(x, nd=1) -> str:
-    return "-" if x is None or (isinstance(x, float) and not np.isfinite(x)) else f"{x:.{nd}f}"
 
 
-def yes(ok) -> str:
-    return "yes" if ok else "**no**"
 
 
-def pin_one_cpu() -> str:
-    try:
-        cpus = sorted(os.sched_getaffinity(0))
-        os.sched_setaffinity(0, {cpus[0]})
-        return f"bound to CPU {cpus[0]} (of {len(cpus)} available)"
-    except (AttributeError, OSError) as e:       # pragma: no cover - non-Linux
-        return f"not bound to one CPU ({e}); threads pinned to 1"
 
 
 def vertex_errors(model, shape, true_rest) -> dict:

@@ -54,8 +54,7 @@ from __future__ import annotations
 
 import os
 
-for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-    os.environ[_var] = "1"
+from common import REPO, f1, pin_one_cpu, table  # first: pins BLAS threads before numpy loads
 
 import argparse  # noqa: E402
 import json  # noqa: E402
@@ -70,9 +69,6 @@ from dataclasses import replace  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
-
-REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
 
 from core.camera import Camera, transform  # noqa: E402
 from core.model import load_model  # noqa: E402
@@ -96,24 +92,10 @@ SKIP_FRAMES = 10
 
 # --- helpers -----------------------------------------------------------------------------------
 
-def table(headers, rows) -> str:
-    out = ["| " + " | ".join(headers) + " |", "|" + "|".join("---" for _ in headers) + "|"]
-    for r in rows:
-        out.append("| " + " | ".join(str(c) for c in r) + " |")
-    return "\n".join(out)
 
 
-def f1(x, nd=1) -> str:
-    return "-" if x is None or (isinstance(x, float) and not np.isfinite(x)) else f"{x:.{nd}f}"
 
 
-def pin_one_cpu() -> str:
-    try:
-        cpus = sorted(os.sched_getaffinity(0))
-        os.sched_setaffinity(0, {cpus[0]})
-        return f"bound to CPU {cpus[0]} (of {len(cpus)} available)"
-    except (AttributeError, OSError) as e:       # pragma: no cover - non-Linux
-        return f"not bound to one CPU ({e}); threads pinned to 1"
 
 
 def parse_clip(text: str) -> tuple[str, float]:
@@ -129,12 +111,6 @@ def groups(model) -> dict[str, np.ndarray]:
     return {"torso": np.array(torso), "arms": np.array(arms), "legs": np.array(legs)}
 
 
-def truth_arrays(model, truth: dict) -> tuple[np.ndarray, np.ndarray]:
-    """(F, B, 3) true joints (camera frame, model bone order) and (F, 3 + D) true poses."""
-    names = list(model.bone_names)
-    J = np.array([[fr["joints"][n] for n in names] for fr in truth["frames"]], dtype=np.float64)
-    P = np.array([fr["pose"] for fr in truth["frames"]], dtype=np.float64)
-    return J, P
 
 
 def shape_floor(model, shape, truth: dict, true_joints: np.ndarray, true_poses: np.ndarray) -> float:
@@ -299,7 +275,9 @@ def run_one(model, sampler, posedb, person: dict, key: int, clip: str, turn: flo
         row["frames_body_missing"] = summary.get("frames_body_missing", 0)
         seq = read_sequence(d)
         truth = read_truth(d)
-        tj, tp = truth_arrays(model, truth)
+        # read_truth gives joints (F, B, 3) in the file's bone order, which is the model's
+        assert truth["bone_names"] == list(model.bone_names), "truth.json bone order differs from the model's"
+        tj, tp = truth["joints"], truth["poses"]
         a, b = in_view_window(tj, seq.camera, args.in_view)
         row["window"] = [a, b]
         seq, tj, tp = subsequence(seq, a, b), tj[a:b], tp[a:b]
