@@ -147,6 +147,13 @@ def transform(T: np.ndarray, points: np.ndarray) -> np.ndarray:
     return points @ T[:3, :3].T + T[:3, 3]
 
 
+def plane_in_model(plane_cam, cam_from_model: np.ndarray) -> np.ndarray:
+    """A plane (a, b, c, d), a x + b y + c z + d = 0 in camera coordinates, expressed in the model
+    frame of `cam_from_model`: n.(R x + t) + d = 0, so (R^T n, n.t + d)."""
+    n, d = np.asarray(plane_cam[:3], float), float(plane_cam[3])
+    return np.append(cam_from_model[:3, :3].T @ n, n @ cam_from_model[:3, 3] + d)
+
+
 def invert(T: np.ndarray) -> np.ndarray:
     """Inverse of a 4x4 rigid transform."""
     Ti = np.eye(4)

@@ -34,7 +34,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial import cKDTree
 
-from .camera import Camera, invert, transform
+from .camera import Camera, invert, plane_in_model, transform
 from .energies import Correspondences
 from .fitting import Priors, View, fit
 from .model import BodyModel
@@ -391,10 +391,7 @@ def view_from_points(model: BodyModel, points: np.ndarray, valid: np.ndarray, ca
     own = align_view(seg.points, model.pose(shape, initial_pose).vertices, up)
     cam_from_model = own if frame is None else frame
     model_from_cam = invert(cam_from_model)
-    floor = None
-    if seg.floor is not None:          # n.p + d = 0 in the camera  ->  (R^T n).x + (n.t + d) = 0 here
-        n_c, d_c = np.asarray(seg.floor[:3], float), float(seg.floor[3])
-        floor = np.append(cam_from_model[:3, :3].T @ n_c, n_c @ cam_from_model[:3, 3] + d_c)
+    floor = None if seg.floor is None else plane_in_model(seg.floor, cam_from_model)
     view = ViewData(name, transform(model_from_cam, seg.points), seg.normals @ model_from_cam[:3, :3].T,
                     cam_from_model, camera, floor)
     return view, seg, own

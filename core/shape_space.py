@@ -76,7 +76,3 @@ def build_shape_space(meshes: np.ndarray, components: int | None = None, target:
     return ShapeSpace(mean=mean.reshape(P, 3), basis=basis.reshape(R, P, 3),
                       variances=lam[:R].copy(), explained=explained)
 
-
-def project(space: ShapeSpace, mesh: np.ndarray) -> np.ndarray:
-    """Shape coefficients phi (R,) of a mesh (P, 3): the least-squares fit in the span of Phi."""
-    return space.basis.reshape(len(space.variances), -1) @ (np.asarray(mesh, np.float64) - space.mean).ravel()

@@ -17,13 +17,13 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial import cKDTree
 
-from .camera import Camera, invert, transform
+from .camera import Camera, invert, plane_in_model, transform
 from .errors import InputError
 from .energies import Correspondences, vertex_jacobian, JacobianCache
 from .fitting import Priors, View, fit
 from .model import BodyModel
 from .personalize import ViewData, align_view, correspondences, floor_terms, sole_vertices, visible_vertices, yaw_index
-from .posedb import PoseDB, pose_feature, root_yaw
+from .posedb import PoseDB, root_yaw
 from .skinning import normalize, vertex_normals
 from .solver import SolverOptions
 
@@ -72,18 +72,17 @@ class Tracker:
         self.pelvis_offset = None
 
     # --- data -------------------------------------------------------------------------------
-    def view(self, points_cam: np.ndarray, normals_cam: np.ndarray, up=None, floor_cam=None) -> ViewData:
+    def view(self, points_cam: np.ndarray, normals_cam: np.ndarray, floor_cam=None) -> ViewData:
+        """The frame's points in the model frame; floor_cam (a, b, c, d) in camera coordinates."""
         if self.cam_from_model is None:       # the camera is static: one frame for the whole run
             body = self.model.pose(self.shape, self.model.zero_pose()).vertices
+            up = None if floor_cam is None else np.asarray(floor_cam[:3], float)
             self.cam_from_model = align_view(points_cam, body, up)
         M = invert(self.cam_from_model)
         if len(points_cam) > self.n_points:
             pick = self.rng.choice(len(points_cam), self.n_points, replace=False)
             points_cam, normals_cam = points_cam[pick], normals_cam[pick]
-        floor = None
-        if floor_cam is not None:           # n.p + d = 0 in the camera -> (R^T n).x + (n.t + d) = 0 here
-            n_c, d_c = np.asarray(floor_cam[:3], float), float(floor_cam[3])
-            floor = np.append(self.cam_from_model[:3, :3].T @ n_c, n_c @ self.cam_from_model[:3, 3] + d_c)
+        floor = None if floor_cam is None else plane_in_model(floor_cam, self.cam_from_model)
         return ViewData("frame", transform(M, points_cam), normals_cam @ M[:3, :3].T, self.cam_from_model,
                         self.camera, floor)
 
@@ -188,8 +187,7 @@ class Tracker:
 
     def step(self, index: int, t: float, seg) -> TrackFrame:
         t0 = time.perf_counter()
-        view = self.view(seg.points, seg.normals, None if seg.floor is None else np.asarray(seg.floor[:3]),
-                         seg.floor)
+        view = self.view(seg.points, seg.normals, seg.floor)
         hyps = []
         if self.previous is not None:
             hyps.append(("previous", self.previous.copy()))
