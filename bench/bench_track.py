@@ -15,8 +15,11 @@ For every held-out body (``--bodies``, MakeHuman ``BodySampler.heldout(key)``):
    skipped by the renderer itself) into a temporary folder with truth.json; then, in the same
    process and on the same frames,
    - the tracker as shipped: ``track_sequence(model, shape, seq, posedb=load_posedb())``, and
-   - the baseline: the same tracker without the pose database (``posedb=None``: frame-to-frame
-     refinement from the previous pose only).
+   - the local-only baseline: the same tracker without the pose database (``posedb=None``:
+     frame-to-frame refinement from the previous pose only), and
+   - the database-only baseline (``database_only=True``): every frame on its own, from the
+     database poses nearest to its geodesic extrema at four headings, refined; no previous pose
+     (--no-dbonly skips it).
    Only ``track_sequence`` is timed (frame decoding and segmentation included).
 
    Three things keep a sequence trackable, all reported: (a) a turned clip (the runner) is placed
@@ -165,7 +168,7 @@ def evaluate(model, frames, true_joints: np.ndarray, seconds: float, n_seq: int,
     }
 
 
-def run_tracker(model, shape, seq, posedb, true_joints, lost_mm, label, pixel) -> dict:
+def run_tracker(model, shape, seq, posedb, true_joints, lost_mm, label, pixel, **options) -> dict:
     """track_sequence on seq, timed. If it raises at frame N (> 0) -- the error names the frame --
     it is run again on frames 0..N-1 and the row says where it broke."""
     def progress(frac, msg):
@@ -176,7 +179,8 @@ def run_tracker(model, shape, seq, posedb, true_joints, lost_mm, label, pixel) -
     while True:
         t, tc = time.perf_counter(), time.process_time()
         try:
-            frames, tracker = track_sequence(model, shape, seq, posedb=posedb, pixel=pixel, progress=progress)
+            frames, tracker = track_sequence(model, shape, seq, posedb=posedb, pixel=pixel, progress=progress,
+                                             **options)
             break
         except Exception as e:
             m = re.search(r"\(frame (\d+)\)", str(e))
@@ -336,10 +340,13 @@ def run_one(model, sampler, posedb, person: dict, key: int, clip: str, turn: flo
         row["root_depth_m"] = [float(root[:, 2].min()), float(root[:, 2].max())]
         row["root_x_range_m"] = float(np.ptp(root[:, 0]))
         row["shape_floor_mm"] = shape_floor(model, person["shape"], truth, tj, tp)
-        for label, db in (("baseline", None), ("tracker", posedb)):
+        for label, db, options in (("baseline", None, {}), ("tracker", posedb, {}),
+                                   ("dbonly", posedb, {"database_only": True})):
+            if label == "dbonly" and args.no_dbonly:
+                continue
             try:
                 row[label] = run_tracker(model, person["shape"], seq, db, tj, args.lost_mm,
-                                         f"{clip} body {key} {row['size']} {label}", pixel)
+                                         f"{clip} body {key} {row['size']} {label}", pixel, **options)
             except Exception as e:
                 row[label] = {"error": f"{type(e).__name__}: {e}"}
                 if args.verbose:
@@ -372,12 +379,14 @@ def report(rows: list[dict], args) -> dict:
     print(f"Joint error = mean over the 31 joints of |tracked - true| (mm, camera coordinates), then mean / "
           f"median over frames; 'after 10' = mean over frames {SKIP_FRAMES}.. ; fps = frames / wall time of "
           f"`track_sequence` (one core); shape floor = the personalized shape in the true poses. "
-          f"Tracker = with the shipped pose database; baseline = `posedb=None`; ratios are tracker / baseline "
+          f"Tracker = with the shipped pose database; baseline = `posedb=None` (local only); database-only = "
+          f"`database_only=True` (no previous pose); ratios are tracker / baseline "
           f"(error < 1: the database helps; speed < 1: it costs).\n")
     hdr = ["clip", "body", "size", "dist (m)", "frames", "shape floor (mm)",
            "tracker mean / median (mm)", "tracker after 10 (mm)", "tracker fps",
            "baseline mean / median (mm)", "baseline after 10 (mm)", "baseline fps",
-           "error ratio (mean, after 10)", "speed ratio", "winning hypothesis (tracker)"]
+           "error ratio (mean, after 10)", "speed ratio", "database-only mean (mm) / fps",
+           "winning hypothesis (tracker)"]
     out = []
     for r in rows:
         head = [f"{r['clip']} ({CLIP_LABEL.get(r['clip'], '?')}{', turn %g' % r['turn_deg'] if r['turn_deg'] else ''})",
@@ -392,11 +401,14 @@ def report(rows: list[dict], args) -> dict:
                 cells += [f"**failed: {x['error']}**", "-", "-"]
             else:
                 cells += [f"{f1(x['mean_mm'])} / {f1(x['median_mm'])}", f1(x["after10_mean_mm"]), f1(x["fps"], 2)]
+        o = r.get("dbonly", {})
+        dbo = f"{f1(o['mean_mm'])} / {f1(o['fps'], 2)}" if ok(r, "dbonly") else (
+            f"failed: {o['error']}" if "error" in o else "-")
         if ok(r) and ok(r, "baseline"):
             cells += [f"{t['mean_mm'] / b['mean_mm']:.2f}, {t['after10_mean_mm'] / b['after10_mean_mm']:.2f}",
-                      f"{t['fps'] / b['fps']:.2f}", hyp_text(t["hypotheses"])]
+                      f"{t['fps'] / b['fps']:.2f}", dbo, hyp_text(t["hypotheses"])]
         else:
-            cells += ["-", "-", hyp_text(t.get("hypotheses", {})) or "-"]
+            cells += ["-", "-", dbo, hyp_text(t.get("hypotheses", {})) or "-"]
         out.append(head + cells)
     print(table(hdr, out) + "\n")
 
@@ -486,8 +498,8 @@ def report(rows: list[dict], args) -> dict:
         grp = [r for r in rows if r["size"] == size and ok(r) and ok(r, "baseline")]
         failed = sum(1 for r in rows if r["size"] == size) - len(grp)
         s = {"sequences": len(grp), "failed": failed}
-        for label in ("tracker", "baseline"):
-            xs = [r[label] for r in grp]
+        for label in ("tracker", "baseline", "dbonly"):
+            xs = [r[label] for r in grp if ok(r, label)]
             if not xs:
                 continue
             frames = sum(x["frames"] for x in xs)
@@ -520,6 +532,13 @@ def report(rows: list[dict], args) -> dict:
             out.append([size, "", "", "**tracker / baseline**", f"{s['error_ratio']:.2f}",
                         f"{s['tracker']['median_mm'] / s['baseline']['median_mm']:.2f}", f"{s['after10_ratio']:.2f}",
                         "", "", f"{s['speed_ratio']:.2f}", f"{s['cpu_speed_ratio']:.2f}", "", "", "", ""])
+        if "tracker" in s and "dbonly" in s:
+            t, o = s["tracker"], s["dbonly"]
+            s["dbonly_error_ratio"] = t["mean_mm"] / o["mean_mm"]
+            s["dbonly_speed_ratio"] = t["fps"] / o["fps"]
+            out.append([size, "", "", "**tracker / database-only**", f"{s['dbonly_error_ratio']:.2f}",
+                        f"{t['median_mm'] / o['median_mm']:.2f}", f"{t['after10_mean_mm'] / o['after10_mean_mm']:.2f}",
+                        "", "", f"{s['dbonly_speed_ratio']:.2f}", f"{t['cpu_fps'] / o['cpu_fps']:.2f}", "", "", "", ""])
         summary[size] = s
     print(table(hdr, out) + "\n")
     return summary
@@ -555,6 +574,7 @@ def main(argv=None) -> int:
     ap.add_argument("--cmu", default=str(DEFAULT_CMU), help="folder of the CMU BVH clips")
     ap.add_argument("--out", default=str(DEFAULT_OUT), help="folder for results.json (default out/bench_track)")
     ap.add_argument("--keep-data", action="store_true", help="keep the rendered sequences in OUT/data")
+    ap.add_argument("--no-dbonly", action="store_true", help="skip the database-only baseline")
     ap.add_argument("--verbose", action="store_true", help="tracebacks of failures")
     args = ap.parse_args(argv)
     out = Path(args.out)

@@ -125,7 +125,8 @@ class Tracker:
     benchmark clips, but some arm resets come later: off by default); a look-up's
     hypothesis replaces a good local fit only when its score is below switch_margin times that
     fit's. first_coarse: iterations of the first frame's coarse pass over all its hypotheses;
-    first_keep: how many of them are then fitted to the end.
+    first_keep: how many of them are then fitted to the end. database_only: no local tracking,
+    every frame from the database alone (`_database_only`: the benchmark's second baseline).
     skipped: the frames `track_sequence` could not use; lookups: how many frames asked the
     database."""
 
@@ -153,6 +154,7 @@ class Tracker:
     bad_ratio: float = 1.5
     point_weight: float = 0.2
     weak_prior: float = 1e-4
+    database_only: bool = False
     cam_from_model: np.ndarray | None = None
     previous: np.ndarray | None = None
     skipped: list = field(default_factory=list)     # frames without a person: {"index", "reason"}
@@ -501,11 +503,25 @@ class Tracker:
         fitted = self.screen(hyps, data, INIT_SCHEDULE, keep=self.first_keep, split=self.first_coarse)
         return min(((self.evaluate(p, data)[0], name, p) for _, name, p in fitted), key=lambda x: x[0])
 
+    def _database_only(self, data: FrameData) -> tuple[float, str, np.ndarray]:
+        """The database-only baseline: every frame on its own, from the `candidates` database
+        poses nearest to its geodesic extrema at each of four headings, screened and refined
+        (`screen`); no previous pose, no local tracking (Baak et al.'s look-up alone)."""
+        if self.posedb is None:
+            raise ValueError("the database-only tracker needs a pose database")
+        hyps = [(f"db:{i}", p) for yaw in (0.0, np.pi / 2, -np.pi / 2, np.pi)
+                for i, p in self.database_poses(data, yaw, self.candidates)]
+        if not hyps:                       # no extrema: the frame's points are too few
+            hyps = [("rest", self.place(self.model.zero_pose(), data))]
+        return self.screen(hyps, data, RESET_SCHEDULE, keep=1)[0]
+
     def step(self, index: int, t: float, seg) -> TrackFrame:
         """Track one frame given its segmentation (`core.segment.Segmentation`, camera frame)."""
         t0 = time.perf_counter()
         data = self.frame_data(seg)
-        if self.previous is None:
+        if self.database_only:
+            score, name, pose = self._database_only(data)
+        elif self.previous is None:
             score, name, pose = self._first(data)
         else:
             pred = self.previous.copy()

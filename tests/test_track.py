@@ -278,6 +278,21 @@ def test_tracker_follows_a_cmu_walk(model, walk):
     assert all(f.hypothesis for f in frames) and np.all(np.isfinite([f.score for f in frames]))
 
 
+def test_database_only_baseline_tracks_each_frame_on_its_own(model, walk):
+    """The benchmark's database-only baseline: every frame from database poses alone (no
+    previous pose), so every winner is a database entry; it finds the person's rough pose but is
+    much worse than tracking (the database holds no walk). Without a database it refuses."""
+    seq, truth, shape = walk
+    short = _subsequence(seq, range(6))
+    frames, _ = track_sequence(model, shape, short, posedb=load_posedb(model=model), database_only=True)
+    err = _errors(frames, truth["joints"])
+    print("database-only joint error per frame (mm):", np.round(err).astype(int))
+    assert len(frames) == 6 and all(f.hypothesis.startswith("db:") for f in frames)
+    assert np.median(err) < 120.0                                  # measured 70 mm (tracking: 19)
+    with pytest.raises(ValueError, match="needs a pose database"):
+        track_sequence(model, shape, short, posedb=None, database_only=True)
+
+
 @pytest.fixture(scope="module")
 def side_step(model, sampler, tmp_path_factory):
     """40 frames of the CMU walk 131_01 on held-out body 4, facing the camera at 2.6 m, while the
