@@ -221,7 +221,7 @@ def forced_jump(model, shape, seq, true_joints, posedb, pixel, args) -> dict:
     out = {"removed": [a, b], "frames": len(keep)}
     for label, db in (("baseline", None), ("tracker", posedb)):
         try:
-            frames, _ = track_sequence(model, shape, cut, posedb=db, pixel=pixel)
+            frames, _ = track_sequence(model, shape, cut, posedb=db, pixel=pixel, **tracker_options(args))
         except Exception as e:
             out[label] = {"error": f"{type(e).__name__}: {e}"}
             continue
@@ -233,6 +233,21 @@ def forced_jump(model, shape, seq, true_joints, posedb, pixel, args) -> dict:
         out[label] = {"before_median_mm": float(np.median(before)) if before else None, "limit_mm": limit,
                       "recovered_after": k, "after_mean_mm": float(np.mean([e for e in after if np.isfinite(e)])),
                       "after5_mean_mm": float(np.mean(after[:5]))}
+    return out
+
+
+def tracker_options(args) -> dict:
+    """--option NAME=VALUE settings as Tracker keyword arguments (numbers where they parse)."""
+    out = {}
+    for text in args.option:
+        name, _, value = text.partition("=")
+        try:
+            out[name] = int(value)
+        except ValueError:
+            try:
+                out[name] = float(value)
+            except ValueError:
+                out[name] = value
     return out
 
 
@@ -346,7 +361,8 @@ def run_one(model, sampler, posedb, person: dict, key: int, clip: str, turn: flo
                 continue
             try:
                 row[label] = run_tracker(model, person["shape"], seq, db, tj, args.lost_mm,
-                                         f"{clip} body {key} {row['size']} {label}", pixel, **options)
+                                         f"{clip} body {key} {row['size']} {label}", pixel,
+                                         **tracker_options(args), **options)
             except Exception as e:
                 row[label] = {"error": f"{type(e).__name__}: {e}"}
                 if args.verbose:
@@ -574,6 +590,9 @@ def main(argv=None) -> int:
     ap.add_argument("--cmu", default=str(DEFAULT_CMU), help="folder of the CMU BVH clips")
     ap.add_argument("--out", default=str(DEFAULT_OUT), help="folder for results.json (default out/bench_track)")
     ap.add_argument("--keep-data", action="store_true", help="keep the rendered sequences in OUT/data")
+    ap.add_argument("--posedb", metavar="FILE", help="pose database (default: the shipped one)")
+    ap.add_argument("--option", action="append", default=[], metavar="NAME=VALUE",
+                    help="a Tracker setting for the tracker and both baselines (repeatable), e.g. follow_centroid=0")
     ap.add_argument("--no-dbonly", action="store_true", help="skip the database-only baseline")
     ap.add_argument("--verbose", action="store_true", help="tracebacks of failures")
     args = ap.parse_args(argv)
@@ -592,7 +611,7 @@ def main(argv=None) -> int:
     from core.makehuman import BodySampler
 
     sampler = BodySampler()
-    posedb = load_posedb(model=model)
+    posedb = load_posedb(args.posedb, model=model)
     print(f"Model: {model.n_vertices} vertices, {len(model.bone_names)} joints; pose database: {len(posedb)} "
           f"entries; loaded in {time.perf_counter() - t:.1f} s. Clips: "
           + ", ".join(f"{c}{':' + format(tu, 'g') if tu else ''}" for c, tu in clips)

@@ -155,6 +155,7 @@ class Tracker:
     point_weight: float = 0.2
     weak_prior: float = 1e-4
     database_only: bool = False
+    follow_centroid: bool = True
     cam_from_model: np.ndarray | None = None
     previous: np.ndarray | None = None
     skipped: list = field(default_factory=list)     # frames without a person: {"index", "reason"}
@@ -172,6 +173,7 @@ class Tracker:
         self.sole_kernel = PoseKernel(m, self.shape, self.soles)
         self.height = m.height(self.shape)
         self.before = None                     # the pose two frames back, for the velocity
+        self.last_centroid = None              # the previous frame's data centroid (model frame)
         self.last_lookup = -10 ** 9
         self.wait = self.cooldown              # frames between look-ups now (see `step`)
         self.bad_in_vain = False               # the last look-up for a bad fit changed nothing
@@ -368,13 +370,17 @@ class Tracker:
         d2, j2 = cKDTree(V[fac]).query(data.points, distance_upper_bound=cap)
         return self._stats(V, N, vis, fac, d1, j1, d2, j2, gap, data, cap)
 
+    def visible_centroid(self, pose: np.ndarray) -> np.ndarray:
+        """Centroid (3,) of the subset vertices facing the camera in `pose` (model frame, m)."""
+        V, N = self.kernel.skin(self.kernel.fk(pose))
+        facing = np.einsum("ij,ij->i", N, self.camera_centre - V) > 0
+        return V[facing].mean(axis=0) if facing.any() else V.mean(axis=0)
+
     def place(self, pose: np.ndarray, data: FrameData) -> np.ndarray:
         """The pose moved (root translation only) so its visible vertices' centroid lies on the
         data's centroid."""
         pose = np.array(pose, dtype=np.float64)
-        V, N = self.kernel.skin(self.kernel.fk(pose))
-        facing = np.einsum("ij,ij->i", N, self.camera_centre - V) > 0
-        pose[:3] += data.centroid - (V[facing].mean(axis=0) if facing.any() else V.mean(axis=0))
+        pose[:3] += data.centroid - self.visible_centroid(pose)
         return pose
 
     # --- the database -------------------------------------------------------------------------
@@ -528,6 +534,15 @@ class Tracker:
             if self.before is not None:
                 pred += self.velocity * (self.previous - self.before)
                 pred[3:] = np.clip(pred[3:], self.kernel.lower, self.kernel.upper)
+            if self.follow_centroid and self.last_centroid is not None:
+                # the root moves with the person's points: a runner crossing the view moves
+                # 10-15 cm a frame, more than the damped velocity and the ICP's gates catch up
+                # with. The points' centroid also moves when the body bends (sitting down lowers
+                # it without moving the root as much), so the model's own centroid change
+                # between the previous pose and the predicted angles is taken off
+                pred[:3] = self.previous[:3]
+                moved = self.visible_centroid(pred) - self.visible_centroid(self.previous)
+                pred[:3] += (data.centroid - self.last_centroid) - moved
             pose, (score, shares, unexplained) = self.icp(pred, data, TRACK_SCHEDULE, ref=pred)
             name = "previous"
             typical = float(np.median(self.scores[-30:])) if self.scores else score
@@ -557,6 +572,7 @@ class Tracker:
                     self.wait = self.cooldown if name != "previous" else min(2 * self.wait, self.max_cooldown)
                 self.bad_in_vain = bad and name == "previous"
         self.scores.append(score)
+        self.last_centroid = data.centroid
         # a jump to another hypothesis is no motion: the velocity restarts from it
         self.before = self.previous if name == "previous" else None
         self.previous = pose

@@ -316,24 +316,61 @@ def side_step(model, sampler, tmp_path_factory):
     return read_sequence(out), read_truth(out), shape
 
 
-def test_tracker_recovers_after_dropped_frames_where_local_tracking_fails(model, side_step):
-    """Frames 10..24 dropped: the person jumps 0.45 m sideways between two frames. The
-    local-only tracker (no database) loses the person for good; the full tracker is back within
-    5 frames (here at once, by moving its last pose onto the person's points)."""
+def test_a_sideways_jump_is_followed_at_once(model, side_step):
+    """Frames 10..24 dropped: the person jumps 0.45 m sideways between two frames. The root's
+    prediction follows the person's points (`Tracker.follow_centroid`), so both the full tracker
+    and the local-only one are with the person on the first frame after the jump; without that
+    prediction the local-only tracker loses the person for good."""
     seq, truth, shape = side_step
     keep = list(range(10)) + list(range(25, 40))
     cut = _subsequence(seq, keep)
     true = truth["joints"][keep]
+    runs = {"local": track_sequence(model, shape, cut, posedb=None)[0],
+            "full": track_sequence(model, shape, cut, posedb=load_posedb(model=model))[0],
+            "local, no centroid": track_sequence(model, shape, cut, posedb=None, follow_centroid=False)[0]}
+    err = {k: _errors(v, true) for k, v in runs.items()}
+    for k, e in err.items():
+        print(f"joint error (mm) {k}:", np.round(e).astype(int))
+    for k in ("local", "full"):               # measured: local 23 mm and 20 mm, full 43 and 46 mm
+        assert np.median(err[k][4:10]) < 50.0 and err[k][10] < 60.0 and np.median(err[k][10:]) < 55.0
+    assert err["local, no centroid"][10:].min() > 200.0                 # measured > 380 mm
+
+
+@pytest.fixture(scope="module")
+def wave_jump(model, sampler, tmp_path_factory):
+    """The project's wave-march-squat motion (`core.motions`), 45 frames, held-out body 4 at 2.6 m,
+    320x240, with frames 6..19 dropped: the right arm jumps from hanging to raised above the
+    shoulder between two frames."""
+    from core.motions import project_motion
+    from core.sequence import place_motion, read_sequence, read_truth, synth_sequence_command
+
+    _, verts = sampler.heldout(4)
+    rest = verts[: model.n_vertices]
+    motion, _ = place_motion(model, rest, project_motion(model)[:45], 0.0)
+    out = tmp_path_factory.mktemp("wave_jump")
+    synth_sequence_command(poses=motion, poses_fps=30.0, place=False, shape_seed=4, width=320, height=240,
+                           distance=2.6, out_dir=out, model=model, sampler=sampler)
+    seq, truth = read_sequence(out), read_truth(out)
+    keep = list(range(6)) + list(range(20, 45))
+    return _subsequence(seq, keep), truth["joints"][keep], model.project(rest)
+
+
+def test_tracker_recovers_after_dropped_frames_where_local_tracking_fails(model, wave_jump):
+    """After the jump (frame 6 of the cut sequence) the local-only tracker (no database) keeps
+    the arm down for several frames; the full tracker notices the lost arm and resets it onto
+    the free geodesic extremum, back with the person within 2 frames."""
+    cut, true, shape = wave_jump
     local, _ = track_sequence(model, shape, cut, posedb=None)
-    full, _ = track_sequence(model, shape, cut, posedb=load_posedb(model=model))
+    full, tracker = track_sequence(model, shape, cut, posedb=load_posedb(model=model))
     e_local, e_full = _errors(local, true), _errors(full, true)
     print("joint error (mm) local-only:", np.round(e_local).astype(int), "full:", np.round(e_full).astype(int))
-    # both follow the first ten frames
-    assert np.median(e_local[4:10]) < 50.0 and np.median(e_full[4:10]) < 60.0
-    # after the jump (frame 10 of the cut sequence) the local tracker stays lost ...
-    assert e_local[10:].min() > 200.0
-    # ... and the full tracker recovers within 5 frames and stays with the person
-    assert e_full[10:15].min() < 70.0 and np.median(e_full[10:]) < 0.4 * np.median(e_local[10:])
+    print("hypotheses after the jump:", [f.hypothesis for f in full[6:10]])
+    # both follow the first six frames
+    assert np.median(e_local[:6]) < 40.0 and np.median(e_full[:6]) < 40.0
+    # the five frames after the jump: local-only off by 60-90 mm, the full tracker back after 1
+    assert e_local[6:11].mean() > 60.0                                   # measured 72 mm
+    assert e_full[8:11].max() < 40.0 and e_full[6:11].mean() < 0.6 * e_local[6:11].mean()   # 25-27 mm; 37 mm
+    assert np.median(e_full[6:]) < 25.0                                  # measured 16 mm
 
 
 def test_tracked_bvh_rereads_to_the_tracked_joints(model, walk, tmp_path):
