@@ -235,12 +235,14 @@ def cmd_track(args) -> int:
 
 def cmd_build_posedb(args) -> int:
     from .model import load_model
-    from .posedb import build_posedb, default_poses, save_posedb
+    from .posedb import build_posedb, default_poses, default_provenance, save_posedb
 
     model = load_model(args.model)
     if not args.bvh:
-        db = build_posedb(model, default_poses(model, args.samples, args.seed),
-                          {"source": "project", "samples": args.samples, "seed": args.seed})
+        if not 0.0 <= args.motion_share <= 1.0:
+            raise InputError(None, f"--motion-share must be within 0..1, got {args.motion_share}")
+        db = build_posedb(model, default_poses(model, args.samples, args.seed, args.motion_share),
+                          default_provenance(args.samples, args.seed, args.motion_share))
     else:
         from .bvh import read_bvh
         from .retarget import retarget
@@ -360,6 +362,11 @@ def build_parser() -> argparse.ArgumentParser:
     pd.add_argument("--fps", type=float, default=30.0, help="keep poses at about this rate (default 30)")
     pd.add_argument("--samples", type=int, default=3000, help="poses to generate without --bvh (default 3000)")
     pd.add_argument("--seed", type=int, default=0)
+    pd.add_argument("--motion-share", type=float, default=0.0, metavar="S",
+                    help="without --bvh: this share of the poses from the project's own motions (walk, run, sit down, "
+                         "jumping jacks, kick, pick up, reach; core/motions.py), the rest named-pose variations "
+                         "(default 0: the shipped database; 0.6 with --samples 5000 helps the database-only "
+                         "baseline, not the tracker: see README)")
     pd.add_argument("--model", metavar="M", help="body model file (default: the shipped model)")
     pd.add_argument("--out", required=True, metavar="FILE.npz")
     pd.set_defaults(func=cmd_build_posedb)

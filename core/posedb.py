@@ -138,13 +138,27 @@ def build_posedb(model: BodyModel, poses: np.ndarray, provenance: dict, min_dist
                   provenance={**provenance, "entries": len(keep), "candidates": len(poses)})
 
 
-def default_poses(model: BodyModel, n: int = 3000, seed: int = 0) -> np.ndarray:
-    """Poses the project makes itself: its named poses (rest, scan, relaxed, walk) with random
-    limb and trunk variations within the joint limits."""
-    from .synth import POSE_NAMES, clip_to_limits, named_pose
+# motions in the default database: (name in core.motions.MOTIONS, keyword variations); each is
+# sampled at every rate of DEFAULT_MOTION_FPS (different rates catch different instants of a
+# cycle: phases) and mirrored left/right
+DEFAULT_MOTION_VARIANTS = (
+    ("wave-march-squat", {}),
+    ("walk", {"stride": 0.6}), ("walk", {"stride": 1.0}), ("walk", {"stride": 1.3}),
+    ("run", {"stride": 0.8}), ("run", {"stride": 1.0}), ("run", {"stride": 1.2}),
+    ("sit-stand", {"depth": 0.9}), ("sit-stand", {"depth": 1.1}),
+    ("jumping-jacks", {}),
+    ("front-kick", {"height": 0.8}), ("front-kick", {"height": 1.0}),
+    ("pick-up", {"depth": 0.8}), ("pick-up", {"depth": 1.1}),
+    ("reach-cross", {}),
+)
+DEFAULT_MOTION_FPS = (15.0, 11.0)
+MOTION_SHARE = 0.6        # `build-posedb --motion-share`'s suggested share of motion frames (not the default)
+MOTION_JITTER = 0.3       # the motion frames' random variations: this times the named poses' sigma
 
-    rng = np.random.default_rng(seed)
-    bases = [named_pose(model, name) for name in POSE_NAMES]
+
+def _variation_sigma(model: BodyModel) -> np.ndarray:
+    """Per-DOF standard deviation (D,) radians of the random variations: 0.35 for the limbs, 0.2
+    at hands, feet, toes and clavicles, 0.12 along the spine and neck, none at the root."""
     sigma = np.full(len(model.dofs.bone), 0.35)
     for k, b in enumerate(model.dofs.bone):
         name = model.bone_names[b]
@@ -154,12 +168,72 @@ def default_poses(model: BodyModel, n: int = 3000, seed: int = 0) -> np.ndarray:
             sigma[k] = 0.12
         elif name.endswith(("Hand", "Foot", "ToeBase", "Shoulder")):
             sigma[k] = 0.2
+    return sigma
+
+
+def default_motion_poses(model: BodyModel) -> np.ndarray:
+    """Every frame (P, 3 + D) of the DEFAULT_MOTION_VARIANTS at every DEFAULT_MOTION_FPS rate,
+    followed by their left/right mirror images: all within the joint limits."""
+    from .motions import MOTIONS, mirror_poses
+
+    frames = np.concatenate([MOTIONS[name](model, fps, **kw)
+                             for name, kw in DEFAULT_MOTION_VARIANTS for fps in DEFAULT_MOTION_FPS])
+    return np.concatenate([frames, mirror_poses(model, frames)])
+
+
+def default_provenance(samples: int, seed: int, motion_share: float = 0.0) -> dict:
+    """What `build-posedb` without --bvh records about `default_poses(model, samples, seed,
+    motion_share)`."""
+    from .synth import POSE_NAMES
+
+    if not motion_share:
+        return {"source": "project", "samples": int(samples), "seed": int(seed)}
+    return {"source": "project", "samples": int(samples), "seed": int(seed),
+            "motions": sorted({name for name, _ in DEFAULT_MOTION_VARIANTS}),
+            "motion_variants": [[name, kw] for name, kw in DEFAULT_MOTION_VARIANTS],
+            "motion_fps": list(DEFAULT_MOTION_FPS), "mirrored": True, "motion_share": float(motion_share),
+            "named_poses": list(POSE_NAMES)}
+
+
+def default_poses(model: BodyModel, n: int = 3000, seed: int = 0, motion_share: float = 0.0) -> np.ndarray:
+    """n poses (n, 3 + D) the project makes itself, within the joint limits, deterministic for a
+    seed. With motion_share 0 (the shipped database: n=3000, seed 0) all are random variations of
+    the named poses. Otherwise about motion_share of them are frames of the project's own motions
+    (`core.motions`:
+    walking, running, sitting down and standing up, jumping jacks, a front kick, picking something
+    up, reaching and crossing the arms, waving/marching/squatting; `default_motion_poses`): every
+    frame once as it is (drawn evenly if there are more frames than slots), the further slots
+    frames again with small random variations (MOTION_JITTER of the sigma below). The rest are
+    the named poses (rest, scan, relaxed, walk) with random limb and trunk variations (per-DOF
+    sigma `_variation_sigma`, times U(0.3, 1.5) per pose)."""
+    from .synth import POSE_NAMES, clip_to_limits, named_pose
+
+    n = int(n)
+    if n < 0:
+        raise ValueError(f"need n >= 0 poses, got {n}")
+    rng = np.random.default_rng(seed)
+    sigma = _variation_sigma(model)
+    if not 0.0 <= motion_share <= 1.0:
+        raise ValueError(f"motion_share must be within 0..1, got {motion_share}")
+    n_motion = int(round(motion_share * n))
     out = []
-    for i in range(n):
+    if n_motion:
+        pool = default_motion_poses(model)
+        if n_motion <= len(pool):
+            # evenly over the pool: every motion and its mirror image get their share
+            out.extend(pool[np.linspace(0, len(pool) - 1, n_motion).round().astype(int)])
+        else:
+            out.extend(pool)
+            for i in range(n_motion - len(pool)):
+                p = pool[rng.integers(len(pool))].copy()
+                p[3:] += rng.normal(size=len(sigma)) * sigma * MOTION_JITTER * rng.uniform(0.3, 1.5)
+                out.append(clip_to_limits(model, p))
+    bases = [named_pose(model, name) for name in POSE_NAMES]
+    for i in range(n - n_motion):
         p = bases[i % len(bases)].copy()
         p[3:] += rng.normal(size=len(sigma)) * sigma * rng.uniform(0.3, 1.5)
         out.append(clip_to_limits(model, p))
-    return np.array(out)
+    return np.array(out).reshape(n, model.dofs.size)
 
 
 def save_posedb(db: PoseDB, model: BodyModel, path) -> Path:
