@@ -119,7 +119,8 @@ class Tracker:
     one still gives a descent direction). Look-ups: a limb is lost when more than lost_share of
     its visible vertices sit in free space or over background by more than lost_m (two frames
     running); the fit is bad when its score exceeds bad_ratio times the median of the last 30;
-    either triggers a look-up, at most one per `cooldown` frames unless bad; with `backoff` the
+    either triggers a look-up, at most one per `cooldown` frames unless bad (10 measured as
+    accurate as 5 on the benchmark, with a third fewer look-ups; 20 worse); with `backoff` the
     wait doubles after each look-up that changed nothing, up to max_cooldown frames, and a bad
     fit skips the wait only while look-ups for it help (about a third fewer look-ups on the
     benchmark clips, but some arm resets come later: off by default); a look-up's
@@ -147,7 +148,7 @@ class Tracker:
     refresh: int = 4
     first_keep: int = 2
     first_coarse: int = 4
-    cooldown: int = 5
+    cooldown: int = 10
     max_cooldown: int = 20
     backoff: bool = False
     switch_margin: float = 0.85
