@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from pathlib import Path
 
@@ -107,15 +108,23 @@ def cmd_report(args) -> int:
     return 0
 
 
+def _motion_names() -> list[str]:
+    from .motions import MOTIONS
+
+    return list(MOTIONS)
+
+
 def cmd_motion(args) -> int:
     from .model import DEFAULT_MODEL, load_model
-    from .motions import project_motion, write_motion_bvh
+    from .motions import MOTIONS, write_motion_bvh
 
+    if not (math.isfinite(args.fps) and 0 < args.fps <= 1000):
+        raise InputError(None, f"--fps must be within (0, 1000], got {args.fps:g}")
     model = load_model(Path(args.model) if args.model else DEFAULT_MODEL)
-    poses = project_motion(model, args.fps)
+    poses = MOTIONS[args.name](model, args.fps)
     path = write_motion_bvh(args.out, model, poses, args.fps)
-    _log(f"wrote {path}: {len(poses)} frames at {args.fps:g} fps ({(len(poses) - 1) / args.fps:.2f} s)")
-    print(json.dumps({"bvh": str(path), "frames": len(poses), "fps": args.fps}))
+    _log(f"wrote {path}: {args.name}, {len(poses)} frames at {args.fps:g} fps ({(len(poses) - 1) / args.fps:.2f} s)")
+    print(json.dumps({"bvh": str(path), "motion": args.name, "frames": len(poses), "fps": args.fps}))
     return 0
 
 
@@ -387,9 +396,11 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--out", required=True, metavar="DIR")
     rp.set_defaults(func=cmd_report)
 
-    mo = sub.add_parser("motion", help="write the project's own motion (wave, march, squat; 4 s) as BVH",
-                        description="Write the motion core.motions makes from keyframes (no outside data) as a BVH "
+    mo = sub.add_parser("motion", help="write one of the project's own motions (default wave-march-squat, 4 s) as BVH",
+                        description="Write a motion core.motions makes from keyframes (no outside data) as a BVH "
                                     "file, to render with synth-sequence --bvh.")
+    mo.add_argument("--name", default="wave-march-squat", choices=_motion_names(),
+                    help="which motion (default wave-march-squat: the sample sequence's)")
     mo.add_argument("--fps", type=float, default=30.0)
     mo.add_argument("--model", metavar="M", help="body model file (default: the shipped model)")
     mo.add_argument("--out", required=True, metavar="FILE.bvh")

@@ -218,3 +218,25 @@ def test_a_motion_database_holds_poses_near_running_and_sitting(model, motions):
         _, dist = db.query(feature, k=1)
         _, far = shipped.query(feature, k=1)
         assert dist[0] < 0.1 and far[0] > 0.3
+
+
+@pytest.mark.parametrize("name", ["run", "sit-stand"])
+def test_motion_command_writes_any_project_motion_as_bvh(model, motions, tmp_path, name, capsys):
+    """`python -m core motion --name NAME` writes that motion; read back it has every frame."""
+    from core.bvh import read_bvh
+    from core.cli import main
+
+    out = tmp_path / f"{name}.bvh"
+    assert main(["motion", "--name", name, "--fps", "30", "--out", str(out)]) == 0
+    clip = read_bvh(out)
+    assert clip.n_frames == len(motions[name]) and clip.fps == pytest.approx(30.0)
+
+
+def test_motion_and_posedb_commands_refuse_bad_numbers(tmp_path, capsys):
+    from core.cli import main
+
+    assert main(["motion", "--fps", "0", "--out", str(tmp_path / "m.bvh")]) == 2
+    assert "--fps must be within (0, 1000], got 0" in capsys.readouterr().err
+    assert main(["build-posedb", "--motion-share", "1.5", "--out", str(tmp_path / "db.npz")]) == 2
+    assert "--motion-share must be within 0..1, got 1.5" in capsys.readouterr().err
+    assert not list(tmp_path.iterdir())
