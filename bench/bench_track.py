@@ -58,6 +58,10 @@ Usage (from the repository root)::
 
     PYTHONPATH=. .venv/bin/python bench/bench_track.py [--frames 60] [--clips 131_01 09_01:90 75_17]
         [--bodies 200 201] [--sizes 320x240 640x480] [--big-clips 131_01] [--out out/bench_track]
+        [--posedb FILE] [--option NAME=VALUE ...] [--no-dbonly]
+
+--option sets a `Tracker` field for the tracker and both baselines (an A/B in one command line,
+e.g. --option cooldown=5); --posedb compares another database against the same frames.
 
 A clip is NAME or NAME:TURN (TURN degrees about the vertical after facing the camera, e.g. 90 so
 a runner crosses the view).
