@@ -126,7 +126,8 @@ class Tracker:
     benchmark clips, but some arm resets come later: off by default); a look-up's
     hypothesis replaces a good local fit only when its score is below switch_margin times that
     fit's. first_coarse: iterations of the first frame's coarse pass over all its hypotheses;
-    first_keep: how many of them are then fitted to the end. database_only: no local tracking,
+    first_keep: how many of them are then fitted to the end (4: 88.8 -> 85.5 mm on the benchmark,
+    and 109.5 -> 88.0 mm for the local-only tracker, against 2; 6 gives the tracker no more). database_only: no local tracking,
     every frame from the database alone (`_database_only`: the benchmark's second baseline).
     skipped: the frames `track_sequence` could not use; lookups: how many frames asked the
     database."""
@@ -146,7 +147,7 @@ class Tracker:
     lost_share: float = 0.35
     damping: float = 0.0
     refresh: int = 4
-    first_keep: int = 2
+    first_keep: int = 4
     first_coarse: int = 4
     cooldown: int = 10
     max_cooldown: int = 20

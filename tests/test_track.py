@@ -288,7 +288,7 @@ def test_database_only_baseline_tracks_each_frame_on_its_own(model, walk):
     err = _errors(frames, truth["joints"])
     print("database-only joint error per frame (mm):", np.round(err).astype(int))
     assert len(frames) == 6 and all(f.hypothesis.startswith("db:") for f in frames)
-    assert np.median(err) < 120.0                                  # measured 70 mm (tracking: 19)
+    assert np.median(err) < 120.0                                  # measured 94 mm (tracking: 19)
     with pytest.raises(ValueError, match="needs a pose database"):
         track_sequence(model, shape, short, posedb=None, database_only=True)
 
