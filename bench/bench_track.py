@@ -544,21 +544,18 @@ def report(rows: list[dict], args) -> dict:
                         f"{100 * within:.0f} %", f1(float(np.mean([r["shape_floor_mm"] for r in grp]))),
                         f1(s[label]["fps"], 2), f1(s[label]["cpu_fps"], 2), f1(s[label]["first_step_ms"], 0),
                         f1(s[label]["later_step_fps"], 1), f1(s[label]["lookups_per_100"], 1), hyp_text(dict(hyp))])
-        if "tracker" in s and "baseline" in s:
-            s["error_ratio"] = s["tracker"]["mean_mm"] / s["baseline"]["mean_mm"]
-            s["after10_ratio"] = s["tracker"]["after10_mean_mm"] / s["baseline"]["after10_mean_mm"]
-            s["speed_ratio"] = s["tracker"]["fps"] / s["baseline"]["fps"]
-            s["cpu_speed_ratio"] = s["tracker"]["cpu_fps"] / s["baseline"]["cpu_fps"]
-            out.append([size, "", "", "**tracker / baseline**", f"{s['error_ratio']:.2f}",
-                        f"{s['tracker']['median_mm'] / s['baseline']['median_mm']:.2f}", f"{s['after10_ratio']:.2f}",
-                        "", "", f"{s['speed_ratio']:.2f}", f"{s['cpu_speed_ratio']:.2f}", "", "", "", ""])
-        if "tracker" in s and "dbonly" in s:
-            t, o = s["tracker"], s["dbonly"]
-            s["dbonly_error_ratio"] = t["mean_mm"] / o["mean_mm"]
-            s["dbonly_speed_ratio"] = t["fps"] / o["fps"]
-            out.append([size, "", "", "**tracker / database-only**", f"{s['dbonly_error_ratio']:.2f}",
-                        f"{t['median_mm'] / o['median_mm']:.2f}", f"{t['after10_mean_mm'] / o['after10_mean_mm']:.2f}",
-                        "", "", f"{s['dbonly_speed_ratio']:.2f}", f"{t['cpu_fps'] / o['cpu_fps']:.2f}", "", "", "", ""])
+        # the tracker against each baseline: error ratios < 1, the tracker is better; speed < 1, slower
+        for other, key, title in (("baseline", "", "tracker / baseline"), ("dbonly", "dbonly_", "tracker / database-only")):
+            if "tracker" not in s or other not in s:
+                continue
+            t, o = s["tracker"], s[other]
+            s[key + "error_ratio"] = t["mean_mm"] / o["mean_mm"]
+            s[key + "after10_ratio"] = t["after10_mean_mm"] / o["after10_mean_mm"]
+            s[key + "speed_ratio"] = t["fps"] / o["fps"]
+            s[key + "cpu_speed_ratio"] = t["cpu_fps"] / o["cpu_fps"]
+            out.append([size, "", "", f"**{title}**", f"{s[key + 'error_ratio']:.2f}",
+                        f"{t['median_mm'] / o['median_mm']:.2f}", f"{s[key + 'after10_ratio']:.2f}",
+                        "", "", f"{s[key + 'speed_ratio']:.2f}", f"{s[key + 'cpu_speed_ratio']:.2f}", "", "", "", ""])
         summary[size] = s
     print(table(hdr, out) + "\n")
     return summary

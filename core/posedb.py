@@ -199,9 +199,9 @@ def default_poses(model: BodyModel, n: int = 3000, seed: int = 0, motion_share: 
     """n poses (n, 3 + D) the project makes itself, within the joint limits, deterministic for a
     seed. With motion_share 0 (the shipped database: n=3000, seed 0) all are random variations of
     the named poses. Otherwise about motion_share of them are frames of the project's own motions
-    (`core.motions`:
-    walking, running, sitting down and standing up, jumping jacks, a front kick, picking something
-    up, reaching and crossing the arms, waving/marching/squatting; `default_motion_poses`): every
+    (`core.motions`: walking, running, sitting down and standing up, jumping jacks, a front kick,
+    picking something up, reaching and crossing the arms, waving/marching/squatting;
+    `default_motion_poses`): every
     frame once as it is (drawn evenly if there are more frames than slots), the further slots
     frames again with small random variations (MOTION_JITTER of the sigma below). The rest are
     the named poses (rest, scan, relaxed, walk) with random limb and trunk variations (per-DOF
@@ -211,10 +211,10 @@ def default_poses(model: BodyModel, n: int = 3000, seed: int = 0, motion_share: 
     n = int(n)
     if n < 0:
         raise ValueError(f"need n >= 0 poses, got {n}")
-    rng = np.random.default_rng(seed)
-    sigma = _variation_sigma(model)
     if not 0.0 <= motion_share <= 1.0:
         raise ValueError(f"motion_share must be within 0..1, got {motion_share}")
+    rng = np.random.default_rng(seed)
+    sigma = _variation_sigma(model)
     n_motion = int(round(motion_share * n))
     out = []
     if n_motion:

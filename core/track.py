@@ -127,8 +127,10 @@ class Tracker:
     hypothesis replaces a good local fit only when its score is below switch_margin times that
     fit's. first_coarse: iterations of the first frame's coarse pass over all its hypotheses;
     first_keep: how many of them are then fitted to the end (4: 88.8 -> 85.5 mm on the benchmark,
-    and 109.5 -> 88.0 mm for the local-only tracker, against 2; 6 gives the tracker no more). database_only: no local tracking,
-    every frame from the database alone (`_database_only`: the benchmark's second baseline).
+    and 109.5 -> 88.0 mm for the local-only tracker, against 2; 6 gives the tracker no more).
+    database_only: no local tracking, every frame from the database alone (`_database_only`: the
+    benchmark's second baseline). follow_centroid: the root's prediction follows the person's
+    points (see `step`).
     skipped: the frames `track_sequence` could not use; lookups: how many frames asked the
     database."""
 
