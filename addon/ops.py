@@ -125,7 +125,8 @@ def active_rig(context, name: str = ""):
 
 class JobProgressUI:
     """The modal side of a job in a worker thread: progress bar, status-bar and header text, the
-    timer. `_begin` starts it for a started BackgroundJob; `_end` takes it down."""
+    timer. `_begin` starts it for a started BackgroundJob; `_on_timer` follows it and hands its
+    result to the operator's `_complete(context, outcome)`; `_end` takes it down."""
 
     SETTINGS_PREFIX = ""
     _job = None
@@ -168,6 +169,20 @@ class JobProgressUI:
             context.workspace.status_text_set(text)
         if self._area is not None:
             self._area.header_text_set(text)
+
+    def _on_timer(self, context, note: str = "Esc to cancel"):
+        """A TIMER event: show the progress; once the job is done, take the UI down and apply
+        its result (`_complete`; a failure of the job is raised inside `guarded`)."""
+        self._status(context, note)
+        if not self._job.done:
+            return {"RUNNING_MODAL"}
+        self._end(context)
+        return self.guarded(context, self._finish_job)
+
+    def _finish_job(self, context):
+        if self._job.error is not None:
+            raise self._job.error
+        return self._complete(context, self._job.result)
 
     def _end(self, context):
         wm = context.window_manager
@@ -284,16 +299,10 @@ class SCAN_TO_RIG_OT_personalize(ScanToRigOperator, JobProgressUI, bpy.types.Ope
             return {"CANCELLED"}
         if event.type != "TIMER":
             return {"PASS_THROUGH"}
-        self._status(context)
-        if not self._job.done:
-            return {"RUNNING_MODAL"}
-        self._end(context)
-        return self.guarded(context, self._finish_job)
+        return self._on_timer(context)
 
-    def _finish_job(self, context):
-        if self._job.error is not None:
-            raise self._job.error
-        return self._build(context, self._job.result)
+    def _complete(self, context, outcome):
+        return self._build(context, outcome)
 
 
 class SCAN_TO_RIG_OT_reset_shape(ScanToRigOperator, bpy.types.Operator):
@@ -403,16 +412,10 @@ class SCAN_TO_RIG_OT_track(ScanToRigOperator, JobProgressUI, bpy.types.Operator)
             return {"RUNNING_MODAL"}
         if event.type != "TIMER":
             return {"PASS_THROUGH"}
-        self._status(context, "stopping after this frame" if self._job.cancel_requested else "Esc to stop")
-        if not self._job.done:
-            return {"RUNNING_MODAL"}
-        self._end(context)
-        return self.guarded(context, self._finish_job)
+        return self._on_timer(context, "stopping after this frame" if self._job.cancel_requested else "Esc to stop")
 
-    def _finish_job(self, context):
-        if self._job.error is not None:
-            raise self._job.error
-        return self._apply(context, self._arm_name, self._model, self._job.result)
+    def _complete(self, context, outcome):
+        return self._apply(context, self._arm_name, self._model, outcome)
 
 
 class SCAN_TO_RIG_OT_export(ScanToRigOperator, bpy.types.Operator):

@@ -46,7 +46,8 @@ class StandIns:
         op = types.SimpleNamespace(bl_label=Op.bl_label, SETTINGS_PREFIX=Op.SETTINGS_PREFIX, _timer="timer",
                                    _area=None, _job=job, properties=props,
                                    report=lambda kind, msg: self.log.append((set(kind).pop(), msg)), **attrs)
-        for name in ("_status", "_end", "modal", "_finish_job", "guarded", "_value", "cancel") + methods:
+        for name in ("_status", "_end", "modal", "_on_timer", "_finish_job", "_complete", "guarded", "_value",
+                     "cancel") + methods:
             setattr(op, name, getattr(Op, name).__get__(op))
         return op
 
