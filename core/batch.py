@@ -138,19 +138,12 @@ def _views_in(folder: Path, files: list[str]) -> dict[str, list[str]]:
     return found
 
 
-def _is_depth_stack(path: Path) -> bool:
-    """An .npz holding a `depth` array (a depth sequence stack), judged from its member names."""
+def _npz_has(path: Path, array: str) -> bool:
+    """Whether the .npz at `path` holds an array named `array`, judged from its member names (an
+    unreadable file holds none): `depth` marks a depth sequence stack, `fx` one with intrinsics."""
     try:
         with zipfile.ZipFile(path) as zf:
-            return "depth.npy" in zf.namelist()
-    except (OSError, zipfile.BadZipFile):
-        return False
-
-
-def _stack_has_intrinsics(path: Path) -> bool:
-    try:
-        with zipfile.ZipFile(path) as zf:
-            return "fx.npy" in zf.namelist()
+            return f"{array}.npy" in zf.namelist()
     except (OSError, zipfile.BadZipFile):
         return False
 
@@ -211,7 +204,7 @@ def discover_inputs(root: str | Path, out: str | Path, kind: str = "personalize"
             add(folder, "sequence", {"sequence": folder, "intrinsics": intrinsics, "person": who},
                 None if who else f"no person.json in {folder} or {folder.parent}, and no --person given")
         for name in files:
-            if name.lower().endswith(".npz") and _is_depth_stack(folder / name):
+            if name.lower().endswith(".npz") and _npz_has(folder / name, "depth"):
                 add(folder / name, "sequence", {"sequence": folder / name, "intrinsics": intrinsics, "person": who},
                     None if who else f"no person.json in {folder} or {folder.parent}, and no --person given")
     return sorted(found, key=lambda b: b.id)
@@ -423,7 +416,7 @@ def _track(inp: BatchInput, settings: BatchSettings, log) -> dict:
     f = inp.files
     seq_path = Path(f["sequence"])
     camera = None
-    own = "intrinsics" in f or (seq_path.suffix.lower() == ".npz" and _stack_has_intrinsics(seq_path))
+    own = "intrinsics" in f or (seq_path.suffix.lower() == ".npz" and _npz_has(seq_path, "fx"))
     if settings.camera and not own:
         camera = Camera.preset(settings.camera)
         log(f"camera: preset:{settings.camera}")
