@@ -7,6 +7,10 @@ into the model frame of the (static) camera. The local hypothesis is the previou
 by a damped constant-velocity prediction, refined by a few pose-only ICP / Gauss-Newton
 iterations on a fixed, area-uniform subset of a few hundred model vertices with the person's
 shape fixed (`core.track_fast`: precomputed subset skinning and an analytic pose Jacobian).
+With a database the fit is also anchored on the frame's geodesic extrema (the database's
+features, Baak et al.): an extremum the predicted body does not explain (a raised hand where the
+prediction still has the arm hanging, out of reach of the gated correspondences) pulls the
+nearest limb's tip, or for a bent limb its elbow or knee, onto it (`Tracker.anchors`).
 Visibility is judged against the depth itself: a model vertex counts as seen when it faces the
 camera, projects inside the image, and is not behind the person's own depth there (an arm
 behind the back). The fit is then checked: when a limb's visible vertices find no depth near
@@ -130,7 +134,9 @@ class Tracker:
     and 109.5 -> 88.0 mm for the local-only tracker, against 2; 6 gives the tracker no more).
     database_only: no local tracking, every frame from the database alone (`_database_only`: the
     benchmark's second baseline). follow_centroid: the root's prediction follows the person's
-    points (see `step`).
+    points (see `step`). anchor_*: the extremum anchors of the local fit (`anchors`, `icp`);
+    used with a database only: they share its depth features, and the local-only tracker is
+    frame-to-frame fitting alone (on the benchmark they took the tracker from 85.5 to 67 mm).
     skipped: the frames `track_sequence` could not use; lookups: how many frames asked the
     database."""
 
@@ -160,6 +166,11 @@ class Tracker:
     weak_prior: float = 1e-4
     database_only: bool = False
     follow_centroid: bool = True
+    anchor_weight: float = 0.1
+    anchor_explained: float = 0.16
+    anchor_iterations: int = 4
+    anchor_min: float = 0.15
+    anchor_mid: float = 0.65
     cam_from_model: np.ndarray | None = None
     previous: np.ndarray | None = None
     skipped: list = field(default_factory=list)     # frames without a person: {"index", "reason"}
@@ -211,6 +222,12 @@ class Tracker:
             root = m.bone_index(bones[1] if "arm" in limb else bones[0])
             self.limb_root[limb] = root
             self.limb_reach[limb] = float(np.linalg.norm(rest[tips[-1]] - heads[root]))
+        # a fifth row: the top of the head (the head's geodesic extremum); then each limb's middle
+        # joint (elbow, knee): a bent arm's geodesic extremum is its elbow
+        tips.append(int(np.argmin(np.linalg.norm(rest - tails[m.bone_index("Head")], axis=1))))
+        for limb, bones in LIMBS.items():
+            mid = heads[m.bone_index(bones[2] if "arm" in limb else bones[1])]
+            tips.append(int(np.argmin(np.linalg.norm(rest - mid, axis=1))))
         self.tip_kernel = PoseKernel(m, self.shape, np.array(tips))
 
     # --- data -------------------------------------------------------------------------------
@@ -266,11 +283,14 @@ class Tracker:
 
     # --- the local fit ----------------------------------------------------------------------
     def icp(self, pose: np.ndarray, data: FrameData, schedule=TRACK_SCHEDULE, ref: np.ndarray | None = None,
-            cap: float = 0.15) -> tuple[np.ndarray, tuple]:
+            cap: float = 0.15, anchors=None) -> tuple[np.ndarray, tuple]:
         """Pose-only ICP: per (gate, robust scale) one Gauss-Newton step on fresh correspondences
         (model -> data and data -> model within the gate, normals agreeing), robust
         Geman-McClure weights, a pull towards `ref` (the prediction), hands and toes held near
-        neutral, the soles kept above the floor, the joint limits as bounds.
+        neutral, the soles kept above the floor, the joint limits as bounds. anchors: optional
+        (rows, targets) from `anchors`, each `tip_kernel` row pulled onto its target (weight
+        anchor_weight per m^2, in the first anchor_iterations iterations): the pull brings a limb
+        the correspondences cannot reach (they are gated) back to where the depth has it.
 
         Returns the pose and the fit statistics of the last iteration's correspondences (see
         `evaluate`; they describe the pose before that last, small, step)."""
@@ -320,6 +340,13 @@ class Tracker:
                                                     h[below], np.full(len(below), 0.5 / len(below)))
                     H += Hf
                     g += gf
+            if anchors is not None and it < self.anchor_iterations and len(anchors[0]):
+                rows, goal = anchors
+                T = self.tip_kernel.skin(fk)[0][rows] - goal
+                Jt = self.tip_kernel.jacobian(fk, rows)
+                wa = self.anchor_weight
+                H += wa * np.einsum("kip,kiq->pq", Jt, Jt)
+                g += wa * np.einsum("kip,ki->p", Jt, T)
             diag = np.diagonal(H).copy()
             H[np.diag_indices_from(H)] += prior + self.damping * diag + 1e-9
             g += prior * (pose - np.where(self.weak, 0.0, ref))
@@ -441,6 +468,56 @@ class Tracker:
                 out.append((f"ik:{limb.replace(' ', '-')}", self.limb_ik(pose, limb, e)))
         return out
 
+    def anchors(self, pose: np.ndarray, data: FrameData) -> tuple[np.ndarray, np.ndarray]:
+        """Extremum anchors for the local fit from `pose` (the prediction): (rows (k,) of
+        `tip_kernel`, targets (k, 3) model frame, m).
+
+        A geodesic extremum of the frame's depth is free when no posed subset vertex lies within
+        anchor_explained of it (the model has nothing there: a raised arm the prediction left
+        hanging), it is not at the image border (where the body leaves the image its cut end is
+        an extremum) and no limb tip, elbow, knee nor the head is within anchor_min (near one it
+        is that part's, the local fit's business). Each free extremum goes to the limb whose tip
+        or middle joint is nearest and whose root is within 1.15 x its reach: to the limb's tip
+        when it lies farther from the root than anchor_mid x the reach, else to the elbow (knee):
+        a bent arm's extremum is its elbow. One anchor per limb, the nearest."""
+        ext = self.extrema(data)
+        if ext is None:
+            return np.zeros(0, int), np.zeros((0, 3))
+        fk = self.kernel.fk(pose)
+        V, _ = self.kernel.skin(fk)
+        d = cKDTree(V).query(ext)[0]
+        # where the body leaves the image its cut end is an extremum, but no limb's end
+        T, cam = self.cam_from_model, self.camera
+        ec = ext @ T[:3, :3].T + T[:3, 3]
+        u = cam.fx * ec[:, 0] / ec[:, 2] + cam.cx
+        v = cam.fy * ec[:, 1] / ec[:, 2] + cam.cy
+        m = 3.0 * cam.width / 320
+        inside = (u > m) & (u < cam.width - 1 - m) & (v > m) & (v < cam.height - 1 - m)
+        free = ext[(d > self.anchor_explained) & inside]
+        if not len(free):
+            return np.zeros(0, int), np.zeros((0, 3))
+        tips, _ = self.tip_kernel.skin(fk)
+        joints = self.kernel.joints(pose, fk)
+        known = np.vstack([tips, joints[self.model.bone_index("Head")][None]])
+        # an extremum near a limb tip or the head is that tip's: the local fit's business
+        free = free[np.linalg.norm(free[:, None] - known[None], axis=2).min(axis=1) > self.anchor_min]
+        n = len(LIMBS)
+        best = {}
+        for e in free:
+            dist = np.minimum(np.linalg.norm(e - tips[:n], axis=1), np.linalg.norm(e - tips[n + 1:], axis=1))
+            for row in np.argsort(dist):
+                limb = list(LIMBS)[row]
+                r = np.linalg.norm(e - joints[self.limb_root[limb]]) / self.limb_reach[limb]
+                if r <= 1.15:
+                    # near the limb's root it is the elbow's (knee's) extremum, farther out the tip's
+                    target = row if r > self.anchor_mid else n + 1 + row
+                    if row not in best or dist[row] < best[row][0]:
+                        best[row] = (float(dist[row]), e, target)
+                    break
+        rows = np.array([best[r][2] for r in sorted(best)], int)
+        goal = np.array([best[r][1] for r in sorted(best)]).reshape(-1, 3)
+        return rows, goal
+
     def database_poses(self, data: FrameData, yaw: float, k: int) -> list[tuple[int, np.ndarray]]:
         """(entry, pose) of the k database poses nearest to the frame's geodesic extrema, turned
         to heading `yaw` (rad) and placed on the data (empty without a database)."""
@@ -547,7 +624,12 @@ class Tracker:
                 pred[:3] = self.previous[:3]
                 moved = self.visible_centroid(pred) - self.visible_centroid(self.previous)
                 pred[:3] += (data.centroid - self.last_centroid) - moved
-            pose, (score, shares, unexplained) = self.icp(pred, data, TRACK_SCHEDULE, ref=pred)
+            # the extremum anchors share the database's depth features: the local-only tracker
+            # (no database, the benchmark's baseline) is frame-to-frame fitting alone
+            anchors = self.anchors(pred, data) if self.anchor_weight > 0 and self.posedb is not None else None
+            if _DEBUG and anchors is not None:
+                print(f"   anchors on tip-kernel rows {anchors[0]}")
+            pose, (score, shares, unexplained) = self.icp(pred, data, TRACK_SCHEDULE, ref=pred, anchors=anchors)
             name = "previous"
             typical = float(np.median(self.scores[-30:])) if self.scores else score
             # a limb counts as lost in its second frame running: one bad frame is often noise

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from core.camera import Camera, transform
+from core.camera import Camera, invert, transform
 from core.depthio import normals_from_depth
 from core.errors import InputError
 from core.features import geodesic_extrema
@@ -118,6 +118,40 @@ def test_screening_keeps_the_hypothesis_that_fits(model, body):
     assert len(out) == 1 and out[0][1] == "near"
     joints = transform(tracker.cam_from_model, tracker.kernel.joints(out[0][2]))
     assert 1000 * np.linalg.norm(joints - view["joints"], axis=1).mean() < 40.0
+
+
+def test_a_raised_arm_out_of_reach_of_the_local_fit_is_anchored_on_its_extremum(model, body):
+    """The prediction has the right arm hanging, the depth shows it raised above the shoulder
+    (the wave motion's frames 5 and 20): the raised hand is a geodesic extremum the predicted body
+    does not explain, so `Tracker.anchors` gives it to the right arm's tip; the local fit with
+    that anchor brings the hand up, without it the gated correspondences leave it down."""
+    from core.motions import project_motion
+
+    rest, shape = body
+    motion = project_motion(model)
+    down, up = motion[5], motion[20]
+    view0, seg0 = _frame(model, rest, down, seed=1)
+    tracker = Tracker(model, shape, CAM, load_posedb(model=model))
+    tracker.step(0, 0.0, seg0)
+    view, seg = _frame(model, rest, up, seed=2)
+    data = tracker.frame_data(seg)
+    rows, goal = tracker.anchors(tracker.previous, data)
+    hand = model.bone_index("RightHand")
+    true_joints = transform(invert(tracker.cam_from_model), view["joints"])
+    nearest = model.bone_names[int(np.argmin(np.linalg.norm(true_joints - goal[0], axis=1)))] if len(goal) else None
+    print("anchor rows:", rows, "nearest true joint:", nearest, "target to the true wrist (mm):",
+          np.round(1000 * np.linalg.norm(goal - true_joints[hand], axis=1)))
+    assert list(rows) == [1]                                  # the right arm's tip, nothing else
+    # the target is the raised hand: its nearest true joint is one of the right hand's (the
+    # extremum lies at the fingertips, 186 mm from the wrist)
+    assert nearest.startswith("RightHand") and np.linalg.norm(goal[0] - true_joints[hand]) < 0.25
+    err = {}
+    for name, anchors in (("anchored", (rows, goal)), ("free", None)):
+        pose, _ = tracker.icp(tracker.previous, data, ref=tracker.previous, anchors=anchors)
+        joints = transform(tracker.cam_from_model, tracker.kernel.joints(pose))
+        err[name] = 1000 * np.linalg.norm(joints[hand] - view["joints"][hand])
+    print("right hand error (mm):", {k: round(v) for k, v in err.items()})
+    assert err["anchored"] < 100.0 and err["free"] > 250.0       # measured 74 and 397 mm
 
 
 def test_tracker_follows_a_slow_motion(model, body):
