@@ -51,6 +51,12 @@ summary also splits the cost: the first frame's `Tracker.step` (it starts from s
 over sequences), the step rate of the later frames (wall clock of `Tracker.step` alone: no
 decoding or segmentation), and how many frames per 100 asked the pose database.
 
+Tracker seeds (--track-seeds 0 1 2): the tracker samples its depth points at random, and it is
+chaotic: whether a limb is lost and found again can turn on that sampling, so one sequence can be
+tracked to 50 mm with one seed and 140 mm with another (measured). Each sequence is then tracked
+once per seed by each tracker, all runs' frames are scored together, and the tables list each
+seed's mean too; an A/B on one seed is not to be trusted below some 10 mm.
+
 Threads are pinned to one (OMP/OpenBLAS/MKL set before numpy is imported) and the process is
 bound to one CPU, so frames per second are for one core.
 
@@ -58,7 +64,7 @@ Usage (from the repository root)::
 
     PYTHONPATH=. .venv/bin/python bench/bench_track.py [--frames 60] [--clips 131_01 09_01:90 75_17]
         [--bodies 200 201] [--sizes 320x240 640x480] [--big-clips 131_01] [--out out/bench_track]
-        [--posedb FILE] [--option NAME=VALUE ...] [--no-dbonly]
+        [--posedb FILE] [--option NAME=VALUE ...] [--no-dbonly] [--track-seeds 0 1 2]
 
 --option sets a `Tracker` field for the tracker and both baselines (an A/B in one command line,
 e.g. --option cooldown=5); --posedb compares another database against the same frames.
@@ -172,40 +178,56 @@ def evaluate(model, frames, true_joints: np.ndarray, seconds: float, n_seq: int,
     }
 
 
-def run_tracker(model, shape, seq, posedb, true_joints, lost_mm, label, pixel, **options) -> dict:
-    """track_sequence on seq, timed. If it raises at frame N (> 0) -- the error names the frame --
-    it is run again on frames 0..N-1 and the row says where it broke."""
+def run_tracker(model, shape, seq, posedb, true_joints, lost_mm, label, pixel, seeds=(0,), **options) -> dict:
+    """track_sequence on seq, timed, once per tracker seed (the seed of its point sampling: the
+    tracker is chaotic, one sampling can lose a limb where another does not); the frames of all
+    runs are scored together, and seed_means_mm lists each run's mean. If a run raises at frame N
+    (> 0) -- the error names the frame -- it is run again on frames 0..N-1 and the row says where
+    it broke."""
     def progress(frac, msg):
         print(f"\r    {label}: {msg}   ", end="", file=sys.stderr, flush=True)
         return False
 
-    broke = None
-    while True:
-        t, tc = time.perf_counter(), time.process_time()
-        try:
-            frames, tracker = track_sequence(model, shape, seq, posedb=posedb, pixel=pixel, progress=progress,
-                                             **options)
-            break
-        except Exception as e:
-            m = re.search(r"\(frame (\d+)\)", str(e))
-            n = int(m.group(1)) if m else 0
-            print(file=sys.stderr)
-            if n <= 0 or broke is not None:
-                raise
-            broke = {"frame": n, "error": f"{type(e).__name__}: {e}"}
-            print(f"    {label}: failed at frame {n}, tracking frames 0..{n - 1} again", file=sys.stderr)
-            seq = subsequence(seq, 0, n)
-    seconds, cpu = time.perf_counter() - t, time.process_time() - tc
-    print(file=sys.stderr)
-    if not frames:
-        raise RuntimeError("no frame tracked")
-    res = evaluate(model, frames, true_joints, seconds, len(seq), lost_mm)
+    every, seconds, cpu, lookups, seed_means, broke = [], 0.0, 0.0, 0, [], None
+    first_ms, later_s = [], 0.0
+    for seed in seeds:
+        run_seq = seq
+        while True:
+            t, tc = time.perf_counter(), time.process_time()
+            try:
+                frames, tracker = track_sequence(model, shape, run_seq, posedb=posedb, pixel=pixel, progress=progress,
+                                                 **{"seed": seed, **options})
+                break
+            except Exception as e:
+                m = re.search(r"\(frame (\d+)\)", str(e))
+                n = int(m.group(1)) if m else 0
+                print(file=sys.stderr)
+                if n <= 0 or broke is not None:
+                    raise
+                broke = {"frame": n, "error": f"{type(e).__name__}: {e}"}
+                print(f"    {label}: failed at frame {n}, tracking frames 0..{n - 1} again", file=sys.stderr)
+                run_seq = subsequence(run_seq, 0, n)
+        seconds += time.perf_counter() - t
+        cpu += time.process_time() - tc
+        print(file=sys.stderr)
+        if not frames:
+            raise RuntimeError("no frame tracked")
+        every += frames
+        lookups += int(tracker.lookups)
+        first_ms.append(1000 * frames[0].seconds)
+        later_s += sum(f.seconds for f in frames[1:])
+        seed_means.append(evaluate(model, frames, true_joints, 1.0, len(seq), lost_mm)["mean_mm"])
+    res = evaluate(model, every, true_joints, seconds, len(seq), lost_mm)
     res["broke"] = broke
-    res["lookups"] = int(tracker.lookups)
+    res["lookups"] = lookups
+    res["seeds"] = len(seeds)
+    res["seed_means_mm"] = seed_means
+    res["first_step_ms"] = float(np.median(first_ms))
+    res["later_step_seconds"] = later_s
     # CPU time of this process: on a machine shared with other jobs the wall clock also counts
     # the time the pinned core spent on them
     res["cpu_seconds"] = cpu
-    res["cpu_fps"] = len(frames) / cpu if cpu > 0 else float("nan")
+    res["cpu_fps"] = len(every) / cpu if cpu > 0 else float("nan")
     return res
 
 
@@ -366,7 +388,7 @@ def run_one(model, sampler, posedb, person: dict, key: int, clip: str, turn: flo
             try:
                 row[label] = run_tracker(model, person["shape"], seq, db, tj, args.lost_mm,
                                          f"{clip} body {key} {row['size']} {label}", pixel,
-                                         **tracker_options(args), **options)
+                                         seeds=args.track_seeds, **tracker_options(args), **options)
             except Exception as e:
                 row[label] = {"error": f"{type(e).__name__}: {e}"}
                 if args.verbose:
@@ -406,7 +428,7 @@ def report(rows: list[dict], args) -> dict:
            "tracker mean / median (mm)", "tracker after 10 (mm)", "tracker fps",
            "baseline mean / median (mm)", "baseline after 10 (mm)", "baseline fps",
            "error ratio (mean, after 10)", "speed ratio", "database-only mean (mm) / fps",
-           "winning hypothesis (tracker)"]
+           "winning hypothesis (tracker)", "mean per seed (mm): tracker; baseline"]
     out = []
     for r in rows:
         head = [f"{r['clip']} ({CLIP_LABEL.get(r['clip'], '?')}{', turn %g' % r['turn_deg'] if r['turn_deg'] else ''})",
@@ -415,7 +437,8 @@ def report(rows: list[dict], args) -> dict:
             out.append(head + [f"**failed: {r['error']}**"] + ["-"] * (len(hdr) - 5))
             continue
         t, b = r.get("tracker", {}), r.get("baseline", {})
-        cells = [str(t.get("frames", b.get("frames", "-"))), f1(r["shape_floor_mm"])]
+        x0 = t if "frames" in t else b
+        cells = [str(x0["frames"] // x0.get("seeds", 1)) if "frames" in x0 else "-", f1(r["shape_floor_mm"])]
         for x in (t, b):
             if "error" in x:
                 cells += [f"**failed: {x['error']}**", "-", "-"]
@@ -429,6 +452,7 @@ def report(rows: list[dict], args) -> dict:
                       f"{t['fps'] / b['fps']:.2f}", dbo, hyp_text(t["hypotheses"])]
         else:
             cells += ["-", "-", dbo, hyp_text(t.get("hypotheses", {})) or "-"]
+        cells.append("; ".join(" ".join(f1(m) for m in x.get("seed_means_mm", [])) or "-" for x in (t, b)))
         out.append(head + cells)
     print(table(hdr, out) + "\n")
 
@@ -511,7 +535,7 @@ def report(rows: list[dict], args) -> dict:
     hdr = ["size", "sequences", "frames", "run", "mean joint error", "median joint error",
            "error after 10 frames", "frames all joints <= 100 mm", "shape floor", "frames/s (wall)",
            "frames/s (CPU)", "first frame step (ms, median)", "later frames: step frames/s (wall)",
-           "look-ups per 100 frames", "hypotheses won"]
+           "look-ups per 100 frames", "hypotheses won", "mean joint error per tracker seed"]
     out = []
     sizes = sorted({r["size"] for r in rows}, key=lambda s: parse_size(s)[0])
     for size in sizes:
@@ -535,15 +559,19 @@ def report(rows: list[dict], args) -> dict:
                                                          or [np.nan])),
                         "fps": frames / secs, "cpu_fps": frames / cpu, "within100_share": within,
                         "first_step_ms": float(np.median([x.get("first_step_ms", np.nan) for x in xs])),
-                        "later_step_fps": sum(x["frames"] - 1 for x in xs)
+                        "later_step_fps": sum(x["frames"] - x.get("seeds", 1) for x in xs)
                         / max(1e-9, sum(x.get("later_step_seconds", np.nan) for x in xs)),
                         "lookups_per_100": 100 * sum(x.get("lookups", 0) for x in xs) / frames,
-                        "frames": frames, "hypotheses": dict(hyp)}
+                        "frames": frames, "hypotheses": dict(hyp),
+                        # per seed: the mean over sequences of that run's mean error
+                        "seed_means_mm": [float(np.mean(m)) for m in zip(*[x.get("seed_means_mm", [x["mean_mm"]])
+                                                                           for x in xs])]}
             out.append([size, f"{len(grp)}" + (f" ({failed} failed)" if failed else ""), frames, label,
                         f1(s[label]["mean_mm"]), f1(s[label]["median_mm"]), f1(s[label]["after10_mean_mm"]),
                         f"{100 * within:.0f} %", f1(float(np.mean([r["shape_floor_mm"] for r in grp]))),
                         f1(s[label]["fps"], 2), f1(s[label]["cpu_fps"], 2), f1(s[label]["first_step_ms"], 0),
-                        f1(s[label]["later_step_fps"], 1), f1(s[label]["lookups_per_100"], 1), hyp_text(dict(hyp))])
+                        f1(s[label]["later_step_fps"], 1), f1(s[label]["lookups_per_100"], 1), hyp_text(dict(hyp)),
+                        " ".join(f1(m) for m in s[label]["seed_means_mm"])])
         # the tracker against each baseline: error ratios < 1, the tracker is better; speed < 1, slower
         for other, key, title in (("baseline", "", "tracker / baseline"), ("dbonly", "dbonly_", "tracker / database-only")):
             if "tracker" not in s or other not in s:
@@ -555,7 +583,7 @@ def report(rows: list[dict], args) -> dict:
             s[key + "cpu_speed_ratio"] = t["cpu_fps"] / o["cpu_fps"]
             out.append([size, "", "", f"**{title}**", f"{s[key + 'error_ratio']:.2f}",
                         f"{t['median_mm'] / o['median_mm']:.2f}", f"{s[key + 'after10_ratio']:.2f}",
-                        "", "", f"{s[key + 'speed_ratio']:.2f}", f"{s[key + 'cpu_speed_ratio']:.2f}", "", "", "", ""])
+                        "", "", f"{s[key + 'speed_ratio']:.2f}", f"{s[key + 'cpu_speed_ratio']:.2f}", "", "", "", "", ""])
         summary[size] = s
     print(table(hdr, out) + "\n")
     return summary
@@ -595,6 +623,9 @@ def main(argv=None) -> int:
     ap.add_argument("--option", action="append", default=[], metavar="NAME=VALUE",
                     help="a Tracker setting for the tracker and both baselines (repeatable), e.g. follow_centroid=0")
     ap.add_argument("--no-dbonly", action="store_true", help="skip the database-only baseline")
+    ap.add_argument("--track-seeds", type=int, nargs="+", default=[0], metavar="K",
+                    help="tracker seeds (its point sampling): each sequence is tracked once per seed and the frames "
+                         "of all runs are scored together (default 0)")
     ap.add_argument("--verbose", action="store_true", help="tracebacks of failures")
     args = ap.parse_args(argv)
     out = Path(args.out)

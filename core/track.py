@@ -136,7 +136,10 @@ class Tracker:
     benchmark's second baseline). follow_centroid: the root's prediction follows the person's
     points (see `step`). anchor_*: the extremum anchors of the local fit (`anchors`, `icp`);
     used with a database only: they share its depth features, and the local-only tracker is
-    frame-to-frame fitting alone (on the benchmark they took the tracker from 85.5 to 67 mm).
+    frame-to-frame fitting alone (on the benchmark they took the tracker from 91.7 to 80.1 mm,
+    mean of three sampling seeds). anchor_gate: anchors are only looked for in a frame after a
+    suspect one (a limb lost, more than this share of the depth unexplained, or a bad fit; None:
+    every frame): the geodesic extrema cost about 3 ms, and the gate measured as accurate.
     skipped: the frames `track_sequence` could not use; lookups: how many frames asked the
     database."""
 
@@ -171,6 +174,7 @@ class Tracker:
     anchor_iterations: int = 4
     anchor_min: float = 0.15
     anchor_mid: float = 0.65
+    anchor_gate: float | None = 0.10
     cam_from_model: np.ndarray | None = None
     previous: np.ndarray | None = None
     skipped: list = field(default_factory=list)     # frames without a person: {"index", "reason"}
@@ -194,6 +198,7 @@ class Tracker:
         self.bad_in_vain = False               # the last look-up for a bad fit changed nothing
         self.lookups = 0                       # frames that asked the database
         self.lost_before: set = set()
+        self.suspect = True
         self.scores: list[float] = []
         D = len(m.dofs.bone)
         names = m.bone_names
@@ -626,7 +631,8 @@ class Tracker:
                 pred[:3] += (data.centroid - self.last_centroid) - moved
             # the extremum anchors share the database's depth features: the local-only tracker
             # (no database, the benchmark's baseline) is frame-to-frame fitting alone
-            anchors = self.anchors(pred, data) if self.anchor_weight > 0 and self.posedb is not None else None
+            anchors = self.anchors(pred, data) if self.anchor_weight > 0 and self.posedb is not None \
+                and (self.anchor_gate is None or self.suspect) else None
             if _DEBUG and anchors is not None:
                 print(f"   anchors on tip-kernel rows {anchors[0]}")
             pose, (score, shares, unexplained) = self.icp(pred, data, TRACK_SCHEDULE, ref=pred, anchors=anchors)
@@ -634,6 +640,7 @@ class Tracker:
             typical = float(np.median(self.scores[-30:])) if self.scores else score
             # a limb counts as lost in its second frame running: one bad frame is often noise
             lost_now = {limb for limb, sh in shares.items() if sh > self.lost_share}
+            self.suspect = bool(lost_now) or unexplained > (self.anchor_gate or 0.0) or score > self.bad_ratio * typical
             lost = sorted(lost_now & self.lost_before)
             self.lost_before = lost_now
             bad = score > self.bad_ratio * typical
