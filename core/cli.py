@@ -356,7 +356,8 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--sequence", required=True, metavar="DIR")
     tr.add_argument("--person", required=True, metavar="person.json")
     tr.add_argument("--posedb", metavar="FILE.npz", help="pose database (default: the shipped one)")
-    tr.add_argument("--no-posedb", action="store_true", help="local optimisation only")
+    tr.add_argument("--no-posedb", action="store_true",
+                    help="frame-to-frame fitting alone: no database look-ups, no extremum anchors")
     tr.add_argument("--intrinsics", metavar="J", help="intrinsics JSON overriding the sequence's")
     tr.add_argument("--camera", default="kinect1", help=argparse.SUPPRESS)
     tr.add_argument("--pixel", type=int, nargs=2, metavar=("U", "V"), help="a pixel on the person in the first frame")
