@@ -246,19 +246,29 @@ def forced_jump(model, shape, seq, true_joints, posedb, pixel, args) -> dict:
     tj = true_joints[keep]
     out = {"removed": [a, b], "frames": len(keep)}
     for label, db in (("baseline", None), ("tracker", posedb)):
-        try:
-            frames, _ = track_sequence(model, shape, cut, posedb=db, pixel=pixel, **tracker_options(args))
-        except Exception as e:
-            out[label] = {"error": f"{type(e).__name__}: {e}"}
+        runs = []
+        for seed in args.track_seeds:
+            try:
+                frames, _ = track_sequence(model, shape, cut, posedb=db, pixel=pixel,
+                                           **{"seed": seed, **tracker_options(args)})
+            except Exception as e:
+                runs = {"error": f"{type(e).__name__}: {e}"}
+                break
+            err = {f.index: 1000 * float(np.linalg.norm(f.joints - tj[f.index], axis=1).mean()) for f in frames}
+            before = [err[i] for i in range(3, a) if i in err]
+            limit = max(args.recovered_mm, 1.5 * float(np.median(before))) if before else args.recovered_mm
+            after = [err.get(i, np.inf) for i in range(a, len(keep))]
+            k = next((j for j, e in enumerate(after) if e <= limit), None)
+            runs.append({"before_median_mm": float(np.median(before)) if before else None, "limit_mm": limit,
+                         "recovered_after": k, "after_mean_mm": float(np.mean([e for e in after if np.isfinite(e)])),
+                         "after5_mean_mm": float(np.mean(after[:5]))})
+        if isinstance(runs, dict):
+            out[label] = runs
             continue
-        err = {f.index: 1000 * float(np.linalg.norm(f.joints - tj[f.index], axis=1).mean()) for f in frames}
-        before = [err[i] for i in range(3, a) if i in err]
-        limit = max(args.recovered_mm, 1.5 * float(np.median(before))) if before else args.recovered_mm
-        after = [err.get(i, np.inf) for i in range(a, len(keep))]
-        k = next((j for j, e in enumerate(after) if e <= limit), None)
-        out[label] = {"before_median_mm": float(np.median(before)) if before else None, "limit_mm": limit,
-                      "recovered_after": k, "after_mean_mm": float(np.mean([e for e in after if np.isfinite(e)])),
-                      "after5_mean_mm": float(np.mean(after[:5]))}
+        # per seed: when it was back (None: never); the errors averaged over the seeds
+        out[label] = {"recovered_after": [r["recovered_after"] for r in runs], "seeds": len(runs),
+                      **{key: float(np.mean([r[key] for r in runs if r[key] is not None] or [np.nan]))
+                         for key in ("before_median_mm", "limit_mm", "after_mean_mm", "after5_mean_mm")}}
     return out
 
 
@@ -461,7 +471,8 @@ def report(rows: list[dict], args) -> dict:
         print(f"## Forced jump (frames {args.jump.replace(':', '..')} removed, 320x240)\n")
         print(f"Recovered = the first frame after the jump (0 = the first one) whose mean joint error is "
               f"within max({args.recovered_mm:g} mm, 1.5 x the tracker's median error before the jump); "
-              f"'lost' = never. Mean errors (mm) over the first 5 frames after the jump and over all of them.\n")
+              f"'lost' = never; one entry per tracker seed. Mean errors (mm) over the first 5 frames after the "
+              f"jump and over all of them, and the limits, averaged over the seeds.\n")
         hdr = ["clip", "body", "baseline: before / limit", "baseline recovered", "baseline after (5 / all)",
                "tracker: before / limit", "tracker recovered", "tracker after (5 / all)"]
         out = []
@@ -472,8 +483,9 @@ def report(rows: list[dict], args) -> dict:
                 if "error" in x or not x:
                     cells += [f"failed: {x.get('error')}", "-", "-"]
                     continue
-                k = x["recovered_after"]
-                cells += [f"{f1(x['before_median_mm'])} / {f1(x['limit_mm'])}", "lost" if k is None else f"after {k}",
+                ks = x["recovered_after"] if isinstance(x["recovered_after"], list) else [x["recovered_after"]]
+                cells += [f"{f1(x['before_median_mm'])} / {f1(x['limit_mm'])}",
+                          ", ".join("lost" if k is None else f"after {k}" for k in ks),
                           f"{f1(x['after5_mean_mm'])} / {f1(x['after_mean_mm'])}"]
             out.append(cells)
         print(table(hdr, out) + "\n")
