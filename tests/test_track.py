@@ -124,7 +124,8 @@ def test_a_raised_arm_out_of_reach_of_the_local_fit_is_anchored_on_its_extremum(
     """The prediction has the right arm hanging, the depth shows it raised above the shoulder
     (the wave motion's frames 5 and 20): the raised hand is a geodesic extremum the predicted body
     does not explain, so `Tracker.anchors` gives it to the right arm's tip; the local fit with
-    that anchor brings the hand up, without it the gated correspondences leave it down."""
+    that anchor brings the hand up, without it the gated correspondences leave it down; on the
+    fitted pose no anchor is left."""
     from core.motions import project_motion
 
     rest, shape = body
@@ -145,13 +146,15 @@ def test_a_raised_arm_out_of_reach_of_the_local_fit_is_anchored_on_its_extremum(
     # the target is the raised hand: its nearest true joint is one of the right hand's (the
     # extremum lies at the fingertips, 186 mm from the wrist)
     assert nearest.startswith("RightHand") and np.linalg.norm(goal[0] - true_joints[hand]) < 0.25
-    err = {}
+    err, fitted = {}, {}
     for name, anchors in (("anchored", (rows, goal)), ("free", None)):
-        pose, _ = tracker.icp(tracker.previous, data, ref=tracker.previous, anchors=anchors)
-        joints = transform(tracker.cam_from_model, tracker.kernel.joints(pose))
+        fitted[name], _ = tracker.icp(tracker.previous, data, ref=tracker.previous, anchors=anchors)
+        joints = transform(tracker.cam_from_model, tracker.kernel.joints(fitted[name]))
         err[name] = 1000 * np.linalg.norm(joints[hand] - view["joints"][hand])
     print("right hand error (mm):", {k: round(v) for k, v in err.items()})
     assert err["anchored"] < 100.0 and err["free"] > 250.0       # measured 74 and 397 mm
+    # once the arm is up, the extremum is explained: no anchor pulls on a fit that is right
+    assert len(tracker.anchors(fitted["anchored"], data)[0]) == 0
 
 
 def test_tracker_follows_a_slow_motion(model, body):
