@@ -453,9 +453,10 @@ class Tracker:
         return pose
 
     def ik_hypotheses(self, pose: np.ndarray, data: FrameData, lost: list[str]) -> list[tuple[str, np.ndarray]]:
-        """Per lost limb, the pose with that limb reset onto each geodesic extremum that no limb
-        tip (nor the head) explains and that lies within the limb's reach (Baak et al.'s
-        features used directly: an outstretched arm ends in an extremum)."""
+        """Per lost limb, the pose with that limb reset onto each geodesic extremum that no
+        `tip_kernel` point (limb tips, elbows, knees, top of the head) nor the head joint explains
+        and that lies within the limb's reach (Baak et al.'s features used directly: an
+        outstretched arm ends in an extremum)."""
         ext = self.extrema(data)
         if ext is None or not lost:
             return []
@@ -492,10 +493,8 @@ class Tracker:
         V, _ = self.kernel.skin(fk)
         d = cKDTree(V).query(ext)[0]
         # where the body leaves the image its cut end is an extremum, but no limb's end
-        T, cam = self.cam_from_model, self.camera
-        ec = ext @ T[:3, :3].T + T[:3, 3]
-        u = cam.fx * ec[:, 0] / ec[:, 2] + cam.cx
-        v = cam.fy * ec[:, 1] / ec[:, 2] + cam.cy
+        cam = self.camera
+        u, v = cam.project(transform(self.cam_from_model, ext)).T
         m = 3.0 * cam.width / 320
         inside = (u > m) & (u < cam.width - 1 - m) & (v > m) & (v < cam.height - 1 - m)
         free = ext[(d > self.anchor_explained) & inside]
@@ -640,10 +639,11 @@ class Tracker:
             typical = float(np.median(self.scores[-30:])) if self.scores else score
             # a limb counts as lost in its second frame running: one bad frame is often noise
             lost_now = {limb for limb, sh in shares.items() if sh > self.lost_share}
-            self.suspect = bool(lost_now) or unexplained > (self.anchor_gate or 0.0) or score > self.bad_ratio * typical
             lost = sorted(lost_now & self.lost_before)
             self.lost_before = lost_now
             bad = score > self.bad_ratio * typical
+            # the next frame looks for extremum anchors (`anchor_gate`) after this one
+            self.suspect = bool(lost_now) or bad or (self.anchor_gate is not None and unexplained > self.anchor_gate)
             # a look-up costs several local fits: at most one per `cooldown` frames, unless the
             # fit is much worse than usual. With `backoff`, after each look-up that changed
             # nothing the wait doubles (up to max_cooldown): a limb that stays "lost" while no
