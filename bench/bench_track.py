@@ -191,7 +191,7 @@ def run_tracker(model, shape, seq, posedb, true_joints, lost_mm, label, pixel, s
     every, seconds, cpu, lookups, seed_means, broke = [], 0.0, 0.0, 0, [], None
     first_ms, later_s = [], 0.0
     for seed in seeds:
-        run_seq = seq
+        run_seq, retried = seq, False
         while True:
             t, tc = time.perf_counter(), time.process_time()
             try:
@@ -202,9 +202,11 @@ def run_tracker(model, shape, seq, posedb, true_joints, lost_mm, label, pixel, s
                 m = re.search(r"\(frame (\d+)\)", str(e))
                 n = int(m.group(1)) if m else 0
                 print(file=sys.stderr)
-                if n <= 0 or broke is not None:
+                if n <= 0 or retried:
                     raise
-                broke = {"frame": n, "error": f"{type(e).__name__}: {e}"}
+                # each seed's run is retried once; the row reports the first break
+                retried = True
+                broke = broke or {"frame": n, "error": f"{type(e).__name__}: {e}"}
                 print(f"    {label}: failed at frame {n}, tracking frames 0..{n - 1} again", file=sys.stderr)
                 run_seq = subsequence(run_seq, 0, n)
         seconds += time.perf_counter() - t
@@ -448,7 +450,7 @@ def report(rows: list[dict], args) -> dict:
             continue
         t, b = r.get("tracker", {}), r.get("baseline", {})
         x0 = t if "frames" in t else b
-        cells = [str(x0["frames"] // x0.get("seeds", 1)) if "frames" in x0 else "-", f1(r["shape_floor_mm"])]
+        cells = [str(x0["frames"] // x0["seeds"]) if "frames" in x0 else "-", f1(r["shape_floor_mm"])]
         for x in (t, b):
             if "error" in x:
                 cells += [f"**failed: {x['error']}**", "-", "-"]
@@ -483,9 +485,8 @@ def report(rows: list[dict], args) -> dict:
                 if "error" in x or not x:
                     cells += [f"failed: {x.get('error')}", "-", "-"]
                     continue
-                ks = x["recovered_after"] if isinstance(x["recovered_after"], list) else [x["recovered_after"]]
                 cells += [f"{f1(x['before_median_mm'])} / {f1(x['limit_mm'])}",
-                          ", ".join("lost" if k is None else f"after {k}" for k in ks),
+                          ", ".join("lost" if k is None else f"after {k}" for k in x["recovered_after"]),
                           f"{f1(x['after5_mean_mm'])} / {f1(x['after_mean_mm'])}"]
             out.append(cells)
         print(table(hdr, out) + "\n")
@@ -571,13 +572,12 @@ def report(rows: list[dict], args) -> dict:
                                                          or [np.nan])),
                         "fps": frames / secs, "cpu_fps": frames / cpu, "within100_share": within,
                         "first_step_ms": float(np.median([x.get("first_step_ms", np.nan) for x in xs])),
-                        "later_step_fps": sum(x["frames"] - x.get("seeds", 1) for x in xs)
+                        "later_step_fps": sum(x["frames"] - x["seeds"] for x in xs)
                         / max(1e-9, sum(x.get("later_step_seconds", np.nan) for x in xs)),
                         "lookups_per_100": 100 * sum(x.get("lookups", 0) for x in xs) / frames,
                         "frames": frames, "hypotheses": dict(hyp),
                         # per seed: the mean over sequences of that run's mean error
-                        "seed_means_mm": [float(np.mean(m)) for m in zip(*[x.get("seed_means_mm", [x["mean_mm"]])
-                                                                           for x in xs])]}
+                        "seed_means_mm": [float(np.mean(m)) for m in zip(*[x["seed_means_mm"] for x in xs])]}
             out.append([size, f"{len(grp)}" + (f" ({failed} failed)" if failed else ""), frames, label,
                         f1(s[label]["mean_mm"]), f1(s[label]["median_mm"]), f1(s[label]["after10_mean_mm"]),
                         f"{100 * within:.0f} %", f1(float(np.mean([r["shape_floor_mm"] for r in grp]))),
