@@ -418,10 +418,7 @@ def _stoop(model, pelvis: float, thigh: float, knee: float, lean: float, arms: f
     abduct_arms(model, p, 15.0, 15.0)
     _tilt_pelvis(model, p, pelvis)
     for side in ("Left", "Right"):
-        # thigh world angle `thigh`; the shin's world swing is thigh - knee, levelled at the ankle
-        _turn(model, p, f"{side}UpLeg", X, -thigh)
-        _bend(model, p, f"{side}Leg", knee)
-        _turn(model, p, f"{side}Foot", X, thigh - knee)
+        _leg(model, p, side, thigh, knee)         # thigh `thigh` deg forward in the world, sole level
         _arm(model, p, side, arms, elbows)
     _lean(model, p, lean)
     return p
