@@ -49,7 +49,8 @@ joint within 100 mm are counted too (the issue's ">= 98 %" goal), and frames per
 by the wall clock and by this process's CPU time (other jobs on the machine slow the former). The
 summary also splits the cost: the first frame's `Tracker.step` (it starts from scratch, median
 over sequences), the step rate of the later frames (wall clock of `Tracker.step` alone: no
-decoding or segmentation), and how many frames per 100 asked the pose database.
+decoding or segmentation), how many frames per 100 asked the pose database (look-ups) and how
+many were searched like the first frame because the fit was poor (searches, `Tracker.relocalize`).
 
 Tracker seeds (--track-seeds 0 1 2): the tracker samples its depth points at random, and it is
 chaotic: whether a limb is lost and found again can turn on that sampling, so one sequence can be
@@ -188,7 +189,7 @@ def run_tracker(model, shape, seq, posedb, true_joints, lost_mm, label, pixel, s
         print(f"\r    {label}: {msg}   ", end="", file=sys.stderr, flush=True)
         return False
 
-    every, seconds, cpu, lookups, seed_means, broke = [], 0.0, 0.0, 0, [], None
+    every, seconds, cpu, lookups, searches, seed_means, broke = [], 0.0, 0.0, 0, 0, [], None
     first_ms, later_s = [], 0.0
     for seed in seeds:
         run_seq, retried = seq, False
@@ -216,12 +217,14 @@ def run_tracker(model, shape, seq, posedb, true_joints, lost_mm, label, pixel, s
             raise RuntimeError("no frame tracked")
         every += frames
         lookups += int(tracker.lookups)
+        searches += int(tracker.relocalizations)
         first_ms.append(1000 * frames[0].seconds)
         later_s += sum(f.seconds for f in frames[1:])
         seed_means.append(evaluate(model, frames, true_joints, 1.0, len(seq), lost_mm)["mean_mm"])
     res = evaluate(model, every, true_joints, seconds, len(seq), lost_mm)
     res["broke"] = broke
     res["lookups"] = lookups
+    res["relocalizations"] = searches
     res["seeds"] = len(seeds)
     res["seed_means_mm"] = seed_means
     res["first_step_ms"] = float(np.median(first_ms))
@@ -548,7 +551,7 @@ def report(rows: list[dict], args) -> dict:
     hdr = ["size", "sequences", "frames", "run", "mean joint error", "median joint error",
            "error after 10 frames", "frames all joints <= 100 mm", "shape floor", "frames/s (wall)",
            "frames/s (CPU)", "first frame step (ms, median)", "later frames: step frames/s (wall)",
-           "look-ups per 100 frames", "hypotheses won", "mean joint error per tracker seed"]
+           "look-ups / searches per 100 frames", "hypotheses won", "mean joint error per tracker seed"]
     out = []
     sizes = sorted({r["size"] for r in rows}, key=lambda s: parse_size(s)[0])
     for size in sizes:
@@ -575,6 +578,7 @@ def report(rows: list[dict], args) -> dict:
                         "later_step_fps": sum(x["frames"] - x["seeds"] for x in xs)
                         / max(1e-9, sum(x.get("later_step_seconds", np.nan) for x in xs)),
                         "lookups_per_100": 100 * sum(x.get("lookups", 0) for x in xs) / frames,
+                        "relocalizations_per_100": 100 * sum(x.get("relocalizations", 0) for x in xs) / frames,
                         "frames": frames, "hypotheses": dict(hyp),
                         # per seed: the mean over sequences of that run's mean error
                         "seed_means_mm": [float(np.mean(m)) for m in zip(*[x["seed_means_mm"] for x in xs])]}
@@ -582,7 +586,7 @@ def report(rows: list[dict], args) -> dict:
                         f1(s[label]["mean_mm"]), f1(s[label]["median_mm"]), f1(s[label]["after10_mean_mm"]),
                         f"{100 * within:.0f} %", f1(float(np.mean([r["shape_floor_mm"] for r in grp]))),
                         f1(s[label]["fps"], 2), f1(s[label]["cpu_fps"], 2), f1(s[label]["first_step_ms"], 0),
-                        f1(s[label]["later_step_fps"], 1), f1(s[label]["lookups_per_100"], 1), hyp_text(dict(hyp)),
+                        f1(s[label]["later_step_fps"], 1), f"{f1(s[label]['lookups_per_100'], 1)} / {f1(s[label]['relocalizations_per_100'], 1)}", hyp_text(dict(hyp)),
                         " ".join(f1(m) for m in s[label]["seed_means_mm"])])
         # the tracker against each baseline: error ratios < 1, the tracker is better; speed < 1, slower
         for other, key, title in (("baseline", "", "tracker / baseline"), ("dbonly", "dbonly_", "tracker / database-only")):

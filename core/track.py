@@ -23,7 +23,9 @@ the same way, and the hypothesis whose surface best explains the depth wins, mea
 Hypotheses are screened (`Tracker.screen`): each gets two ICP iterations, whose last one scores
 it for free, and only the best goes on to the end.
 The first frame has no previous pose: it starts from named poses at four headings and from the
-database, screened the same way, with a longer coarse-to-fine fit.
+database, screened the same way, with a longer coarse-to-fine fit. A later frame whose fit is
+poor in absolute terms (the tracker lost the person, or never had it) is searched the same way
+(`Tracker.relocalize`).
 """
 from __future__ import annotations
 
@@ -140,6 +142,13 @@ class Tracker:
     mean of three sampling seeds). anchor_gate: anchors are only looked for in a frame after a
     suspect one (a limb lost, more than this share of the depth unexplained, or a bad fit; None:
     every frame): the geodesic extrema cost about 3 ms, and the gate measured as accurate.
+    relocalize: when the local fit's score (m) is above this, the frame is searched like the
+    first one (`_first`), at most once every relocalize_every frames, and the search's pose wins
+    when its score is below switch_margin times the fit's (None: never; needs a database). The
+    bad-fit look-up compares the score with the fit's own history, which cannot see a tracker
+    lost from its first frame (a crouched first frame cut off at the knees): this does. On the
+    benchmark, over three seeds, 80.0 -> 59.3 mm (every 10 frames: 63.2; every 2: 58.1 but 16 %
+    slower).
     skipped: the frames `track_sequence` could not use; lookups: how many frames asked the
     database."""
 
@@ -175,6 +184,8 @@ class Tracker:
     anchor_min: float = 0.15
     anchor_mid: float = 0.65
     anchor_gate: float | None = 0.10
+    relocalize: float | None = 0.12
+    relocalize_every: int = 5
     cam_from_model: np.ndarray | None = None
     previous: np.ndarray | None = None
     skipped: list = field(default_factory=list)     # frames without a person: {"index", "reason"}
@@ -197,6 +208,8 @@ class Tracker:
         self.wait = self.cooldown              # frames between look-ups now (see `step`)
         self.bad_in_vain = False               # the last look-up for a bad fit changed nothing
         self.lookups = 0                       # frames that asked the database
+        self.last_global = -10 ** 9            # the last frame searched like the first (`relocalize`)
+        self.relocalizations = 0
         self.lost_before: set = set()
         self.suspect = True
         self.scores: list[float] = []
@@ -664,6 +677,17 @@ class Tracker:
                 if self.backoff:
                     self.wait = self.cooldown if name != "previous" else min(2 * self.wait, self.max_cooldown)
                 self.bad_in_vain = bad and name == "previous"
+            if self.posedb is not None and self.relocalize is not None and score > self.relocalize \
+                    and index - self.last_global >= self.relocalize_every:
+                # lost from the start (the first frame's search found nothing near), the fit is
+                # poor in absolute terms while its own history calls it typical: search again
+                self.last_global = index
+                self.relocalizations += 1
+                g = self._first(data)
+                if _DEBUG:
+                    print(f"   relocalize: {g[1]} {g[0] * 1000:.0f} against {score * 1000:.0f}")
+                if g[0] < score * self.switch_margin:
+                    score, name, pose = g[0], f"global:{g[1]}", g[2]
         self.scores.append(score)
         self.last_centroid = data.centroid
         # a jump to another hypothesis is no motion: the velocity restarts from it

@@ -157,6 +157,35 @@ def test_a_raised_arm_out_of_reach_of_the_local_fit_is_anchored_on_its_extremum(
     assert len(tracker.anchors(fitted["anchored"], data)[0]) == 0
 
 
+def test_a_tracker_lost_from_the_start_finds_the_person_by_searching_like_the_first_frame(model, body):
+    """The tracker starts half a metre beside the person (as when the first frame's search chose
+    wrong): the gated correspondences cannot reach the depth, and since the fit has never been
+    better its own history calls the poor score typical, so no look-up is asked for. The score
+    is poor in absolute terms, so the frame is searched like the first one
+    (`Tracker.relocalize`) and the person is found at once; with relocalize=None the fit stays
+    beside the person."""
+    rest, shape = body
+    pose = named_pose(model, "walk")
+    views = [_frame(model, rest, pose, seed=s) for s in range(4)]
+    start = Tracker(model, shape, CAM, None)
+    start.step(0, 0.0, views[0][1])
+    off = start.previous.copy()
+    off[0] += 0.5                                            # the model frame's x: sideways
+    err = {}
+    for label, relocalize in (("relocalize", 0.12), ("none", None)):
+        tracker = Tracker(model, shape, CAM, load_posedb(model=model), relocalize=relocalize,
+                          cam_from_model=start.cam_from_model, previous=off.copy())
+        errors = []
+        for i in (1, 2, 3):
+            frame = tracker.step(i, i / 30, views[i][1])
+            errors.append(1000 * np.linalg.norm(frame.joints - views[i][0]["joints"], axis=1).mean())
+        err[label] = (np.round(errors), tracker.relocalizations)
+    print("joint error per frame from the pose beside the person (mm), searches:", err)
+    # measured 50, 57, 62 mm with the search; 524, 522, 522 mm without
+    assert err["relocalize"][1] >= 1 and max(err["relocalize"][0]) < 80.0
+    assert err["none"][1] == 0 and min(err["none"][0]) > 200.0
+
+
 def test_tracker_follows_a_slow_motion(model, body):
     """From the scan pose a quarter of the way into a stride over 6 frames: joints within 40 mm
     on average in every frame."""
