@@ -326,6 +326,25 @@ def _seated(model, hip: float, knee: float, lean: float, arms: float, elbows: fl
     return p
 
 
+# the deepest key poses of `sit_stand` and `pick_up` (at depth 1), also whole-body hypotheses of
+# the tracker's searches (`seated`, `crouched`): hip, knee, lean, arms, elbows (deg) of `_seated`;
+# pelvis, thigh, knee, lean, arms, elbows of `_stoop`
+SEATED = (90.0, 92.0, 2.0, 35.0, 45.0)
+CROUCHED = (45.0, 45.0, 85.0, 40.0, 85.0, -20.0)
+
+
+def seated(model) -> np.ndarray:
+    """Seated (3 + D,): hips and knees flexed about 90 deg, trunk upright, hands on the thighs
+    (`sit_stand`'s seated key pose)."""
+    return _seated(model, *SEATED)
+
+
+def crouched(model) -> np.ndarray:
+    """Crouched to pick something up (3 + D,): knees 85 deg, trunk about 85 deg forward, hands
+    reaching down (`pick_up`'s lowest key pose)."""
+    return _stoop(model, *CROUCHED)
+
+
 def sit_stand(model, fps: float = DEFAULT_FPS, depth: float = 1.0) -> np.ndarray:
     """Sitting down on a chair (not modelled) and standing up again, 4.4 s: the trunk leans
     forward up to 40 deg while going down and getting up, seated the hips and knees are flexed
@@ -338,7 +357,7 @@ def sit_stand(model, fps: float = DEFAULT_FPS, depth: float = 1.0) -> np.ndarray
         (0.6, _seated(model, 20 * d, 25 * d, 20.0, 15.0, 5.0)),
         (1.2, _seated(model, 60 * d, 75 * d, 38.0, 30.0, 15.0)),
         (1.7, _seated(model, 90 * d, 90 * d, 10.0, 40.0, 35.0)),
-        (2.5, _seated(model, 90 * d, 92 * d, 2.0, 35.0, 45.0)),
+        (2.5, _seated(model, SEATED[0] * d, SEATED[1] * d, *SEATED[2:])),
         (3.0, _seated(model, 88 * d, 95 * d, 40.0, 30.0, 10.0)),
         (3.6, _seated(model, 45 * d, 50 * d, 25.0, 20.0, 5.0)),
         (4.4, stand),
@@ -437,7 +456,7 @@ def pick_up(model, fps: float = DEFAULT_FPS, depth: float = 1.0) -> np.ndarray:
         (0.0, stand),
         (0.5, _stoop(model, 20.0, 15.0 * d, 30.0 * d, 20.0, 40.0, 0.0)),
         (1.0, _stoop(model, 45.0, 40.0 * d, 75.0 * d, 40.0, 80.0, -20.0)),
-        (1.4, _stoop(model, 45.0, 45.0 * d, 85.0 * d, 40.0, 85.0, -20.0)),
+        (1.4, _stoop(model, CROUCHED[0], CROUCHED[1] * d, CROUCHED[2] * d, *CROUCHED[3:])),
         (2.1, _stoop(model, 25.0, 25.0 * d, 45.0 * d, 15.0, 45.0, 40.0)),
         (2.6, held),
         (3.0, stand),

@@ -22,8 +22,8 @@ the same way, and the hypothesis whose surface best explains the depth wins, mea
 (data to visible model and visible model to data: a sparse, capped Hausdorff-like distance).
 Hypotheses are screened (`Tracker.screen`): each gets two ICP iterations, whose last one scores
 it for free, and only the best goes on to the end.
-The first frame has no previous pose: it starts from named poses at four headings and from the
-database, screened the same way, with a longer coarse-to-fine fit. A later frame whose fit is
+The first frame has no previous pose: it starts from named poses (standing, seated, crouched) at
+four headings and from the database, screened the same way, with a longer coarse-to-fine fit. A later frame whose fit is
 poor in absolute terms (the tracker lost the person, or never had it) is searched the same way
 (`Tracker.relocalize`).
 """
@@ -148,7 +148,9 @@ class Tracker:
     bad-fit look-up compares the score with the fit's own history, which cannot see a tracker
     lost from its first frame (a crouched first frame cut off at the knees): this does. On the
     benchmark, over three seeds, 80.0 -> 59.3 mm (every 10 frames: 63.2; every 2: 58.1 but 16 %
-    slower).
+    slower). search_low: the first frame's search (and so every later one) also tries a seated
+    and a crouched pose (`core.motions.seated`, `crouched`) at the four headings: a person who
+    sat down while frames were dropped is found again within a few frames instead of 40-50.
     skipped: the frames `track_sequence` could not use; lookups: how many frames asked the
     database."""
 
@@ -186,6 +188,7 @@ class Tracker:
     anchor_gate: float | None = 0.10
     relocalize: float | None = 0.12
     relocalize_every: int = 5
+    search_low: bool = True
     cam_from_model: np.ndarray | None = None
     previous: np.ndarray | None = None
     skipped: list = field(default_factory=list)     # frames without a person: {"index", "reason"}
@@ -208,6 +211,12 @@ class Tracker:
         self.wait = self.cooldown              # frames between look-ups now (see `step`)
         self.bad_in_vain = False               # the last look-up for a bad fit changed nothing
         self.lookups = 0                       # frames that asked the database
+        from .motions import crouched, seated
+
+        # whole-body hypotheses of the first frame's search besides the named poses: a person
+        # seated or crouched is far from every standing pose, and the database's features (the
+        # geodesic extrema) miss the hands on the knees or the cut-off legs
+        self.search_poses = {"seated": seated(m), "crouched": crouched(m)} if self.search_low else {}
         self.last_global = -10 ** 9            # the last frame searched like the first (`relocalize`)
         self.relocalizations = 0
         self.lost_before: set = set()
@@ -588,19 +597,20 @@ class Tracker:
             out.append((f"db:{i}:{tag}", q))
         return out
 
-    def _first(self, data: FrameData) -> tuple[float, str, np.ndarray]:
-        """The first frame: named poses at four headings and database poses, screened after a
-        short coarse fit (`screen`: `first_coarse` iterations); the `first_keep` best are fitted
-        on to the end of the coarse-to-fine schedule and the one that explains the depth best
+    def _first(self, data: FrameData, low: bool = False) -> tuple[float, str, np.ndarray]:
+        """The first frame (and a later one searched again, see `relocalize`): named poses and
+        `search_poses` at four headings and database poses, screened after a short coarse fit
+        (`screen`: `first_coarse` iterations); the `first_keep` best are fitted on to the end of the coarse-to-fine schedule and the one that explains the depth best
         wins. (Trying each limb's angles from the other hypotheses on the winner as well was
         measured worse: the score is too flat between arm configurations against the trunk, and
         free-extremum resets of an arm won on the wrong side.)"""
         from .synth import named_pose
 
         hyps = []
+        extra = tuple(self.search_poses) if low else ()
         for yaw in (0.0, np.pi / 2, -np.pi / 2, np.pi):
-            for name in (("rest", "relaxed", "walk") if yaw == 0.0 else ("relaxed", "walk")):
-                p = named_pose(self.model, name)
+            for name in (("rest", "relaxed", "walk") if yaw == 0.0 else ("relaxed", "walk")) + extra:
+                p = self.search_poses[name].copy() if name in self.search_poses else named_pose(self.model, name)
                 p[self.k_yaw] += yaw
                 hyps.append((name if yaw == 0.0 else f"{name}@{np.degrees(yaw):.0f}", self.place(p, data)))
             hyps += [(f"db:{i}", p) for i, p in self.database_poses(data, yaw, 1)]
@@ -683,7 +693,7 @@ class Tracker:
                 # poor in absolute terms while its own history calls it typical: search again
                 self.last_global = index
                 self.relocalizations += 1
-                g = self._first(data)
+                g = self._first(data, low=True)
                 if _DEBUG:
                     print(f"   relocalize: {g[1]} {g[0] * 1000:.0f} against {score * 1000:.0f}")
                 if g[0] < score * self.switch_margin:

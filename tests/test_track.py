@@ -439,6 +439,50 @@ def test_tracker_recovers_after_dropped_frames_where_local_tracking_fails(model,
     assert np.median(e_full[6:]) < 25.0                                  # measured 16 mm
 
 
+@pytest.fixture(scope="module")
+def sit_jump(model, sampler, tmp_path_factory):
+    """CMU 75_17 (sitting down), 40 frames, held-out body 4 at 2.6 m, 320x240, with frames
+    10..24 dropped: standing before the jump, sitting down or seated after it."""
+    from core.sequence import read_sequence, read_truth, synth_sequence_command
+    from support import SHARED_DATA
+
+    clip = SHARED_DATA / "cmu" / "75_17.bvh"
+    if not clip.exists():
+        pytest.skip(f"{clip} is absent (the shared data folder is not beside the repo)")
+    out = tmp_path_factory.mktemp("sit_jump")
+    synth_sequence_command(bvh=clip, shape_seed=4, width=320, height=240, frames=40, distance=2.6,
+                           out_dir=out, model=model, sampler=sampler)
+    _, verts = sampler.heldout(4)
+    seq, truth = read_sequence(out), read_truth(out)
+    keep = list(range(10)) + list(range(25, 40))
+    return _subsequence(seq, keep), truth["joints"][keep], model.project(verts[: model.n_vertices])
+
+
+def test_a_person_who_sat_down_during_dropped_frames_is_found_by_the_search(model, sit_jump):
+    """After the jump the person is sitting down: far from the standing pose the local fit
+    starts from, out of reach of its gated correspondences, and of every standing hypothesis.
+    The full tracker's search (`Tracker.relocalize`, with the seated pose among its hypotheses)
+    is near the person by the fifth frame after the jump and stays nearer than the local-only
+    tracker; without the seated and crouched hypotheses (search_low=False) it stays lost."""
+    cut, true, shape = sit_jump
+    db = load_posedb(model=model)
+    runs = {"local": track_sequence(model, shape, cut, posedb=None)[0],
+            "full": track_sequence(model, shape, cut, posedb=db)[0],
+            "full, standing hypotheses only": track_sequence(model, shape, cut, posedb=db, search_low=False)[0]}
+    err = {k: _errors(v, true) for k, v in runs.items()}
+    for k, e in err.items():
+        print(f"joint error (mm), {k}:", np.round(e).astype(int))
+    print("hypotheses after the jump:", [f.hypothesis for f in runs["full"][10:16]])
+    for e in err.values():
+        assert np.median(e[:10]) < 50.0                       # all follow the standing frames (17-31 mm)
+    full, local = err["full"], err["local"]
+    # measured: full 271-283 mm for 5 frames, then 92 and 85-140 mm; local only 251 down to 178 mm;
+    # standing hypotheses only 316-380 mm
+    assert local[10:].min() > 150.0
+    assert full[10:16].min() < 110.0 and full[15:].mean() < 0.8 * local[15:].mean()
+    assert err["full, standing hypotheses only"][10:].min() > 250.0
+
+
 def test_tracked_bvh_rereads_to_the_tracked_joints(model, walk, tmp_path):
     """track.bvh, read back and posed by a standard BVH player (our reader's world positions),
     puts every joint where track.json says it is (camera coordinates)."""
