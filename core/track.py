@@ -22,10 +22,10 @@ the same way, and the hypothesis whose surface best explains the depth wins, mea
 (data to visible model and visible model to data: a sparse, capped Hausdorff-like distance).
 Hypotheses are screened (`Tracker.screen`): each gets two ICP iterations, whose last one scores
 it for free, and only the best goes on to the end.
-The first frame has no previous pose: it starts from named poses (standing, seated, crouched) at
-four headings and from the database, screened the same way, with a longer coarse-to-fine fit. A later frame whose fit is
-poor in absolute terms (the tracker lost the person, or never had it) is searched the same way
-(`Tracker.relocalize`).
+The first frame has no previous pose: it starts from standing named poses at four headings and
+from the database, screened the same way, with a longer coarse-to-fine fit. A later frame whose
+fit is poor in absolute terms (the tracker lost the person, or never had it) is searched the same
+way, with a seated and a crouched pose among the hypotheses (`Tracker.relocalize`).
 """
 from __future__ import annotations
 
@@ -148,9 +148,10 @@ class Tracker:
     bad-fit look-up compares the score with the fit's own history, which cannot see a tracker
     lost from its first frame (a crouched first frame cut off at the knees): this does. On the
     benchmark, over three seeds, 80.0 -> 59.3 mm (every 10 frames: 63.2; every 2: 58.1 but 16 %
-    slower). search_low: the first frame's search (and so every later one) also tries a seated
-    and a crouched pose (`core.motions.seated`, `crouched`) at the four headings: a person who
-    sat down while frames were dropped is found again within a few frames instead of 40-50.
+    slower). search_low: those later searches (not the first frame's) also try a seated and a
+    crouched pose (`core.motions.seated`, `crouched`) at the four headings: a person who sat
+    down while frames were dropped is found again after 4-24 frames instead of 46-54 (in the
+    first frame they made the local-only tracker's start worse, 104.7 -> 116.5 mm).
     skipped: the frames `track_sequence` could not use; lookups: how many frames asked the
     database."""
 
@@ -213,10 +214,11 @@ class Tracker:
         self.lookups = 0                       # frames that asked the database
         from .motions import crouched, seated
 
-        # whole-body hypotheses of the first frame's search besides the named poses: a person
-        # seated or crouched is far from every standing pose, and the database's features (the
-        # geodesic extrema) miss the hands on the knees or the cut-off legs
-        self.search_poses = {"seated": seated(m), "crouched": crouched(m)} if self.search_low else {}
+        # whole-body hypotheses of the later searches (`relocalize`, which needs a database) besides
+        # the named poses: a person seated or crouched is far from every standing pose, and the
+        # database's features (the geodesic extrema) miss the hands on the knees or the cut-off legs
+        self.search_poses = {"seated": seated(m), "crouched": crouched(m)} \
+            if self.search_low and self.posedb is not None else {}
         self.last_global = -10 ** 9            # the last frame searched like the first (`relocalize`)
         self.relocalizations = 0
         self.lost_before: set = set()
@@ -598,10 +600,11 @@ class Tracker:
         return out
 
     def _first(self, data: FrameData, low: bool = False) -> tuple[float, str, np.ndarray]:
-        """The first frame (and a later one searched again, see `relocalize`): named poses and
-        `search_poses` at four headings and database poses, screened after a short coarse fit
-        (`screen`: `first_coarse` iterations); the `first_keep` best are fitted on to the end of the coarse-to-fine schedule and the one that explains the depth best
-        wins. (Trying each limb's angles from the other hypotheses on the winner as well was
+        """The first frame (and, with low, a later one searched again: see `relocalize`): named
+        poses (with low, `search_poses` too) at four headings and database poses, screened after
+        a short coarse fit (`screen`: `first_coarse` iterations); the `first_keep` best are
+        fitted on to the end of the coarse-to-fine schedule and the one that explains the depth
+        best wins. (Trying each limb's angles from the other hypotheses on the winner as well was
         measured worse: the score is too flat between arm configurations against the trunk, and
         free-extremum resets of an arm won on the wrong side.)"""
         from .synth import named_pose
