@@ -36,6 +36,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial import cKDTree
 
+from . import track_jit as _jit
 from .camera import Camera, invert, plane_in_model, transform
 from .errors import InputError
 from .model import BodyModel
@@ -152,6 +153,8 @@ class Tracker:
     crouched pose (`core.motions.seated`, `crouched`) at the four headings: a person who sat
     down while frames were dropped is found again after 4-24 frames instead of 46-54 (in the
     first frame they made the local-only tracker's start worse, 104.7 -> 116.5 mm).
+    jit: the compiled kernels of `core.track_jit` (None: when numba is installed; False: the
+    numpy kernels, the reference: the same results to rounding, about half the speed).
     skipped: the frames `track_sequence` could not use; lookups: how many frames asked the
     database."""
 
@@ -190,6 +193,7 @@ class Tracker:
     relocalize: float | None = 0.12
     relocalize_every: int = 5
     search_low: bool = True
+    jit: bool | None = None
     cam_from_model: np.ndarray | None = None
     previous: np.ndarray | None = None
     skipped: list = field(default_factory=list)     # frames without a person: {"index", "reason"}
@@ -200,11 +204,11 @@ class Tracker:
         m = self.model
         self.shape = np.asarray(self.shape, dtype=np.float64)
         self.subset = surface_subset(m, self.shape, self.n_vertices, seed=self.seed)
-        self.kernel = PoseKernel(m, self.shape, self.subset)
+        self.kernel = PoseKernel(m, self.shape, self.subset, jit=self.jit)
         self.soles = sole_vertices(m)
         if self.n_soles is not None:
             self.soles = spread_subset(m.rest_vertices(self.shape), self.soles, self.n_soles)
-        self.sole_kernel = PoseKernel(m, self.shape, self.soles)
+        self.sole_kernel = PoseKernel(m, self.shape, self.soles, jit=self.jit)
         self.height = m.height(self.shape)
         self.before = None                     # the pose two frames back, for the velocity
         self.last_centroid = None              # the previous frame's data centroid (model frame)
@@ -219,6 +223,7 @@ class Tracker:
         # database's features (the geodesic extrema) miss the hands on the knees or the cut-off legs
         self.search_poses = {"seated": seated(m), "crouched": crouched(m)} \
             if self.search_low and self.posedb is not None else {}
+        self.named_poses = None                # the first frame's standing poses (`_first`)
         self.last_global = -10 ** 9            # the last frame searched like the first (`relocalize`)
         self.relocalizations = 0
         self.lost_before: set = set()
@@ -257,7 +262,7 @@ class Tracker:
         for limb, bones in LIMBS.items():
             mid = heads[m.bone_index(bones[2] if "arm" in limb else bones[1])]
             tips.append(int(np.argmin(np.linalg.norm(rest - mid, axis=1))))
-        self.tip_kernel = PoseKernel(m, self.shape, np.array(tips))
+        self.tip_kernel = PoseKernel(m, self.shape, np.array(tips), jit=self.jit)
 
     # --- data -------------------------------------------------------------------------------
     def frame_data(self, seg) -> FrameData:
@@ -338,11 +343,9 @@ class Tracker:
             vis, fac = np.flatnonzero(seen), np.flatnonzero(facing)
             if len(vis) < 20:
                 break
-            bound = max(gate, cap)
-            d1, j1 = data.tree.query(V[vis], distance_upper_bound=bound)
             # data -> model against every vertex facing the camera, hidden or not: a limb that
             # slipped behind the trunk is still pulled out by the depth of the real limb
-            d2, j2 = cKDTree(V[fac]).query(data.points, distance_upper_bound=bound)
+            d1, j1, d2, j2 = self._pairs(V, seen, fac, data, max(gate, cap))
             if it == len(schedule) - 1:
                 stats = self._stats(V, N, vis, fac, d1, j1, d2, j2, gap, data, cap)
             ok1, ok2 = d1 < gate, d2 < gate
@@ -386,6 +389,19 @@ class Tracker:
             pose[3:] = np.clip(pose[3:], k.lower, k.upper)
         return pose, stats
 
+    def _pairs(self, V, seen, fac, data: FrameData, bound: float):
+        """Correspondences within `bound` (m): (d1, j1) the distance to and index of the nearest
+        data point of each seen vertex (in the order of np.flatnonzero(seen)), (d2, j2) of each
+        data point the nearest facing vertex (index into fac); inf and the other set's size
+        where none is nearer (cKDTree.query's convention)."""
+        if self.kernel.jit:
+            dA, jA, d2, j2 = _jit.nearest_pairs(V[fac], data.points, bound)
+            inner = seen[fac]              # the seen vertices are facing ones
+            return dA[inner], jA[inner], d2, j2
+        d1, j1 = data.tree.query(V[seen], distance_upper_bound=bound)
+        d2, j2 = cKDTree(V[fac]).query(data.points, distance_upper_bound=bound)
+        return d1, j1, d2, j2
+
     def _stats(self, V, N, vis, fac, d1, j1, d2, j2, gap, data, cap):
         """(score, limb shares, unexplained share) of posed subset vertices V with normals N,
         from the nearest data point j1 (distance d1, m) of each visible vertex vis, the nearest
@@ -426,8 +442,7 @@ class Tracker:
         vis, fac = np.flatnonzero(seen), np.flatnonzero(facing)
         if len(vis) < 10:
             return np.inf, {}, 1.0
-        d1, j1 = data.tree.query(V[vis], distance_upper_bound=cap)
-        d2, j2 = cKDTree(V[fac]).query(data.points, distance_upper_bound=cap)
+        d1, j1, d2, j2 = self._pairs(V, seen, fac, data, cap)
         return self._stats(V, N, vis, fac, d1, j1, d2, j2, gap, data, cap)
 
     def visible_centroid(self, pose: np.ndarray) -> np.ndarray:
@@ -607,13 +622,15 @@ class Tracker:
         best wins. (Trying each limb's angles from the other hypotheses on the winner as well was
         measured worse: the score is too flat between arm configurations against the trunk, and
         free-extremum resets of an arm won on the wrong side.)"""
-        from .synth import named_pose
+        if self.named_poses is None:       # made once: named_pose costs a few ms each
+            from .synth import named_pose
 
+            self.named_poses = {name: named_pose(self.model, name) for name in ("rest", "relaxed", "walk")}
         hyps = []
         extra = tuple(self.search_poses) if low else ()
         for yaw in (0.0, np.pi / 2, -np.pi / 2, np.pi):
             for name in (("rest", "relaxed", "walk") if yaw == 0.0 else ("relaxed", "walk")) + extra:
-                p = self.search_poses[name].copy() if name in self.search_poses else named_pose(self.model, name)
+                p = (self.search_poses[name] if name in self.search_poses else self.named_poses[name]).copy()
                 p[self.k_yaw] += yaw
                 hyps.append((name if yaw == 0.0 else f"{name}@{np.degrees(yaw):.0f}", self.place(p, data)))
             hyps += [(f"db:{i}", p) for i, p in self.database_poses(data, yaw, 1)]

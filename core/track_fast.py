@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from . import track_jit as _jit
 from .model import BodyModel
 from .skinning import vertex_normals
 
@@ -73,10 +74,13 @@ class PoseKernel:
     model, shape (R,); index (N,) vertex indices. Attributes: X (N, 3) shaped rest positions,
     normals0 (N, 3) rest normals (of the full shaped mesh), W (N, B) dense skin weights, heads
     (B, 3) rest joints, below_dof (B, D) 1 where bone b is DOF k's bone or lies below it,
-    Wd (N, D) = W @ below_dof.
+    Wd (N, D) = W @ below_dof; for the compiled kernels (`core.track_jit`) the same weights as
+    padded sparse tables widx / ww (N, S) and each vertex's non-zero Jacobian columns cols (N, C),
+    ncol (N,). jit: use the compiled kernels (None: when numba is there); the numpy path is the
+    reference and gives the same numbers to rounding.
     """
 
-    def __init__(self, model: BodyModel, shape, index: np.ndarray):
+    def __init__(self, model: BodyModel, shape, index: np.ndarray, jit: bool | None = None):
         shape = model._shape(shape)
         self.model = model
         self.index = np.asarray(index, dtype=np.int64)
@@ -108,6 +112,25 @@ class PoseKernel:
         self.slots = [np.flatnonzero(slot == j) for j in range(int(slot.max()) + 1)]
         self.order = [(int(b), int(self.parents[b])) for b in range(B)]    # parents come first
         self.eye = np.broadcast_to(np.eye(3), (B, 3, 3))
+        self.jit = _jit.AVAILABLE if jit is None else bool(jit) and _jit.AVAILABLE
+        self.heads = np.ascontiguousarray(self.heads, dtype=np.float64)
+        self.parents = np.ascontiguousarray(self.parents, dtype=np.int64)
+        self.dof_bone = np.ascontiguousarray(self.dof_bone, dtype=np.int64)
+        self.axes = np.ascontiguousarray(self.axes)
+        self._sparse_tables()
+
+    def _sparse_tables(self) -> None:
+        """widx, ww, cols, ncol (see the class) from W and Wd."""
+        nz = self.W > 0
+        S = max(1, int(nz.sum(axis=1).max())) if len(self.W) else 1
+        order = np.argsort(~nz, axis=1, kind="stable")[:, :S]           # each row's bones first
+        self.widx = np.ascontiguousarray(order, dtype=np.int64)
+        self.ww = np.ascontiguousarray(np.take_along_axis(self.W, order, axis=1) * np.take_along_axis(nz, order, axis=1))
+        live = np.concatenate([np.ones((len(self.Wd), 3), bool), self.Wd != 0], axis=1)
+        C = int(live.sum(axis=1).max()) if len(self.Wd) else 3
+        cols = np.argsort(~live, axis=1, kind="stable")[:, :C]
+        self.ncol = np.ascontiguousarray(live.sum(axis=1), dtype=np.int64)
+        self.cols = np.ascontiguousarray(np.where(np.arange(C)[None] < self.ncol[:, None], cols, -1), dtype=np.int64)
 
     def with_index(self, index: np.ndarray) -> "PoseKernel":
         """A kernel on another vertex subset of the same person (shares the skeleton tables)."""
@@ -118,6 +141,7 @@ class PoseKernel:
         if np.any(pos >= len(self.index)) or np.any(self.index[np.minimum(pos, len(self.index) - 1)] != k.index):
             raise ValueError("with_index needs a subset of the kernel's vertices")
         k.X, k.normals0, k.W, k.Wd = self.X[pos], self.normals0[pos], self.W[pos], self.Wd[pos]
+        k._sparse_tables()
         return k
 
     # --- kinematics -------------------------------------------------------------------------
@@ -125,6 +149,8 @@ class PoseKernel:
         """Bone transforms R (B, 3, 3), t (B, 3) and the spatial DOF axes omega (D, 3) and axis
         points (D, 3) of pose (3 + D,), as `core.kinematics.forward_kinematics`."""
         pose = np.asarray(pose, dtype=np.float64)
+        if self.jit:
+            return _jit.fk(pose, self.K, self.K2, self.dof_bone, self.heads, self.parents, self.axes)
         th = pose[3:]
         rot = np.eye(3) + np.sin(th)[:, None, None] * self.K + (1.0 - np.cos(th))[:, None, None] * self.K2
         L = np.array(self.eye)
@@ -159,12 +185,16 @@ class PoseKernel:
     def positions(self, fk) -> np.ndarray:
         """Posed subset vertices (N, 3) for fk = self.fk(pose), without their normals."""
         R, t = fk[:2]
+        if self.jit:
+            return _jit.skin(R, t, self.X, self.normals0, self.widx, self.ww, False)[0]
         A = (self.W @ R.reshape(self.B, 9)).reshape(-1, 3, 3)
         return np.einsum("nij,nj->ni", A, self.X) + self.W @ t
 
     def skin(self, fk) -> tuple[np.ndarray, np.ndarray]:
         """Posed subset vertices (N, 3) and unit normals (N, 3) for fk = self.fk(pose)."""
         R, t = fk[:2]
+        if self.jit:
+            return _jit.skin(R, t, self.X, self.normals0, self.widx, self.ww, True)
         A = (self.W @ R.reshape(self.B, 9)).reshape(-1, 3, 3)
         V = np.einsum("nij,nj->ni", A, self.X) + self.W @ t
         N = np.einsum("nij,nj->ni", A, self.normals0)
@@ -174,6 +204,9 @@ class PoseKernel:
     def jacobian(self, fk, rows: np.ndarray | None = None) -> np.ndarray:
         """d v_n / d pose (n, 3, 3 + D) of the subset vertices `rows` (default all)."""
         R, t, omega, point = fk
+        if self.jit:
+            rows = np.arange(len(self.X)) if rows is None else np.asarray(rows, dtype=np.int64)
+            return _jit.jacobian(R, t, omega, point, self.X, self.widx, self.ww, self.below_dof, self.Wd, rows)
         sel = slice(None) if rows is None else rows
         X, Wd, W = self.X[sel], self.Wd[sel], self.W[sel]
         n, B = len(X), self.B
@@ -203,6 +236,10 @@ def plane_normal_equations(kernel: PoseKernel, fk, rows: np.ndarray, normal: np.
     N . (omega_k x Z) = Z . (N x omega_k), so no per-vertex 3 x n blocks (the floor term)."""
     R, t, omega, point = fk
     k = kernel
+    if k.jit:
+        return _jit.plane_normal_equations(R, t, omega, point, k.X, k.widx, k.ww, k.below_dof, k.Wd, k.cols, k.ncol,
+                                           np.asarray(rows, dtype=np.int64), np.asarray(normal, dtype=np.float64),
+                                           np.asarray(offset, dtype=np.float64), np.asarray(weight, dtype=np.float64))
     X, Wd, W = k.X[rows], k.Wd[rows], k.W[rows]
     m, B = len(X), k.B
     G = np.matmul(X, R.transpose(1, 2, 0)) + t.T[:, None, :]               # (3, m, B)
@@ -225,6 +262,11 @@ def normal_equations(kernel: PoseKernel, fk, V: np.ndarray, vertex: np.ndarray, 
     q (K, 3), unit normal N (K, 3), weight (K,). n = 3 + D. jacobian: optional (N, 3, n) of all
     subset vertices, e.g. from an earlier iteration of the same frame (a slightly stale Jacobian
     still gives a descent direction, for a fraction of the cost); else computed here."""
+    if kernel.jit:
+        J = kernel.jacobian(fk) if jacobian is None else jacobian
+        return _jit.normal_equations(J, V, np.asarray(vertex, dtype=np.int64), target, normal,
+                                     np.asarray(weight, dtype=np.float64), float(plane), float(point),
+                                     kernel.cols, kernel.ncol)
     d = V[vertex] - target                                                  # (K, 3)
     dn = np.einsum("ki,ki->k", d, normal)
     energy = float(np.sum(weight * (plane * dn * dn + point * np.einsum("ki,ki->k", d, d))))

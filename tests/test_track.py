@@ -244,19 +244,31 @@ def test_track_command_writes_track_json_and_bvh(model, sampler, tmp_path):
 
 # --- the fast kernels ------------------------------------------------------------------------
 
-def test_pose_kernel_matches_the_general_model_code(model, rng):
+def _needs_jit(jit: bool) -> None:
+    from core import track_jit
+
+    if jit and not track_jit.AVAILABLE:
+        pytest.skip("numba is not installed (or SCAN_TO_RIG_JIT=0): only the numpy kernels run")
+
+
+@pytest.mark.parametrize("jit", [False, True], ids=["numpy", "compiled"])
+def test_pose_kernel_matches_the_general_model_code(model, rng, jit):
     """The tracker's specialised kinematics, skinning and pose Jacobian on a vertex subset agree
-    with BodyModel.kinematics / pose / posed_joints and energies.vertex_jacobian."""
+    with BodyModel.kinematics / pose / posed_joints and energies.vertex_jacobian, both in numpy
+    and compiled (core.track_jit), and so does the pose Jacobian with finite differences."""
     from core.energies import vertex_jacobian
     from core.track_fast import PoseKernel, normal_equations, plane_normal_equations, surface_subset
     from support import random_pose
+
+    _needs_jit(jit)
 
     shape = rng.normal(0, 1, model.n_components) * np.sqrt(model.variances)
     index = surface_subset(model, shape, 300)
     # spread over the body: every bone with DOFs dominates some of the chosen vertices
     dominant = np.asarray(model.weights[index].argmax(axis=1)).ravel()
     assert set(model.dofs.bone) <= set(dominant)
-    kernel = PoseKernel(model, shape, index)
+    kernel = PoseKernel(model, shape, index, jit=jit)
+    assert kernel.jit == jit
     pose = random_pose(model, rng)
     fk = kernel.fk(pose)
     kin = model.kinematics(shape, pose)
@@ -270,6 +282,15 @@ def test_pose_kernel_matches_the_general_model_code(model, rng):
     assert np.allclose(J, vertex_jacobian(model, shape, pose, index, want_shape=False).pose, atol=1e-12)
     rows = rng.choice(len(index), 40, replace=False)
     assert np.allclose(kernel.jacobian(fk, rows), J[rows], atol=1e-12)
+    step = 1e-6
+    for k in rng.choice(len(pose), 8, replace=False):
+        e = np.zeros(len(pose))
+        e[k] = step
+        numeric = (kernel.positions(kernel.fk(pose + e)) - kernel.positions(kernel.fk(pose - e))) / (2 * step)
+        assert np.allclose(J[:, :, k], numeric, atol=1e-7)
+    sub = kernel.with_index(index[rows[:10]])
+    assert np.allclose(sub.skin(fk)[0], V[rows[:10]], atol=1e-12)
+    assert np.allclose(sub.jacobian(fk), J[rows[:10]], atol=1e-12)
     # the normal equations' gradient is half the derivative of their energy
     K = 200
     vert = rng.integers(0, len(index), K)
@@ -294,6 +315,32 @@ def test_pose_kernel_matches_the_general_model_code(model, rng):
                                  plane=1.0, point=0.0)
     Hq, gq = plane_normal_equations(kernel, fk, vert, n, h, w)
     assert np.allclose(Hq, Hp, atol=1e-12 * np.abs(Hp).max()) and np.allclose(gq, gp, atol=1e-12 * np.abs(gp).max())
+    # a stale Jacobian passed in gives the same equations as one computed there
+    H2, g2, E2 = normal_equations(kernel, fk, V, vert, target, N[vert], w, jacobian=J)
+    assert np.allclose(H2, H, atol=1e-12 * np.abs(H).max()) and np.allclose(g2, g) and E2 == pytest.approx(E)
+
+
+def test_nearest_pairs_match_kd_tree_queries_both_ways(rng):
+    """The compiled correspondence search gives what cKDTree.query with distance_upper_bound
+    gives, both ways: the same neighbours and distances, inf and the other set's size where
+    nothing is within the bound (also for an empty set)."""
+    from scipy.spatial import cKDTree
+
+    _needs_jit(True)
+    from core.track_jit import nearest_pairs
+
+    for na, npts, bound in ((300, 500, 0.15), (250, 480, 0.35), (40, 500, 0.05), (0, 100, 0.1), (20, 0, 0.1)):
+        A = rng.normal(0, 1, (na, 3)) * [0.2, 0.15, 0.5]
+        P = rng.normal(0, 1, (npts, 3)) * [0.2, 0.15, 0.5]
+        dA, jA, dP, jP = nearest_pairs(A, P, bound)
+        for (d, j), (X, Y) in (((dA, jA), (A, P)), ((dP, jP), (P, A))):
+            if len(Y) == 0:
+                assert np.all(np.isinf(d)) and np.all(j == 0)
+                continue
+            de, je = cKDTree(Y).query(X, distance_upper_bound=bound)
+            assert np.array_equal(np.isinf(d), np.isinf(de)) and np.array_equal(j, je)
+            assert np.allclose(d[np.isfinite(d)], de[np.isfinite(de)], atol=1e-12)
+        assert np.isfinite(dA).any() or na == 0 or npts == 0
 
 
 # --- a synthetic CMU walk ----------------------------------------------------------------------
@@ -342,6 +389,21 @@ def test_tracker_follows_a_cmu_walk(model, walk):
     assert len(frames) == 24 and not tracker.skipped
     assert np.median(err[6:]) < 30.0 and err[6:].max() < 50.0     # measured 19 and 28 mm
     assert all(f.hypothesis for f in frames) and np.all(np.isfinite([f.score for f in frames]))
+
+
+def test_compiled_kernels_track_as_the_numpy_ones(model, walk):
+    """With and without numba the tracker (look-ups and searches included) follows the walk
+    to the same joints: the compiled kernels change the speed, not the result."""
+    from core.posedb import load_posedb
+    from core.track import track_sequence
+
+    _needs_jit(True)
+    seq, truth, shape = walk
+    short = _subsequence(seq, range(12))
+    runs = [track_sequence(model, shape, short, load_posedb(), jit=jit)[0] for jit in (False, True)]
+    assert [f.index for f in runs[0]] == [f.index for f in runs[1]] == list(range(12))
+    gap = max(float(np.abs(a.joints - b.joints).max()) for a, b in zip(*runs))
+    assert gap < 1e-4, f"joints {gap * 1000:.3f} mm apart"
 
 
 def test_database_only_baseline_tracks_each_frame_on_its_own(model, walk):

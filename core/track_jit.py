@@ -1,0 +1,354 @@
+"""Compiled versions (numba) of the tracker's per-iteration kernels in `core.track_fast`.
+
+The numpy kernels there are already batched, but one ICP iteration still makes a few hundred
+small numpy calls (the forward kinematics walks 31 bones, the normal equations gather and sum
+per vertex): at a few microseconds each, the call overhead, not the arithmetic, is most of the
+~3 ms an iteration costs. Here the same formulas are plain loops compiled by numba, and they use
+the sparsity the dense numpy products cannot: a vertex is weighted by at most a few bones, and its
+Jacobian row is non-zero only in the translation and the DOFs of the bones above it (about a
+third of the 60 columns).
+
+numba is optional. Without it (or with the environment variable SCAN_TO_RIG_JIT=0) `AVAILABLE` is
+False and `core.track_fast` keeps its numpy path, which stays the reference: the tests check that
+both agree to rounding. The compiled code is cached on disk (numba's `cache=True`, in
+`core/__pycache__/numba-numpy<version>/`, or the temporary folder when that is read-only), so only
+the first run after a change pays the few seconds of compilation.
+
+Shapes, as in `core.track_fast.PoseKernel`: B bones, D pose DOFs (n = 3 + D parameters), N subset
+vertices; sparse skin weights as padded tables widx (N, S) bone indices and ww (N, S) weights
+(0 where a vertex has fewer than S bones); per vertex the non-zero Jacobian columns cols (N, C)
+(padded with -1, the first ncol[v] used).
+"""
+from __future__ import annotations
+
+import os
+import tempfile
+
+import numpy as np
+
+
+
+def _cache_dir() -> str:
+    """Where numba keeps the compiled code: one folder per numpy version (code compiled against
+    numpy 1.26 is not reused on numpy 2), beside this file, or in the temporary folder when the
+    package is installed read-only."""
+    name = f"numba-numpy{np.__version__}"
+    for base in (os.path.join(os.path.dirname(os.path.abspath(__file__)), "__pycache__"), tempfile.gettempdir()):
+        path = os.path.join(base, name if base.endswith("__pycache__") else "scan_to_rig-" + name)
+        try:
+            os.makedirs(path, exist_ok=True)
+            if os.access(path, os.W_OK):
+                return path
+        except OSError:
+            continue
+    return ""
+
+
+numba = None
+if os.environ.get("SCAN_TO_RIG_JIT", "1") != "0":
+    if not os.environ.get("NUMBA_CACHE_DIR"):
+        cache = _cache_dir()
+        if cache:
+            os.environ["NUMBA_CACHE_DIR"] = cache     # read once, when numba is imported
+    try:
+        import numba
+    except ImportError:          # the numpy kernels serve
+        numba = None
+
+AVAILABLE = numba is not None
+
+
+def _compiled(f):
+    return numba.njit(cache=True, nogil=True)(f) if AVAILABLE else f
+
+
+@_compiled
+def fk(pose, K, K2, dof_bone, heads, parents, axes):
+    """Bone transforms R (B, 3, 3), t (B, 3), spatial DOF axes omega (D, 3) and axis points
+    (D, 3) of pose (3 + D,): `PoseKernel.fk` (DOFs of a bone contiguous and applied in order,
+    parents before children)."""
+    D = dof_bone.shape[0]
+    B = parents.shape[0]
+    L = np.zeros((B, 3, 3))
+    for b in range(B):
+        for i in range(3):
+            L[b, i, i] = 1.0
+    pre = np.empty((D, 3, 3))
+    rot = np.empty((3, 3))
+    tmp = np.empty((3, 3))
+    for k in range(D):
+        th = pose[3 + k]
+        s = np.sin(th)
+        c = 1.0 - np.cos(th)
+        for i in range(3):
+            for j in range(3):
+                rot[i, j] = s * K[k, i, j] + c * K2[k, i, j]
+            rot[i, i] += 1.0
+        b = dof_bone[k]
+        for i in range(3):
+            for j in range(3):
+                pre[k, i, j] = L[b, i, j]
+        for i in range(3):
+            for j in range(3):
+                tmp[i, j] = L[b, i, 0] * rot[0, j] + L[b, i, 1] * rot[1, j] + L[b, i, 2] * rot[2, j]
+        L[b] = tmp
+    R = np.empty((B, 3, 3))
+    t = np.empty((B, 3))
+    Rp = np.empty((B, 3, 3))
+    tp = np.empty((B, 3))
+    off = np.empty(3)
+    for b in range(B):
+        p = parents[b]
+        if p < 0:
+            for i in range(3):
+                for j in range(3):
+                    Rp[b, i, j] = 1.0 if i == j else 0.0
+                tp[b, i] = pose[i]
+        else:
+            Rp[b] = R[p]
+            tp[b] = t[p]
+        for i in range(3):
+            off[i] = heads[b, i] - (L[b, i, 0] * heads[b, 0] + L[b, i, 1] * heads[b, 1] + L[b, i, 2] * heads[b, 2])
+        for i in range(3):
+            for j in range(3):
+                R[b, i, j] = Rp[b, i, 0] * L[b, 0, j] + Rp[b, i, 1] * L[b, 1, j] + Rp[b, i, 2] * L[b, 2, j]
+            t[b, i] = Rp[b, i, 0] * off[0] + Rp[b, i, 1] * off[1] + Rp[b, i, 2] * off[2] + tp[b, i]
+    omega = np.empty((D, 3))
+    point = np.empty((D, 3))
+    a = np.empty(3)
+    for k in range(D):
+        b = dof_bone[k]
+        for i in range(3):
+            a[i] = pre[k, i, 0] * axes[k, 0] + pre[k, i, 1] * axes[k, 1] + pre[k, i, 2] * axes[k, 2]
+        for i in range(3):
+            omega[k, i] = Rp[b, i, 0] * a[0] + Rp[b, i, 1] * a[1] + Rp[b, i, 2] * a[2]
+            point[k, i] = Rp[b, i, 0] * heads[b, 0] + Rp[b, i, 1] * heads[b, 1] + Rp[b, i, 2] * heads[b, 2] + tp[b, i]
+    return R, t, omega, point
+
+
+@_compiled
+def skin(R, t, X, N0, widx, ww, normals):
+    """Linear blend skinning of rest points X (n, 3) (seed eq. 4) and, when `normals`, of rest
+    normals N0 (n, 3) (rotation part only, eq. 5, renormalised): V (n, 3), N (n, 3) (N empty
+    (0, 3) without normals)."""
+    n, S = widx.shape
+    V = np.empty((n, 3))
+    N = np.empty((n, 3)) if normals else np.empty((0, 3))
+    A = np.empty((3, 3))
+    a = np.empty(3)
+    for v in range(n):
+        A[:] = 0.0
+        a[:] = 0.0
+        for s in range(S):
+            w = ww[v, s]
+            if w == 0.0:
+                continue
+            b = widx[v, s]
+            for i in range(3):
+                for j in range(3):
+                    A[i, j] += w * R[b, i, j]
+                a[i] += w * t[b, i]
+        for i in range(3):
+            V[v, i] = A[i, 0] * X[v, 0] + A[i, 1] * X[v, 1] + A[i, 2] * X[v, 2] + a[i]
+        if normals:
+            nn = 0.0
+            for i in range(3):
+                N[v, i] = A[i, 0] * N0[v, 0] + A[i, 1] * N0[v, 1] + A[i, 2] * N0[v, 2]
+                nn += N[v, i] * N[v, i]
+            nn = max(np.sqrt(nn), 1e-12)
+            for i in range(3):
+                N[v, i] /= nn
+    return V, N
+
+
+@_compiled
+def _z(R, t, point, X, widx, ww, below, Wd, v, Z):
+    """Z[:, k] = sum_b w_vb [b below k] (R_b x_v + t_b) - W_vk q'_k for every DOF k of vertex v
+    (the twist form of the pose Jacobian: d v / d theta_k = omega_k x Z[:, k]); Z (3, D)."""
+    S = widx.shape[1]
+    D = point.shape[0]
+    Z[:] = 0.0
+    for s in range(S):
+        w = ww[v, s]
+        if w == 0.0:
+            continue
+        b = widx[v, s]
+        g0 = w * (R[b, 0, 0] * X[v, 0] + R[b, 0, 1] * X[v, 1] + R[b, 0, 2] * X[v, 2] + t[b, 0])
+        g1 = w * (R[b, 1, 0] * X[v, 0] + R[b, 1, 1] * X[v, 1] + R[b, 1, 2] * X[v, 2] + t[b, 1])
+        g2 = w * (R[b, 2, 0] * X[v, 0] + R[b, 2, 1] * X[v, 1] + R[b, 2, 2] * X[v, 2] + t[b, 2])
+        for k in range(D):
+            if below[b, k]:
+                Z[0, k] += g0
+                Z[1, k] += g1
+                Z[2, k] += g2
+    for k in range(D):
+        wk = Wd[v, k]
+        if wk != 0.0:
+            Z[0, k] -= wk * point[k, 0]
+            Z[1, k] -= wk * point[k, 1]
+            Z[2, k] -= wk * point[k, 2]
+
+
+@_compiled
+def jacobian(R, t, omega, point, X, widx, ww, below, Wd, rows):
+    """d v / d pose (len(rows), 3, 3 + D) of the vertices `rows` (indices into X): translation
+    columns the identity, DOF columns omega_k x Z (see `_z`)."""
+    D = point.shape[0]
+    m = rows.shape[0]
+    J = np.zeros((m, 3, 3 + D))
+    Z = np.empty((3, D))
+    for r in range(m):
+        v = rows[r]
+        _z(R, t, point, X, widx, ww, below, Wd, v, Z)
+        for i in range(3):
+            J[r, i, i] = 1.0
+        for k in range(D):
+            if Wd[v, k] == 0.0:
+                continue
+            ox, oy, oz = omega[k, 0], omega[k, 1], omega[k, 2]
+            J[r, 0, 3 + k] = oy * Z[2, k] - oz * Z[1, k]
+            J[r, 1, 3 + k] = oz * Z[0, k] - ox * Z[2, k]
+            J[r, 2, 3 + k] = ox * Z[1, k] - oy * Z[0, k]
+    return J
+
+
+@_compiled
+def normal_equations(J, V, vertex, target, normal, weight, plane, point, cols, ncol):
+    """H (n, n), g (n,), energy of sum_i weight_i (plane <v - q, N>^2 + point |v - q|^2), as
+    `core.track_fast.normal_equations`, with J (N, 3, n) the Jacobian of every subset vertex:
+    per correspondence M_i = w_i (plane N N^T + point I) summed per vertex, then
+    H += J_v^T M_v J_v and g += J_v^T sum_i M_i (v - q_i) over the vertex's non-zero columns."""
+    Nv = V.shape[0]
+    n = J.shape[2]
+    M = np.zeros((Nv, 3, 3))
+    r = np.zeros((Nv, 3))
+    used = np.zeros(Nv, np.bool_)
+    energy = 0.0
+    d = np.empty(3)
+    for c in range(vertex.shape[0]):
+        v = vertex[c]
+        w = weight[c]
+        for i in range(3):
+            d[i] = V[v, i] - target[c, i]
+        dn = d[0] * normal[c, 0] + d[1] * normal[c, 1] + d[2] * normal[c, 2]
+        energy += w * (plane * dn * dn + point * (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]))
+        used[v] = True
+        for i in range(3):
+            # (M_i d)_i = w (plane N_i (N . d) + point d_i)
+            r[v, i] += w * (plane * normal[c, i] * dn + point * d[i])
+            for j in range(3):
+                M[v, i, j] += w * plane * normal[c, i] * normal[c, j]
+            M[v, i, i] += w * point
+    H = np.zeros((n, n))
+    g = np.zeros(n)
+    MJ = np.empty((3, n))
+    for v in range(Nv):
+        if not used[v]:
+            continue
+        nc = ncol[v]
+        for a in range(nc):
+            p = cols[v, a]
+            for i in range(3):
+                MJ[i, p] = M[v, i, 0] * J[v, 0, p] + M[v, i, 1] * J[v, 1, p] + M[v, i, 2] * J[v, 2, p]
+        for a in range(nc):
+            p = cols[v, a]
+            g[p] += J[v, 0, p] * r[v, 0] + J[v, 1, p] * r[v, 1] + J[v, 2, p] * r[v, 2]
+            for e in range(a, nc):
+                q = cols[v, e]
+                H[p, q] += J[v, 0, p] * MJ[0, q] + J[v, 1, p] * MJ[1, q] + J[v, 2, p] * MJ[2, q]
+    for p in range(n):            # the upper triangle was summed with columns in ascending order
+        for q in range(p + 1, n):
+            H[q, p] = H[p, q]
+    return H, g, energy
+
+
+@_compiled
+def plane_normal_equations(R, t, omega, point, X, widx, ww, below, Wd, cols, ncol, rows, nrm, offset, weight):
+    """H (n, n), g (n,) of sum_i weight_i (<v_i, N> - <q_i, N>)^2 over vertices `rows` against
+    planes sharing the unit normal nrm (3,), offset_i = <v_i - q_i, N> (m): as
+    `core.track_fast.plane_normal_equations`, the Jacobian's projection on N only
+    (N . (omega_k x Z) = Z . (N x omega_k))."""
+    D = point.shape[0]
+    n = 3 + D
+    c = np.empty((D, 3))
+    for k in range(D):
+        c[k, 0] = nrm[1] * omega[k, 2] - nrm[2] * omega[k, 1]
+        c[k, 1] = nrm[2] * omega[k, 0] - nrm[0] * omega[k, 2]
+        c[k, 2] = nrm[0] * omega[k, 1] - nrm[1] * omega[k, 0]
+    H = np.zeros((n, n))
+    g = np.zeros(n)
+    Z = np.empty((3, D))
+    a = np.zeros(n)
+    for r in range(rows.shape[0]):
+        v = rows[r]
+        _z(R, t, point, X, widx, ww, below, Wd, v, Z)
+        nc = ncol[v]
+        for e in range(nc):
+            p = cols[v, e]
+            if p < 3:
+                a[p] = nrm[p]
+            else:
+                k = p - 3
+                a[p] = Z[0, k] * c[k, 0] + Z[1, k] * c[k, 1] + Z[2, k] * c[k, 2]
+        w = weight[r]
+        for e in range(nc):
+            p = cols[v, e]
+            wa = w * a[p]
+            g[p] += wa * offset[r]
+            for f in range(e, nc):
+                q = cols[v, f]
+                H[p, q] += wa * a[q]
+    for p in range(n):
+        for q in range(p + 1, n):
+            H[q, p] = H[p, q]
+    return H, g
+
+
+@_compiled
+def nearest_pairs(A, P, bound):
+    """Nearest neighbours both ways between points A (a, 3) and P (p, 3) within `bound` (m):
+    dA (a,), jA (a,) the distance to and index of each A's nearest P, dP (p,), jP (p,) each P's
+    nearest A; inf and the other set's size where none is nearer than bound (as scipy's
+    cKDTree.query with distance_upper_bound). Both directions in one sweep over the points
+    sorted by z (only pairs less than bound apart in z can count): for the tracker's few hundred
+    points about four times faster than building a k-d tree and querying both ways."""
+    na, npn = A.shape[0], P.shape[0]
+    b2 = bound * bound
+    dA = np.full(na, b2)
+    jA = np.full(na, npn)
+    dP = np.full(npn, b2)
+    jP = np.full(npn, na)
+    oa = np.argsort(A[:, 2])
+    op = np.argsort(P[:, 2])
+    pz = np.empty(npn)
+    for j in range(npn):
+        pz[j] = P[op[j], 2]
+    lo = 0
+    for ii in range(na):
+        i = oa[ii]
+        ax, ay, az = A[i, 0], A[i, 1], A[i, 2]
+        while lo < npn and pz[lo] <= az - bound:
+            lo += 1
+        best = dA[i]
+        bj = jA[i]
+        jj = lo
+        while jj < npn and pz[jj] < az + bound:
+            j = op[jj]
+            dx = P[j, 0] - ax
+            dy = P[j, 1] - ay
+            dz = pz[jj] - az
+            d2 = dx * dx + dy * dy + dz * dz
+            if d2 < best:
+                best = d2
+                bj = j
+            if d2 < dP[j]:
+                dP[j] = d2
+                jP[j] = i
+            jj += 1
+        dA[i] = best
+        jA[i] = bj
+    for i in range(na):
+        dA[i] = np.sqrt(dA[i]) if jA[i] < npn else np.inf
+    for j in range(npn):
+        dP[j] = np.sqrt(dP[j]) if jP[j] < na else np.inf
+    return dA, jA, dP, jP
