@@ -277,7 +277,7 @@ class Tracker:
             M = invert(self.cam_from_model)
             self.model_from_cam = M
             self.floor = None if seg.floor is None else plane_in_model(seg.floor, self.cam_from_model)
-            self.camera_centre = M[:3, 3]
+            self.camera_centre = np.ascontiguousarray(M[:3, 3])
         M = self.model_from_cam
         zimg = np.zeros((self.camera.height, self.camera.width))
         if seg.pixels is not None:
@@ -301,11 +301,14 @@ class Tracker:
         m: observed depth minus the vertex's depth where the person is seen at its pixel (> 0:
         the camera sees through the model there, free space), `inf` where the pixel shows no
         person (the model covers background)."""
-        facing = np.einsum("ij,ij->i", N, self.camera_centre - V) > 0
         T = self.cam_from_model
+        cam = self.camera
+        if self.kernel.jit:
+            return _jit.visibility(V, N, np.ascontiguousarray(T, dtype=np.float64), float(cam.fx), float(cam.fy),
+                                   float(cam.cx), float(cam.cy), data.zimg, self.camera_centre, 0.06)
+        facing = np.einsum("ij,ij->i", N, self.camera_centre - V) > 0
         Vc = V @ T[:3, :3].T + T[:3, 3]
         z = np.maximum(Vc[:, 2], 1e-6)
-        cam = self.camera
         u = np.rint(cam.fx * Vc[:, 0] / z + cam.cx).astype(np.int64)
         v = np.rint(cam.fy * Vc[:, 1] / z + cam.cy).astype(np.int64)
         inside = (u >= 0) & (u < cam.width) & (v >= 0) & (v < cam.height) & (Vc[:, 2] > 0)
@@ -345,21 +348,32 @@ class Tracker:
                 break
             # data -> model against every vertex facing the camera, hidden or not: a limb that
             # slipped behind the trunk is still pulled out by the depth of the real limb
-            d1, j1, d2, j2 = self._pairs(V, seen, fac, data, max(gate, cap))
-            if it == len(schedule) - 1:
-                stats = self._stats(V, N, vis, fac, d1, j1, d2, j2, gap, data, cap)
-            ok1, ok2 = d1 < gate, d2 < gate
-            vertex = np.concatenate([vis[ok1], fac[j2[ok2]]])
-            target = np.concatenate([data.points[j1[ok1]], data.points[ok2]])
-            dn = np.concatenate([data.normals[j1[ok1]], data.normals[ok2]])
-            dist = np.concatenate([d1[ok1], d2[ok2]])
-            nm = N[vertex]
-            agree = (np.einsum("ij,ij->i", nm, dn) > 0.2) | ~np.any(dn, axis=1)
-            vertex, target, nm, dist = vertex[agree], target[agree], nm[agree], dist[agree]
-            if len(vertex) < 20:
-                break
-            w = (c * c / (c * c + dist * dist)) ** 2 / len(vertex)
-            H, g, _ = normal_equations(k, fk, V, vertex, target, nm, w, point=self.point_weight, jacobian=J)
+            # only the last iteration's statistics look beyond the gate (up to cap)
+            last = it == len(schedule) - 1
+            bound = max(gate, cap) if last else gate
+            if k.jit:      # the same terms, compiled (`core.track_jit.icp_terms`)
+                H, g, n, d1, j1, d2, j2 = _jit.icp_terms(V, N, seen, fac, data.points, data.normals, gate, c,
+                                                         bound, J, k.cols, k.ncol, self.point_weight)
+                if last:
+                    stats = self._stats(V, N, vis, fac, d1, j1, d2, j2, gap, data, cap)
+                if n < 20:
+                    break
+            else:
+                d1, j1, d2, j2 = self._pairs(V, seen, fac, data, bound)
+                if last:
+                    stats = self._stats(V, N, vis, fac, d1, j1, d2, j2, gap, data, cap)
+                ok1, ok2 = d1 < gate, d2 < gate
+                vertex = np.concatenate([vis[ok1], fac[j2[ok2]]])
+                target = np.concatenate([data.points[j1[ok1]], data.points[ok2]])
+                dn = np.concatenate([data.normals[j1[ok1]], data.normals[ok2]])
+                dist = np.concatenate([d1[ok1], d2[ok2]])
+                nm = N[vertex]
+                agree = (np.einsum("ij,ij->i", nm, dn) > 0.2) | ~np.any(dn, axis=1)
+                vertex, target, nm, dist = vertex[agree], target[agree], nm[agree], dist[agree]
+                if len(vertex) < 20:
+                    break
+                w = (c * c / (c * c + dist * dist)) ** 2 / len(vertex)
+                H, g, _ = normal_equations(k, fk, V, vertex, target, nm, w, point=self.point_weight, jacobian=J)
             if self.floor is not None:
                 # one-sided floor contact: soles below the floor are pushed up onto it (feet may
                 # lift); the sole kernel shares the skeleton, so the same fk serves

@@ -213,6 +213,35 @@ def jacobian(R, t, omega, point, X, widx, ww, below, Wd, rows):
 
 
 @_compiled
+def _assemble(M, r, used, J, cols, ncol):
+    """H (n, n) = sum_v J_v^T M_v J_v and g (n,) = sum_v J_v^T r_v over the `used` vertices,
+    from per-vertex sums M (N, 3, 3) and r (N, 3), over each vertex's non-zero columns."""
+    Nv = M.shape[0]
+    n = J.shape[2]
+    H = np.zeros((n, n))
+    g = np.zeros(n)
+    MJ = np.empty((3, n))
+    for v in range(Nv):
+        if not used[v]:
+            continue
+        nc = ncol[v]
+        for a in range(nc):
+            p = cols[v, a]
+            for i in range(3):
+                MJ[i, p] = M[v, i, 0] * J[v, 0, p] + M[v, i, 1] * J[v, 1, p] + M[v, i, 2] * J[v, 2, p]
+        for a in range(nc):
+            p = cols[v, a]
+            g[p] += J[v, 0, p] * r[v, 0] + J[v, 1, p] * r[v, 1] + J[v, 2, p] * r[v, 2]
+            for e in range(a, nc):
+                q = cols[v, e]
+                H[p, q] += J[v, 0, p] * MJ[0, q] + J[v, 1, p] * MJ[1, q] + J[v, 2, p] * MJ[2, q]
+    for p in range(n):            # the upper triangle was summed with columns in ascending order
+        for q in range(p + 1, n):
+            H[q, p] = H[p, q]
+    return H, g
+
+
+@_compiled
 def normal_equations(J, V, vertex, target, normal, weight, plane, point, cols, ncol):
     """H (n, n), g (n,), energy of sum_i weight_i (plane <v - q, N>^2 + point |v - q|^2), as
     `core.track_fast.normal_equations`, with J (N, 3, n) the Jacobian of every subset vertex:
@@ -239,26 +268,7 @@ def normal_equations(J, V, vertex, target, normal, weight, plane, point, cols, n
             for j in range(3):
                 M[v, i, j] += w * plane * normal[c, i] * normal[c, j]
             M[v, i, i] += w * point
-    H = np.zeros((n, n))
-    g = np.zeros(n)
-    MJ = np.empty((3, n))
-    for v in range(Nv):
-        if not used[v]:
-            continue
-        nc = ncol[v]
-        for a in range(nc):
-            p = cols[v, a]
-            for i in range(3):
-                MJ[i, p] = M[v, i, 0] * J[v, 0, p] + M[v, i, 1] * J[v, 1, p] + M[v, i, 2] * J[v, 2, p]
-        for a in range(nc):
-            p = cols[v, a]
-            g[p] += J[v, 0, p] * r[v, 0] + J[v, 1, p] * r[v, 1] + J[v, 2, p] * r[v, 2]
-            for e in range(a, nc):
-                q = cols[v, e]
-                H[p, q] += J[v, 0, p] * MJ[0, q] + J[v, 1, p] * MJ[1, q] + J[v, 2, p] * MJ[2, q]
-    for p in range(n):            # the upper triangle was summed with columns in ascending order
-        for q in range(p + 1, n):
-            H[q, p] = H[p, q]
+    H, g = _assemble(M, r, used, J, cols, ncol)
     return H, g, energy
 
 
@@ -314,41 +324,147 @@ def nearest_pairs(A, P, bound):
     points about four times faster than building a k-d tree and querying both ways."""
     na, npn = A.shape[0], P.shape[0]
     b2 = bound * bound
-    dA = np.full(na, b2)
-    jA = np.full(na, npn)
-    dP = np.full(npn, b2)
-    jP = np.full(npn, na)
     oa = np.argsort(A[:, 2])
     op = np.argsort(P[:, 2])
-    pz = np.empty(npn)
+    # P copied in z order, coordinate by coordinate: the inner loop reads memory in sequence
+    px, py, pz = np.empty(npn), np.empty(npn), np.empty(npn)
     for j in range(npn):
-        pz[j] = P[op[j], 2]
+        q = op[j]
+        px[j], py[j], pz[j] = P[q, 0], P[q, 1], P[q, 2]
+    dPs = np.full(npn, b2)          # squared, in z order; -1: no A within bound
+    jPs = np.full(npn, -1)
+    dA = np.full(na, np.inf)
+    jA = np.full(na, npn)
     lo = 0
     for ii in range(na):
         i = oa[ii]
         ax, ay, az = A[i, 0], A[i, 1], A[i, 2]
         while lo < npn and pz[lo] <= az - bound:
             lo += 1
-        best = dA[i]
-        bj = jA[i]
-        jj = lo
-        while jj < npn and pz[jj] < az + bound:
-            j = op[jj]
-            dx = P[j, 0] - ax
-            dy = P[j, 1] - ay
+        hi = lo
+        while hi < npn and pz[hi] < az + bound:
+            hi += 1
+        best = b2
+        bj = -1
+        for jj in range(lo, hi):
+            dx = px[jj] - ax
+            dy = py[jj] - ay
             dz = pz[jj] - az
             d2 = dx * dx + dy * dy + dz * dz
             if d2 < best:
                 best = d2
-                bj = j
-            if d2 < dP[j]:
-                dP[j] = d2
-                jP[j] = i
-            jj += 1
-        dA[i] = best
-        jA[i] = bj
-    for i in range(na):
-        dA[i] = np.sqrt(dA[i]) if jA[i] < npn else np.inf
-    for j in range(npn):
-        dP[j] = np.sqrt(dP[j]) if jP[j] < na else np.inf
+                bj = jj
+            if d2 < dPs[jj]:
+                dPs[jj] = d2
+                jPs[jj] = i
+        if bj >= 0:
+            dA[i] = np.sqrt(best)
+            jA[i] = op[bj]
+    dP = np.full(npn, np.inf)
+    jP = np.full(npn, na)
+    for jj in range(npn):
+        if jPs[jj] >= 0:
+            dP[op[jj]] = np.sqrt(dPs[jj])
+            jP[op[jj]] = jPs[jj]
     return dA, jA, dP, jP
+
+
+@_compiled
+def visibility(V, N, T, fx, fy, cx, cy, zimg, centre, behind):
+    """seen, facing (n,) bool and gap (n,) m of posed vertices V (n, 3) with normals N against
+    a depth image zimg (H, W) m, as `Tracker._visible`: T (4, 4) camera from model, (fx, fy, cx,
+    cy) the intrinsics (pixels), centre (3,) the camera centre (model frame); facing: towards the
+    camera and inside the image; gap: observed minus model depth where the pixel shows the
+    person, inf elsewhere; seen: facing with gap > -behind."""
+    n = V.shape[0]
+    Hh, Ww = zimg.shape
+    seen = np.zeros(n, np.bool_)
+    facing = np.zeros(n, np.bool_)
+    gap = np.full(n, np.inf)
+    for v in range(n):
+        x, y, z = V[v, 0], V[v, 1], V[v, 2]
+        toward = N[v, 0] * (centre[0] - x) + N[v, 1] * (centre[1] - y) + N[v, 2] * (centre[2] - z) > 0
+        xc = T[0, 0] * x + T[0, 1] * y + T[0, 2] * z + T[0, 3]
+        yc = T[1, 0] * x + T[1, 1] * y + T[1, 2] * z + T[1, 3]
+        zc = T[2, 0] * x + T[2, 1] * y + T[2, 2] * z + T[2, 3]
+        zz = max(zc, 1e-6)
+        uf = np.rint(fx * xc / zz + cx)
+        vf = np.rint(fy * yc / zz + cy)
+        if not (zc > 0 and uf >= 0 and uf < Ww and vf >= 0 and vf < Hh):
+            continue
+        zo = zimg[int(vf), int(uf)]
+        if zo > 0:
+            gap[v] = zo - zc
+        facing[v] = toward
+        seen[v] = toward and gap[v] > -behind
+    return seen, facing, gap
+
+
+@_compiled
+def icp_terms(V, N, seen, fac, points, pnormals, gate, c, bound, J, cols, ncol, point_w):
+    """One ICP iteration's Gauss-Newton terms, as the numpy path of `Tracker.icp` with
+    `core.track_fast.normal_equations`: correspondences both ways within `bound` (`nearest_pairs`:
+    each seen vertex's nearest data point, each data point's nearest facing vertex fac (k,)),
+    those nearer than `gate` whose normals agree (model and data normal dot > 0.2, or no data
+    normal), Geman-McClure weights (c^2 / (c^2 + d^2))^2 divided by their count, point-to-plane
+    (model normal) plus point_w point-to-point. Returns H (n, n), g (n,), the count, and for
+    `Tracker._stats` d1, j1 (per seen vertex, in index order), d2, j2 (per data point, j2 into fac)."""
+    Nv = V.shape[0]
+    A = np.empty((fac.shape[0], 3))
+    for a in range(fac.shape[0]):
+        A[a] = V[fac[a]]
+    dA, jA, d2, j2 = nearest_pairs(A, points, bound)
+    nvis = 0
+    for a in range(fac.shape[0]):
+        if seen[fac[a]]:
+            nvis += 1
+    d1 = np.empty(nvis)
+    j1 = np.empty(nvis, np.int64)
+    vis = np.empty(nvis, np.int64)
+    t = 0
+    for a in range(fac.shape[0]):
+        if seen[fac[a]]:
+            d1[t], j1[t], vis[t] = dA[a], jA[a], fac[a]
+            t += 1
+    M = np.zeros((Nv, 3, 3))
+    r = np.zeros((Nv, 3))
+    used = np.zeros(Nv, np.bool_)
+    c2 = c * c
+    count = 0
+    npts = points.shape[0]
+    for e in range(nvis + npts):
+        if e < nvis:
+            dist, v, p = d1[e], vis[e], j1[e]
+        else:
+            p = e - nvis
+            dist = d2[p]
+            v = fac[j2[p]] if dist < gate else -1
+        if not dist < gate:
+            continue
+        pn0, pn1, pn2 = pnormals[p, 0], pnormals[p, 1], pnormals[p, 2]
+        n0, n1, n2 = N[v, 0], N[v, 1], N[v, 2]
+        if not (n0 * pn0 + n1 * pn1 + n2 * pn2 > 0.2 or (pn0 == 0.0 and pn1 == 0.0 and pn2 == 0.0)):
+            continue
+        q = c2 / (c2 + dist * dist)
+        w = q * q
+        d0, d1_, d2_ = V[v, 0] - points[p, 0], V[v, 1] - points[p, 1], V[v, 2] - points[p, 2]
+        dn = d0 * n0 + d1_ * n1 + d2_ * n2
+        r[v, 0] += w * (n0 * dn + point_w * d0)
+        r[v, 1] += w * (n1 * dn + point_w * d1_)
+        r[v, 2] += w * (n2 * dn + point_w * d2_)
+        M[v, 0, 0] += w * (n0 * n0 + point_w)
+        M[v, 0, 1] += w * n0 * n1
+        M[v, 0, 2] += w * n0 * n2
+        M[v, 1, 0] += w * n1 * n0
+        M[v, 1, 1] += w * (n1 * n1 + point_w)
+        M[v, 1, 2] += w * n1 * n2
+        M[v, 2, 0] += w * n2 * n0
+        M[v, 2, 1] += w * n2 * n1
+        M[v, 2, 2] += w * (n2 * n2 + point_w)
+        used[v] = True
+        count += 1
+    H, g = _assemble(M, r, used, J, cols, ncol)
+    if count > 0:
+        H /= count
+        g /= count
+    return H, g, count, d1, j1, d2, j2

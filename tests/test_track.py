@@ -391,6 +391,35 @@ def test_tracker_follows_a_cmu_walk(model, walk):
     assert all(f.hypothesis for f in frames) and np.all(np.isfinite([f.score for f in frames]))
 
 
+def test_compiled_icp_iteration_matches_the_numpy_one(model, body):
+    """One frame's visibility test and ICP fit (correspondences both ways, gating, normal
+    agreement, robust weights, normal equations, floor) give the same result compiled and in
+    numpy, from a start 5 cm and a few degrees off."""
+    _needs_jit(True)
+    rest, shape = body
+    truth = named_pose(model, "walk")
+    view, seg = _frame(model, rest, truth, seed=3)
+    start = truth.copy()
+    start[3:] += np.random.default_rng(4).normal(0, 0.08, len(start) - 3)
+    start[:3] += [0.05, -0.03, 0.02]
+    out = []
+    for jit in (False, True):
+        tracker = Tracker(model, shape, CAM, None, jit=jit)
+        assert tracker.kernel.jit == jit
+        tracker.step(0, 0.0, seg)                      # fixes the camera frame on the person
+        data = tracker.frame_data(seg)
+        V, N = tracker.kernel.skin(tracker.kernel.fk(start))
+        out.append((tracker._visible(V, N, data), tracker.icp(start, data)))
+    (vis_a, (pose_a, stats_a)), (vis_b, (pose_b, stats_b)) = out
+    assert np.array_equal(vis_a[0], vis_b[0]) and np.array_equal(vis_a[1], vis_b[1])
+    assert np.array_equal(np.isinf(vis_a[2]), np.isinf(vis_b[2]))
+    assert np.allclose(vis_a[2][np.isfinite(vis_a[2])], vis_b[2][np.isfinite(vis_b[2])], atol=1e-12)
+    assert vis_a[0].sum() > 100
+    assert np.abs(pose_a - pose_b).max() < 1e-9
+    assert stats_a[0] == pytest.approx(stats_b[0], abs=1e-12) and stats_a[1] == pytest.approx(stats_b[1])
+    assert np.abs(pose_a - start).max() > 0.01               # the fit moved
+
+
 def test_compiled_kernels_track_as_the_numpy_ones(model, walk):
     """With and without numba the tracker (look-ups and searches included) follows the walk
     to the same joints: the compiled kernels change the speed, not the result."""
