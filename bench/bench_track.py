@@ -667,6 +667,14 @@ def main(argv=None) -> int:
           f"{'every clip' if 'all' in args.big_clips else ', '.join(args.big_clips) or 'no clip'}); "
           f"at most {args.frames} frames at 30 fps; Kinect v1 noise; seed {args.seed}.\n")
 
+    from core import track_jit
+
+    warm = track_jit.warm_up()          # compiled before any timed run (none without numba)
+    if track_jit.AVAILABLE:
+        print(f"Tracker kernels: compiled (numba {track_jit.numba.__version__}), ready in {warm:.1f} s.\n")
+    else:
+        print("Tracker kernels: numpy (numba is not installed).\n")
+
     distances = np.random.default_rng([args.seed, 7]).uniform(args.min_distance, args.max_distance, len(args.bodies))
     tmp = tempfile.TemporaryDirectory(prefix="bench_track_")
     work = out / "data" if args.keep_data else Path(tmp.name)

@@ -159,7 +159,10 @@ def _check_depth(raw: np.ndarray, path: Path, camera: Camera | None, scale: floa
     if not valid.any():
         raise InputError(path, "empty depth image: no pixel has a reading (all zero)")
     d = depth[valid]
-    median = float(np.median(d))
+    # the units check needs only a rough median: every 16th reading, unless that one fails it
+    median = float(np.median(d[::16]))
+    if median < 2 * MIN_PLAUSIBLE_MEDIAN or d.min() > MAX_PLAUSIBLE_DEPTH:
+        median = float(np.median(d))
     units = (f"depth units x depth_scale {scale:g} m" if integer else "float arrays are read as metres")
     if d.min() > MAX_PLAUSIBLE_DEPTH:
         raise InputError(path, f"every reading is beyond {MAX_PLAUSIBLE_DEPTH:g} m (median {median:.4g} m): "

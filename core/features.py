@@ -11,6 +11,8 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import dijkstra
 
+from . import track_jit
+
 
 def pixel_graph(pixels: np.ndarray, points: np.ndarray, max_jump: float = 0.05) -> sp.csr_matrix:
     """Sparse symmetric graph (M, M) over person pixels (M, 2) (u, v) with their 3D points (M, 3)."""
@@ -36,17 +38,31 @@ def pixel_graph(pixels: np.ndarray, points: np.ndarray, max_jump: float = 0.05) 
     return g
 
 
-def geodesic_extrema(points: np.ndarray, pixels: np.ndarray, n: int = 5, step: int = 2) -> np.ndarray:
+def geodesic_extrema(points: np.ndarray, pixels: np.ndarray, n: int = 5, step: int = 2,
+                     jit: bool | None = None) -> np.ndarray:
     """The first n geodesic extrema (n, 3) of a person's points (M, 3) with pixels (M, 2); the
     grid is thinned to every `step`-th pixel for speed. Points unreachable from the centre (other
-    blobs) are ignored."""
+    blobs) are ignored. jit: the compiled graph and searches of `core.track_jit` (None: when numba
+    is there); else scipy's sparse graph and dijkstra (the reference: the same extrema)."""
     keep = (pixels[:, 0] % step == 0) & (pixels[:, 1] % step == 0)
     P, U = points[keep], pixels[keep] // step
     if len(P) < n + 1:
         raise ValueError("too few points for geodesic extrema")
-    g = pixel_graph(U, P, max_jump=0.05 * step)
     start = int(np.argmin(np.linalg.norm(P - P.mean(axis=0), axis=1)))
-    dist = dijkstra(g, indices=start)
+    if jit is None:
+        jit = track_jit.AVAILABLE
+    if jit:       # the same graph and searches, compiled (a third of a look-up's cost otherwise)
+        nbr, wt = track_jit.pixel_neighbours(np.ascontiguousarray(U, dtype=np.int64), np.ascontiguousarray(P, float),
+                                             0.05 * step)
+
+        def search(i, limit=np.inf):
+            return track_jit.graph_dijkstra(nbr, wt, i, limit)
+    else:
+        g = pixel_graph(U, P, max_jump=0.05 * step)
+
+        def search(i, limit=np.inf):
+            return dijkstra(g, indices=i, limit=limit)
+    dist = search(start)
     reach = np.isfinite(dist)
     out = []
     best = np.where(reach, dist, -1.0)
@@ -58,6 +74,6 @@ def geodesic_extrema(points: np.ndarray, pixels: np.ndarray, n: int = 5, step: i
         # only points nearer to the new extremum than the current farthest distance can change
         # the minimum: the search stops there (points beyond come back as inf), which prunes
         # most of the graph once a few extrema are taken
-        d = dijkstra(g, indices=far, limit=float(best[far]))
+        d = search(far, float(best[far]))
         best = np.minimum(best, np.where(reach, d, -1.0))
     return np.array(out)

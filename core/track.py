@@ -67,12 +67,12 @@ class TrackFrame:
 @dataclass
 class FrameData:
     """A frame's person in the model frame: points (n, 3) sampled, normals (n, 3) (zero rows where
-    the depth gives none), tree over the points, zimg (H, W) the person's camera depth (m, 0 off
+    the depth gives none), tree over the points (numpy kernels only), zimg (H, W) the person's camera depth (m, 0 off
     the person: for the occlusion test), centroid (3,)."""
 
     points: np.ndarray
     normals: np.ndarray
-    tree: cKDTree
+    tree: cKDTree | None                   # None with the compiled kernels (they need none)
     zimg: np.ndarray
     centroid: np.ndarray
     seg: object = None
@@ -292,7 +292,9 @@ class Tracker:
                 px = seg.pixels[pick]
                 normals_cam = pixel_normals(zimg, self.camera, px[:, 0], px[:, 1])
         P = points_cam @ M[:3, :3].T + M[:3, 3]
-        return FrameData(P, normals_cam @ M[:3, :3].T, cKDTree(P), zimg, P.mean(axis=0), seg)
+        # the k-d tree serves the numpy path only (the compiled one sweeps the points itself)
+        tree = None if self.kernel.jit else cKDTree(P)
+        return FrameData(P, normals_cam @ M[:3, :3].T, tree, zimg, P.mean(axis=0), seg)
 
     def _visible(self, V, N, data: FrameData):
         """Visibility of posed subset vertices V (n, 3) with normals N against the frame's depth:
@@ -791,6 +793,8 @@ def track_sequence(model: BodyModel, shape, sequence, posedb: PoseDB | None = No
 
     cam = sequence.camera
     tracker = Tracker(model, np.asarray(shape, float), cam, posedb, **options)
+    if tracker.kernel.jit:
+        _jit.warm_up()              # the first run after an install compiles (~15 s), later ones load
     frames: list[TrackFrame] = []
     t0 = time.perf_counter()
     n = len(sequence)

@@ -21,6 +21,7 @@ vertices; sparse skin weights as padded tables widx (N, S) bone indices and ww (
 """
 from __future__ import annotations
 
+import heapq
 import os
 import tempfile
 
@@ -468,3 +469,106 @@ def icp_terms(V, N, seen, fac, points, pnormals, gate, c, bound, J, cols, ncol, 
         H /= count
         g /= count
     return H, g, count, d1, j1, d2, j2
+
+
+
+@_compiled
+def pixel_neighbours(U, P, max_jump):
+    """The 8-neighbour pixel graph of `core.features.pixel_graph` as tables: nbr (M, 8) the
+    neighbouring point of each point (-1: none, or a depth jump: 3D distance >= max_jump m) and
+    wt (M, 8) the edge lengths (m, at least 1e-6). U (M, 2) integer pixels (u, v), P (M, 3)."""
+    M = U.shape[0]
+    W = 0
+    H = 0
+    for a in range(M):
+        W = max(W, U[a, 0] + 2)
+        H = max(H, U[a, 1] + 2)
+    grid = np.full((H + 1, W + 1), -1, np.int64)
+    for a in range(M):
+        grid[U[a, 1] + 1, U[a, 0] + 1] = a            # a one-pixel border: no bounds checks
+    nbr = np.full((M, 8), -1, np.int64)
+    wt = np.zeros((M, 8))
+    for a in range(M):
+        u, v = U[a, 0] + 1, U[a, 1] + 1
+        e = 0
+        for dv in range(-1, 2):
+            for du in range(-1, 2):
+                if du == 0 and dv == 0:
+                    continue
+                b = grid[v + dv, u + du]
+                if b >= 0:
+                    dx = P[a, 0] - P[b, 0]
+                    dy = P[a, 1] - P[b, 1]
+                    dz = P[a, 2] - P[b, 2]
+                    w = np.sqrt(dx * dx + dy * dy + dz * dz)
+                    if w < max_jump:
+                        nbr[a, e] = b
+                        wt[a, e] = max(w, 1e-6)
+                e += 1
+    return nbr, wt
+
+
+@_compiled
+def graph_dijkstra(nbr, wt, start, limit):
+    """Shortest-path lengths (M,) over the graph (nbr, wt) of `pixel_neighbours` from point
+    `start`; inf where unreachable or farther than `limit` (as scipy's dijkstra with limit)."""
+    M = nbr.shape[0]
+    dist = np.full(M, np.inf)
+    dist[start] = 0.0
+    heap = [(0.0, start)]
+    while len(heap):
+        d, a = heapq.heappop(heap)
+        if d > dist[a] or d > limit:
+            continue
+        for e in range(8):
+            b = nbr[a, e]
+            if b < 0:
+                continue
+            nd = d + wt[a, e]
+            if nd < dist[b]:
+                dist[b] = nd
+                heapq.heappush(heap, (nd, b))
+    for a in range(M):
+        if dist[a] > limit:
+            dist[a] = np.inf
+    return dist
+
+
+_warm = False
+
+
+def warm_up() -> float:
+    """Compile (or load from numba's cache) every kernel with the argument types the tracker
+    passes, on tiny inputs, so that no compilation lands inside a timed or interactive run;
+    seconds spent (0 when already done in this process, or without numba). The first run after
+    an install or an upgrade compiles for about half a minute; later ones load in under a second."""
+    global _warm
+    if _warm or not AVAILABLE:
+        return 0.0
+    import time
+
+    t0 = time.perf_counter()
+    f8, i8 = np.float64, np.int64
+    B, D, n = 2, 3, 4
+    K = np.zeros((D, 3, 3))
+    dof_bone, parents = np.array([0, 1, 1], i8), np.array([-1, 0], i8)
+    heads, axes = np.zeros((B, 3)), np.eye(3)
+    R, t, omega, point = fk(np.zeros(3 + D), K, K.copy(), dof_bone, heads, parents, axes)
+    X = np.random.default_rng(0).normal(size=(n, 3))
+    widx, ww = np.zeros((n, 1), i8), np.ones((n, 1))
+    below, Wd = np.ones((B, D)), np.ones((n, D))
+    cols, ncol = np.tile(np.arange(3 + D, dtype=i8), (n, 1)), np.full(n, 3 + D, i8)
+    V, N = skin(R, t, X, X.copy(), widx, ww, True)
+    skin(R, t, X, X.copy(), widx, ww, False)
+    J = jacobian(R, t, omega, point, X, widx, ww, below, Wd, np.arange(n, dtype=i8))
+    rows = np.arange(n, dtype=i8)
+    normal_equations(J, V, rows, X.copy(), N.copy(), np.ones(n), 1.0, 0.2, cols, ncol)
+    plane_normal_equations(R, t, omega, point, X, widx, ww, below, Wd, cols, ncol, rows, np.array([0.0, 0.0, 1.0]),
+                           np.zeros(n), np.ones(n))
+    nearest_pairs(X, X.copy(), 0.1)
+    seen, facing, gap = visibility(V, N, np.eye(4), 1.0, 1.0, 1.0, 1.0, np.ones((3, 3)), np.zeros(3), 0.06)
+    icp_terms(V, N, seen, np.flatnonzero(facing), X.copy(), N.copy(), 0.1, 0.05, 0.15, J, cols, ncol, 0.2)
+    nbr, wt = pixel_neighbours(np.array([[0, 0], [1, 0]], i8), np.zeros((2, 3), f8), 0.1)
+    graph_dijkstra(nbr, wt, 0, np.inf)
+    _warm = True
+    return time.perf_counter() - t0

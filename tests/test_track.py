@@ -90,7 +90,33 @@ def test_geodesic_extrema_pruned_search_matches_the_full_one(model, body):
         full.append(P[far])
         d = dijkstra(g, indices=far)
         best = np.minimum(best, np.where(np.isfinite(d), d, np.inf))
-    assert np.allclose(geodesic_extrema(seg.points, seg.pixels), np.array(full))
+    assert np.allclose(geodesic_extrema(seg.points, seg.pixels, jit=False), np.array(full))
+
+
+@pytest.mark.parametrize("name, seed", [("walk", 3), ("scan", 1), ("relaxed", 7)])
+def test_compiled_geodesic_extrema_match_scipy_dijkstra(model, body, name, seed):
+    """The compiled pixel graph and Dijkstra (core.track_jit) give the same graph distances as
+    scipy's csgraph, with and without a search limit, and so the same extrema."""
+    from scipy.sparse.csgraph import dijkstra
+
+    from core.features import pixel_graph
+    from core.track_jit import graph_dijkstra, pixel_neighbours
+
+    _needs_jit(True)
+    rest, _ = body
+    _, seg = _frame(model, rest, named_pose(model, name), seed=seed)
+    keep = (seg.pixels[:, 0] % 2 == 0) & (seg.pixels[:, 1] % 2 == 0)
+    P, U = seg.points[keep], seg.pixels[keep] // 2
+    g = pixel_graph(U, P, max_jump=0.1)
+    nbr, wt = pixel_neighbours(U.astype(np.int64), P, 0.1)
+    assert (nbr >= 0).sum() == g.nnz                  # the same edges, each seen from both ends
+    for start, limit in ((0, np.inf), (len(P) // 2, np.inf), (len(P) // 3, 0.3)):
+        ref = dijkstra(g, indices=start, limit=limit)
+        mine = graph_dijkstra(nbr, wt, start, limit)
+        assert np.array_equal(np.isinf(ref), np.isinf(mine))
+        assert np.allclose(mine[np.isfinite(mine)], ref[np.isfinite(ref)], atol=1e-12)
+    assert np.allclose(geodesic_extrema(seg.points, seg.pixels, jit=True),
+                       geodesic_extrema(seg.points, seg.pixels, jit=False))
 
 
 def test_screening_keeps_the_hypothesis_that_fits(model, body):
