@@ -82,7 +82,10 @@ class FrameData:
 # (gate m, robust scale m) per ICP iteration
 TRACK_SCHEDULE = ((0.15, 0.05), (0.10, 0.03), (0.07, 0.02), (0.05, 0.015))
 RESET_SCHEDULE = ((0.2, 0.06), (0.12, 0.04), (0.07, 0.02), (0.05, 0.015))
-INIT_SCHEDULE = ((0.35, 0.12),) * 3 + ((0.2, 0.07),) * 3 + ((0.12, 0.04),) * 3 + ((0.07, 0.02),) * 3
+# the first frame's (and a search's) hypotheses end at the local fit's finest gate: stopping at 7 cm
+# left a walk's first frame 108 mm off with one sampling, which the local fit never made up
+INIT_SCHEDULE = ((0.35, 0.12),) * 3 + ((0.2, 0.07),) * 3 + ((0.12, 0.04),) * 3 + ((0.07, 0.02),) * 3 \
+    + ((0.05, 0.015),) * 4
 _DEBUG = bool(__import__("os").environ.get("SCAN_TO_RIG_TRACK_DEBUG"))
 LIMBS = {"left arm": ("LeftShoulder", "LeftArm", "LeftForeArm", "LeftHand"),
          "right arm": ("RightShoulder", "RightArm", "RightForeArm", "RightHand"),
@@ -162,8 +165,8 @@ class Tracker:
     shape: np.ndarray
     camera: Camera
     posedb: PoseDB | None
-    n_vertices: int = 500
-    n_points: int = 500
+    n_vertices: int = 800
+    n_points: int = 800
     n_soles: int | None = None
     candidates: int = 2
     seed: int = 0
@@ -792,9 +795,11 @@ def track_sequence(model: BodyModel, shape, sequence, posedb: PoseDB | None = No
     from .segment import follow_person, segment_person
 
     cam = sequence.camera
+    if options.get("jit") is not False:
+        # the first run after an install compiles (~15 s), later ones load from numba's cache;
+        # should that fail, the numpy kernels serve (a warning says so)
+        _jit.warm_up()
     tracker = Tracker(model, np.asarray(shape, float), cam, posedb, **options)
-    if tracker.kernel.jit:
-        _jit.warm_up()              # the first run after an install compiles (~15 s), later ones load
     frames: list[TrackFrame] = []
     t0 = time.perf_counter()
     n = len(sequence)

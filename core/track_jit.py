@@ -33,7 +33,9 @@ def _cache_dir() -> str:
     """Where numba keeps the compiled code: one folder per numpy version (code compiled against
     numpy 1.26 is not reused on numpy 2), beside this file, or in the temporary folder when the
     package is installed read-only."""
-    name = f"numba-numpy{np.__version__}"
+    # numba's cache names the module it compiled (`core.track_jit`): the same file imported
+    # under another package name (the Blender extension's) must not load that entry
+    name = f"numba-numpy{np.__version__}-{__name__.replace('.', '_')}"
     for base in (os.path.join(os.path.dirname(os.path.abspath(__file__)), "__pycache__"), tempfile.gettempdir()):
         path = os.path.join(base, name if base.endswith("__pycache__") else "scan_to_rig-" + name)
         try:
@@ -47,14 +49,14 @@ def _cache_dir() -> str:
 
 numba = None
 if os.environ.get("SCAN_TO_RIG_JIT", "1") != "0":
-    if not os.environ.get("NUMBA_CACHE_DIR"):
-        cache = _cache_dir()
-        if cache:
-            os.environ["NUMBA_CACHE_DIR"] = cache     # read once, when numba is imported
     try:
         import numba
     except ImportError:          # the numpy kernels serve
         numba = None
+    if numba is not None and not os.environ.get("NUMBA_CACHE_DIR"):
+        # numba's config, not the environment: a child process (the add-on's batch script
+        # imports this file as another module) must pick its own folder
+        numba.config.CACHE_DIR = _cache_dir()
 
 AVAILABLE = numba is not None
 
@@ -542,12 +544,27 @@ def warm_up() -> float:
     passes, on tiny inputs, so that no compilation lands inside a timed or interactive run;
     seconds spent (0 when already done in this process, or without numba). The first run after
     an install or an upgrade compiles for about half a minute; later ones load in under a second."""
-    global _warm
+    global _warm, AVAILABLE
     if _warm or not AVAILABLE:
         return 0.0
     import time
 
     t0 = time.perf_counter()
+    try:
+        _compile_all()
+    except Exception as e:          # a broken numba install or cache: the numpy kernels serve
+        import warnings
+
+        AVAILABLE = False
+        warnings.warn(f"the compiled tracker kernels are unavailable ({type(e).__name__}: {e}); "
+                      f"tracking with the numpy kernels (same results, about half the speed)", RuntimeWarning)
+        return time.perf_counter() - t0
+    _warm = True
+    return time.perf_counter() - t0
+
+
+def _compile_all() -> None:
+    """Every kernel once, on tiny inputs of the tracker's argument types (see `warm_up`)."""
     f8, i8 = np.float64, np.int64
     B, D, n = 2, 3, 4
     K = np.zeros((D, 3, 3))
@@ -570,5 +587,3 @@ def warm_up() -> float:
     icp_terms(V, N, seen, np.flatnonzero(facing), X.copy(), N.copy(), 0.1, 0.05, 0.15, J, cols, ncol, 0.2)
     nbr, wt = pixel_neighbours(np.array([[0, 0], [1, 0]], i8), np.zeros((2, 3), f8), 0.1)
     graph_dijkstra(nbr, wt, 0, np.inf)
-    _warm = True
-    return time.perf_counter() - t0
