@@ -117,7 +117,8 @@ class Tracker:
     (None: the local-only tracker, frame-to-frame fitting alone).
 
     Budgets: n_vertices model vertices fitted (an area-uniform subset), n_points depth points
-    sampled per frame, n_soles sole vertices kept above the floor (None: all ~600; 200 makes an
+    sampled per frame (800 and 800: 51.7 mm on the benchmark, three seeds, against 59.5 with 500
+    and 500; 700 to 1200 measured 51-55 mm, 1200 about 30 % slower; either alone at 800 no gain), n_soles sole vertices kept above the floor (None: all ~600; 200 makes an
     ICP iteration about a quarter cheaper, but measured worse on the sitting clip, whose feet
     carry the fit), candidates database poses per look-up. The local fit (`icp`): data
     residuals are normalised by the number of correspondences, so `temporal` (the pull towards
