@@ -158,7 +158,7 @@ class Tracker:
     down while frames were dropped is found again after 4-24 frames instead of 46-54 (in the
     first frame they made the local-only tracker's start worse, 104.7 -> 116.5 mm).
     jit: the compiled kernels of `core.track_jit` (None: when numba is installed; False: the
-    numpy kernels, the reference: the same results to rounding, about half the speed).
+    numpy kernels, the reference: the same results to rounding, about a third of the speed).
     skipped: the frames `track_sequence` could not use; lookups: how many frames asked the
     database."""
 

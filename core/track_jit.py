@@ -543,7 +543,7 @@ def warm_up() -> float:
     """Compile (or load from numba's cache) every kernel with the argument types the tracker
     passes, on tiny inputs, so that no compilation lands inside a timed or interactive run;
     seconds spent (0 when already done in this process, or without numba). The first run after
-    an install or an upgrade compiles for about half a minute; later ones load in under a second."""
+    an install or an upgrade compiles for about 15 s; later ones load in under a second."""
     global _warm, AVAILABLE
     if _warm or not AVAILABLE:
         return 0.0
@@ -557,7 +557,7 @@ def warm_up() -> float:
 
         AVAILABLE = False
         warnings.warn(f"the compiled tracker kernels are unavailable ({type(e).__name__}: {e}); "
-                      f"tracking with the numpy kernels (same results, about half the speed)", RuntimeWarning)
+                      f"tracking with the numpy kernels (same results, about a third of the speed)", RuntimeWarning)
         return time.perf_counter() - t0
     _warm = True
     return time.perf_counter() - t0
