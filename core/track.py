@@ -486,7 +486,7 @@ class Tracker:
             from .features import geodesic_extrema
 
             try:
-                ext = geodesic_extrema(data.seg.points, data.seg.pixels)
+                ext = geodesic_extrema(data.seg.points, data.seg.pixels, jit=self.kernel.jit)
             except ValueError:
                 ext = np.zeros((0, 3))
             data.extrema = ext @ self.model_from_cam[:3, :3].T + self.model_from_cam[:3, 3]
