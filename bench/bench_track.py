@@ -473,7 +473,8 @@ def report(rows: list[dict], args) -> dict:
 
     jumps = [r for r in rows if r.get("jump") and "removed" in r["jump"]]
     if jumps:
-        print(f"## Forced jump (frames {args.jump.replace(':', '..')} removed, 320x240)\n")
+        a, b = (int(x) for x in args.jump.split(":"))
+        print(f"## Forced jump (frames {a}..{b - 1} removed, 320x240)\n")     # --jump A:B drops A..B-1
         print(f"Recovered = the first frame after the jump (0 = the first one) whose mean joint error is "
               f"within max({args.recovered_mm:g} mm, 1.5 x the tracker's median error before the jump); "
               f"'lost' = never; one entry per tracker seed. Mean errors (mm) over the first 5 frames after the "
