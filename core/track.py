@@ -67,8 +67,8 @@ class TrackFrame:
 @dataclass
 class FrameData:
     """A frame's person in the model frame: points (n, 3) sampled, normals (n, 3) (zero rows where
-    the depth gives none), tree over the points (numpy kernels only), zimg (H, W) the person's camera depth (m, 0 off
-    the person: for the occlusion test), centroid (3,)."""
+    the depth gives none), tree over the points (numpy kernels only), zimg (H, W) the person's
+    camera depth (m, 0 off the person: for the occlusion test), centroid (3,)."""
 
     points: np.ndarray
     normals: np.ndarray
@@ -118,9 +118,10 @@ class Tracker:
 
     Budgets: n_vertices model vertices fitted (an area-uniform subset), n_points depth points
     sampled per frame (800 and 800: 51.7 mm on the benchmark, three seeds, against 59.5 with 500
-    and 500; 700 to 1200 measured 51-55 mm, 1200 about 30 % slower; either alone at 800 no gain), n_soles sole vertices kept above the floor (None: all ~600; 200 makes an
-    ICP iteration about a quarter cheaper, but measured worse on the sitting clip, whose feet
-    carry the fit), candidates database poses per look-up. The local fit (`icp`): data
+    and 500; 700 to 1200 measured 51-55 mm, 1200 about 30 % slower; either alone at 800 no
+    gain), n_soles sole vertices kept above the floor (None: all ~600; 200 makes an ICP
+    iteration about a quarter cheaper, but measured worse on the sitting clip, whose feet carry
+    the fit), candidates database poses per look-up. The local fit (`icp`): data
     residuals are normalised by the number of correspondences, so `temporal` (the pull towards
     the prediction, per (angle / 0.5 rad)^2 and (translation / 0.1 m)^2), `weak_prior` (hands and
     toes towards neutral, per rad^2) and the sole/floor weight are relative to the mean squared
@@ -227,7 +228,10 @@ class Tracker:
         # database's features (the geodesic extrema) miss the hands on the knees or the cut-off legs
         self.search_poses = {"seated": seated(m), "crouched": crouched(m)} \
             if self.search_low and self.posedb is not None else {}
-        self.named_poses = None                # the first frame's standing poses (`_first`)
+        from .synth import named_pose
+
+        # every whole-body hypothesis of `_first`, made once (named_pose costs a few ms each)
+        self.named_poses = {name: named_pose(m, name) for name in ("rest", "relaxed", "walk")} | self.search_poses
         self.last_global = -10 ** 9            # the last frame searched like the first (`relocalize`)
         self.relocalizations = 0
         self.lost_before: set = set()
@@ -360,26 +364,14 @@ class Tracker:
             if k.jit:      # the same terms, compiled (`core.track_jit.icp_terms`)
                 H, g, n, d1, j1, d2, j2 = _jit.icp_terms(V, N, seen, fac, data.points, data.normals, gate, c,
                                                          bound, J, k.cols, k.ncol, self.point_weight)
-                if last:
-                    stats = self._stats(V, N, vis, fac, d1, j1, d2, j2, gap, data, cap)
-                if n < 20:
-                    break
             else:
                 d1, j1, d2, j2 = self._pairs(V, seen, fac, data, bound)
-                if last:
-                    stats = self._stats(V, N, vis, fac, d1, j1, d2, j2, gap, data, cap)
-                ok1, ok2 = d1 < gate, d2 < gate
-                vertex = np.concatenate([vis[ok1], fac[j2[ok2]]])
-                target = np.concatenate([data.points[j1[ok1]], data.points[ok2]])
-                dn = np.concatenate([data.normals[j1[ok1]], data.normals[ok2]])
-                dist = np.concatenate([d1[ok1], d2[ok2]])
-                nm = N[vertex]
-                agree = (np.einsum("ij,ij->i", nm, dn) > 0.2) | ~np.any(dn, axis=1)
-                vertex, target, nm, dist = vertex[agree], target[agree], nm[agree], dist[agree]
-                if len(vertex) < 20:
-                    break
-                w = (c * c / (c * c + dist * dist)) ** 2 / len(vertex)
-                H, g, _ = normal_equations(k, fk, V, vertex, target, nm, w, point=self.point_weight, jacobian=J)
+            if last:
+                stats = self._stats(V, N, vis, fac, d1, j1, d2, j2, gap, data, cap)
+            if not k.jit:
+                H, g, n = self._terms(fk, V, N, vis, fac, d1, j1, d2, j2, data, gate, c, J)
+            if n < 20:
+                break
             if self.floor is not None:
                 # one-sided floor contact: soles below the floor are pushed up onto it (feet may
                 # lift); the sole kernel shares the skeleton, so the same fk serves
@@ -408,6 +400,26 @@ class Tracker:
             pose += dx / s
             pose[3:] = np.clip(pose[3:], k.lower, k.upper)
         return pose, stats
+
+    def _terms(self, fk, V, N, vis, fac, d1, j1, d2, j2, data: FrameData, gate: float, c: float, J):
+        """The numpy path of one ICP iteration's Gauss-Newton terms (H, g, count; H and g None
+        under 20 correspondences), from the pairs of `_pairs`: those nearer than `gate` whose
+        normals agree (dot > 0.2, or no data normal), Geman-McClure weights with scale c divided by
+        their count, point-to-plane plus point_weight point-to-point (`track_jit.icp_terms`
+        compiled)."""
+        ok1, ok2 = d1 < gate, d2 < gate
+        vertex = np.concatenate([vis[ok1], fac[j2[ok2]]])
+        target = np.concatenate([data.points[j1[ok1]], data.points[ok2]])
+        dn = np.concatenate([data.normals[j1[ok1]], data.normals[ok2]])
+        dist = np.concatenate([d1[ok1], d2[ok2]])
+        nm = N[vertex]
+        agree = (np.einsum("ij,ij->i", nm, dn) > 0.2) | ~np.any(dn, axis=1)
+        vertex, target, nm, dist = vertex[agree], target[agree], nm[agree], dist[agree]
+        if len(vertex) < 20:
+            return None, None, len(vertex)
+        w = (c * c / (c * c + dist * dist)) ** 2 / len(vertex)
+        H, g, _ = normal_equations(self.kernel, fk, V, vertex, target, nm, w, point=self.point_weight, jacobian=J)
+        return H, g, len(vertex)
 
     def _pairs(self, V, seen, fac, data: FrameData, bound: float):
         """Correspondences within `bound` (m): (d1, j1) the distance to and index of the nearest
@@ -642,15 +654,11 @@ class Tracker:
         best wins. (Trying each limb's angles from the other hypotheses on the winner as well was
         measured worse: the score is too flat between arm configurations against the trunk, and
         free-extremum resets of an arm won on the wrong side.)"""
-        if self.named_poses is None:       # made once: named_pose costs a few ms each
-            from .synth import named_pose
-
-            self.named_poses = {name: named_pose(self.model, name) for name in ("rest", "relaxed", "walk")}
         hyps = []
         extra = tuple(self.search_poses) if low else ()
         for yaw in (0.0, np.pi / 2, -np.pi / 2, np.pi):
             for name in (("rest", "relaxed", "walk") if yaw == 0.0 else ("relaxed", "walk")) + extra:
-                p = (self.search_poses[name] if name in self.search_poses else self.named_poses[name]).copy()
+                p = self.named_poses[name].copy()
                 p[self.k_yaw] += yaw
                 hyps.append((name if yaw == 0.0 else f"{name}@{np.degrees(yaw):.0f}", self.place(p, data)))
             hyps += [(f"db:{i}", p) for i, p in self.database_poses(data, yaw, 1)]

@@ -88,11 +88,12 @@ class PoseKernel:
         self.X = full[self.index]
         self.normals0 = vertex_normals(full, model.triangles)[self.index]
         self.W = model.weights[self.index].toarray()
-        self.heads, _ = model.joints(shape)
-        self.parents = np.asarray(model.parents)
+        # contiguous and of fixed dtypes: the compiled kernels take them as they are
+        self.heads = np.ascontiguousarray(model.joints(shape)[0], dtype=np.float64)
+        self.parents = np.ascontiguousarray(model.parents, dtype=np.int64)
         dofs = model.dofs
-        self.dof_bone = np.asarray(dofs.bone)
-        self.axes = np.asarray(dofs.axes, dtype=np.float64)
+        self.dof_bone = np.ascontiguousarray(dofs.bone, dtype=np.int64)
+        self.axes = np.ascontiguousarray(dofs.axes, dtype=np.float64)
         self.lower, self.upper = np.asarray(dofs.lower), np.asarray(dofs.upper)
         B, D = model.n_bones, len(dofs.bone)
         self.B, self.D = B, D
@@ -113,10 +114,6 @@ class PoseKernel:
         self.order = [(int(b), int(self.parents[b])) for b in range(B)]    # parents come first
         self.eye = np.broadcast_to(np.eye(3), (B, 3, 3))
         self.jit = _jit.AVAILABLE if jit is None else bool(jit) and _jit.AVAILABLE
-        self.heads = np.ascontiguousarray(self.heads, dtype=np.float64)
-        self.parents = np.ascontiguousarray(self.parents, dtype=np.int64)
-        self.dof_bone = np.ascontiguousarray(self.dof_bone, dtype=np.int64)
-        self.axes = np.ascontiguousarray(self.axes)
         self._sparse_tables()
 
     def _sparse_tables(self) -> None:
@@ -262,11 +259,6 @@ def normal_equations(kernel: PoseKernel, fk, V: np.ndarray, vertex: np.ndarray, 
     q (K, 3), unit normal N (K, 3), weight (K,). n = 3 + D. jacobian: optional (N, 3, n) of all
     subset vertices, e.g. from an earlier iteration of the same frame (a slightly stale Jacobian
     still gives a descent direction, for a fraction of the cost); else computed here."""
-    if kernel.jit:
-        J = kernel.jacobian(fk) if jacobian is None else jacobian
-        return _jit.normal_equations(J, V, np.asarray(vertex, dtype=np.int64), target, normal,
-                                     np.asarray(weight, dtype=np.float64), float(plane), float(point),
-                                     kernel.cols, kernel.ncol)
     d = V[vertex] - target                                                  # (K, 3)
     dn = np.einsum("ki,ki->k", d, normal)
     energy = float(np.sum(weight * (plane * dn * dn + point * np.einsum("ki,ki->k", d, d))))

@@ -245,37 +245,6 @@ def _assemble(M, r, used, J, cols, ncol):
 
 
 @_compiled
-def normal_equations(J, V, vertex, target, normal, weight, plane, point, cols, ncol):
-    """H (n, n), g (n,), energy of sum_i weight_i (plane <v - q, N>^2 + point |v - q|^2), as
-    `core.track_fast.normal_equations`, with J (N, 3, n) the Jacobian of every subset vertex:
-    per correspondence M_i = w_i (plane N N^T + point I) summed per vertex, then
-    H += J_v^T M_v J_v and g += J_v^T sum_i M_i (v - q_i) over the vertex's non-zero columns."""
-    Nv = V.shape[0]
-    n = J.shape[2]
-    M = np.zeros((Nv, 3, 3))
-    r = np.zeros((Nv, 3))
-    used = np.zeros(Nv, np.bool_)
-    energy = 0.0
-    d = np.empty(3)
-    for c in range(vertex.shape[0]):
-        v = vertex[c]
-        w = weight[c]
-        for i in range(3):
-            d[i] = V[v, i] - target[c, i]
-        dn = d[0] * normal[c, 0] + d[1] * normal[c, 1] + d[2] * normal[c, 2]
-        energy += w * (plane * dn * dn + point * (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]))
-        used[v] = True
-        for i in range(3):
-            # (M_i d)_i = w (plane N_i (N . d) + point d_i)
-            r[v, i] += w * (plane * normal[c, i] * dn + point * d[i])
-            for j in range(3):
-                M[v, i, j] += w * plane * normal[c, i] * normal[c, j]
-            M[v, i, i] += w * point
-    H, g = _assemble(M, r, used, J, cols, ncol)
-    return H, g, energy
-
-
-@_compiled
 def plane_normal_equations(R, t, omega, point, X, widx, ww, below, Wd, cols, ncol, rows, nrm, offset, weight):
     """H (n, n), g (n,) of sum_i weight_i (<v_i, N> - <q_i, N>)^2 over vertices `rows` against
     planes sharing the unit normal nrm (3,), offset_i = <v_i - q_i, N> (m): as
@@ -579,7 +548,6 @@ def _compile_all() -> None:
     skin(R, t, X, X.copy(), widx, ww, False)
     J = jacobian(R, t, omega, point, X, widx, ww, below, Wd, np.arange(n, dtype=i8))
     rows = np.arange(n, dtype=i8)
-    normal_equations(J, V, rows, X.copy(), N.copy(), np.ones(n), 1.0, 0.2, cols, ncol)
     plane_normal_equations(R, t, omega, point, X, widx, ww, below, Wd, cols, ncol, rows, np.array([0.0, 0.0, 1.0]),
                            np.zeros(n), np.ones(n))
     nearest_pairs(X, X.copy(), 0.1)
