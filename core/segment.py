@@ -248,12 +248,13 @@ def _candidate(st: dict) -> dict:
 
 
 def head_split(Q: np.ndarray, up: np.ndarray, bin_m: float = 0.05, min_sep: float = 0.3,
-               min_dip: float = 0.12) -> list[np.ndarray] | None:
+               min_dip: float = 0.12, max_drop: float = 0.6) -> list[np.ndarray] | None:
     """Split a segment's points (M, 3) between two or more heads, or None when it has one head.
 
     The top profile is the 98th-percentile height per `bin_m` bin across the line of sight. A
-    head is a profile maximum within +-0.15 m, with shoulders at least `min_dip` lower on both
-    sides within 0.35 m, and >= `min_sep` from a higher head. Points go to the nearest head on the
+    head is a profile maximum within +-0.15 m, with shoulders at least `min_dip` and at most
+    `max_drop` lower on both sides within 0.35 m (a raised hand has the spread legs, or nothing,
+    on its outer side), and >= `min_sep` from a higher head. Points go to the nearest head on the
     floor plane. Returns index arrays, one per head.
     """
     across, view = _frame(up, np.median(Q, axis=0))
@@ -277,7 +278,10 @@ def head_split(Q: np.ndarray, up: np.ndarray, bin_m: float = 0.05, min_sep: floa
     right = win[:, s + 2:]           # 0.1 m .. 0.35 m to the right
     fin = np.where(np.isfinite(left), left, np.inf).min(axis=1)
     fin_r = np.where(np.isfinite(right), right, np.inf).min(axis=1)
-    heads = np.flatnonzero(is_max & (fin <= top - min_dip) & (fin_r <= top - min_dip))
+    # a raised hand is a profile maximum too, but beside it (away from the body) the profile falls
+    # far: to spread legs, or nothing at all. Beside a head, the shoulders are a few dm lower
+    heads = np.flatnonzero(is_max & (fin <= top - min_dip) & (fin_r <= top - min_dip)
+                           & (fin >= top - max_drop) & (fin_r >= top - max_drop))
     chosen: list[int] = []
     for k in heads[np.argsort(-top[heads])]:
         if all(abs(k - j) * bin_m >= min_sep for j in chosen):

@@ -565,3 +565,27 @@ def test_a_neighbour_touching_the_person_is_not_joined():
     P, valid = grid(depth)
     left = segment_person(P, valid, camera=CAM, pixel=(int(CAM.cx - 0.3 / 2.6 * CAM.fx), int(CAM.cy)))
     assert (left.mask & (obj == 1)).sum() == 0 and iou(left.mask, obj == 0) > 0.95
+
+
+def jumping_jack(x, z):
+    """Both arms raised above the head, legs spread wider than the arms: the top profile has
+    two maxima (the hands), 0.5 m apart, each with a dip beside it."""
+    top = lambda h: CAM_HEIGHT - h                                       # noqa: E731
+    return [("box", (x - 0.2, top(1.35), z), (x + 0.2, top(0.8), z + 0.25)),              # trunk
+            ("box", (x - 0.1, top(1.6), z + 0.03), (x + 0.1, top(1.35), z + 0.23)),        # head
+            ("box", (x + 0.2, top(1.85), z + 0.05), (x + 0.3, top(1.2), z + 0.15)),        # arms
+            ("box", (x - 0.3, top(1.85), z + 0.05), (x - 0.2, top(1.2), z + 0.15)),
+            ("box", (x + 0.1, top(0.85), z + 0.03), (x + 0.45, top(0.0), z + 0.2)),        # legs
+            ("box", (x - 0.45, top(0.85), z + 0.03), (x - 0.1, top(0.0), z + 0.2))]
+
+
+def test_raised_hands_are_not_heads():
+    depth, obj = render(jumping_jack(0.0, 3.3), noise=0.002)
+    seg = segment_person(*grid(depth), camera=CAM, source="synthetic")
+    assert len(seg.candidates) == 1 and not seg.stats["split"]
+    assert iou(seg.mask, obj >= 0) > 0.95 and 1.75 < seg.height_m < 1.95
+    # the hands are the profile's maxima; with the outer drop unbounded they pass for two heads
+    P, valid = grid(depth)
+    Q = P[seg.mask]
+    assert head_split(Q, np.asarray(seg.floor[:3])) is None
+    assert len(head_split(Q, np.asarray(seg.floor[:3]), max_drop=np.inf)) == 2
