@@ -522,7 +522,7 @@ def attach_parts(st: dict, labels: np.ndarray, z: np.ndarray, others: np.ndarray
     size = 2 * ring_px + 1
     flat_labels = labels.ravel()
     # a part that also touches another person could be theirs (a sliver of a neighbour's side)
-    in_others = (ndimage.binary_dilation(others, np.ones((size, size), bool)) if others.any() else others).ravel()
+    in_others = (ndimage.maximum_filter(others, size=size) if others.any() else others).ravel()
     counts = np.bincount(flat_labels[flat_labels >= 0], minlength=1)
     person = np.zeros(H * W, dtype=bool)
     person[st["idx"]] = True
@@ -536,28 +536,32 @@ def attach_parts(st: dict, labels: np.ndarray, z: np.ndarray, others: np.ndarray
         m = ring_px + 1
         box = (slice(max(0, v.min() - m), min(H, v.max() + m + 1)), slice(max(0, u.min() - m), min(W, u.max() + m + 1)))
         P, L, Z, O = P2[box], labels[box], z[box], others[box]
-        ring = ndimage.binary_dilation(P, np.ones((size, size), bool)) & ~P & (L >= 0) & ~O
-        # the person's nearest and farthest depth around each ring pixel
-        near = ndimage.minimum_filter(np.where(P, Z, np.inf), size=size)
-        far = ndimage.maximum_filter(np.where(P, Z, -np.inf), size=size)
+        # (a maximum filter is the dilation by a square, and quicker)
+        ring = ndimage.maximum_filter(P, size=size) & ~P & (L >= 0) & ~O
+        # the person's nearest and farthest depth around each ring pixel (float32 is plenty)
+        Zf = Z.astype(np.float32)
+        near = ndimage.minimum_filter(np.where(P, Zf, np.float32(np.inf)), size=size)
+        far = ndimage.maximum_filter(np.where(P, Zf, np.float32(-np.inf)), size=size)
         cand = np.unique(L[ring & (Z > near - max_dz) & (Z < far + max_dz)])
-        new = []
-        for c in cand[(counts[cand] <= limit) & (counts[cand] >= min_part)][:50]:
-            pix = np.flatnonzero(flat_labels == c)
-            if not in_others[pix].any() and not person[pix].any():
-                new.append(pix)
-        if not new:
+        cand = cand[(counts[cand] <= limit) & (counts[cand] >= min_part)]
+        if not len(cand):
             break
-        for pix in new:
-            person[pix] = True
-        added += new
+        # all candidate components' pixels in one pass; a component with a pixel on another
+        # person (or already on this one: a split component) is left whole
+        pix = np.flatnonzero(np.isin(flat_labels, cand))
+        lab = flat_labels[pix]
+        pix = pix[~np.isin(lab, lab[in_others[pix] | person[pix]])]
+        if not len(pix):
+            break
+        person[pix] = True
+        added.append(pix)
     if not added:
         return st
     joined = stats_of(np.concatenate([st["idx"]] + added))
     if _judge(joined, **rules):
         return st
     joined["reason"] = ""
-    joined["attached_parts"] = len(added)
+    joined["attached_points"] = int(sum(len(a) for a in added))
     for key in ("split_from_width_m", "merged_from"):
         if key in st:
             joined[key] = st[key]
