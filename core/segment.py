@@ -38,8 +38,6 @@ Steps and rules (defaults in the signature of `segment_person`):
    when the pixel has no reading or hits a small fragment); else the one covering most of a small
    window (2 % of the image size) at the image centre; else the only person-sized one. Several
    and none at the centre, or nobody: InputError naming `source`, listing what was found.
-6. Parts (grids): small components touching the chosen person in the image and near it in depth
-   are joined to it (`attach_parts`): a forearm across the trunk, hands on the knees.
 """
 from __future__ import annotations
 
@@ -485,10 +483,6 @@ def _segment_grid(P, valid, camera, pixel, *, source, near, far, remove_floor, f
             chosen = people[0]
 
     st = segs[chosen]
-    others = np.isin(seg_of, [i for i in people if i != chosen])
-    st = attach_parts(st, labels, z, others, stats_of, rules)
-    segs[chosen] = st
-    listing = [segs[i] for i in people]
     pix = np.sort(st["idx"])
     mask = np.zeros(H * W, dtype=bool)
     mask[pix] = True
@@ -501,71 +495,6 @@ def _segment_grid(P, valid, camera, pixel, *, source, near, far, remove_floor, f
     v, u = np.divmod(pix, W)
     return _result(st, flatP[pix].copy(), N.reshape(-1, 3)[pix], np.stack([u, v], axis=1).astype(np.int64),
                    mask, floor, listing, people.index(chosen), pix, stats)
-
-
-def attach_parts(st: dict, labels: np.ndarray, z: np.ndarray, others: np.ndarray, stats_of, rules,
-                 ring_px: int = 2, max_dz: float = 0.25, max_share: float = 0.4, rounds: int = 3) -> dict:
-    """The chosen person `st` with the small grid components that touch it joined: a forearm
-    held in front of the trunk (and the hand beyond it), hands on the knees, a head whose chin
-    stands out from the neck are a depth step away from the body, which the neighbour rule does
-    not join, and too small to be anyone alone, so the person would be missing them. labels
-    (H, W) the components (`grid_components`, -1 not kept), z (H, W) the depth (m), others
-    (H, W) bool the pixels of the other person-sized segments (never joined). A component is
-    joined when one of its pixels lies within ring_px of the person's pixels and within max_dz m
-    of the person's depth range there (a wall or a chair back further behind is not), it has
-    at most max_share of the person's points and at least min_points / 25 (fewer are mostly
-    flying pixels), and it touches no other person (it could be a sliver of their side); up to `rounds` rounds (a part touching a joined part). The joined
-    whole must still pass the person-size rules, else `st` is returned."""
-    from scipy import ndimage
-
-    H, W = labels.shape
-    size = 2 * ring_px + 1
-    flat_labels = labels.ravel()
-    # a part that also touches another person could be theirs (a sliver of a neighbour's side)
-    in_others = (ndimage.maximum_filter(others, size=size) if others.any() else others).ravel()
-    counts = np.bincount(flat_labels[flat_labels >= 0], minlength=1)
-    person = np.zeros(H * W, dtype=bool)
-    person[st["idx"]] = True
-    limit = max_share * len(st["idx"])
-    # a few pixels alone are mostly flying pixels on the outline, mixed between body and background
-    min_part = max(3, rules["min_points"] // 25)
-    added = []
-    for _ in range(rounds):
-        P2 = person.reshape(H, W)
-        v, u = np.divmod(np.flatnonzero(person), W)
-        m = ring_px + 1
-        box = (slice(max(0, v.min() - m), min(H, v.max() + m + 1)), slice(max(0, u.min() - m), min(W, u.max() + m + 1)))
-        P, L, Z, O = P2[box], labels[box], z[box], others[box]
-        # (a maximum filter is the dilation by a square, and quicker)
-        ring = ndimage.maximum_filter(P, size=size) & ~P & (L >= 0) & ~O
-        # the person's nearest and farthest depth around each ring pixel (float32 is plenty)
-        Zf = Z.astype(np.float32)
-        near = ndimage.minimum_filter(np.where(P, Zf, np.float32(np.inf)), size=size)
-        far = ndimage.maximum_filter(np.where(P, Zf, np.float32(-np.inf)), size=size)
-        cand = np.unique(L[ring & (Z > near - max_dz) & (Z < far + max_dz)])
-        cand = cand[(counts[cand] <= limit) & (counts[cand] >= min_part)]
-        if not len(cand):
-            break
-        # all candidate components' pixels in one pass; a component with a pixel on another
-        # person (or already on this one: a split component) is left whole
-        pix = np.flatnonzero(np.isin(flat_labels, cand))
-        lab = flat_labels[pix]
-        pix = pix[~np.isin(lab, lab[in_others[pix] | person[pix]])]
-        if not len(pix):
-            break
-        person[pix] = True
-        added.append(pix)
-    if not added:
-        return st
-    joined = stats_of(np.concatenate([st["idx"]] + added))
-    if _judge(joined, **rules):
-        return st
-    joined["reason"] = ""
-    joined["attached_points"] = int(sum(len(a) for a in added))
-    for key in ("split_from_width_m", "merged_from"):
-        if key in st:
-            joined[key] = st[key]
-    return joined
 
 
 def _result(st, points, normals, pixels, mask, floor, listing, chosen, indices, stats) -> Segmentation:

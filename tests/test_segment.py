@@ -528,45 +528,6 @@ def test_follow_person_tracks_a_moving_person_and_hands_back_when_lost():
     assert follow_person(depth2, CAM, nxt) is None
 
 
-def person_with_forearm(x, z, forearm_dz=0.2):
-    """A body box and, forearm_dz in front of its face, a forearm held across the trunk that
-    sticks out past the body's side (in the image it touches the body; in depth it is a step
-    away, so the neighbour rule makes it a component of its own, too small to be anyone)."""
-    body = ("box", (x - 0.22, CAM_HEIGHT - 1.72, z), (x + 0.22, CAM_HEIGHT, z + 0.3))
-    arm = ("box", (x - 0.1, CAM_HEIGHT - 1.25, z - forearm_dz), (x + 0.45, CAM_HEIGHT - 1.15, z - forearm_dz + 0.08))
-    return [body, arm]
-
-
-def test_a_forearm_in_front_of_the_trunk_is_part_of_the_person():
-    depth, obj = render(person_with_forearm(0.0, 2.6), noise=0.002)
-    seg = segment_person(*grid(depth), camera=CAM, source="synthetic")
-    assert iou(seg.mask, obj >= 0) > 0.97
-    assert (seg.mask & (obj == 1)).sum() > 0.97 * (obj == 1).sum()      # the whole forearm
-    assert 0.6 < seg.width_m < 0.75                                       # reaching out past the side
-
-
-def test_what_touches_the_person_in_the_image_but_not_in_depth_is_left_out():
-    # a box 0.6 m behind, seen beside the person's shoulder, and a forearm-sized bar held 0.5 m in
-    # front of the body (further than a part of the person can be from the depth beside it)
-    body = person_box(0.0, 2.6, width=0.44)
-    behind = ("box", (0.22, CAM_HEIGHT - 1.5, 3.2), (0.5, CAM_HEIGHT - 1.2, 3.4))
-    depth, obj = render([body, behind], noise=0.002)
-    seg = segment_person(*grid(depth), camera=CAM, source="synthetic")
-    assert (seg.mask & (obj == 1)).sum() == 0 and iou(seg.mask, obj == 0) > 0.97
-    depth, obj = render(person_with_forearm(0.0, 2.6, forearm_dz=0.5), noise=0.002)
-    seg = segment_person(*grid(depth), camera=CAM, source="synthetic")
-    assert (seg.mask & (obj == 1)).sum() == 0 and iou(seg.mask, obj == 0) > 0.97
-
-
-def test_a_neighbour_touching_the_person_is_not_joined():
-    # two people at slightly different depths, side by side so that they touch in the image: each
-    # is person-sized alone, so neither is a part of the other
-    depth, obj = render([person_box(-0.23, 2.6), person_box(0.23, 2.75)], noise=0.002)
-    P, valid = grid(depth)
-    left = segment_person(P, valid, camera=CAM, pixel=(int(CAM.cx - 0.3 / 2.6 * CAM.fx), int(CAM.cy)))
-    assert (left.mask & (obj == 1)).sum() == 0 and iou(left.mask, obj == 0) > 0.95
-
-
 def jumping_jack(x, z):
     """Both arms raised above the head, legs spread wider than the arms: the top profile has
     two maxima (the hands), 0.5 m apart, each with a dip beside it."""
