@@ -15,7 +15,8 @@ Steps and rules (defaults in the signature of `segment_person`):
 3. Components: grid neighbours (4- or 8-connected) join when |dz| < max(join_abs, join_rel * z);
    cloud points join when closer than `radius` (cKDTree radius graph). Both via csgraph.
    A component wider than `split_width` whose top profile (across the line of sight) has two or
-   more heads (a peak with shoulders >= 0.12 m lower on both sides, peaks >= 0.3 m apart) is split
+   more heads (a peak with shoulders 0.12-0.6 m lower on both sides, peaks >= 0.3 m apart; a
+   raised hand has spread legs or nothing beside it, so it is no head) is split
    between the heads (nearest head on the floor plane) when >= 2 of the parts are person-sized:
    people standing side by side at one depth touch in the image. Conversely, two components
    that are not person-sized alone but are together, with overlapping pixel columns, at most a
