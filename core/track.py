@@ -23,9 +23,11 @@ the same way, and the hypothesis whose surface best explains the depth wins, mea
 Hypotheses are screened (`Tracker.screen`): each gets two ICP iterations, whose last one scores
 it for free, and only the best goes on to the end.
 The first frame has no previous pose: it starts from standing named poses at four headings and
-from the database, screened the same way, with a longer coarse-to-fine fit. A later frame whose
-fit is poor in absolute terms (the tracker lost the person, or never had it) is searched the same
-way, with a seated and a crouched pose among the hypotheses (`Tracker.relocalize`).
+from the database, screened the same way, with a longer coarse-to-fine fit; the winner is also
+tried with its arms (legs) swapped for their mirror images (a forearm held in front of the
+trunk looks the same to the depth whichever arm it is). A later frame whose fit is poor in
+absolute terms (the tracker lost the person, or never had it) is searched the same way, with a
+seated and a crouched pose among the hypotheses (`Tracker.relocalize`).
 """
 from __future__ import annotations
 
@@ -140,6 +142,8 @@ class Tracker:
     fit's. first_coarse: iterations of the first frame's coarse pass over all its hypotheses;
     first_keep: how many of them are then fitted to the end (4: 88.8 -> 85.5 mm on the benchmark,
     and 109.5 -> 88.0 mm for the local-only tracker, against 2; 6 gives the tracker no more).
+    first_swaps: the winner of a first frame (or a search) is also tried with its arms, and its
+    legs, swapped for their mirror images (`swaps`).
     database_only: no local tracking, every frame from the database alone (`_database_only`: the
     benchmark's second baseline). follow_centroid: the root's prediction follows the person's
     points (see `step`). anchor_*: the extremum anchors of the local fit (`anchors`, `icp`);
@@ -180,6 +184,7 @@ class Tracker:
     refresh: int = 4
     first_keep: int = 4
     first_coarse: int = 4
+    first_swaps: bool = True
     cooldown: int = 10
     max_cooldown: int = 20
     backoff: bool = False
@@ -253,6 +258,8 @@ class Tracker:
             self.limb_dofs[limb] = 3 + np.flatnonzero(np.isin(m.dofs.bone, ids))
             self.limb_vertices[limb] = below[dominant]
         self.k_yaw = yaw_index(m)
+        self.swap_dofs = {"arms swapped": np.concatenate([self.limb_dofs["left arm"], self.limb_dofs["right arm"]]),
+                          "legs swapped": np.concatenate([self.limb_dofs["left leg"], self.limb_dofs["right leg"]])}
         # each limb's tip (the vertex nearest its last bone's tail) and reach from its root joint,
         # for resets of a lost limb onto a geodesic extremum
         rest = m.rest_vertices(self.shape)
@@ -651,9 +658,10 @@ class Tracker:
         poses (with low, `search_poses` too) at four headings and database poses, screened after
         a short coarse fit (`screen`: `first_coarse` iterations); the `first_keep` best are
         fitted on to the end of the coarse-to-fine schedule and the one that explains the depth
-        best wins. (Trying each limb's angles from the other hypotheses on the winner as well was
-        measured worse: the score is too flat between arm configurations against the trunk, and
-        free-extremum resets of an arm won on the wrong side.)"""
+        best wins, unless the same with its arms or its legs swapped (`swaps`, first_swaps)
+        explains it better. (Trying each limb's angles from the other hypotheses on the winner as
+        well was measured worse: the score is too flat between arm configurations against the
+        trunk, and free-extremum resets of an arm won on the wrong side.)"""
         hyps = []
         extra = tuple(self.search_poses) if low else ()
         for yaw in (0.0, np.pi / 2, -np.pi / 2, np.pi):
@@ -663,7 +671,30 @@ class Tracker:
                 hyps.append((name if yaw == 0.0 else f"{name}@{np.degrees(yaw):.0f}", self.place(p, data)))
             hyps += [(f"db:{i}", p) for i, p in self.database_poses(data, yaw, 1)]
         fitted = self.screen(hyps, data, INIT_SCHEDULE, keep=self.first_keep, split=self.first_coarse)
-        return min(((self.evaluate(p, data)[0], name, p) for _, name, p in fitted), key=lambda x: x[0])
+        best = min(((self.evaluate(p, data)[0], name, p) for _, name, p in fitted), key=lambda x: x[0])
+        if self.first_swaps:
+            # a swapped limb starts up to a limb's length off the depth: the reset schedule's coarse
+            # gates, and one more fine iteration; both swaps are fitted to the end
+            schedule = RESET_SCHEDULE + RESET_SCHEDULE[-1:]
+            for _, name, p in self.screen(self.swaps(best[2]), data, schedule, keep=len(self.swap_dofs)):
+                sc = self.evaluate(p, data)[0]
+                if sc < best[0]:
+                    best = (sc, f"{best[1]}+{name}", p)
+        return best
+
+    def swaps(self, pose: np.ndarray) -> list[tuple[str, np.ndarray]]:
+        """The pose with both arms' (legs') angles swapped for their mirror images: a forearm
+        bent towards the camera in front of the trunk looks the same to the depth whichever arm
+        it is, and the coarse fit settles on either."""
+        from .motions import mirror_poses
+
+        mirrored = mirror_poses(self.model, pose)
+        out = []
+        for name, dofs in self.swap_dofs.items():
+            q = pose.copy()
+            q[dofs] = mirrored[dofs]
+            out.append((name, q))
+        return out
 
     def _database_only(self, data: FrameData) -> tuple[float, str, np.ndarray]:
         """The database-only baseline: every frame on its own, from the `candidates` database

@@ -14,7 +14,7 @@ from core.posedb import (PERMUTATIONS, build_posedb, default_poses, end_effector
                          save_posedb)
 from core.segment import segment_person
 from core.synth import named_pose, synthesize
-from core.track import Tracker, TrackWarning, track_sequence, write_track
+from core.track import RESET_SCHEDULE, TRACK_SCHEDULE, Tracker, TrackWarning, track_sequence, write_track
 
 CAM = Camera.preset("kinect1").resized(320, 240)
 
@@ -198,7 +198,7 @@ def test_a_tracker_lost_from_the_start_finds_the_person_by_searching_like_the_fi
     off = start.previous.copy()
     off[0] += 0.5                                            # the model frame's x: sideways
     err = {}
-    for label, relocalize in (("relocalize", 0.12), ("none", None)):
+    for label, relocalize in (("relocalize", Tracker.relocalize), ("none", None)):
         tracker = Tracker(model, shape, CAM, load_posedb(model=model), relocalize=relocalize,
                           cam_from_model=start.cam_from_model, previous=off.copy())
         errors = []
@@ -683,3 +683,37 @@ def test_sequences_that_cannot_be_tracked_give_clear_errors(tmp_path):
     with pytest.raises(InputError) as e:
         read_sequence(folder)
     assert str(e.value.path).endswith("frame_00001.png")
+
+
+def test_a_forearm_across_the_trunk_fitted_to_the_wrong_arm_is_swapped_back(model, body):
+    """The left forearm is held in front of the belly, the right arm hangs. A fit that put the
+    right forearm there instead (started from the true pose with the arms mirrored) stays so
+    under the local fit: in the depth a forearm in front of the trunk is a forearm either way.
+    The first frame's arm swap (`Tracker.swaps`), refined, explains the depth better and has
+    both hands where they are."""
+    from core.synth import _bend, _turn
+
+    rest, shape = body
+    pose = named_pose(model, "relaxed")
+    _turn(model, pose, "LeftArm", np.array([1.0, 0.0, 0.0]), -30.0)       # the upper arm forward
+    _bend(model, pose, "LeftForeArm", 60.0)                                # the forearm across
+    view, seg = _frame(model, rest, pose)
+    truth = view["pose"]
+    tracker = Tracker(model, shape, CAM, None, cam_from_model=view["camera_from_model"])
+    data = tracker.frame_data(seg)
+    names = list(model.bone_names)
+    hands = [names.index("LeftHand"), names.index("RightHand")]
+
+    def hand_errors(p):
+        joints = transform(tracker.cam_from_model, tracker.kernel.joints(p))
+        return 1000 * np.linalg.norm(joints[hands] - view["joints"][hands], axis=1)
+
+    arms = dict(tracker.swaps(truth))["arms swapped"]
+    wrong, _ = tracker.icp(arms, data, TRACK_SCHEDULE * 3, ref=arms)
+    swapped = {name: p for _, name, p in tracker.screen(tracker.swaps(wrong), data, RESET_SCHEDULE * 2, keep=2)}
+    right = swapped["arms swapped"]
+    scores = tracker.evaluate(wrong, data)[0], tracker.evaluate(right, data)[0]
+    print("hand errors (mm) of the wrong-arm fit:", np.round(hand_errors(wrong)), "swapped back:",
+          np.round(hand_errors(right)), "scores (mm):", np.round(np.array(scores) * 1000, 1))
+    assert hand_errors(wrong).min() > 100.0                 # the local fit keeps the wrong arm
+    assert scores[1] < scores[0] and hand_errors(right).max() < 50.0
