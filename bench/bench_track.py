@@ -20,7 +20,9 @@ For every held-out body (``--bodies``, MakeHuman ``BodySampler.heldout(key)``):
    - the database-only baseline (``database_only=True``): every frame on its own, from the
      database poses nearest to its geodesic extrema at four headings, refined; no previous pose
      (--no-dbonly skips it).
-   Only ``track_sequence`` is timed (frame decoding and segmentation included).
+   Only ``track_sequence`` is timed (frame decoding and segmentation included), with its
+   backward pass (on by default; not for the database-only baseline); "forward pass alone" is
+   the same time without the backward pass: what runs in real time.
 
    Three things keep a sequence trackable, all reported: (a) a turned clip (the runner) is placed
    as synth_sequence_command places it and then shifted sideways so its crossing is centred on
@@ -190,6 +192,7 @@ def run_tracker(model, shape, seq, posedb, true_joints, lost_mm, label, pixel, s
         return False
 
     every, seconds, cpu, lookups, searches, seed_means, broke = [], 0.0, 0.0, 0, 0, [], None
+    backward, revised = 0.0, 0
     first_ms, later_s = [], 0.0
     for seed in seeds:
         run_seq, retried = seq, False
@@ -217,6 +220,8 @@ def run_tracker(model, shape, seq, posedb, true_joints, lost_mm, label, pixel, s
             raise RuntimeError("no frame tracked")
         every += frames
         lookups += int(tracker.lookups)
+        backward += tracker.backward_seconds
+        revised += tracker.revised
         searches += int(tracker.relocalizations)
         first_ms.append(1000 * frames[0].seconds)
         later_s += sum(f.seconds for f in frames[1:])
@@ -225,6 +230,10 @@ def run_tracker(model, shape, seq, posedb, true_joints, lost_mm, label, pixel, s
     res["broke"] = broke
     res["lookups"] = lookups
     res["relocalizations"] = searches
+    # the forward pass alone is what runs in real time; the backward pass comes after it
+    res["backward_seconds"] = backward
+    res["revised"] = revised
+    res["forward_fps"] = len(every) / (seconds - backward) if seconds > backward else float("nan")
     res["seeds"] = len(seeds)
     res["seed_means_mm"] = seed_means
     res["first_step_ms"] = float(np.median(first_ms))
@@ -254,8 +263,10 @@ def forced_jump(model, shape, seq, true_joints, posedb, pixel, args) -> dict:
         runs = []
         for seed in args.track_seeds:
             try:
+                # the forward pass alone: how soon a tracker is back is a real-time question
+                # (the backward pass mends the frames after the jump from the later ones)
                 frames, _ = track_sequence(model, shape, cut, posedb=db, pixel=pixel,
-                                           **{"seed": seed, **tracker_options(args)})
+                                           **{"seed": seed, **tracker_options(args), "backward": False})
             except Exception as e:
                 runs = {"error": f"{type(e).__name__}: {e}"}
                 break
@@ -551,7 +562,7 @@ def report(rows: list[dict], args) -> dict:
     summary = {}
     hdr = ["size", "sequences", "frames", "run", "mean joint error", "median joint error",
            "error after 10 frames", "frames all joints <= 100 mm", "shape floor", "frames/s (wall)",
-           "frames/s (CPU)", "first frame step (ms, median)", "later frames: step frames/s (wall)",
+           "frames/s, forward pass alone (wall)", "frames/s (CPU)", "first frame step (ms, median)", "later frames: step frames/s (wall)",
            "look-ups / searches per 100 frames", "hypotheses won", "mean joint error per tracker seed"]
     out = []
     sizes = sorted({r["size"] for r in rows}, key=lambda s: parse_size(s)[0])
@@ -575,6 +586,8 @@ def report(rows: list[dict], args) -> dict:
                         "after10_mean_mm": float(np.mean([x["after10_mean_mm"] for x in xs if np.isfinite(x["after10_mean_mm"])]
                                                          or [np.nan])),
                         "fps": frames / secs, "cpu_fps": frames / cpu, "within100_share": within,
+                        "forward_fps": frames / (secs - sum(x.get("backward_seconds", 0.0) for x in xs)),
+                        "revised_share": sum(x.get("revised", 0) for x in xs) / frames,
                         "first_step_ms": float(np.median([x.get("first_step_ms", np.nan) for x in xs])),
                         "later_step_fps": sum(x["frames"] - x["seeds"] for x in xs)
                         / max(1e-9, sum(x.get("later_step_seconds", np.nan) for x in xs)),
@@ -586,7 +599,7 @@ def report(rows: list[dict], args) -> dict:
             out.append([size, f"{len(grp)}" + (f" ({failed} failed)" if failed else ""), frames, label,
                         f1(s[label]["mean_mm"]), f1(s[label]["median_mm"]), f1(s[label]["after10_mean_mm"]),
                         f"{100 * within:.0f} %", f1(float(np.mean([r["shape_floor_mm"] for r in grp]))),
-                        f1(s[label]["fps"], 2), f1(s[label]["cpu_fps"], 2), f1(s[label]["first_step_ms"], 0),
+                        f1(s[label]["fps"], 2), f1(s[label]["forward_fps"], 2), f1(s[label]["cpu_fps"], 2), f1(s[label]["first_step_ms"], 0),
                         f1(s[label]["later_step_fps"], 1), f"{f1(s[label]['lookups_per_100'], 1)} / {f1(s[label]['relocalizations_per_100'], 1)}", hyp_text(dict(hyp)),
                         " ".join(f1(m) for m in s[label]["seed_means_mm"])])
         # the tracker against each baseline: error ratios < 1, the tracker is better; speed < 1, slower
@@ -598,9 +611,11 @@ def report(rows: list[dict], args) -> dict:
             s[key + "after10_ratio"] = t["after10_mean_mm"] / o["after10_mean_mm"]
             s[key + "speed_ratio"] = t["fps"] / o["fps"]
             s[key + "cpu_speed_ratio"] = t["cpu_fps"] / o["cpu_fps"]
+            s[key + "forward_speed_ratio"] = t["forward_fps"] / o["forward_fps"]
             out.append([size, "", "", f"**{title}**", f"{s[key + 'error_ratio']:.2f}",
                         f"{t['median_mm'] / o['median_mm']:.2f}", f"{s[key + 'after10_ratio']:.2f}",
-                        "", "", f"{s[key + 'speed_ratio']:.2f}", f"{s[key + 'cpu_speed_ratio']:.2f}", "", "", "", "", ""])
+                        "", "", f"{s[key + 'speed_ratio']:.2f}", f"{s[key + 'forward_speed_ratio']:.2f}",
+                        f"{s[key + 'cpu_speed_ratio']:.2f}", "", "", "", "", ""])
         summary[size] = s
     print(table(hdr, out) + "\n")
     return summary

@@ -228,7 +228,8 @@ def cmd_track(args) -> int:
     bar, progress = _progress_bar("track")
     try:
         frames, tracker = track_sequence(model, person.shape, sequence, posedb,
-                                         tuple(args.pixel) if args.pixel else None, progress)
+                                         tuple(args.pixel) if args.pixel else None, progress,
+                                         backward=not args.no_backward)
     finally:
         bar.close()
     if not frames:
@@ -236,9 +237,11 @@ def cmd_track(args) -> int:
     js, bvh = write_track(args.out, model, person.shape, frames, tracker, sequence.fps,
                           {"sequence": str(args.sequence), "person": str(args.person)})
     secs = sum(f.seconds for f in frames)
-    _log(f"wrote {js} and {bvh}: {len(frames)} frames, {len(frames) / secs:.1f} frames/s")
+    _log(f"wrote {js} and {bvh}: {len(frames)} frames, {len(frames) / secs:.1f} frames/s "
+         f"(forward pass; the backward pass revised {tracker.revised} in {tracker.backward_seconds:.1f} s)")
     print(json.dumps({"track": str(js), "bvh": str(bvh), "frames": len(frames),
-                      "frames_per_second": round(len(frames) / secs, 2)}))
+                      "frames_per_second": round(len(frames) / secs, 2), "frames_revised": tracker.revised,
+                      "backward_seconds": round(tracker.backward_seconds, 3)}))
     return 0
 
 
@@ -361,6 +364,8 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--intrinsics", metavar="J", help="intrinsics JSON overriding the sequence's")
     tr.add_argument("--camera", default="kinect1", help=argparse.SUPPRESS)
     tr.add_argument("--pixel", type=int, nargs=2, metavar=("U", "V"), help="a pixel on the person in the first frame")
+    tr.add_argument("--no-backward", action="store_true",
+                    help="the forward pass alone, as in real time: no backward pass from the later frames")
     tr.add_argument("--model", metavar="M")
     tr.add_argument("--out", required=True, metavar="DIR")
     tr.set_defaults(func=cmd_track)

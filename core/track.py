@@ -226,6 +226,8 @@ class Tracker:
         self.wait = self.cooldown              # frames between look-ups now (see `step`)
         self.bad_in_vain = False               # the last look-up for a bad fit changed nothing
         self.lookups = 0                       # frames that asked the database
+        self.backward_seconds = 0.0            # the backward pass of `track_sequence`: its time (s)
+        self.revised = 0                       # and the frames it changed
         from .motions import crouched, seated
 
         # whole-body hypotheses of the later searches (`relocalize`, which needs a database) besides
@@ -785,6 +787,27 @@ class Tracker:
         joints = transform(self.cam_from_model, self.kernel.joints(pose))
         return TrackFrame(index, t, pose, joints, score, name, time.perf_counter() - t0)
 
+    def revisit(self, frame: TrackFrame, seg, later: np.ndarray, before: np.ndarray | None) -> TrackFrame | None:
+        """The backward pass's step (`track_sequence`): `frame` again, from `later` (the pose of
+        the frame after it, (3 + D,)) moved back by the damped velocity from `before` (the one
+        after that, None: no velocity) and placed on the person's points, refined by the local
+        fit. Both this pose and the frame's own are scored on the same fresh sample of the
+        frame's points; the revisited frame (hypothesis "backward") when it scores better, else
+        None."""
+        data = self.frame_data(seg)
+        pred = np.array(later, dtype=np.float64)
+        if before is not None:
+            pred += self.velocity * (later - before)
+            pred[3:] = np.clip(pred[3:], self.kernel.lower, self.kernel.upper)
+        pred = self.place(pred, data)
+        pose, _ = self.icp(pred, data, TRACK_SCHEDULE, ref=pred)
+        score = self.evaluate(pose, data)[0]
+        if not score < self.evaluate(frame.pose, data)[0]:
+            return None
+        joints = transform(self.cam_from_model, self.kernel.joints(pose))
+        # seconds stays the forward step's: the real-time cost (the pass has its own total)
+        return TrackFrame(frame.index, frame.time, pose, joints, score, "backward", frame.seconds)
+
     def _recover(self, pose, score, data: FrameData, lost: list[str], bad: bool = False):
         """Hypotheses for a frame whose local fit looks wrong. In turn, each refined and kept
         when it explains the depth best: when the fit is `bad` (much worse than usual: a jump,
@@ -823,14 +846,25 @@ TRACK_VERSION = 1
 
 
 def track_sequence(model: BodyModel, shape, sequence, posedb: PoseDB | None = None, pixel=None,
-                   progress=None, far: float = 6.0, **options) -> tuple[list[TrackFrame], "Tracker"]:
+                   progress=None, far: float = 6.0, backward: bool = True,
+                   **options) -> tuple[list[TrackFrame], "Tracker"]:
     """Track every frame of a `core.sequence.Sequence`. The person is chosen in the first frame
     (the image centre, or `pixel`) and then followed inside the previous frame's person box
     (`core.segment.follow_person`, the floor of the first frame reused: the camera is static);
     when that fails, the frame is segmented from scratch at the previous person's centre pixel.
     Frames that cannot be read, have no readings, or where nobody can be found are skipped:
     listed in `tracker.skipped` and reported as a `TrackWarning`; the run goes on.
-    progress(fraction, message) may return True to stop: the frames done so far are returned.
+
+    backward: the sequence is recorded, so after the forward pass every frame is visited again
+    from the last to the first (`Tracker.revisit`): the local fit from the later frame's pose,
+    kept where it explains the depth better than the forward pass's pose ("backward" in the
+    frame's hypothesis). The start, which the forward pass reaches from a pose found from
+    scratch, and stretches the forward pass reached late are then tracked from the frames after
+    them. Not for the database-only baseline (its frames are independent by design).
+    `tracker.backward_seconds` is its time, `tracker.revised` the frames it changed.
+
+    progress(fraction, message) may return True to stop: the frames done so far are returned
+    (a stop in the backward pass keeps the forward poses of the frames it had not reached).
     options: `Tracker` settings (e.g. n_vertices, n_points, candidates)."""
     from .segment import follow_person, segment_person
 
@@ -840,52 +874,86 @@ def track_sequence(model: BodyModel, shape, sequence, posedb: PoseDB | None = No
         # should that fail, the numpy kernels serve (a warning says so)
         _jit.warm_up()
     tracker = Tracker(model, np.asarray(shape, float), cam, posedb, **options)
+    backward = backward and not tracker.database_only
+    share = 0.75 if backward else 1.0          # of the progress bar, the forward pass's
     frames: list[TrackFrame] = []
     t0 = time.perf_counter()
     n = len(sequence)
-    seg = None
+
     def skip(i, reason):
         # the run goes on: a frame that cannot be used is listed (track.json "skipped_frames")
         # and reported as a warning, the tracker keeps its last pose
         tracker.skipped.append({"index": i, "reason": reason})
         warnings.warn(f"frame {i} skipped: {reason}", TrackWarning, stacklevel=3)
 
+    def segment(i, depth, previous, pixel):
+        """The person in frame i: followed from the previous segmentation, else from scratch
+        (InputError when nobody is found)."""
+        # after the first frame the person is followed cheaply inside its previous box (the
+        # camera is static); from scratch only when that fails
+        followed = follow_person(depth, cam, previous, normals=False) if previous is not None else None
+        if followed is not None:
+            return followed
+        points, valid = cam.unproject(depth), depth > 0
+        try:
+            return segment_person(points, valid, cam, pixel=pixel, far=far, source=f"{sequence.path} (frame {i})")
+        except InputError as first_error:
+            # The followed pixel can land beside the person (or on a piece the segmentation split
+            # off): look for the person again as in a first frame; a frame without one is skipped,
+            # the tracker keeps its last pose and says so, rather than losing the whole run.
+            try:
+                return segment_person(points, valid, cam, pixel=None, far=far, source=f"{sequence.path} (frame {i})")
+            except InputError as error:
+                raise error if pixel is not None else first_error
+
+    seg = None
     for i in range(n):
-        source = f"{sequence.path} (frame {i})"
         try:
             depth = sequence.frame(i)
         except InputError as e:                       # unreadable, vanished, wrong size
             skip(i, str(e))
             seg = None
             continue
-        valid = depth > 0
-        if not valid.any():
+        if not (depth > 0).any():
             skip(i, "the frame has no depth readings")
             continue                                  # a frame without readings: nothing to fit
-        # after the first frame the person is followed cheaply inside its previous box (the
-        # camera is static); from scratch only when that fails
-        followed = follow_person(depth, cam, seg, normals=False) if seg is not None else None
-        if followed is not None:
-            seg = followed
-        else:
-            points = cam.unproject(depth)
-            try:
-                seg = segment_person(points, valid, cam, pixel=pixel, far=far, source=source)
-            except InputError as first_error:
-                # The followed pixel can land beside the person (or on a piece the segmentation split
-                # off): look for the person again as in a first frame; a frame without one is skipped,
-                # the tracker keeps its last pose and says so, rather than losing the whole run.
-                try:
-                    seg = segment_person(points, valid, cam, pixel=None, far=far, source=source)
-                except InputError as error:
-                    skip(i, str(error if pixel is not None else first_error))
-                    seg = None
-                    continue
+        try:
+            seg = segment(i, depth, seg, pixel)
+        except InputError as error:
+            skip(i, str(error))
+            seg = None
+            continue
         frames.append(tracker.step(i, float(sequence.timestamps[i]), seg))
         pixel = (int(np.median(seg.pixels[:, 0])), int(np.median(seg.pixels[:, 1])))
         fps = len(frames) / (time.perf_counter() - t0)
-        if progress is not None and progress((i + 1) / n, f"frame {i + 1}/{n}, {fps:.1f} frames/s"):
+        if progress is not None and progress(share * (i + 1) / n, f"frame {i + 1}/{n}, {fps:.1f} frames/s"):
+            return frames, tracker
+    if not backward or len(frames) < 2:
+        return frames, tracker
+    # the backward pass: each frame from the later one (its segmentation followed backwards);
+    # a frame that cannot be read or segmented again keeps its forward pose
+    t1 = time.perf_counter()
+    later, before = frames[-1].pose, None
+    for k in range(len(frames) - 2, -1, -1):
+        f = frames[k]
+        try:
+            seg = segment(f.index, sequence.frame(f.index), seg, pixel)
+        except InputError:
+            seg, later, before = None, f.pose, None
+            continue
+        pixel = (int(np.median(seg.pixels[:, 0])), int(np.median(seg.pixels[:, 1])))
+        better = tracker.revisit(f, seg, later, before)
+        if better is not None:
+            frames[k] = better
+            tracker.revised += 1
+            before, later = later, better.pose
+        else:                                  # the forward pose stays, the motion restarts from it
+            later, before = f.pose, None
+        done = len(frames) - 1 - k
+        if progress is not None and progress(share + (1 - share) * done / (len(frames) - 1),
+                                             f"backward pass: frame {done}/{len(frames) - 1}"):
             break
+    tracker.backward_seconds = time.perf_counter() - t1
     return frames, tracker
 
 
@@ -896,6 +964,7 @@ def track_document(model: BodyModel, frames: list[TrackFrame], tracker: Tracker,
         "camera_from_model": np.asarray(tracker.cam_from_model).tolist(),
         "inputs": inputs,
         "skipped_frames": tracker.skipped,
+        "backward_pass": {"frames_revised": int(tracker.revised), "seconds": round(float(tracker.backward_seconds), 3)},
         "frames": [{"index": f.index, "time": round(f.time, 6), "pose": [float(x) for x in f.pose],
                     "joints": {n: [round(float(c), 5) for c in f.joints[b]] for b, n in enumerate(model.bone_names)},
                     "fit_score_m": round(f.score, 6), "hypothesis": f.hypothesis,

@@ -265,6 +265,17 @@ def test_track_command_writes_track_json_and_bvh(model, sampler, tmp_path):
     assert np.median(errors[4:]) < 40.0        # measured 19 mm
     motion = read_bvh(out / "track.bvh")
     assert motion.n_frames == 12 and set(names) <= set(motion.names)
+    # the backward pass is recorded; --no-backward leaves the forward pass's poses
+    done = json.loads(r.stdout)
+    assert track["backward_pass"]["frames_revised"] == done["frames_revised"]
+    assert sum(f["hypothesis"] == "backward" for f in track["frames"]) == done["frames_revised"]
+    r = subprocess.run([sys.executable, "-m", "core", "track", "--sequence", str(seq), "--person",
+                        str(tmp_path / "person" / "person.json"), "--no-backward", "--out", str(tmp_path / "fwd")],
+                       cwd=REPO, capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    forward = json.loads((tmp_path / "fwd" / "track.json").read_text())
+    assert forward["backward_pass"] == {"frames_revised": 0, "seconds": 0.0}
+    assert all(f["hypothesis"] != "backward" for f in forward["frames"])
 
 
 
@@ -508,9 +519,12 @@ def test_a_sideways_jump_is_followed_at_once(model, side_step):
     keep = list(range(10)) + list(range(25, 40))
     cut = _subsequence(seq, keep)
     true = truth["joints"][keep]
-    runs = {"local": track_sequence(model, shape, cut, posedb=None)[0],
-            "full": track_sequence(model, shape, cut, posedb=load_posedb(model=model))[0],
-            "local, no centroid": track_sequence(model, shape, cut, posedb=None, follow_centroid=False)[0]}
+    # the forward pass alone (as in real time): the backward pass would mend the frames after
+    # the jump from the later ones, whichever prediction the forward pass used
+    runs = {"local": track_sequence(model, shape, cut, posedb=None, backward=False)[0],
+            "full": track_sequence(model, shape, cut, posedb=load_posedb(model=model), backward=False)[0],
+            "local, no centroid": track_sequence(model, shape, cut, posedb=None, follow_centroid=False,
+                                                 backward=False)[0]}
     err = {k: _errors(v, true) for k, v in runs.items()}
     for k, e in err.items():
         print(f"joint error (mm) {k}:", np.round(e).astype(int))
@@ -543,8 +557,9 @@ def test_tracker_recovers_after_dropped_frames_where_local_tracking_fails(model,
     the arm down for several frames; the full tracker notices the lost arm and resets it onto
     the free geodesic extremum, back with the person within 2 frames."""
     cut, true, shape = wave_jump
-    local, _ = track_sequence(model, shape, cut, posedb=None)
-    full, tracker = track_sequence(model, shape, cut, posedb=load_posedb(model=model))
+    # the forward pass alone: how soon each tracker is back, as in real time
+    local, _ = track_sequence(model, shape, cut, posedb=None, backward=False)
+    full, tracker = track_sequence(model, shape, cut, posedb=load_posedb(model=model), backward=False)
     e_local, e_full = _errors(local, true), _errors(full, true)
     print("joint error (mm) local-only:", np.round(e_local).astype(int), "full:", np.round(e_full).astype(int))
     print("hypotheses after the jump:", [f.hypothesis for f in full[6:10]])
@@ -554,6 +569,31 @@ def test_tracker_recovers_after_dropped_frames_where_local_tracking_fails(model,
     assert e_local[6:11].mean() > 60.0                                   # measured 72 mm
     assert e_full[8:11].max() < 40.0 and e_full[6:11].mean() < 0.6 * e_local[6:11].mean()   # 25-27 mm; 37 mm
     assert np.median(e_full[6:]) < 25.0                                  # measured 16 mm
+
+
+def test_the_backward_pass_mends_the_frames_after_a_jump_from_the_later_ones(model, wave_jump):
+    """The local-only tracker keeps the arm down for a few frames after the jump and then finds
+    it; the backward pass (on by default: the sequence is recorded) tracks those frames again
+    from the later ones, where the arm is up, and keeps those poses where they explain the depth
+    better. Three sampling seeds (which frames the forward pass gets late depends on them)."""
+    cut, true, shape = wave_jump
+    after, whole = [], []
+    for seed in (0, 1, 2):
+        forward, _ = track_sequence(model, shape, cut, posedb=None, seed=seed, backward=False)
+        both, tracker = track_sequence(model, shape, cut, posedb=None, seed=seed)
+        e_f, e_b = _errors(forward, true), _errors(both, true)
+        print(f"seed {seed}, joint error (mm) forward:", np.round(e_f).astype(int), "with the backward pass:",
+              np.round(e_b).astype(int), "frames revised:", tracker.revised)
+        assert tracker.revised > 0 and tracker.backward_seconds > 0
+        assert [f.index for f in both] == [f.index for f in forward]
+        assert e_b[6] < e_f[6]                         # measured 34, 18, 42 against 79, 71, 70 mm
+        after.append((e_f[6:11].mean(), e_b[6:11].mean()))
+        whole.append((e_f.mean(), e_b.mean()))
+    after, whole = np.array(after), np.array(whole)
+    # measured: the five frames after the jump 38, 13, 27 against 69, 41, 39 mm; the whole
+    # sequence 18.0, 11.6, 13.5 against 21.6, 16.6, 15.5 mm
+    assert after[:, 1].mean() < 0.7 * after[:, 0].mean()
+    assert (whole[:, 1] < whole[:, 0]).all()
 
 
 @pytest.fixture(scope="module")
@@ -588,10 +628,11 @@ def test_a_person_who_sat_down_during_dropped_frames_is_found_by_the_search(mode
     db = load_posedb(model=model)
     near = []
     for seed in (0, 1, 2):
-        runs = {"local": track_sequence(model, shape, cut, posedb=None, seed=seed)[0],
-                "full": track_sequence(model, shape, cut, posedb=db, seed=seed)[0],
+        # the forward pass alone: how soon each tracker finds the sitter, as in real time
+        runs = {"local": track_sequence(model, shape, cut, posedb=None, seed=seed, backward=False)[0],
+                "full": track_sequence(model, shape, cut, posedb=db, seed=seed, backward=False)[0],
                 "full, standing hypotheses only": track_sequence(model, shape, cut, posedb=db, search_low=False,
-                                                                 seed=seed)[0]}
+                                                                 seed=seed, backward=False)[0]}
         err = {k: _errors(v, true) for k, v in runs.items()}
         for k, e in err.items():
             print(f"seed {seed}, joint error (mm), {k}:", np.round(e).astype(int))
