@@ -562,7 +562,8 @@ def report(rows: list[dict], args) -> dict:
     summary = {}
     hdr = ["size", "sequences", "frames", "run", "mean joint error", "median joint error",
            "error after 10 frames", "frames all joints <= 100 mm", "shape floor", "frames/s (wall)",
-           "frames/s, forward pass alone (wall)", "frames/s (CPU)", "first frame step (ms, median)", "later frames: step frames/s (wall)",
+           "frames/s, forward pass alone (wall)", "frames/s (CPU)", "first frame step (ms, median)",
+           "later frames: step frames/s (wall)",
            "look-ups / searches per 100 frames", "hypotheses won", "mean joint error per tracker seed"]
     out = []
     sizes = sorted({r["size"] for r in rows}, key=lambda s: parse_size(s)[0])
@@ -599,7 +600,8 @@ def report(rows: list[dict], args) -> dict:
             out.append([size, f"{len(grp)}" + (f" ({failed} failed)" if failed else ""), frames, label,
                         f1(s[label]["mean_mm"]), f1(s[label]["median_mm"]), f1(s[label]["after10_mean_mm"]),
                         f"{100 * within:.0f} %", f1(float(np.mean([r["shape_floor_mm"] for r in grp]))),
-                        f1(s[label]["fps"], 2), f1(s[label]["forward_fps"], 2), f1(s[label]["cpu_fps"], 2), f1(s[label]["first_step_ms"], 0),
+                        f1(s[label]["fps"], 2), f1(s[label]["forward_fps"], 2), f1(s[label]["cpu_fps"], 2),
+                        f1(s[label]["first_step_ms"], 0),
                         f1(s[label]["later_step_fps"], 1), f"{f1(s[label]['lookups_per_100'], 1)} / {f1(s[label]['relocalizations_per_100'], 1)}", hyp_text(dict(hyp)),
                         " ".join(f1(m) for m in s[label]["seed_means_mm"])])
         # the tracker against each baseline: error ratios < 1, the tracker is better; speed < 1, slower

@@ -719,10 +719,7 @@ class Tracker:
         elif self.previous is None:
             score, name, pose = self._first(data)
         else:
-            pred = self.previous.copy()
-            if self.before is not None:
-                pred += self.velocity * (self.previous - self.before)
-                pred[3:] = np.clip(pred[3:], self.kernel.lower, self.kernel.upper)
+            pred = self.extrapolate(self.previous, self.before)
             if self.follow_centroid and self.last_centroid is not None:
                 # the root moves with the person's points: a runner crossing the view moves
                 # 10-15 cm a frame, more than the damped velocity and the ICP's gates catch up
@@ -787,6 +784,15 @@ class Tracker:
         joints = transform(self.cam_from_model, self.kernel.joints(pose))
         return TrackFrame(index, t, pose, joints, score, name, time.perf_counter() - t0)
 
+    def extrapolate(self, last: np.ndarray, before: np.ndarray | None) -> np.ndarray:
+        """The damped constant-velocity prediction (3 + D,) from the pose `last` and the one
+        before it (None: no velocity, `last` itself), the angles clipped to the joint limits."""
+        pred = np.array(last, dtype=np.float64)
+        if before is not None:
+            pred += self.velocity * (last - before)
+            pred[3:] = np.clip(pred[3:], self.kernel.lower, self.kernel.upper)
+        return pred
+
     def revisit(self, frame: TrackFrame, seg, later: np.ndarray, before: np.ndarray | None) -> TrackFrame | None:
         """The backward pass's step (`track_sequence`): `frame` again, from `later` (the pose of
         the frame after it, (3 + D,)) moved back by the damped velocity from `before` (the one
@@ -795,11 +801,7 @@ class Tracker:
         frame's points; the revisited frame (hypothesis "backward") when it scores better, else
         None."""
         data = self.frame_data(seg)
-        pred = np.array(later, dtype=np.float64)
-        if before is not None:
-            pred += self.velocity * (later - before)
-            pred[3:] = np.clip(pred[3:], self.kernel.lower, self.kernel.upper)
-        pred = self.place(pred, data)
+        pred = self.place(self.extrapolate(later, before), data)
         pose, _ = self.icp(pred, data, TRACK_SCHEDULE, ref=pred)
         score = self.evaluate(pose, data)[0]
         if not score < self.evaluate(frame.pose, data)[0]:
@@ -894,17 +896,21 @@ def track_sequence(model: BodyModel, shape, sequence, posedb: PoseDB | None = No
         followed = follow_person(depth, cam, previous, normals=False) if previous is not None else None
         if followed is not None:
             return followed
-        points, valid = cam.unproject(depth), depth > 0
+        points, valid, source = cam.unproject(depth), depth > 0, f"{sequence.path} (frame {i})"
         try:
-            return segment_person(points, valid, cam, pixel=pixel, far=far, source=f"{sequence.path} (frame {i})")
+            return segment_person(points, valid, cam, pixel=pixel, far=far, source=source)
         except InputError as first_error:
             # The followed pixel can land beside the person (or on a piece the segmentation split
             # off): look for the person again as in a first frame; a frame without one is skipped,
             # the tracker keeps its last pose and says so, rather than losing the whole run.
             try:
-                return segment_person(points, valid, cam, pixel=None, far=far, source=f"{sequence.path} (frame {i})")
+                return segment_person(points, valid, cam, pixel=None, far=far, source=source)
             except InputError as error:
                 raise error if pixel is not None else first_error
+
+    def centre(seg):
+        # the person's median pixel: where the next frame looks for it when following fails
+        return int(np.median(seg.pixels[:, 0])), int(np.median(seg.pixels[:, 1]))
 
     seg = None
     for i in range(n):
@@ -924,7 +930,7 @@ def track_sequence(model: BodyModel, shape, sequence, posedb: PoseDB | None = No
             seg = None
             continue
         frames.append(tracker.step(i, float(sequence.timestamps[i]), seg))
-        pixel = (int(np.median(seg.pixels[:, 0])), int(np.median(seg.pixels[:, 1])))
+        pixel = centre(seg)
         fps = len(frames) / (time.perf_counter() - t0)
         if progress is not None and progress(share * (i + 1) / n, f"frame {i + 1}/{n}, {fps:.1f} frames/s"):
             return frames, tracker
@@ -941,7 +947,7 @@ def track_sequence(model: BodyModel, shape, sequence, posedb: PoseDB | None = No
         except InputError:
             seg, later, before = None, f.pose, None
             continue
-        pixel = (int(np.median(seg.pixels[:, 0])), int(np.median(seg.pixels[:, 1])))
+        pixel = centre(seg)
         better = tracker.revisit(f, seg, later, before)
         if better is not None:
             frames[k] = better
@@ -964,7 +970,8 @@ def track_document(model: BodyModel, frames: list[TrackFrame], tracker: Tracker,
         "camera_from_model": np.asarray(tracker.cam_from_model).tolist(),
         "inputs": inputs,
         "skipped_frames": tracker.skipped,
-        "backward_pass": {"frames_revised": int(tracker.revised), "seconds": round(float(tracker.backward_seconds), 3)},
+        "backward_pass": {"frames_revised": int(tracker.revised),
+                          "seconds": round(float(tracker.backward_seconds), 3)},
         "frames": [{"index": f.index, "time": round(f.time, 6), "pose": [float(x) for x in f.pose],
                     "joints": {n: [round(float(c), 5) for c in f.joints[b]] for b, n in enumerate(model.bone_names)},
                     "fit_score_m": round(f.score, 6), "hypothesis": f.hypothesis,
