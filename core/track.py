@@ -79,6 +79,18 @@ class FrameData:
     centroid: np.ndarray
     seg: object = None
     extrema: np.ndarray | None = None      # geodesic extrema (5, 3), model frame, when computed
+    coarse: "FrameData | None" = None      # the first n of the (random) sample, for `screen`
+
+    def head(self, n: int) -> "FrameData":
+        """The frame with only its first n sampled points (the sample is in random order, so
+        they are a random subset of it): the screening level of `Tracker.screen`."""
+        if len(self.points) <= n:
+            return self
+        if self.coarse is None or len(self.coarse.points) != n:
+            P = self.points[:n]
+            self.coarse = FrameData(P, self.normals[:n], None if self.tree is None else cKDTree(P), self.zimg,
+                                    self.centroid, self.seg)
+        return self.coarse
 
 
 # (gate m, robust scale m) per ICP iteration
@@ -95,6 +107,30 @@ LIMBS = {"left arm": ("LeftShoulder", "LeftArm", "LeftForeArm", "LeftHand"),
          "right leg": ("RightUpLeg", "RightLeg", "RightFoot", "RightToeBase")}
 # Hands and toes are a few pixels at 320x240: their angles are held near neutral
 WEAK_BONES = ("LeftHand", "RightHand", "LeftToeBase", "RightToeBase")
+
+
+_HYPOTHESIS_POSES: dict[int, tuple] = {}
+
+
+def hypothesis_poses(model: BodyModel) -> dict[str, np.ndarray]:
+    """The first frame's and the searches' whole-body hypotheses (3 + D,) each, read-only: the
+    named standing poses (rest, relaxed, walk) and the seated and crouched ones. They depend on
+    the model's skeleton alone, not on the person's shape, so they are made once per model: making
+    them costs about 40 ms, which every tracked sequence paid."""
+    import weakref
+
+    hit = _HYPOTHESIS_POSES.get(id(model))
+    if hit is not None and hit[0]() is model:
+        return hit[1]
+    from .motions import crouched, seated
+    from .synth import named_pose
+
+    poses = {name: named_pose(model, name) for name in ("rest", "relaxed", "walk")}
+    poses |= {"seated": seated(model), "crouched": crouched(model)}
+    for p in poses.values():
+        p.setflags(write=False)
+    _HYPOTHESIS_POSES[id(model)] = (weakref.ref(model), poses)
+    return poses
 
 
 def spread_subset(points: np.ndarray, index: np.ndarray, n: int) -> np.ndarray:
@@ -174,6 +210,7 @@ class Tracker:
     n_vertices: int = 800
     n_points: int = 800
     n_soles: int | None = None
+    n_coarse: int | None = 300
     candidates: int = 2
     seed: int = 0
     temporal: float = 3e-6
@@ -215,6 +252,9 @@ class Tracker:
         self.shape = np.asarray(self.shape, dtype=np.float64)
         self.subset = surface_subset(m, self.shape, self.n_vertices, seed=self.seed)
         self.kernel = PoseKernel(m, self.shape, self.subset, jit=self.jit)
+        # the screening level (`screen`): fewer vertices and points for the coarse iterations
+        self.coarse_kernel = self.kernel if self.n_coarse is None else \
+            PoseKernel(m, self.shape, surface_subset(m, self.shape, self.n_coarse, seed=self.seed), jit=self.jit)
         self.soles = sole_vertices(m)
         if self.n_soles is not None:
             self.soles = spread_subset(m.rest_vertices(self.shape), self.soles, self.n_soles)
@@ -228,17 +268,14 @@ class Tracker:
         self.lookups = 0                       # frames that asked the database
         self.backward_seconds = 0.0            # the backward pass of `track_sequence`: its time (s)
         self.revised = 0                       # and the frames it changed
-        from .motions import crouched, seated
-
         # whole-body hypotheses of the later searches (`relocalize`, which needs a database) besides
         # the named poses: a person seated or crouched is far from every standing pose, and the
         # database's features (the geodesic extrema) miss the hands on the knees or the cut-off legs
-        self.search_poses = {"seated": seated(m), "crouched": crouched(m)} \
+        poses = hypothesis_poses(m)
+        self.search_poses = {name: poses[name] for name in ("seated", "crouched")} \
             if self.search_low and self.posedb is not None else {}
-        from .synth import named_pose
-
-        # every whole-body hypothesis of `_first`, made once (named_pose costs a few ms each)
-        self.named_poses = {name: named_pose(m, name) for name in ("rest", "relaxed", "walk")} | self.search_poses
+        # every whole-body hypothesis of `_first`
+        self.named_poses = {name: poses[name] for name in ("rest", "relaxed", "walk")} | self.search_poses
         self.last_global = -10 ** 9            # the last frame searched like the first (`relocalize`)
         self.relocalizations = 0
         self.lost_before: set = set()
@@ -253,12 +290,14 @@ class Tracker:
         weak[3:] = [names[b] in WEAK_BONES for b in m.dofs.bone]
         self.weak = weak
         dominant = dominant_bones(m, self.subset)
-        self.limb_dofs, self.limb_vertices = {}, {}
+        dominant_coarse = dominant_bones(m, self.coarse_kernel.index)
+        self.limb_dofs, self.limb_vertices, self.coarse_limb_vertices = {}, {}, {}
         for limb, bones in LIMBS.items():
             ids = [m.bone_index(b) for b in bones]
             below = m.ancestors[:, ids].any(axis=1)             # the limb's bones and all below
             self.limb_dofs[limb] = 3 + np.flatnonzero(np.isin(m.dofs.bone, ids))
             self.limb_vertices[limb] = below[dominant]
+            self.coarse_limb_vertices[limb] = below[dominant_coarse]
         self.k_yaw = yaw_index(m)
         self.swap_dofs = {"arms swapped": np.concatenate([self.limb_dofs["left arm"], self.limb_dofs["right arm"]]),
                           "legs swapped": np.concatenate([self.limb_dofs["left leg"], self.limb_dofs["right leg"]])}
@@ -339,7 +378,7 @@ class Tracker:
 
     # --- the local fit ----------------------------------------------------------------------
     def icp(self, pose: np.ndarray, data: FrameData, schedule=TRACK_SCHEDULE, ref: np.ndarray | None = None,
-            cap: float = 0.15, anchors=None) -> tuple[np.ndarray, tuple]:
+            cap: float = 0.15, anchors=None, coarse: bool = False) -> tuple[np.ndarray, tuple]:
         """Pose-only ICP: per (gate, robust scale) one Gauss-Newton step on fresh correspondences
         (model -> data and data -> model within the gate, normals agreeing), robust
         Geman-McClure weights, a pull towards `ref` (the prediction), hands and toes held near
@@ -348,9 +387,14 @@ class Tracker:
         anchor_weight per m^2, in the first anchor_iterations iterations): the pull brings a limb
         the correspondences cannot reach (they are gated) back to where the depth has it.
 
+        coarse: on the screening level (`screen`): the `n_coarse` vertices of `coarse_kernel`
+        and as many of the frame's points.
+
         Returns the pose and the fit statistics of the last iteration's correspondences (see
         `evaluate`; they describe the pose before that last, small, step)."""
-        k = self.kernel
+        k, limbs = self.kernel, self.limb_vertices
+        if coarse and self.n_coarse is not None:
+            k, limbs, data = self.coarse_kernel, self.coarse_limb_vertices, data.head(self.n_coarse)
         pose = np.array(pose, dtype=np.float64)
         ref = pose.copy() if ref is None else ref
         prior = self.temporal / self.sigma_t ** 2 + np.where(self.weak, self.weak_prior, 0.0)
@@ -376,9 +420,9 @@ class Tracker:
             else:
                 d1, j1, d2, j2 = self._pairs(V, seen, fac, data, bound)
             if last:
-                stats = self._stats(V, N, vis, fac, d1, j1, d2, j2, gap, data, cap)
+                stats = self._stats(V, N, vis, fac, d1, j1, d2, j2, gap, data, cap, limbs)
             if not k.jit:
-                H, g, n = self._terms(fk, V, N, vis, fac, d1, j1, d2, j2, data, gate, c, J)
+                H, g, n = self._terms(k, fk, V, N, vis, fac, d1, j1, d2, j2, data, gate, c, J)
             if n < 20:
                 break
             if self.floor is not None:
@@ -410,7 +454,8 @@ class Tracker:
             pose[3:] = np.clip(pose[3:], k.lower, k.upper)
         return pose, stats
 
-    def _terms(self, fk, V, N, vis, fac, d1, j1, d2, j2, data: FrameData, gate: float, c: float, J):
+    def _terms(self, k: PoseKernel, fk, V, N, vis, fac, d1, j1, d2, j2, data: FrameData, gate: float, c: float,
+               J):
         """The numpy path of one ICP iteration's Gauss-Newton terms (H, g, count; H and g None
         under 20 correspondences), from the pairs of `_pairs`: those nearer than `gate` whose
         normals agree (dot > 0.2, or no data normal), Geman-McClure weights with scale c divided by
@@ -427,7 +472,7 @@ class Tracker:
         if len(vertex) < 20:
             return None, None, len(vertex)
         w = (c * c / (c * c + dist * dist)) ** 2 / len(vertex)
-        H, g, _ = normal_equations(self.kernel, fk, V, vertex, target, nm, w, point=self.point_weight, jacobian=J)
+        H, g, _ = normal_equations(k, fk, V, vertex, target, nm, w, point=self.point_weight, jacobian=J)
         return H, g, len(vertex)
 
     def _pairs(self, V, seen, fac, data: FrameData, bound: float):
@@ -443,7 +488,7 @@ class Tracker:
         d2, j2 = cKDTree(V[fac]).query(data.points, distance_upper_bound=bound)
         return d1, j1, d2, j2
 
-    def _stats(self, V, N, vis, fac, d1, j1, d2, j2, gap, data, cap):
+    def _stats(self, V, N, vis, fac, d1, j1, d2, j2, gap, data, cap, limbs=None):
         """(score, limb shares, unexplained share) of posed subset vertices V with normals N,
         from the nearest data point j1 (distance d1, m) of each visible vertex vis, the nearest
         facing vertex fac[j2] (distance d2) of each data point (inf beyond the query bound),
@@ -457,7 +502,8 @@ class Tracker:
         vertices (a limb floating in front of the trunk is close to the trunk's points in 3D,
         but the camera sees through it). A limb's share: of its visible vertices, those in
         free space or over background (gap > lost_m). Unexplained: the share of data points
-        without a visible vertex within lost_m."""
+        without a visible vertex within lost_m. limbs: each limb's vertices among V's (default
+        `limb_vertices`, the fitted subset's)."""
         f1, f2 = np.isfinite(d1), np.isfinite(d2)
         r1 = np.full(len(d1), cap)
         r1[f1] = np.abs(np.einsum("ij,ij->i", V[vis[f1]] - data.points[j1[f1]], N[vis[f1]])) + 0.25 * d1[f1]
@@ -471,7 +517,7 @@ class Tracker:
         seen = np.zeros(len(gap), bool)
         seen[vis] = True
         shares = {}
-        for limb, own in self.limb_vertices.items():
+        for limb, own in (self.limb_vertices if limbs is None else limbs).items():
             n = int((own & seen).sum())
             shares[limb] = float((free & own).sum() / n) if n >= 5 else 0.0
         return score, shares, float(np.mean(d2 > self.lost_m))
@@ -629,7 +675,9 @@ class Tracker:
         (scores of the last iteration's correspondences, m)."""
         first = []
         for name, p in hyps:
-            q, (sc, _, _) = self.icp(p, data, schedule[:split], ref=p)
+            # the screening iterations are coarse: they rank far-apart hypotheses, which fewer
+            # vertices and points tell apart as well, at about half the cost (`n_coarse`)
+            q, (sc, _, _) = self.icp(p, data, schedule[:split], ref=p, coarse=len(schedule) > split)
             first.append((sc, name, q, p))
         first.sort(key=lambda x: x[0])
         out = []
