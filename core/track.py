@@ -159,7 +159,12 @@ class Tracker:
     and 500; 700 to 1200 measured 51-55 mm, 1200 about 30 % slower; either alone at 800 no
     gain), n_soles sole vertices kept above the floor (None: all ~600; 200 makes an ICP
     iteration about a quarter cheaper, but measured worse on the sitting clip, whose feet carry
-    the fit), candidates database poses per look-up. The local fit (`icp`): data
+    the fit), candidates database poses per look-up, n_coarse the vertices and points of the
+    screening level (`screen`; None: the full budgets; 300: 1.2-1.3x the forward pass's speed,
+    the error within the seed noise: 6 seeds 48.7 against 50.2 mm; 200 and 400 measured 56.0
+    and 51.6). local_iterations: ICP iterations of the local fit per frame, the last ones at
+    TRACK_SCHEDULE's finest gate (5: 48.5 -> 46.7 mm over 9 seeds against 4, 1-2 % slower, as
+    the better fits ask for fewer look-ups; 6: no better, 7 % slower). The local fit (`icp`): data
     residuals are normalised by the number of correspondences, so `temporal` (the pull towards
     the prediction, per (angle / 0.5 rad)^2 and (translation / 0.1 m)^2), `weak_prior` (hands and
     toes towards neutral, per rad^2) and the sole/floor weight are relative to the mean squared
@@ -211,6 +216,7 @@ class Tracker:
     n_points: int = 800
     n_soles: int | None = None
     n_coarse: int | None = 300
+    local_iterations: int = 5
     candidates: int = 2
     seed: int = 0
     temporal: float = 3e-6
@@ -249,6 +255,9 @@ class Tracker:
     def __post_init__(self):
         self.rng = np.random.default_rng(self.seed)
         m = self.model
+        # the local fit's schedule: TRACK_SCHEDULE, its finest gate repeated to local_iterations
+        self.schedule = TRACK_SCHEDULE[:self.local_iterations] \
+            + TRACK_SCHEDULE[-1:] * max(0, self.local_iterations - len(TRACK_SCHEDULE))
         self.shape = np.asarray(self.shape, dtype=np.float64)
         self.subset = surface_subset(m, self.shape, self.n_vertices, seed=self.seed)
         self.kernel = PoseKernel(m, self.shape, self.subset, jit=self.jit)
@@ -783,7 +792,7 @@ class Tracker:
                 and (self.anchor_gate is None or self.suspect) else None
             if _DEBUG and anchors is not None:
                 print(f"   anchors on tip-kernel rows {anchors[0]}")
-            pose, (score, shares, unexplained) = self.icp(pred, data, TRACK_SCHEDULE, ref=pred, anchors=anchors)
+            pose, (score, shares, unexplained) = self.icp(pred, data, self.schedule, ref=pred, anchors=anchors)
             name = "previous"
             typical = float(np.median(self.scores[-30:])) if self.scores else score
             # a limb counts as lost in its second frame running: one bad frame is often noise
@@ -850,7 +859,7 @@ class Tracker:
         None."""
         data = self.frame_data(seg)
         pred = self.place(self.extrapolate(later, before), data)
-        pose, _ = self.icp(pred, data, TRACK_SCHEDULE, ref=pred)
+        pose, _ = self.icp(pred, data, self.schedule, ref=pred)
         score = self.evaluate(pose, data)[0]
         if not score < self.evaluate(frame.pose, data)[0]:
             return None
