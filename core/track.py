@@ -199,7 +199,9 @@ class Tracker:
     bad-fit look-up compares the score with the fit's own history, which cannot see a tracker
     lost from its first frame (a crouched first frame cut off at the knees): this does. On the
     benchmark, over three seeds, 80.0 -> 59.3 mm (every 10 frames: 63.2; every 2: 58.1 but 16 %
-    slower). search_low: those later searches (not the first frame's) also try a seated and a
+    slower); with the coarse screening level a search costs less, and every 3 frames instead of
+    5 measured 46.7 -> 45.3 mm over 9 seeds at the same speed (every 2: 5 % slower, no better).
+    search_low: those later searches (not the first frame's) also try a seated and a
     crouched pose (`core.motions.seated`, `crouched`) at the four headings: a person who sat
     down while frames were dropped is found again after 4-24 frames instead of 46-54 (in the
     first frame they made the local-only tracker's start worse, 104.7 -> 116.5 mm).
@@ -244,7 +246,7 @@ class Tracker:
     anchor_mid: float = 0.65
     anchor_gate: float | None = 0.10
     relocalize: float | None = 0.12
-    relocalize_every: int = 5
+    relocalize_every: int = 3
     search_low: bool = True
     jit: bool | None = None
     cam_from_model: np.ndarray | None = None
