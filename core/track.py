@@ -20,8 +20,9 @@ hypotheses (placed on the person's points with the current heading) and per-limb
 current pose with only the failing limb's angles taken from a database pose); each is refined
 the same way, and the hypothesis whose surface best explains the depth wins, measured both ways
 (data to visible model and visible model to data: a sparse, capped Hausdorff-like distance).
-Hypotheses are screened (`Tracker.screen`): each gets two ICP iterations, whose last one scores
-it for free, and only the best goes on to the end.
+Hypotheses are screened (`Tracker.screen`): each gets two ICP iterations on a coarse level (300
+vertices and points), whose last one scores it for free, and only the best goes on to the end on
+the full level.
 The first frame has no previous pose: it starts from standing named poses at four headings and
 from the database, screened the same way, with a longer coarse-to-fine fit; the winner is also
 tried with its arms (legs) swapped for their mirror images (a forearm held in front of the
