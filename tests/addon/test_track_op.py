@@ -24,6 +24,7 @@ from ui_standins import ESC, TIMER, StandIns, evaluated_vertices  # noqa: E402
 rig = repo_module("addon.rig")
 jobs = repo_module("addon.jobs")
 animation = repo_module("addon.animation")
+track = repo_module("core.track")           # the extension's own copy of the core, as jobs uses
 
 N_FRAMES = 10
 KINDS = ("objects", "meshes", "armatures", "collections", "actions")
@@ -176,7 +177,8 @@ class _StandIns(StandIns):
 def test_esc_keeps_a_consistent_action_of_the_frames_done(tracked, registered, model, shape, sequence):
     """Esc stops the tracker after the frame it is on; the rig gets one Action with exactly the
     frames tracked so far (every curve, the frame range, the info), and they are the frames an
-    uncancelled run gives (the tracker is deterministic)."""
+    uncancelled forward pass gives (the tracker is deterministic; a run stopped in its forward
+    pass has no backward pass, which may revise any frame of a whole run)."""
     _, _, full = tracked
     bpy.ops.wm.read_factory_settings(use_empty=True)
     arm = new_rig(model, shape, "Stopped").armature
@@ -207,7 +209,9 @@ def test_esc_keeps_a_consistent_action_of_the_frames_done(tracked, registered, m
     sc = bpy.context.scene
     assert (sc.frame_start, sc.frame_end) == (1, n) and tuple(action.frame_range) == (1, n)
     sc.frame_set(n)
-    want = camera_to_model(full, joints_of(full, full["frames"][n - 1], model))
+    forward, _ = track.track_sequence(prepared.model, prepared.shape, prepared.sequence, prepared.posedb,
+                                      None, backward=False)
+    want = camera_to_model(full, forward[n - 1].joints)
     assert 1000 * np.abs(world_heads(arm) - want).max() < 1.0
 
 
