@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import time
 import warnings
+import weakref
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -118,8 +119,6 @@ def hypothesis_poses(model: BodyModel) -> dict[str, np.ndarray]:
     named standing poses (rest, relaxed, walk) and the seated and crouched ones. They depend on
     the model's skeleton alone, not on the person's shape, so they are made once per model: making
     them costs about 40 ms, which every tracked sequence paid."""
-    import weakref
-
     hit = _HYPOTHESIS_POSES.get(id(model))
     if hit is not None and hit[0]() is model:
         return hit[1]
@@ -302,14 +301,15 @@ class Tracker:
         weak[3:] = [names[b] in WEAK_BONES for b in m.dofs.bone]
         self.weak = weak
         dominant = dominant_bones(m, self.subset)
-        dominant_coarse = dominant_bones(m, self.coarse_kernel.index)
+        dominant_coarse = dominant_bones(m, self.coarse_kernel.index) if self.n_coarse is not None else None
         self.limb_dofs, self.limb_vertices, self.coarse_limb_vertices = {}, {}, {}
         for limb, bones in LIMBS.items():
             ids = [m.bone_index(b) for b in bones]
             below = m.ancestors[:, ids].any(axis=1)             # the limb's bones and all below
             self.limb_dofs[limb] = 3 + np.flatnonzero(np.isin(m.dofs.bone, ids))
             self.limb_vertices[limb] = below[dominant]
-            self.coarse_limb_vertices[limb] = below[dominant_coarse]
+            if dominant_coarse is not None:
+                self.coarse_limb_vertices[limb] = below[dominant_coarse]
         self.k_yaw = yaw_index(m)
         self.swap_dofs = {"arms swapped": np.concatenate([self.limb_dofs["left arm"], self.limb_dofs["right arm"]]),
                           "legs swapped": np.concatenate([self.limb_dofs["left leg"], self.limb_dofs["right leg"]])}
@@ -688,7 +688,7 @@ class Tracker:
         first = []
         for name, p in hyps:
             # the screening iterations are coarse: they rank far-apart hypotheses, which fewer
-            # vertices and points tell apart as well, at about half the cost (`n_coarse`)
+            # vertices and points tell apart as well (`n_coarse`: 300 of 800 each)
             q, (sc, _, _) = self.icp(p, data, schedule[:split], ref=p, coarse=len(schedule) > split)
             first.append((sc, name, q, p))
         first.sort(key=lambda x: x[0])

@@ -648,12 +648,12 @@ def test_a_person_who_sat_down_during_dropped_frames_is_found_by_the_search(mode
         for e in err.values():
             assert np.median(e[:10]) < 50.0                   # all follow the standing frames (11-31 mm)
         full, local = err["full"], err["local"]
-        # measured (seeds 0, 1, 2): local only 210-273 mm in every frame after the jump; standing
-        # hypotheses only 139-386 mm; full by the fifth frame after the jump 120, 44 and 56 mm
+        # measured (seeds 0, 1, 2): local only 209-298 mm in every frame after the jump; standing
+        # hypotheses only 146-260 mm; full by the fifth frame after the jump 120, 28 and 54 mm
         lost = 150.0          # every frame after the jump farther than this: the person is lost
         assert local[10:].min() > lost
         # without the low hypotheses the search never gets near (the bar the full tracker is
-        # held to below); with the coarse screening level one seed drifts to 139-151 mm by the
+        # held to below); with the coarse screening level one seed drifts to 146-152 mm by the
         # end, still lost
         assert err["full, standing hypotheses only"][10:].min() > NEAR_MM
         assert full[15:].mean() < 0.8 * local[15:].mean()
