@@ -46,6 +46,7 @@ from .errors import InputError
 from .model import BodyModel
 from .personalize import align_view, sole_vertices, yaw_index
 from .posedb import PoseDB, root_yaw
+from .skinning import vertex_normals
 from .track_fast import PoseKernel, dominant_bones, normal_equations, plane_normal_equations, surface_subset
 
 
@@ -261,15 +262,20 @@ class Tracker:
         self.schedule = TRACK_SCHEDULE[:self.local_iterations] \
             + TRACK_SCHEDULE[-1:] * max(0, self.local_iterations - len(TRACK_SCHEDULE))
         self.shape = np.asarray(self.shape, dtype=np.float64)
-        self.subset = surface_subset(m, self.shape, self.n_vertices, seed=self.seed)
-        self.kernel = PoseKernel(m, self.shape, self.subset, jit=self.jit)
+        # the person's rest mesh, made once for every subset and kernel below
+        rest_v = m.rest_vertices(self.shape)
+        rest = (rest_v, vertex_normals(rest_v, m.triangles))
+        dominant_all = dominant_bones(m)
+        self.subset = surface_subset(m, self.shape, self.n_vertices, seed=self.seed, rest=rest_v, dominant=dominant_all)
+        self.kernel = PoseKernel(m, self.shape, self.subset, jit=self.jit, rest=rest)
         # the screening level (`screen`): fewer vertices and points for the coarse iterations
-        self.coarse_kernel = self.kernel if self.n_coarse is None else \
-            PoseKernel(m, self.shape, surface_subset(m, self.shape, self.n_coarse, seed=self.seed), jit=self.jit)
+        self.coarse_kernel = self.kernel if self.n_coarse is None else PoseKernel(
+            m, self.shape, surface_subset(m, self.shape, self.n_coarse, seed=self.seed, rest=rest_v,
+                                          dominant=dominant_all), jit=self.jit, rest=rest)
         self.soles = sole_vertices(m)
         if self.n_soles is not None:
             self.soles = spread_subset(m.rest_vertices(self.shape), self.soles, self.n_soles)
-        self.sole_kernel = PoseKernel(m, self.shape, self.soles, jit=self.jit)
+        self.sole_kernel = PoseKernel(m, self.shape, self.soles, jit=self.jit, rest=rest)
         self.height = m.height(self.shape)
         self.before = None                     # the pose two frames back, for the velocity
         self.last_centroid = None              # the previous frame's data centroid (model frame)
@@ -300,8 +306,8 @@ class Tracker:
         weak = np.zeros(3 + D, bool)
         weak[3:] = [names[b] in WEAK_BONES for b in m.dofs.bone]
         self.weak = weak
-        dominant = dominant_bones(m, self.subset)
-        dominant_coarse = dominant_bones(m, self.coarse_kernel.index) if self.n_coarse is not None else None
+        dominant = dominant_all[self.subset]
+        dominant_coarse = dominant_all[self.coarse_kernel.index] if self.n_coarse is not None else None
         self.limb_dofs, self.limb_vertices, self.coarse_limb_vertices = {}, {}, {}
         for limb, bones in LIMBS.items():
             ids = [m.bone_index(b) for b in bones]
@@ -310,27 +316,29 @@ class Tracker:
             self.limb_vertices[limb] = below[dominant]
             if dominant_coarse is not None:
                 self.coarse_limb_vertices[limb] = below[dominant_coarse]
+        # the same as (L, n) tables for the compiled `_stats`, by the id of the dict they come from
+        self.limb_masks = {id(d): np.array(list(d.values()), dtype=bool) for d in
+                           (self.limb_vertices, self.coarse_limb_vertices) if d}
         self.k_yaw = yaw_index(m)
         self.swap_dofs = {"arms swapped": np.concatenate([self.limb_dofs["left arm"], self.limb_dofs["right arm"]]),
                           "legs swapped": np.concatenate([self.limb_dofs["left leg"], self.limb_dofs["right leg"]])}
         # each limb's tip (the vertex nearest its last bone's tail) and reach from its root joint,
         # for resets of a lost limb onto a geodesic extremum
-        rest = m.rest_vertices(self.shape)
         heads, tails = m.joints(self.shape)
         tips, self.limb_root, self.limb_reach = [], {}, {}
         for limb, bones in LIMBS.items():
             tip = tails[m.bone_index(bones[-1])] if "leg" in limb else tails[m.bone_index(bones[-1][:-4] + "HandFinger1")]
-            tips.append(int(np.argmin(np.linalg.norm(rest - tip, axis=1))))
+            tips.append(int(np.argmin(np.linalg.norm(rest_v - tip, axis=1))))
             root = m.bone_index(bones[1] if "arm" in limb else bones[0])
             self.limb_root[limb] = root
-            self.limb_reach[limb] = float(np.linalg.norm(rest[tips[-1]] - heads[root]))
+            self.limb_reach[limb] = float(np.linalg.norm(rest_v[tips[-1]] - heads[root]))
         # a fifth row: the top of the head (the head's geodesic extremum); then each limb's middle
         # joint (elbow, knee): a bent arm's geodesic extremum is its elbow
-        tips.append(int(np.argmin(np.linalg.norm(rest - tails[m.bone_index("Head")], axis=1))))
+        tips.append(int(np.argmin(np.linalg.norm(rest_v - tails[m.bone_index("Head")], axis=1))))
         for limb, bones in LIMBS.items():
             mid = heads[m.bone_index(bones[2] if "arm" in limb else bones[1])]
-            tips.append(int(np.argmin(np.linalg.norm(rest - mid, axis=1))))
-        self.tip_kernel = PoseKernel(m, self.shape, np.array(tips), jit=self.jit)
+            tips.append(int(np.argmin(np.linalg.norm(rest_v - mid, axis=1))))
+        self.tip_kernel = PoseKernel(m, self.shape, np.array(tips), jit=self.jit, rest=rest)
 
     # --- data -------------------------------------------------------------------------------
     def frame_data(self, seg) -> FrameData:
@@ -355,10 +363,15 @@ class Tracker:
             points_cam, normals_cam = points_cam[pick], normals_cam[pick]
             if seg.pixels is not None and not np.any(normals_cam):
                 # a followed frame comes without normals: compute them at the samples only
-                from .segment import pixel_normals
-
                 px = seg.pixels[pick]
-                normals_cam = pixel_normals(zimg, self.camera, px[:, 0], px[:, 1])
+                cam = self.camera
+                if self.kernel.jit:
+                    normals_cam = _jit.pixel_normals(zimg, float(cam.fx), float(cam.fy), float(cam.cx),
+                                                     float(cam.cy), px[:, 0], px[:, 1], 0.05)
+                else:
+                    from .segment import pixel_normals
+
+                    normals_cam = pixel_normals(zimg, cam, px[:, 0], px[:, 1])
         P = points_cam @ M[:3, :3].T + M[:3, 3]
         # the k-d tree serves the numpy path only (the compiled one sweeps the points itself)
         tree = None if self.kernel.jit else cKDTree(P)
@@ -410,6 +423,7 @@ class Tracker:
         pose = np.array(pose, dtype=np.float64)
         ref = pose.copy() if ref is None else ref
         prior = self.temporal / self.sigma_t ** 2 + np.where(self.weak, self.weak_prior, 0.0)
+        target = np.where(self.weak, 0.0, ref)         # the weak bones are pulled to neutral
         stats = (np.inf, {}, 1.0)
         J = None
         for it, (gate, c) in enumerate(schedule):
@@ -456,11 +470,13 @@ class Tracker:
                 wa = self.anchor_weight
                 H += wa * np.einsum("kip,kiq->pq", Jt, Jt)
                 g += wa * np.einsum("kip,ki->p", Jt, T)
-            diag = np.diagonal(H).copy()
-            H[np.diag_indices_from(H)] += prior + self.damping * diag + 1e-9
-            g += prior * (pose - np.where(self.weak, 0.0, ref))
-            dx = -np.linalg.solve(H, g)
             # a step is at most 0.35 rad / 0.15 m: far correspondences must not throw a limb around
+            if k.jit:
+                _jit.gn_update(H, g, pose, prior, target, self.damping, k.lower, k.upper, 0.35, 0.15)
+                continue
+            H.flat[::len(H) + 1] += prior + self.damping * np.diagonal(H) + 1e-9
+            g += prior * (pose - target)
+            dx = -np.linalg.solve(H, g)
             s = max(1.0, np.abs(dx[3:]).max() / 0.35, np.abs(dx[:3]).max() / 0.15)
             pose += dx / s
             pose[3:] = np.clip(pose[3:], k.lower, k.upper)
@@ -516,6 +532,14 @@ class Tracker:
         free space or over background (gap > lost_m). Unexplained: the share of data points
         without a visible vertex within lost_m. limbs: each limb's vertices among V's (default
         `limb_vertices`, the fitted subset's)."""
+        limbs = self.limb_vertices if limbs is None else limbs
+        if self.kernel.jit:
+            masks = self.limb_masks.get(id(limbs))
+            if masks is None:
+                masks = np.array(list(limbs.values()), dtype=bool)
+            score, sh, unexplained = _jit.fit_stats(V, N, vis, fac, d1, j1, d2, j2, gap, data.points, cap,
+                                                    self.lost_m, masks)
+            return score, dict(zip(limbs, sh.tolist())), unexplained
         f1, f2 = np.isfinite(d1), np.isfinite(d2)
         r1 = np.full(len(d1), cap)
         r1[f1] = np.abs(np.einsum("ij,ij->i", V[vis[f1]] - data.points[j1[f1]], N[vis[f1]])) + 0.25 * d1[f1]
@@ -529,7 +553,7 @@ class Tracker:
         seen = np.zeros(len(gap), bool)
         seen[vis] = True
         shares = {}
-        for limb, own in (self.limb_vertices if limbs is None else limbs).items():
+        for limb, own in limbs.items():
             n = int((own & seen).sum())
             shares[limb] = float((free & own).sum() / n) if n >= 5 else 0.0
         return score, shares, float(np.mean(d2 > self.lost_m))
@@ -547,6 +571,8 @@ class Tracker:
     def visible_centroid(self, pose: np.ndarray) -> np.ndarray:
         """Centroid (3,) of the subset vertices facing the camera in `pose` (model frame, m)."""
         V, N = self.kernel.skin(self.kernel.fk(pose))
+        if self.kernel.jit:
+            return _jit.facing_centroid(V, N, self.camera_centre)
         facing = np.einsum("ij,ij->i", N, self.camera_centre - V) > 0
         return V[facing].mean(axis=0) if facing.any() else V.mean(axis=0)
 

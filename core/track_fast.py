@@ -44,19 +44,22 @@ def dominant_bones(model: BodyModel, index: np.ndarray | None = None) -> np.ndar
     return np.asarray(W.toarray().argmax(axis=1)).ravel()     # dense: sparse argmax is slow
 
 
-def surface_subset(model: BodyModel, shape, n: int, min_per_bone: int = 6, seed: int = 0) -> np.ndarray:
+def surface_subset(model: BodyModel, shape, n: int, min_per_bone: int = 6, seed: int = 0,
+                   rest: np.ndarray | None = None, dominant: np.ndarray | None = None) -> np.ndarray:
     """Sorted vertex indices (about n) spread evenly over the body's surface (area-weighted
     sampling: the mesh is much denser on the face and hands than on the trunk), with at least
     `min_per_bone` vertices dominated by each bone that has degrees of freedom, so that every
     moving limb segment, however small, has vertices to be fitted with (rigid bones such as the
-    fingers get no minimum: over-sampling a hand makes it cling to whatever depth is near)."""
+    fingers get no minimum: over-sampling a hand makes it cling to whatever depth is near).
+    rest (V, 3) m, dominant (V,): the person's rest vertices and `dominant_bones(model)`, when
+    the caller has them already (a tracker makes several subsets of one body)."""
     rng = np.random.default_rng(seed)
-    rest = model.rest_vertices(shape)
+    rest = model.rest_vertices(shape) if rest is None else rest
     area = vertex_areas(rest, model.triangles)
     p = area / area.sum()
     n = min(n, int(np.count_nonzero(p)))
     pick = set(rng.choice(model.n_vertices, n, replace=False, p=p).tolist())
-    dominant = dominant_bones(model)
+    dominant = dominant_bones(model) if dominant is None else dominant
     for b in np.intersect1d(np.unique(dominant), model.dofs.bone):
         own = np.flatnonzero(dominant == b)
         have = [i for i in own if i in pick]
@@ -80,13 +83,19 @@ class PoseKernel:
     reference and gives the same numbers to rounding.
     """
 
-    def __init__(self, model: BodyModel, shape, index: np.ndarray, jit: bool | None = None):
+    def __init__(self, model: BodyModel, shape, index: np.ndarray, jit: bool | None = None,
+                 rest: tuple[np.ndarray, np.ndarray] | None = None):
         shape = model._shape(shape)
         self.model = model
         self.index = np.asarray(index, dtype=np.int64)
-        full = model.rest_vertices(shape)
+        # rest: the person's rest vertices and their normals (V, 3) each, when the caller has
+        # them (the full mesh's normals are most of a kernel's set-up)
+        full, normals = rest if rest is not None else (None, None)
+        if full is None:
+            full = model.rest_vertices(shape)
+            normals = vertex_normals(full, model.triangles)
         self.X = full[self.index]
-        self.normals0 = vertex_normals(full, model.triangles)[self.index]
+        self.normals0 = normals[self.index]
         self.W = model.weights[self.index].toarray()
         # contiguous and of fixed dtypes: the compiled kernels take them as they are
         self.heads = np.ascontiguousarray(model.joints(shape)[0], dtype=np.float64)

@@ -444,6 +444,132 @@ def icp_terms(V, N, seen, fac, points, pnormals, gate, c, bound, J, cols, ncol, 
 
 
 @_compiled
+def fit_stats(V, N, vis, fac, d1, j1, d2, j2, gap, points, cap, lost_m, limbs):
+    """`Tracker._stats` compiled: (score, limb shares (L,), unexplained share) of posed vertices
+    V (n, 3), normals N, from the pairs d1, j1 (per visible vertex vis), d2, j2 (per data point
+    of points (p, 3), j2 into fac), the depth gaps gap (n,), capped at cap (m); limbs (L, n)
+    bool: each limb's vertices; lost_m (m) the free-space depth gap of a lost limb."""
+    s1 = 0.0
+    for e in range(vis.shape[0]):
+        r = cap
+        if np.isfinite(d1[e]):
+            v, p = vis[e], j1[e]
+            dn = (V[v, 0] - points[p, 0]) * N[v, 0] + (V[v, 1] - points[p, 1]) * N[v, 1] \
+                + (V[v, 2] - points[p, 2]) * N[v, 2]
+            r = min(abs(dn) + 0.25 * d1[e], cap)
+        s1 += r
+    s2 = 0.0
+    far = 0
+    for p in range(d2.shape[0]):
+        r = cap
+        if np.isfinite(d2[p]):
+            v = fac[j2[p]]
+            dn = (points[p, 0] - V[v, 0]) * N[v, 0] + (points[p, 1] - V[v, 1]) * N[v, 1] \
+                + (points[p, 2] - V[v, 2]) * N[v, 2]
+            r = min(abs(dn) + 0.25 * d2[p], cap)
+        s2 += r
+        if d2[p] > lost_m:
+            far += 1
+    sg = 0.0
+    n = V.shape[0]
+    seen = np.zeros(n, np.bool_)
+    free = np.zeros(n, np.bool_)
+    for e in range(vis.shape[0]):
+        v = vis[e]
+        sg += min(abs(gap[v]), cap)
+        seen[v] = True
+        free[v] = gap[v] > lost_m
+    nv = max(vis.shape[0], 1)
+    score = s1 / nv + s2 / max(d2.shape[0], 1) + sg / nv
+    L = limbs.shape[0]
+    shares = np.zeros(L)
+    for li in range(L):
+        ns, nf = 0, 0
+        for v in range(n):
+            if limbs[li, v] and seen[v]:
+                ns += 1
+                if free[v]:
+                    nf += 1
+        if ns >= 5:
+            shares[li] = nf / ns
+    return score, shares, far / max(d2.shape[0], 1)
+
+
+@_compiled
+def facing_centroid(V, N, centre):
+    """Centroid (3,) of the vertices V (n, 3) whose normals N face the point centre (3,) (all of
+    them when none does): `Tracker.visible_centroid`."""
+    acc = np.zeros(3)
+    tot = np.zeros(3)
+    k = 0
+    for v in range(V.shape[0]):
+        for i in range(3):
+            tot[i] += V[v, i]
+        if N[v, 0] * (centre[0] - V[v, 0]) + N[v, 1] * (centre[1] - V[v, 1]) + N[v, 2] * (centre[2] - V[v, 2]) > 0:
+            for i in range(3):
+                acc[i] += V[v, i]
+            k += 1
+    return acc / k if k > 0 else tot / max(V.shape[0], 1)
+
+
+@_compiled
+def pixel_normals(zimg, fx, fy, cx, cy, u, v, jump):
+    """`core.segment.pixel_normals` compiled: unit normals (n, 3) facing the camera at pixels
+    (u, v) (n,) of the depth image zimg (H, W) m, from the 4 neighbours' central differences;
+    zero where a neighbour is missing or across a depth jump > jump (m), and at the border."""
+    H, W = zimg.shape
+    n = u.shape[0]
+    out = np.zeros((n, 3))
+    for e in range(n):
+        uu, vv = u[e], v[e]
+        if not (uu >= 1 and uu < W - 1 and vv >= 1 and vv < H - 1):
+            continue
+        c = zimg[vv, uu]
+        zr, zl, zd, zu = zimg[vv, uu + 1], zimg[vv, uu - 1], zimg[vv + 1, uu], zimg[vv - 1, uu]
+        if not (zr > 0 and zl > 0 and zd > 0 and zu > 0 and abs(zr - c) < jump and abs(zl - c) < jump
+                and abs(zd - c) < jump and abs(zu - c) < jump):
+            continue
+        # right - left and down - up, in camera coordinates
+        ax = (uu + 1 - cx) / fx * zr - (uu - 1 - cx) / fx * zl
+        ay = (vv - cy) / fy * zr - (vv - cy) / fy * zl
+        az = zr - zl
+        bx = (uu - cx) / fx * zd - (uu - cx) / fx * zu
+        by = (vv + 1 - cy) / fy * zd - (vv - 1 - cy) / fy * zu
+        bz = zd - zu
+        nx, ny, nz = ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
+        norm = np.sqrt(nx * nx + ny * ny + nz * nz)
+        if not norm > 1e-12:
+            continue
+        nx, ny, nz = nx / norm, ny / norm, nz / norm
+        px, py = (uu - cx) / fx * c, (vv - cy) / fy * c
+        if nx * px + ny * py + nz * c > 0:
+            nx, ny, nz = -nx, -ny, -nz
+        out[e, 0], out[e, 1], out[e, 2] = nx, ny, nz
+    return out
+
+
+@_compiled
+def gn_update(H, g, pose, prior, target, damping, lower, upper, max_angle, max_shift):
+    """One damped Gauss-Newton step of `Tracker.icp`, in place on pose (3 + D,): H (n, n) and
+    g (n,) the normal equations (H is changed), prior (n,) a diagonal pull towards target (n,),
+    damping Levenberg-Marquardt's share of the diagonal; the step scaled down so that no angle
+    moves more than max_angle (rad) nor the root more than max_shift (m); the angles clipped to
+    [lower, upper] (D,)."""
+    n = H.shape[0]
+    for i in range(n):
+        H[i, i] += prior[i] + damping * H[i, i] + 1e-9
+        g[i] += prior[i] * (pose[i] - target[i])
+    dx = np.linalg.solve(H, g)
+    s = 1.0
+    for i in range(n):
+        s = max(s, abs(dx[i]) / (max_shift if i < 3 else max_angle))
+    for i in range(n):
+        pose[i] -= dx[i] / s
+        if i >= 3:
+            pose[i] = min(max(pose[i], lower[i - 3]), upper[i - 3])
+
+
+@_compiled
 def pixel_neighbours(U, P, max_jump):
     """The 8-neighbour pixel graph of `core.features.pixel_graph` as tables: nbr (M, 8) the
     neighbouring point of each point (-1: none, or a depth jump: 3D distance >= max_jump m) and
@@ -553,5 +679,13 @@ def _compile_all() -> None:
     nearest_pairs(X, X.copy(), 0.1)
     seen, facing, gap = visibility(V, N, np.eye(4), 1.0, 1.0, 1.0, 1.0, np.ones((3, 3)), np.zeros(3), 0.06)
     icp_terms(V, N, seen, np.flatnonzero(facing), X.copy(), N.copy(), 0.1, 0.05, 0.15, J, cols, ncol, 0.2)
+    d = np.ones(n)
+    fit_stats(V, N, np.arange(n, dtype=i8), np.arange(n, dtype=i8), d, np.arange(n, dtype=i8), d.copy(),
+              np.arange(n, dtype=i8), d.copy(), X.copy(), 0.15, 0.06, np.ones((2, n), np.bool_))
+    facing_centroid(V, N, np.zeros(3))
+    px = np.ones((2, 2), i8)            # the tracker passes the columns of a pixel table (strided)
+    pixel_normals(np.ones((3, 3)), 1.0, 1.0, 1.0, 1.0, px[:, 0], px[:, 1], 0.05)
+    m = 3 + D
+    gn_update(np.eye(m), np.ones(m), np.zeros(m), np.ones(m), np.zeros(m), 0.0, -np.ones(D), np.ones(D), 0.35, 0.15)
     nbr, wt = pixel_neighbours(np.array([[0, 0], [1, 0]], i8), np.zeros((2, 3), f8), 0.1)
     graph_dijkstra(nbr, wt, 0, np.inf)

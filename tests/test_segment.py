@@ -523,6 +523,16 @@ def test_follow_person_tracks_a_moving_person_and_hands_back_when_lost():
     few = pixel_normals(zimg, CAM, nxt.pixels[::50, 0], nxt.pixels[::50, 1])
     ok = np.any(few, axis=1) & both[::50]
     assert ok.mean() > 0.7 and np.median(np.einsum("ij,ij->i", few[ok], full[::50][ok])) > 0.99
+    # the tracker's compiled copy (core.track_jit) gives the same normals, border pixels included
+    from core import track_jit
+
+    if track_jit.AVAILABLE:
+        u = np.concatenate([nxt.pixels[:, 0], [0, CAM.width - 1, 5, 5]])
+        v = np.concatenate([nxt.pixels[:, 1], [5, 5, 0, CAM.height - 1]])
+        compiled = track_jit.pixel_normals(zimg, float(CAM.fx), float(CAM.fy), float(CAM.cx), float(CAM.cy),
+                                           u, v, 0.05)
+        assert np.abs(compiled - pixel_normals(zimg, CAM, u, v)).max() < 1e-12
+        assert np.any(compiled, axis=1).mean() > 0.8 and not np.any(compiled[-4:])
     # gone from its box: hand back to a full segmentation
     depth2, _ = render([person_box(1.1, 3.0)], noise=0.002)
     assert follow_person(depth2, CAM, nxt) is None
