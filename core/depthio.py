@@ -147,24 +147,27 @@ def _check_depth(raw: np.ndarray, path: Path, camera: Camera | None, scale: floa
                                f"(width x height)")
     integer = raw.dtype.kind in "ui"
     depth = raw.astype(np.float64) * scale if integer else raw.astype(np.float64)
-    finite = np.isfinite(depth)
-    if not finite.any():
-        raise InputError(path, "every pixel is NaN or infinite: no depth readings")
-    negative = finite & (depth < 0)
-    if negative.any():
-        raise InputError(path, f"{int(negative.sum())} pixels have negative depth (min "
-                               f"{depth[negative].min():.4g}); depth must be >= 0 (0 = no reading)")
-    depth[~finite] = 0.0
+    if raw.dtype.kind != "u":
+        # (unsigned integers, a depth PNG's, are finite and never negative: a tracked sequence
+        # reads one per frame, and these checks were a quarter of that)
+        finite = np.isfinite(depth)
+        if not finite.any():
+            raise InputError(path, "every pixel is NaN or infinite: no depth readings")
+        negative = finite & (depth < 0)
+        if negative.any():
+            raise InputError(path, f"{int(negative.sum())} pixels have negative depth (min "
+                                   f"{depth[negative].min():.4g}); depth must be >= 0 (0 = no reading)")
+        depth[~finite] = 0.0
     valid = depth > 0
     if not valid.any():
         raise InputError(path, "empty depth image: no pixel has a reading (all zero)")
     d = depth[valid]
     # the units check needs only a rough median: every 16th reading, unless that one fails it
-    median = float(np.median(d[::16]))
-    if median < 2 * MIN_PLAUSIBLE_MEDIAN or d.min() > MAX_PLAUSIBLE_DEPTH:
+    median, nearest = float(np.median(d[::16])), float(d.min())
+    if median < 2 * MIN_PLAUSIBLE_MEDIAN or nearest > MAX_PLAUSIBLE_DEPTH:
         median = float(np.median(d))
     units = (f"depth units x depth_scale {scale:g} m" if integer else "float arrays are read as metres")
-    if d.min() > MAX_PLAUSIBLE_DEPTH:
+    if nearest > MAX_PLAUSIBLE_DEPTH:
         raise InputError(path, f"every reading is beyond {MAX_PLAUSIBLE_DEPTH:g} m (median {median:.4g} m): "
                                f"probably wrong units ({units}; millimetres stored as floats?)")
     if median < MIN_PLAUSIBLE_MEDIAN:
