@@ -184,6 +184,10 @@ class Tracker:
     fit's. first_coarse: iterations of the first frame's coarse pass over all its hypotheses;
     first_keep: how many of them are then fitted to the end (4: 88.8 -> 85.5 mm on the benchmark,
     and 109.5 -> 88.0 mm for the local-only tracker, against 2; 6 gives the tracker no more).
+    first_halve / search_halve: successive halving of those kept hypotheses in the first frame /
+    in a later search: after this many more iterations only the better half is fitted to the
+    end (None: all are; `screen`). For searches 4: the same errors (43.26 against 43.24 mm, 3
+    seeds, with the 10 cm threshold) with 2 of the 4 fitted to the end.
     first_swaps: the winner of a first frame (or a search) is also tried with its arms, and its
     legs, swapped for their mirror images (`swaps`).
     database_only: no local tracking, every frame from the database alone (`_database_only`: the
@@ -202,6 +206,9 @@ class Tracker:
     benchmark, over three seeds, 80.0 -> 59.3 mm (every 10 frames: 63.2; every 2: 58.1 but 16 %
     slower); with the coarse screening level a search costs less, and every 3 frames instead of
     5 measured 46.7 -> 45.3 mm over 9 seeds at the same speed (every 2: 5 % slower, no better).
+    With the compiled statistics and search_halve (a search and a local fit cheaper) the
+    threshold came down from 12 to 10 cm: 45.5 -> 43.3 mm (3 seeds), the forward pass 0.94x as
+    fast; 9 cm: 42.4 mm at 0.84x, 8 cm: 0.70x.
     search_low: those later searches (not the first frame's) also try a seated and a
     crouched pose (`core.motions.seated`, `crouched`) at the four headings: a person who sat
     down while frames were dropped is found again after 4-24 frames instead of 46-54 (in the
@@ -230,6 +237,8 @@ class Tracker:
     refresh: int = 4
     first_keep: int = 4
     first_coarse: int = 4
+    first_halve: int | None = None
+    search_halve: int | None = 4
     first_swaps: bool = True
     cooldown: int = 10
     max_cooldown: int = 20
@@ -246,7 +255,7 @@ class Tracker:
     anchor_min: float = 0.15
     anchor_mid: float = 0.65
     anchor_gate: float | None = 0.10
-    relocalize: float | None = 0.12
+    relocalize: float | None = 0.10
     relocalize_every: int = 3
     search_low: bool = True
     jit: bool | None = None
@@ -706,10 +715,11 @@ class Tracker:
 
     # --- one frame ----------------------------------------------------------------------------
     def screen(self, hyps: list[tuple[str, np.ndarray]], data: FrameData, schedule, keep: int = 1,
-               split: int = 2) -> list[tuple[float, str, np.ndarray]]:
+               split: int = 2, halve: int | None = None) -> list[tuple[float, str, np.ndarray]]:
         """Early rejection: every hypothesis (name, pose) gets the first `split` iterations of
         `schedule` (their last one scores it, at no extra cost: the correspondences are there),
-        only the `keep` best get the rest. Returns (score, name, pose) of those, best first
+        only the `keep` best get the rest (with `halve`, only the better half of those after
+        `halve` more iterations). Returns (score, name, pose) of those, best first
         (scores of the last iteration's correspondences, m)."""
         first = []
         for name, p in hyps:
@@ -718,10 +728,19 @@ class Tracker:
             q, (sc, _, _) = self.icp(p, data, schedule[:split], ref=p, coarse=len(schedule) > split)
             first.append((sc, name, q, p))
         first.sort(key=lambda x: x[0])
+        kept, rest = first[:keep], schedule[split:]
+        if halve is not None and len(kept) > 1 and 0 < halve < len(rest):
+            # successive halving: after `halve` more iterations only the better half goes on
+            mid = []
+            for sc, name, q, p in kept:
+                q, (sc, _, _) = self.icp(q, data, rest[:halve], ref=p)
+                mid.append((sc, name, q, p))
+            mid.sort(key=lambda x: x[0])
+            kept, rest = mid[:(len(mid) + 1) // 2], rest[halve:]
         out = []
-        for sc, name, q, p in first[:keep]:
-            if len(schedule) > split:
-                q, (sc, _, _) = self.icp(q, data, schedule[split:], ref=p)
+        for sc, name, q, p in kept:
+            if rest:
+                q, (sc, _, _) = self.icp(q, data, rest, ref=p)
             out.append((sc, name, q))
         out.sort(key=lambda x: x[0])
         return out
@@ -758,7 +777,8 @@ class Tracker:
                 p[self.k_yaw] += yaw
                 hyps.append((name if yaw == 0.0 else f"{name}@{np.degrees(yaw):.0f}", self.place(p, data)))
             hyps += [(f"db:{i}", p) for i, p in self.database_poses(data, yaw, 1)]
-        fitted = self.screen(hyps, data, INIT_SCHEDULE, keep=self.first_keep, split=self.first_coarse)
+        fitted = self.screen(hyps, data, INIT_SCHEDULE, keep=self.first_keep, split=self.first_coarse,
+                             halve=self.search_halve if low else self.first_halve)
         best = min(((self.evaluate(p, data)[0], name, p) for _, name, p in fitted), key=lambda x: x[0])
         if self.first_swaps:
             # a swapped limb starts up to a limb's length off the depth: the reset schedule's coarse
