@@ -7,7 +7,8 @@ Commands:
   personalize --front F [--back B] [--intrinsics J | --camera PRESET] [--front-pixel U V]
               [--back-pixel U V] | --scan FILE
               [--model M] [--name NAME] [--no-points] [--person-out DIR]
-              [--track SEQ [--posedb FILE | --no-posedb] [--track-out DIR] [--frame-start N]]
+              [--track SEQ [--posedb FILE | --no-posedb] [--no-backward] [--track-out DIR]
+               [--frame-start N]]
               --out OUT.blend [--export OUT.glb|OUT.fbx ...]
       runs the add-on's operators synchronously: Personalize (person.json and rest.obj into
       --person-out when given), then Track Sequence on the new rig (track.json and track.bvh
@@ -65,6 +66,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--track", default="", metavar="SEQ", help="a depth sequence to track onto the rig")
     p.add_argument("--posedb", default="", help="pose database file (default: the shipped one)")
     p.add_argument("--no-posedb", action="store_true", help="track without the pose database")
+    p.add_argument("--no-backward", action="store_true",
+                   help="the forward pass alone, as in real time: no backward pass from the later frames")
     p.add_argument("--track-out", default="", help="folder for track.json and track.bvh")
     p.add_argument("--frame-start", type=int, default=1, help="frame number of the sequence's first frame")
     outputs(p)
@@ -175,7 +178,8 @@ def cmd_personalize(args) -> dict:
     arm = next(o for o in find_rigs(bpy.context.scene) if o.name not in before)
     if args.track:
         _run_op(bpy.ops.scan_to_rig.track, sequence=args.track, posedb=args.posedb, use_posedb=not args.no_posedb,
-                output_dir=args.track_out, frame_start=args.frame_start, rig=arm.name)
+                output_dir=args.track_out, frame_start=args.frame_start, backward=not args.no_backward,
+                rig=arm.name)
     written = _exports(arm.name, exports)
     blend = save_blend(args.out)
     return {"blend": str(blend), "exports": written, **_summary(arm)}

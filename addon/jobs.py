@@ -199,7 +199,9 @@ class TrackInputs:
     intrinsics.json, optional timestamps.txt) or an .npz stack; posedb: pose database file
     ('' = the shipped one), not used when use_posedb is False; intrinsics: a file overriding the
     sequence's own ('' = the sequence's); pixel (u, v) on the person in the first frame or None;
-    output_dir: where track.json and track.bvh go ('' = not written)."""
+    output_dir: where track.json and track.bvh go ('' = not written); backward: after the
+    forward pass, track the recorded frames again from the last to the first and keep the
+    better fit of each (False: the forward pass alone, as in real time)."""
 
     sequence: str = ""
     posedb: str = ""
@@ -207,6 +209,7 @@ class TrackInputs:
     intrinsics: str = ""
     pixel: tuple | None = None
     output_dir: str = ""
+    backward: bool = True
 
     def check(self) -> None:
         if not self.sequence:
@@ -307,7 +310,7 @@ def run_track(prepared: PreparedTrack, progress=None) -> TrackOutcome:
         return stop
 
     frames, tracker = track_sequence(prepared.model, prepared.shape, seq, prepared.posedb, inputs.pixel,
-                                     progress=report)
+                                     progress=report, backward=inputs.backward)
     if not frames:
         if stopped:
             raise Cancelled("cancelled before the first frame was tracked")

@@ -345,6 +345,9 @@ class SCAN_TO_RIG_OT_track(ScanToRigOperator, JobProgressUI, bpy.types.Operator)
                              description="A pixel (column, row) on the person in the first frame (-1: find them)")
     output_dir: StringProperty(name="Output Folder", description="Where track.json and track.bvh are written "
                                "(empty: not written)", subtype="DIR_PATH", options={"SKIP_SAVE"})
+    backward: BoolProperty(name="Backward Pass", default=True, options={"SKIP_SAVE"},
+                           description="After the forward pass, track the frames again from the last to the "
+                           "first and keep the better fit of each (off: the forward pass alone, as in real time)")
     add_points: BoolProperty(name="Add Points", default=True, options={"SKIP_SAVE"},
                              description="Also add the first tracked frame's depth points beside the rig")
     frame_start: IntProperty(name="Start Frame", default=1, options={"SKIP_SAVE"},
@@ -364,7 +367,8 @@ class SCAN_TO_RIG_OT_track(ScanToRigOperator, JobProgressUI, bpy.types.Operator)
         model = shape.model_for_rig(arm)
         inputs = TrackInputs(sequence=_abspath(v("sequence")), posedb=_abspath(v("posedb")),
                              use_posedb=bool(v("use_posedb")), intrinsics=_abspath(v("intrinsics")),
-                             pixel=_pixel(v("pixel")), output_dir=_abspath(v("output_dir")))
+                             pixel=_pixel(v("pixel")), output_dir=_abspath(v("output_dir")),
+                             backward=bool(v("backward")))
         return arm, prepare_track(inputs, model, shape.get_shape(arm))
 
     def _apply(self, context, arm_name, model, outcome):

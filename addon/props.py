@@ -85,6 +85,10 @@ class ScanToRigSettings(bpy.types.PropertyGroup):
                                    "when several people are in view (-1: find the person)")
     track_output_dir: StringProperty(name="Output Folder", description="Where track.json and track.bvh are "
                                      "written (empty: not written)", subtype="DIR_PATH")
+    track_backward: BoolProperty(name="Backward Pass", default=True,
+                                 description="After the forward pass, track the frames again from the last "
+                                 "to the first and keep the better fit of each (off: the forward pass alone, "
+                                 "as in real time)")
     track_add_points: BoolProperty(name="Add Points", default=True,
                                    description="Also add the first tracked frame's depth points")
     track_frame_start: IntProperty(name="Start Frame", default=1,

@@ -155,12 +155,14 @@ def test_personalize_command_fits_tracks_and_exports(computed, model, sampler, t
     out = tmp_path / "out"
     r = run_batch("personalize", "--front", pair / "front.png", "--back", pair / "back.png", "--intrinsics",
                   pair / "intrinsics.json", "--person-out", out / "person", "--track", computed / "seq",
-                  "--no-posedb", "--track-out", out / "track", "--out", out / "scene.blend",
+                  "--no-posedb", "--no-backward", "--track-out", out / "track", "--out", out / "scene.blend",
                   "--export", out / "scene.fbx", cwd=tmp_path)
     assert r.returncode == 0, r.stderr
     s = summary(r.stdout)
     assert s["motion_frames"] == N_FRAMES and s["exports"] == [str(out / "scene.fbx")]
     assert (out / "person" / "person.json").exists() and (out / "track" / "track.json").exists()
+    # --no-backward: the forward pass alone
+    assert json.loads((out / "track" / "track.json").read_text())["backward_pass"]["frames_revised"] == 0
     assert (out / "scene.fbx").stat().st_size > 100_000
     bpy.ops.wm.open_mainfile(filepath=str(out / "scene.blend"))
     arm = bpy.data.objects["Person rig"]

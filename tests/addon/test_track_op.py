@@ -167,6 +167,24 @@ def test_tracking_again_replaces_the_motion(tracked, registered, model, sequence
     assert rig.rig_info(arm)["motion"]["inputs"]["posedb"] == ""          # None (no database) as an ID property
 
 
+def test_the_panels_backward_pass_setting_reaches_the_tracker(tracked, registered, model, shape, sequence,
+                                                              tmp_path):
+    """With the panel's Backward Pass off the operator tracks the forward pass alone, as in real
+    time: track.json says no frame was revised and no frame's pose comes from the backward pass
+    (the default run's backward pass revised some)."""
+    _, _, full = tracked
+    assert full["backward_pass"]["frames_revised"] > 0
+    assert any(f["hypothesis"] == "backward" for f in full["frames"])
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    new_rig(model, shape, "Forward")
+    bpy.context.scene.scan_to_rig.track_backward = False
+    out = tmp_path / "forward"
+    assert bpy.ops.scan_to_rig.track(sequence=str(sequence), output_dir=str(out)) == {"FINISHED"}
+    doc = json.loads((out / "track.json").read_text())
+    assert len(doc["frames"]) == N_FRAMES and doc["backward_pass"]["frames_revised"] == 0
+    assert not any(f["hypothesis"] == "backward" for f in doc["frames"])
+
+
 # --- the interactive path: a worker thread, a modal timer, Esc -----------------------------------
 
 class _StandIns(StandIns):
