@@ -200,8 +200,8 @@ class TrackInputs:
     ('' = the shipped one), not used when use_posedb is False; intrinsics: a file overriding the
     sequence's own ('' = the sequence's); pixel (u, v) on the person in the first frame or None;
     output_dir: where track.json and track.bvh go ('' = not written); backward: after the
-    forward pass, track the recorded frames again from the last to the first and keep the
-    better fit of each (False: the forward pass alone, as in real time)."""
+    forward pass, track the recorded frames again from the last to the first, keep the better
+    fit of each and smooth the motion (False: the forward pass alone, as in real time)."""
 
     sequence: str = ""
     posedb: str = ""

@@ -347,7 +347,8 @@ class SCAN_TO_RIG_OT_track(ScanToRigOperator, JobProgressUI, bpy.types.Operator)
                                "(empty: not written)", subtype="DIR_PATH", options={"SKIP_SAVE"})
     backward: BoolProperty(name="Backward Pass", default=True, options={"SKIP_SAVE"},
                            description="After the forward pass, track the frames again from the last to the "
-                           "first and keep the better fit of each (off: the forward pass alone, as in real time)")
+                           "first and keep the better fit of each, then smooth the motion (off: the forward "
+                           "pass alone, as in real time)")
     add_points: BoolProperty(name="Add Points", default=True, options={"SKIP_SAVE"},
                              description="Also add the first tracked frame's depth points beside the rig")
     frame_start: IntProperty(name="Start Frame", default=1, options={"SKIP_SAVE"},

@@ -87,8 +87,8 @@ class ScanToRigSettings(bpy.types.PropertyGroup):
                                      "written (empty: not written)", subtype="DIR_PATH")
     track_backward: BoolProperty(name="Backward Pass", default=True,
                                  description="After the forward pass, track the frames again from the last "
-                                 "to the first and keep the better fit of each (off: the forward pass alone, "
-                                 "as in real time)")
+                                 "to the first and keep the better fit of each, then smooth the motion (off: the "
+                                 "forward pass alone, as in real time)")
     track_add_points: BoolProperty(name="Add Points", default=True,
                                    description="Also add the first tracked frame's depth points")
     track_frame_start: IntProperty(name="Start Frame", default=1,

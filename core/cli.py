@@ -108,6 +108,17 @@ def cmd_report(args) -> int:
     return 0
 
 
+def _non_negative(text: str) -> float:
+    """An argparse type: a finite number >= 0."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not math.isfinite(value) or value < 0:
+        raise argparse.ArgumentTypeError(f"must be a finite number >= 0, got {text}")
+    return value
+
+
 def _motion_names() -> list[str]:
     from .motions import MOTIONS
 
@@ -216,7 +227,7 @@ def cmd_track(args) -> int:
     from .person import load_person
     from .posedb import load_posedb
     from .sequence import read_sequence
-    from .track import track_sequence, write_track
+    from .track import SMOOTH_SIGMA, track_sequence, write_track
 
     model_path = Path(args.model) if args.model else DEFAULT_MODEL
     model = load_model(model_path)
@@ -229,7 +240,8 @@ def cmd_track(args) -> int:
     try:
         frames, tracker = track_sequence(model, person.shape, sequence, posedb,
                                          tuple(args.pixel) if args.pixel else None, progress,
-                                         backward=not args.no_backward)
+                                         backward=not args.no_backward,
+                                         smooth=SMOOTH_SIGMA if args.smooth is None else args.smooth)
     finally:
         bar.close()
     if not frames:
@@ -366,6 +378,9 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--pixel", type=int, nargs=2, metavar=("U", "V"), help="a pixel on the person in the first frame")
     tr.add_argument("--no-backward", action="store_true",
                     help="the forward pass alone, as in real time: no backward pass from the later frames")
+    tr.add_argument("--smooth", type=_non_negative, metavar="FRAMES",
+                    help="after the backward pass, smooth the poses over time by a Gaussian of this many "
+                         "frames (default: core.track.SMOOTH_SIGMA, 0.7; 0: not)")
     tr.add_argument("--model", metavar="M")
     tr.add_argument("--out", required=True, metavar="DIR")
     tr.set_defaults(func=cmd_track)

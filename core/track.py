@@ -294,6 +294,7 @@ class Tracker:
         self.lookups = 0                       # frames that asked the database
         self.backward_seconds = 0.0            # the backward pass of `track_sequence`: its time (s)
         self.revised = 0                       # and the frames it changed
+        self.smoothed = 0.0                    # the temporal smoothing's sigma (frames; 0: none)
         # whole-body hypotheses of the later searches (`relocalize`, which needs a database) besides
         # the named poses: a person seated or crouched is far from every standing pose, and the
         # database's features (the geodesic extrema) miss the hands on the knees or the cut-off legs
@@ -953,8 +954,16 @@ TRACK_FORMAT = "scan_to_rig.track"
 TRACK_VERSION = 1
 
 
+# The temporal smoothing after the backward pass: a Gaussian of 0.7 frames (weights 0.57 on the
+# frame, 0.21 on each neighbour). Measured on the benchmark's sequences, from the same tracked
+# poses: 43.26 -> 42.09 mm (seeds 0-2) and 43.20 -> 42.10 (seeds 3-5), frames within 100 mm
+# 45.8 -> 46.5 %; sigma 0.5: 42.4, 1.0: 42.4, 1.5: 44.3; runs split wherever an angle changes by
+# more than 0.3 rad between frames: 43.2 (the gain is in those frames); a 3-frame median first: 43.0
+SMOOTH_SIGMA = 0.7
+
+
 def track_sequence(model: BodyModel, shape, sequence, posedb: PoseDB | None = None, pixel=None,
-                   progress=None, far: float = 6.0, backward: bool = True,
+                   progress=None, far: float = 6.0, backward: bool = True, smooth: float = SMOOTH_SIGMA,
                    **options) -> tuple[list[TrackFrame], "Tracker"]:
     """Track every frame of a `core.sequence.Sequence`. The person is chosen in the first frame
     (the image centre, or `pixel`) and then followed inside the previous frame's person box
@@ -970,6 +979,11 @@ def track_sequence(model: BodyModel, shape, sequence, posedb: PoseDB | None = No
     scratch, and stretches the forward pass reached late are then tracked from the frames after
     them. Not for the database-only baseline (its frames are independent by design).
     `tracker.backward_seconds` is its time, `tracker.revised` the frames it changed.
+
+    smooth: after the backward pass, the poses are smoothed over time (`smooth_frames`, a
+    Gaussian of this many frames; 0: not). Like the backward pass it needs the later frames, so
+    it is not done without it (nor when the run is stopped). `tracker.smoothed` is the sigma
+    applied (0.0: none).
 
     progress(fraction, message) may return True to stop: the frames done so far are returned
     (a stop in the backward pass keeps the forward poses of the frames it had not reached).
@@ -1064,9 +1078,49 @@ def track_sequence(model: BodyModel, shape, sequence, posedb: PoseDB | None = No
         done = len(frames) - 1 - k
         if progress is not None and progress(share + (1 - share) * done / (len(frames) - 1),
                                              f"backward pass: frame {done}/{len(frames) - 1}"):
-            break
+            tracker.backward_seconds = time.perf_counter() - t1
+            return frames, tracker
+    if smooth > 0:
+        frames = smooth_frames(tracker, frames, smooth)
+        tracker.smoothed = float(smooth)
     tracker.backward_seconds = time.perf_counter() - t1
     return frames, tracker
+
+
+
+
+def smooth_frames(tracker: "Tracker", frames: list[TrackFrame], sigma: float) -> list[TrackFrame]:
+    """The frames with their poses smoothed over time by a Gaussian of `sigma` frames (and the
+    joints posed again from them), within each run of consecutive frames: a skipped frame, or a
+    time step over 1.5 times the median one (frames dropped by the camera), splits a run. The root's angles, whose range spans more than a turn, are unwrapped first
+    (a heading of 179 and one of -181 degrees are the same) and brought back within their limits
+    after; the others stay within theirs (a weighted mean of poses inside them). Scores and
+    hypotheses stay those of the fit."""
+    from scipy.ndimage import gaussian_filter1d
+
+    k = tracker.kernel
+    lower, upper = k.lower, k.upper
+    turn = np.flatnonzero(upper - lower >= 2 * np.pi - 1e-9)          # angles that wrap (root)
+    idx = np.array([f.index for f in frames])
+    dt = np.diff([f.time for f in frames])
+    gap = dt > 1.5 * np.median(dt) if len(dt) else np.zeros(0, bool)
+    cuts = np.flatnonzero((np.diff(idx) != 1) | gap) + 1
+    out = list(frames)
+    for run in np.split(np.arange(len(frames)), cuts):
+        if len(run) < 2:
+            continue
+        P = np.array([frames[i].pose for i in run], dtype=np.float64)
+        P[:, 3 + turn] = np.unwrap(P[:, 3 + turn], axis=0)
+        Q = gaussian_filter1d(P, sigma, axis=0, mode="nearest")
+        ang = Q[:, 3:]
+        ang[:, turn] = np.where(ang[:, turn] > upper[turn], ang[:, turn] - 2 * np.pi, ang[:, turn])
+        ang[:, turn] = np.where(ang[:, turn] < lower[turn], ang[:, turn] + 2 * np.pi, ang[:, turn])
+        Q[:, 3:] = np.clip(ang, lower, upper)
+        for i, q in zip(run, Q):
+            f = frames[i]
+            out[i] = TrackFrame(f.index, f.time, q, transform(tracker.cam_from_model, k.joints(q)), f.score,
+                                f.hypothesis, f.seconds)
+    return out
 
 
 def track_document(model: BodyModel, frames: list[TrackFrame], tracker: Tracker, fps: float, inputs: dict) -> dict:
@@ -1077,7 +1131,8 @@ def track_document(model: BodyModel, frames: list[TrackFrame], tracker: Tracker,
         "inputs": inputs,
         "skipped_frames": tracker.skipped,
         "backward_pass": {"frames_revised": int(tracker.revised),
-                          "seconds": round(float(tracker.backward_seconds), 3)},
+                          "seconds": round(float(tracker.backward_seconds), 3),
+                          "smoothing_sigma_frames": float(tracker.smoothed)},
         "frames": [{"index": f.index, "time": round(f.time, 6), "pose": [float(x) for x in f.pose],
                     "joints": {n: [round(float(c), 5) for c in f.joints[b]] for b, n in enumerate(model.bone_names)},
                     "fit_score_m": round(f.score, 6), "hypothesis": f.hypothesis,

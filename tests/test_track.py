@@ -276,9 +276,59 @@ def test_track_command_writes_track_json_and_bvh(model, sampler, tmp_path):
                        cwd=REPO, capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
     forward = json.loads((tmp_path / "fwd" / "track.json").read_text())
-    assert forward["backward_pass"] == {"frames_revised": 0, "seconds": 0.0}
+    assert forward["backward_pass"] == {"frames_revised": 0, "seconds": 0.0, "smoothing_sigma_frames": 0.0}
+    assert track["backward_pass"]["smoothing_sigma_frames"] == 0.7
     assert all(f["hypothesis"] != "backward" for f in forward["frames"])
 
+
+
+def test_smoothing_follows_runs_of_frames_and_keeps_headings_and_limits(model):
+    """The temporal smoothing after the backward pass: jitter around a smooth motion is reduced;
+    a skipped frame or a time gap (frames dropped) splits the runs, so no pose is blended with
+    one across it; a heading of 179 degrees next to one of -179 (the same turn, 2 degrees
+    apart) is smoothed as such, not averaged to 0; every pose stays within the joint limits; the
+    joints are those of the smoothed pose."""
+    from core.track import TrackFrame, smooth_frames
+
+    rng = np.random.default_rng(0)
+    tracker = Tracker(model, np.zeros(model.n_components), CAM, None, cam_from_model=np.eye(4))
+    k, yaw = tracker.kernel, tracker.k_yaw
+    n = 30
+    t = np.arange(n) / 30.0
+    true = np.zeros((n, len(k.lower) + 3))
+    true[:, 3:] = np.clip(0.3 * np.sin(2 * np.pi * t)[:, None], k.lower, k.upper)
+    true[:, yaw] = np.pi - 0.1 + 0.2 * t / t[-1]                 # 174 -> 186 degrees: past the wrap
+    noisy = true + rng.normal(0, 0.03, true.shape)
+    noisy[:, 3:] = np.clip(noisy[:, 3:], k.lower, k.upper)
+    wrapped = noisy.copy()
+    wrapped[:, yaw] = np.angle(np.exp(1j * noisy[:, yaw]))     # as a tracker may give them: in (-pi, pi]
+    assert (wrapped[:, yaw] < 0).any() and (wrapped[:, yaw] > 0).any()
+    frames = [TrackFrame(i, float(t[i]), wrapped[i], np.zeros((model.n_bones, 3)), 0.01, "previous", 0.0)
+              for i in range(n)]
+    out = smooth_frames(tracker, frames, 0.7)
+    Q = np.array([f.pose for f in out])
+    turn = lambda a, b: np.abs(np.angle(np.exp(1j * (a - b))))      # noqa: E731
+    assert turn(Q[:, yaw], true[:, yaw]).max() < 0.1                 # never averaged across the wrap
+    assert np.all(Q[:, 3:] >= k.lower - 1e-12) and np.all(Q[:, 3:] <= k.upper + 1e-12)
+    err = lambda P: np.abs(P[:, 6:] - true[:, 6:]).mean()          # noqa: E731
+    assert err(Q) < 0.8 * err(noisy)
+    for f in out:
+        assert np.allclose(f.joints, transform(tracker.cam_from_model, k.joints(f.pose)))
+    assert [(f.index, f.time, f.hypothesis) for f in out] == [(f.index, f.time, f.hypothesis) for f in frames]
+    # a split: frame 15 skipped (index gap), then frames 20.. a second later (time gap)
+    keep = [f for f in frames if f.index != 15]
+    late = [TrackFrame(f.index, f.time + (1.0 if f.index >= 20 else 0.0), f.pose, f.joints, f.score,
+                       f.hypothesis, f.seconds) for f in keep]
+    for split in (keep, late):
+        moved = [TrackFrame(f.index, f.time, f.pose + (0.5 * (f.index >= 20) if split is late else 0.0) *
+                            np.r_[np.ones(3), np.zeros(len(f.pose) - 3)], f.joints, f.score, f.hypothesis,
+                            f.seconds) for f in split]
+        smoothed = {f.index: f.pose for f in smooth_frames(tracker, moved, 0.7)}
+        alone = {f.index: f.pose for f in smooth_frames(tracker, [f for f in moved if f.index < 15], 0.7)}
+        assert all(np.allclose(smoothed[i], alone[i]) for i in range(15))
+        if split is late:
+            after = {f.index: f.pose for f in smooth_frames(tracker, [f for f in moved if f.index >= 20], 0.7)}
+            assert all(np.allclose(smoothed[i], after[i]) for i in range(20, n))
 
 
 # --- the fast kernels ------------------------------------------------------------------------
