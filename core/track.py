@@ -115,6 +115,11 @@ WEAK_BONES = ("LeftHand", "RightHand", "LeftToeBase", "RightToeBase")
 _HYPOTHESIS_POSES: dict[int, tuple] = {}
 
 
+def local_schedule(n: int) -> tuple:
+    """n ICP iterations of the local fit: TRACK_SCHEDULE, its finest gate repeated beyond it."""
+    return TRACK_SCHEDULE[:n] + TRACK_SCHEDULE[-1:] * max(0, n - len(TRACK_SCHEDULE))
+
+
 def hypothesis_poses(model: BodyModel) -> dict[str, np.ndarray]:
     """The first frame's and the searches' whole-body hypotheses (3 + D,) each, read-only: the
     named standing poses (rest, relaxed, walk) and the seated and crouched ones. They depend on
@@ -165,7 +170,11 @@ class Tracker:
     the error within the seed noise: 6 seeds 48.7 against 50.2 mm; 200 and 400 measured 56.0
     and 51.6). local_iterations: ICP iterations of the local fit per frame, the last ones at
     TRACK_SCHEDULE's finest gate (5: 48.5 -> 46.7 mm over 9 seeds against 4, 1-2 % slower, as
-    the better fits ask for fewer look-ups; 6: no better, 7 % slower). The local fit (`icp`): data
+    the better fits ask for fewer look-ups; 6: no better, 7 % slower). revisit_iterations: those
+    of the backward pass's local fit (`revisit`; None: local_iterations), which is offline: over 6
+    seeds 42.15 mm with 5, 41.16 with 8, 40.51 with 12, 40.11 with 16, 39.26 with 24 (32: 39.05,
+    3 seeds), the whole run (both passes) 0.67x as fast with 24 as with 5, the forward pass
+    unchanged. The local fit (`icp`): data
     residuals are normalised by the number of correspondences, so `temporal` (the pull towards
     the prediction, per (angle / 0.5 rad)^2 and (translation / 0.1 m)^2), `weak_prior` (hands and
     toes towards neutral, per rad^2) and the sole/floor weight are relative to the mean squared
@@ -227,6 +236,7 @@ class Tracker:
     n_soles: int | None = None
     n_coarse: int | None = 300
     local_iterations: int = 5
+    revisit_iterations: int | None = 24
     candidates: int = 2
     seed: int = 0
     temporal: float = 3e-6
@@ -267,9 +277,9 @@ class Tracker:
     def __post_init__(self):
         self.rng = np.random.default_rng(self.seed)
         m = self.model
-        # the local fit's schedule: TRACK_SCHEDULE, its finest gate repeated to local_iterations
-        self.schedule = TRACK_SCHEDULE[:self.local_iterations] \
-            + TRACK_SCHEDULE[-1:] * max(0, self.local_iterations - len(TRACK_SCHEDULE))
+        # the local fit's schedules, forward and in the backward pass (`revisit`)
+        self.schedule = local_schedule(self.local_iterations)
+        self.revisit_schedule = local_schedule(self.revisit_iterations or self.local_iterations)
         self.shape = np.asarray(self.shape, dtype=np.float64)
         # the person's rest mesh, made once for every subset and kernel below
         rest_v = m.rest_vertices(self.shape)
@@ -909,7 +919,7 @@ class Tracker:
         None."""
         data = self.frame_data(seg)
         pred = self.place(self.extrapolate(later, before), data)
-        pose, _ = self.icp(pred, data, self.schedule, ref=pred)
+        pose, _ = self.icp(pred, data, self.revisit_schedule, ref=pred)
         score = self.evaluate(pose, data)[0]
         if not score < self.evaluate(frame.pose, data)[0]:
             return None
