@@ -85,7 +85,9 @@ def cmd_main(args) -> int:
     if h.get("shape_error_mm") is not None:
         line.append(f"shape error vs truth {h['shape_error_mm']:.1f} mm")
     if h.get("tracking_frames_per_second") is not None:
-        line.append(f"tracking {h['tracking_frames_per_second']:.1f} frames/s")
+        back = h.get("tracking_backward_seconds")
+        line.append(f"tracking {h['tracking_frames_per_second']:.1f} frames/s"
+                    + (f" (forward pass; backward pass {back:.1f} s)" if back else ""))
     if h.get("tracking_joint_error_mm") is not None:
         line.append(f"joint error vs truth {h['tracking_joint_error_mm']:.0f} mm")
     _log("  " + ", ".join(line))

@@ -116,9 +116,13 @@ def run_main(inp: MainInputs, progress_factory=None) -> dict:
         track_json, track_bvh = write_track(out / "track", model, fit.shape, frames, tracker, sequence.fps,
                                             {"sequence": str(inp.sequence), "person": str(person_json)})
         secs = sum(f.seconds for f in frames)
+        # frames_per_second is the forward pass's (what would run live); the backward pass is offline
         summary["track"] = {"track": str(track_json), "bvh": str(track_bvh), "frames": len(frames),
-                            "skipped": len(tracker.skipped), "frames_per_second": round(len(frames) / secs, 2)}
-        log(f"tracked: {track_json} ({len(frames)} frames, {len(frames) / secs:.1f} frames/s)")
+                            "skipped": len(tracker.skipped), "frames_per_second": round(len(frames) / secs, 2),
+                            "frames_revised": tracker.revised,
+                            "backward_seconds": round(tracker.backward_seconds, 3)}
+        log(f"tracked: {track_json} ({len(frames)} frames, {len(frames) / secs:.1f} frames/s in the forward pass; "
+            f"the backward pass revised {tracker.revised} in {tracker.backward_seconds:.1f} s)")
 
     # 3. Blender scene and exports
     if inp.blender:
@@ -139,6 +143,7 @@ def run_main(inp: MainInputs, progress_factory=None) -> dict:
         headline["shape_error_mm"] = n["shape_vs_truth"].get("vertex_mean_mm")
     if "tracking" in n:
         headline["tracking_frames_per_second"] = n["tracking"].get("frames_per_second")
+        headline["tracking_backward_seconds"] = summary.get("track", {}).get("backward_seconds")
         if "joint_error_mm" in n["tracking"]:
             headline["tracking_joint_error_mm"] = n["tracking"]["joint_error_mm"].get("mean")
     summary["headline"] = headline

@@ -66,6 +66,9 @@ def test_main_job_writes_every_output(main_run):
     assert 1.4 < h["height_m"] < 2.0
     assert h["shape_error_mm"] < 20 and h["tracking_joint_error_mm"] < 100
     assert summary["track"]["frames"] == 121
+    # the frame rate is the forward pass's; the offline backward pass's time is given beside it
+    assert summary["track"]["backward_seconds"] > 0 and 0 <= summary["track"]["frames_revised"] <= 121
+    assert "frames/s (forward pass; backward pass" in stderr
 
 
 def test_report_pictures_are_real_images(main_run):
