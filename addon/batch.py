@@ -7,7 +7,8 @@ Commands:
   personalize --front F [--back B] [--intrinsics J | --camera PRESET] [--front-pixel U V]
               [--back-pixel U V] | --scan FILE
               [--model M] [--name NAME] [--no-points] [--person-out DIR]
-              [--track SEQ [--posedb FILE | --no-posedb] [--no-backward] [--track-out DIR]
+              [--track SEQ [--posedb FILE | --no-posedb] [--no-backward] [--backward-iterations N]
+               [--track-out DIR]
                [--frame-start N]]
               --out OUT.blend [--export OUT.glb|OUT.fbx ...]
       runs the add-on's operators synchronously: Personalize (person.json and rest.obj into
@@ -43,6 +44,8 @@ PACKAGE = "scan_to_rig"
 
 
 def _parser() -> argparse.ArgumentParser:
+    from ..core.cli import positive_int
+
     ap = argparse.ArgumentParser(prog="batch.py", description="Scan to Rig headless runs (see the module docstring)")
     sub = ap.add_subparsers(dest="command", required=True)
 
@@ -68,6 +71,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--no-posedb", action="store_true", help="track without the pose database")
     p.add_argument("--no-backward", action="store_true",
                    help="the forward pass alone, as in real time: no backward pass from the later frames")
+    p.add_argument("--backward-iterations", type=positive_int, default=24, metavar="N",
+                   help="ICP iterations per frame of the backward pass (the forward pass runs 5)")
     p.add_argument("--track-out", default="", help="folder for track.json and track.bvh")
     p.add_argument("--frame-start", type=int, default=1, help="frame number of the sequence's first frame")
     outputs(p)
@@ -179,7 +184,7 @@ def cmd_personalize(args) -> dict:
     if args.track:
         _run_op(bpy.ops.scan_to_rig.track, sequence=args.track, posedb=args.posedb, use_posedb=not args.no_posedb,
                 output_dir=args.track_out, frame_start=args.frame_start, backward=not args.no_backward,
-                rig=arm.name)
+                backward_iterations=args.backward_iterations, rig=arm.name)
     written = _exports(arm.name, exports)
     blend = save_blend(args.out)
     return {"blend": str(blend), "exports": written, **_summary(arm)}

@@ -349,6 +349,9 @@ class SCAN_TO_RIG_OT_track(ScanToRigOperator, JobProgressUI, bpy.types.Operator)
                            description="After the forward pass, track the frames again from the last to the "
                            "first and keep the better fit of each, then smooth the motion (off: the forward "
                            "pass alone, as in real time)")
+    backward_iterations: IntProperty(name="Backward Iterations", default=24, min=1, max=100, options={"SKIP_SAVE"},
+                                     description="ICP iterations per frame of the backward pass (the forward "
+                                     "pass runs 5): fewer is faster, more is closer to the depth")
     add_points: BoolProperty(name="Add Points", default=True, options={"SKIP_SAVE"},
                              description="Also add the first tracked frame's depth points beside the rig")
     frame_start: IntProperty(name="Start Frame", default=1, options={"SKIP_SAVE"},
@@ -369,7 +372,7 @@ class SCAN_TO_RIG_OT_track(ScanToRigOperator, JobProgressUI, bpy.types.Operator)
         inputs = TrackInputs(sequence=_abspath(v("sequence")), posedb=_abspath(v("posedb")),
                              use_posedb=bool(v("use_posedb")), intrinsics=_abspath(v("intrinsics")),
                              pixel=_pixel(v("pixel")), output_dir=_abspath(v("output_dir")),
-                             backward=bool(v("backward")))
+                             backward=bool(v("backward")), backward_iterations=int(v("backward_iterations")))
         return arm, prepare_track(inputs, model, shape.get_shape(arm))
 
     def _apply(self, context, arm_name, model, outcome):

@@ -88,6 +88,9 @@ class VIEW3D_PT_scan_to_rig_track(_Sidebar, bpy.types.Panel):
         layout.prop(s, "track_pixel")
         layout.prop(s, "track_output_dir")
         layout.prop(s, "track_backward")
+        sub = layout.column()
+        sub.enabled = s.track_backward
+        sub.prop(s, "track_backward_iterations")
         layout.prop(s, "track_frame_start")
         layout.prop(s, "track_add_points")
         layout.operator("scan_to_rig.track", icon="ANIM")

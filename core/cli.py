@@ -110,6 +110,17 @@ def cmd_report(args) -> int:
     return 0
 
 
+def positive_int(text: str) -> int:
+    """An argparse type: a whole number >= 1."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be at least 1, got {text}")
+    return value
+
+
 def _non_negative(text: str) -> float:
     """An argparse type: a finite number >= 0."""
     try:
@@ -243,7 +254,9 @@ def cmd_track(args) -> int:
         frames, tracker = track_sequence(model, person.shape, sequence, posedb,
                                          tuple(args.pixel) if args.pixel else None, progress,
                                          backward=not args.no_backward,
-                                         smooth=SMOOTH_SIGMA if args.smooth is None else args.smooth)
+                                         smooth=SMOOTH_SIGMA if args.smooth is None else args.smooth,
+                                         **({} if args.backward_iterations is None
+                                            else {"revisit_iterations": args.backward_iterations}))
     finally:
         bar.close()
     if not frames:
@@ -380,6 +393,9 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--pixel", type=int, nargs=2, metavar=("U", "V"), help="a pixel on the person in the first frame")
     tr.add_argument("--no-backward", action="store_true",
                     help="the forward pass alone, as in real time: no backward pass from the later frames")
+    tr.add_argument("--backward-iterations", type=positive_int, metavar="N",
+                    help="ICP iterations per frame of the backward pass (default: Tracker.revisit_iterations, "
+                         "24; the forward pass runs 5): fewer is faster and less accurate")
     tr.add_argument("--smooth", type=_non_negative, metavar="FRAMES",
                     help="after the backward pass, smooth the poses over time by a Gaussian of this many "
                          "frames (default: core.track.SMOOTH_SIGMA, 0.7; 0: not)")

@@ -305,6 +305,7 @@ class Tracker:
         self.backward_seconds = 0.0            # the backward pass of `track_sequence`: its time (s)
         self.revised = 0                       # and the frames it changed
         self.smoothed = 0.0                    # the temporal smoothing's sigma (frames; 0: none)
+        self.backward_iterations = 0           # ICP iterations per frame of the backward pass run (0: none)
         # whole-body hypotheses of the later searches (`relocalize`, which needs a database) besides
         # the named poses: a person seated or crouched is far from every standing pose, and the
         # database's features (the geodesic extrema) miss the hands on the knees or the cut-off legs
@@ -1069,6 +1070,7 @@ def track_sequence(model: BodyModel, shape, sequence, posedb: PoseDB | None = No
     # the backward pass: each frame from the later one (its segmentation followed backwards);
     # a frame that cannot be read or segmented again keeps its forward pose
     t1 = time.perf_counter()
+    tracker.backward_iterations = len(tracker.revisit_schedule)
     later, before = frames[-1].pose, None
     for k in range(len(frames) - 2, -1, -1):
         f = frames[k]
@@ -1142,6 +1144,7 @@ def track_document(model: BodyModel, frames: list[TrackFrame], tracker: Tracker,
         "skipped_frames": tracker.skipped,
         "backward_pass": {"frames_revised": int(tracker.revised),
                           "seconds": round(float(tracker.backward_seconds), 3),
+                          "iterations": int(tracker.backward_iterations),
                           "smoothing_sigma_frames": float(tracker.smoothed)},
         "frames": [{"index": f.index, "time": round(f.time, 6), "pose": [float(x) for x in f.pose],
                     "joints": {n: [round(float(c), 5) for c in f.joints[b]] for b, n in enumerate(model.bone_names)},

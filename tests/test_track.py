@@ -276,9 +276,22 @@ def test_track_command_writes_track_json_and_bvh(model, sampler, tmp_path):
                        cwd=REPO, capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
     forward = json.loads((tmp_path / "fwd" / "track.json").read_text())
-    assert forward["backward_pass"] == {"frames_revised": 0, "seconds": 0.0, "smoothing_sigma_frames": 0.0}
+    assert forward["backward_pass"] == {"frames_revised": 0, "seconds": 0.0, "iterations": 0,
+                                        "smoothing_sigma_frames": 0.0}
     assert track["backward_pass"]["smoothing_sigma_frames"] == 0.7
+    assert track["backward_pass"]["iterations"] == Tracker.revisit_iterations == 24
     assert all(f["hypothesis"] != "backward" for f in forward["frames"])
+    # a quicker backward pass on request; a count below 1 is refused before anything runs
+    r = subprocess.run([sys.executable, "-m", "core", "track", "--sequence", str(seq), "--person",
+                        str(tmp_path / "person" / "person.json"), "--backward-iterations", "3", "--out",
+                        str(tmp_path / "quick")], cwd=REPO, capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    assert json.loads((tmp_path / "quick" / "track.json").read_text())["backward_pass"]["iterations"] == 3
+    r = subprocess.run([sys.executable, "-m", "core", "track", "--sequence", str(seq), "--person",
+                        str(tmp_path / "person" / "person.json"), "--backward-iterations", "0", "--out",
+                        str(tmp_path / "zero")], cwd=REPO, capture_output=True, text=True)
+    assert r.returncode == 2 and "--backward-iterations: must be at least 1, got 0" in r.stderr
+    assert not (tmp_path / "zero").exists()
 
 
 

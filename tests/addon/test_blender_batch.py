@@ -145,6 +145,13 @@ def test_bad_input_exits_2_with_the_file_and_writes_nothing(computed, bad_files,
     assert list(out.iterdir()) == []                    # no .blend, no temporary file
 
 
+def test_backward_iterations_below_one_are_refused(tmp_path):
+    r = run_batch("personalize", "--front", tmp_path / "f.png", "--track", tmp_path / "seq",
+                  "--backward-iterations", "0", "--out", tmp_path / "scene.blend", cwd=tmp_path)
+    assert r.returncode == 2 and "--backward-iterations: must be at least 1, got 0" in r.stderr
+    assert list(tmp_path.iterdir()) == []
+
+
 def test_personalize_command_fits_tracks_and_exports(computed, model, sampler, tmp_path):
     """The whole chain through the operators: a synthetic front/back pair, the fit, the sequence
     tracked onto the new rig, an FBX export and the .blend."""

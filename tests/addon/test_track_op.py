@@ -185,6 +185,22 @@ def test_the_panels_backward_pass_setting_reaches_the_tracker(tracked, registere
     assert not any(f["hypothesis"] == "backward" for f in doc["frames"])
 
 
+def test_the_panels_backward_iterations_reach_the_tracker(tracked, registered, model, shape, sequence, tmp_path):
+    """The panel's Backward Iterations default to the tracker's own and set the backward pass's
+    ICP iterations per frame (a quicker pass for a long recording without numba)."""
+    _, _, full = tracked
+    assert full["backward_pass"]["iterations"] == track.Tracker.revisit_iterations
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    new_rig(model, shape, "Quick")
+    settings = bpy.context.scene.scan_to_rig
+    assert settings.track_backward_iterations == track.Tracker.revisit_iterations
+    settings.track_backward_iterations = 2
+    out = tmp_path / "quick"
+    assert bpy.ops.scan_to_rig.track(sequence=str(sequence), output_dir=str(out)) == {"FINISHED"}
+    doc = json.loads((out / "track.json").read_text())
+    assert len(doc["frames"]) == N_FRAMES and doc["backward_pass"]["iterations"] == 2
+
+
 # --- the interactive path: a worker thread, a modal timer, Esc -----------------------------------
 
 class _StandIns(StandIns):
@@ -348,6 +364,7 @@ def test_track_and_export_panels_draw(registered, model, shape):
         drawn[cls.bl_label] = log
     assert ("operator", "scan_to_rig.track") in drawn["Track"]
     assert ("prop", "track_sequence") in drawn["Track"] and ("prop", "track_posedb") in drawn["Track"]
+    assert ("prop", "track_backward") in drawn["Track"] and ("prop", "track_backward_iterations") in drawn["Track"]
     assert any(e[0] == "label" and e[1].startswith("Motion: ") for e in drawn["Track"])
     assert drawn["Export"] == [("prop", "export_format"), ("prop", "export_path"), ("operator", "scan_to_rig.export")]
     assert panel.VIEW3D_PT_scan_to_rig_export.poll(bpy.context)
