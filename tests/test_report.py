@@ -32,7 +32,8 @@ def _track(path, model, shape, truth, shift: float, sequence):
         p[0] += shift
         frames.append(TrackFrame(i, i / truth["fps"], p, transform(T, model.posed_joints(shape, p)),
                                  0.012, "previous", 0.2 + 0.01 * i))
-    tracker = SimpleNamespace(cam_from_model=T, skipped=[], revised=0, backward_seconds=0.0, smoothed=0.0)
+    tracker = SimpleNamespace(cam_from_model=T, skipped=[], revised=0, backward_seconds=0.0, smoothed=0.0,
+                              backward_iterations=0)
     js, _ = write_track(path, model, shape, frames, tracker, truth["fps"], {"sequence": str(sequence)})
     return js
 
