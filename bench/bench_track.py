@@ -47,7 +47,9 @@ that shape.
 Forced jump (--jump A:B, default 10:25): every 320x240 sequence is also tracked with frames A..B-1
 removed, by both trackers, and the table says after how many frames each is back within
 max(--recovered-mm, 1.5 x its error before the jump), or that it stays lost. Frames with every
-joint within 100 mm are counted too (the issue's ">= 98 %" goal), and frames per second are given
+joint within 100 mm are counted too (the issue's ">= 98 %" goal), and also those with the 23 joints
+other than the fingers, thumbs and toes within 100 mm (SMALL_JOINTS: a few pixels each at
+320x240, held near neutral by the tracker), and frames per second are given
 by the wall clock and by this process's CPU time (other jobs on the machine slow the former). The
 summary also splits the cost: the first frame's `Tracker.step` (it starts from scratch, median
 over sequences), the step rate of the later frames (wall clock of `Tracker.step` alone: no
@@ -111,6 +113,10 @@ CLIP_LABEL = {"131_01": "walk", "09_01": "run", "75_17": "sit", "131_03": "hop",
               "74_06": "kick", "115_06": "pick up box"}
 TORSO = ("Hips", "LHipJoint", "RHipJoint", "LowerBack", "Spine", "Spine1", "Neck", "Neck1", "Head",
          "LeftShoulder", "RightShoulder")
+# the joints a depth camera barely sees at 320x240 (a few pixels each) and the tracker holds near
+# neutral: without them, "every joint within 100 mm" is also counted over the other 23
+SMALL_JOINTS = ("LThumb", "LeftFingerBase", "LeftHandFinger1", "RThumb", "RightFingerBase", "RightHandFinger1",
+                "LeftToeBase", "RightToeBase")
 LIMBS = {"left hand": "LeftHand", "right hand": "RightHand", "left foot": "LeftFoot", "right foot": "RightFoot"}
 SKIP_FRAMES = 10
 
@@ -170,6 +176,8 @@ def evaluate(model, frames, true_joints: np.ndarray, seconds: float, n_seq: int,
         "lost_frames": lost, "frames_any_limb_lost": int(any_lost.sum()),
         "first_lost_frame": int(idx[int(np.argmax(any_lost))]) if any_lost.any() else None,
         "within100_share": float(np.mean(err.max(axis=1) <= 100.0)),
+        "within100_body_share": float(np.mean(np.delete(err, [model.bone_index(n) for n in SMALL_JOINTS],
+                                                        axis=1).max(axis=1) <= 100.0)),
         "seconds": seconds, "fps": len(frames) / seconds if seconds > 0 else float("nan"),
         "hypotheses": dict(hyp),
         "db_entries_used": len({f.hypothesis for f in frames if f.hypothesis.startswith("db:")}),
@@ -561,7 +569,8 @@ def report(rows: list[dict], args) -> dict:
           "(errors in mm; fps = total frames / total tracking time).\n")
     summary = {}
     hdr = ["size", "sequences", "frames", "run", "mean joint error", "median joint error",
-           "error after 10 frames", "frames all joints <= 100 mm", "shape floor", "frames/s (wall)",
+           "error after 10 frames", "frames all joints <= 100 mm",
+           "frames all 23 joints but fingers, thumbs, toes <= 100 mm", "shape floor", "frames/s (wall)",
            "frames/s, forward pass alone (wall)", "frames/s (CPU)", "first frame step (ms, median)",
            "later frames: step frames/s (wall)",
            "look-ups / searches per 100 frames", "hypotheses won", "mean joint error per tracker seed"]
@@ -579,6 +588,7 @@ def report(rows: list[dict], args) -> dict:
             secs = sum(x["seconds"] for x in xs)
             cpu = sum(x.get("cpu_seconds", np.nan) for x in xs)
             within = sum(x["within100_share"] * x["frames"] for x in xs) / frames
+            within_body = sum(x["within100_body_share"] * x["frames"] for x in xs) / frames
             hyp = Counter()
             for x in xs:
                 hyp.update(x["hypotheses"])
@@ -587,6 +597,7 @@ def report(rows: list[dict], args) -> dict:
                         "after10_mean_mm": float(np.mean([x["after10_mean_mm"] for x in xs if np.isfinite(x["after10_mean_mm"])]
                                                          or [np.nan])),
                         "fps": frames / secs, "cpu_fps": frames / cpu, "within100_share": within,
+                        "within100_body_share": within_body,
                         "forward_fps": frames / (secs - sum(x.get("backward_seconds", 0.0) for x in xs)),
                         "revised_share": sum(x.get("revised", 0) for x in xs) / frames,
                         "first_step_ms": float(np.median([x.get("first_step_ms", np.nan) for x in xs])),
@@ -599,7 +610,8 @@ def report(rows: list[dict], args) -> dict:
                         "seed_means_mm": [float(np.mean(m)) for m in zip(*[x["seed_means_mm"] for x in xs])]}
             out.append([size, f"{len(grp)}" + (f" ({failed} failed)" if failed else ""), frames, label,
                         f1(s[label]["mean_mm"]), f1(s[label]["median_mm"]), f1(s[label]["after10_mean_mm"]),
-                        f"{100 * within:.0f} %", f1(float(np.mean([r["shape_floor_mm"] for r in grp]))),
+                        f"{100 * within:.0f} %", f"{100 * within_body:.0f} %",
+                        f1(float(np.mean([r["shape_floor_mm"] for r in grp]))),
                         f1(s[label]["fps"], 2), f1(s[label]["forward_fps"], 2), f1(s[label]["cpu_fps"], 2),
                         f1(s[label]["first_step_ms"], 0),
                         f1(s[label]["later_step_fps"], 1), f"{f1(s[label]['lookups_per_100'], 1)} / {f1(s[label]['relocalizations_per_100'], 1)}", hyp_text(dict(hyp)),
@@ -616,7 +628,7 @@ def report(rows: list[dict], args) -> dict:
             s[key + "forward_speed_ratio"] = t["forward_fps"] / o["forward_fps"]
             out.append([size, "", "", f"**{title}**", f"{s[key + 'error_ratio']:.2f}",
                         f"{t['median_mm'] / o['median_mm']:.2f}", f"{s[key + 'after10_ratio']:.2f}",
-                        "", "", f"{s[key + 'speed_ratio']:.2f}", f"{s[key + 'forward_speed_ratio']:.2f}",
+                        "", "", "", f"{s[key + 'speed_ratio']:.2f}", f"{s[key + 'forward_speed_ratio']:.2f}",
                         f"{s[key + 'cpu_speed_ratio']:.2f}", "", "", "", "", ""])
         summary[size] = s
     print(table(hdr, out) + "\n")
