@@ -71,8 +71,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--no-posedb", action="store_true", help="track without the pose database")
     p.add_argument("--no-backward", action="store_true",
                    help="the forward pass alone, as in real time: no backward pass from the later frames")
-    p.add_argument("--backward-iterations", type=positive_int, default=24, metavar="N",
-                   help="ICP iterations per frame of the backward pass (the forward pass runs 5)")
+    p.add_argument("--backward-iterations", type=positive_int, default=12, metavar="N",
+                   help="ICP iterations per frame of each of the backward pass's two fits (the forward pass runs 5)")
     p.add_argument("--track-out", default="", help="folder for track.json and track.bvh")
     p.add_argument("--frame-start", type=int, default=1, help="frame number of the sequence's first frame")
     outputs(p)

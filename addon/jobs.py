@@ -211,7 +211,7 @@ class TrackInputs:
     pixel: tuple | None = None
     output_dir: str = ""
     backward: bool = True
-    backward_iterations: int = 24
+    backward_iterations: int = 12
 
     def check(self) -> None:
         if not self.sequence:

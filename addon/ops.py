@@ -349,9 +349,10 @@ class SCAN_TO_RIG_OT_track(ScanToRigOperator, JobProgressUI, bpy.types.Operator)
                            description="After the forward pass, track the frames again from the last to the "
                            "first and keep the better fit of each, then smooth the motion (off: the forward "
                            "pass alone, as in real time)")
-    backward_iterations: IntProperty(name="Backward Iterations", default=24, min=1, max=100, options={"SKIP_SAVE"},
-                                     description="ICP iterations per frame of the backward pass (the forward "
-                                     "pass runs 5): fewer is faster, more is closer to the depth")
+    backward_iterations: IntProperty(name="Backward Iterations", default=12, min=1, max=100, options={"SKIP_SAVE"},
+                                     description="ICP iterations per frame of each of the backward pass's "
+                                     "two fits (the forward pass runs 5): fewer is faster, more follows "
+                                     "the depth more closely")
     add_points: BoolProperty(name="Add Points", default=True, options={"SKIP_SAVE"},
                              description="Also add the first tracked frame's depth points beside the rig")
     frame_start: IntProperty(name="Start Frame", default=1, options={"SKIP_SAVE"},

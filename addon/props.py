@@ -89,10 +89,11 @@ class ScanToRigSettings(bpy.types.PropertyGroup):
                                  description="After the forward pass, track the frames again from the last "
                                  "to the first and keep the better fit of each, then smooth the motion (off: the "
                                  "forward pass alone, as in real time)")
-    track_backward_iterations: IntProperty(name="Backward Iterations", default=24, min=1, max=100,
-                                           description="ICP iterations per frame of the backward pass (the forward pass runs 5): fewer is faster, "
-                                 "more is closer to the depth; 24 measured 39 mm against 42 with 5, for 2.4-3.1x the "
-                                 "backward pass's time")
+    track_backward_iterations: IntProperty(name="Backward Iterations", default=12, min=1, max=100,
+                                           description="ICP iterations per frame of each of the backward "
+                                           "pass's two fits (from the later frame, and the forward pass's "
+                                           "pose refined; the forward pass runs 5): fewer is faster, more "
+                                           "follows the depth more closely")
     track_add_points: BoolProperty(name="Add Points", default=True,
                                    description="Also add the first tracked frame's depth points")
     track_frame_start: IntProperty(name="Start Frame", default=1,

@@ -171,10 +171,14 @@ class Tracker:
     and 51.6). local_iterations: ICP iterations of the local fit per frame, the last ones at
     TRACK_SCHEDULE's finest gate (5: 48.5 -> 46.7 mm over 9 seeds against 4, 1-2 % slower, as
     the better fits ask for fewer look-ups; 6: no better, 7 % slower). revisit_iterations: those
-    of the backward pass's local fit (`revisit`; None: local_iterations), which is offline: over 6
-    seeds 42.15 mm with 5, 41.16 with 8, 40.51 with 12, 40.11 with 16, 39.26 with 24 (32: 39.05,
-    3 seeds), the whole run (both passes) 0.67x as fast with 24 as with 5, the forward pass
-    unchanged. The local fit (`icp`): data
+    of each of the backward pass's local fits (`revisit`; None: local_iterations), which is
+    offline. With one fit (from the later frame) over 6 seeds: 42.15 mm with 5, 41.16 with 8,
+    40.51 with 12, 40.11 with 16, 39.26 with 24 (32: 39.05, 3 seeds), the whole run 0.67x as
+    fast with 24 as with 5. revisit_refine: the frame's own forward pose is refined too, by as
+    many iterations, and the better fit kept: 12 + 12 iterations 38.27 mm over 6 seeds (frames
+    within 100 mm 45.4 -> 47.6 %) at the cost of 24 from the later frame alone; 24 + 24: 37.85 mm
+    for 1.5x the whole run's time; seeds 0-2, 8 + 8: 39.86, 16 + 16: 38.92, 12 + 24: 38.54
+    against 38.60 for 12 + 12. The local fit (`icp`): data
     residuals are normalised by the number of correspondences, so `temporal` (the pull towards
     the prediction, per (angle / 0.5 rad)^2 and (translation / 0.1 m)^2), `weak_prior` (hands and
     toes towards neutral, per rad^2) and the sole/floor weight are relative to the mean squared
@@ -236,7 +240,8 @@ class Tracker:
     n_soles: int | None = None
     n_coarse: int | None = 300
     local_iterations: int = 5
-    revisit_iterations: int | None = 24
+    revisit_iterations: int | None = 12
+    revisit_refine: bool = True
     candidates: int = 2
     seed: int = 0
     temporal: float = 3e-6
@@ -915,18 +920,25 @@ class Tracker:
         """The backward pass's step (`track_sequence`): `frame` again, from `later` (the pose of
         the frame after it, (3 + D,)) moved back by the damped velocity from `before` (the one
         after that, None: no velocity) and placed on the person's points, refined by the local
-        fit. Both this pose and the frame's own are scored on the same fresh sample of the
-        frame's points; the revisited frame (hypothesis "backward") when it scores better, else
-        None."""
+        fit. With revisit_refine, the frame's own pose is also refined by the same iterations
+        (the forward pass's 5 leave it short of where the fit goes: hypothesis "refined"). Each
+        pose and the frame's own are scored on the same fresh sample of the frame's points; the
+        revisited frame with the best one when that is not the frame's own, else None."""
         data = self.frame_data(seg)
         pred = self.place(self.extrapolate(later, before), data)
         pose, _ = self.icp(pred, data, self.revisit_schedule, ref=pred)
-        score = self.evaluate(pose, data)[0]
-        if not score < self.evaluate(frame.pose, data)[0]:
+        score, name = self.evaluate(pose, data)[0], "backward"
+        forward = self.evaluate(frame.pose, data)[0]
+        if self.revisit_refine:
+            refined, _ = self.icp(frame.pose, data, self.revisit_schedule, ref=frame.pose)
+            refined_score = self.evaluate(refined, data)[0]
+            if refined_score < score:
+                pose, score, name = refined, refined_score, "refined"
+        if not score < forward:
             return None
         joints = transform(self.cam_from_model, self.kernel.joints(pose))
         # seconds stays the forward step's: the real-time cost (the pass has its own total)
-        return TrackFrame(frame.index, frame.time, pose, joints, score, "backward", frame.seconds)
+        return TrackFrame(frame.index, frame.time, pose, joints, score, name, frame.seconds)
 
     def _recover(self, pose, score, data: FrameData, lost: list[str], bad: bool = False):
         """Hypotheses for a frame whose local fit looks wrong. In turn, each refined and kept
@@ -984,9 +996,9 @@ def track_sequence(model: BodyModel, shape, sequence, posedb: PoseDB | None = No
     listed in `tracker.skipped` and reported as a `TrackWarning`; the run goes on.
 
     backward: the sequence is recorded, so after the forward pass every frame is visited again
-    from the last to the first (`Tracker.revisit`): the local fit from the later frame's pose,
-    kept where it explains the depth better than the forward pass's pose ("backward" in the
-    frame's hypothesis). The start, which the forward pass reaches from a pose found from
+    from the last to the first (`Tracker.revisit`): the local fit from the later frame's pose
+    and, refined further, the forward pass's own, the better kept where it explains the depth
+    better than the forward pass's pose ("backward" / "refined" in the frame's hypothesis). The start, which the forward pass reaches from a pose found from
     scratch, and stretches the forward pass reached late are then tracked from the frames after
     them. Not for the database-only baseline (its frames are independent by design).
     `tracker.backward_seconds` is its time, `tracker.revised` the frames it changed.

@@ -270,7 +270,7 @@ def test_track_command_writes_track_json_and_bvh(model, sampler, tmp_path):
     # the backward pass is recorded; --no-backward leaves the forward pass's poses
     done = json.loads(r.stdout)
     assert track["backward_pass"]["frames_revised"] == done["frames_revised"]
-    assert sum(f["hypothesis"] == "backward" for f in track["frames"]) == done["frames_revised"]
+    assert sum(f["hypothesis"] in ("backward", "refined") for f in track["frames"]) == done["frames_revised"]
     r = subprocess.run([sys.executable, "-m", "core", "track", "--sequence", str(seq), "--person",
                         str(tmp_path / "person" / "person.json"), "--no-backward", "--out", str(tmp_path / "fwd")],
                        cwd=REPO, capture_output=True, text=True)
@@ -279,8 +279,8 @@ def test_track_command_writes_track_json_and_bvh(model, sampler, tmp_path):
     assert forward["backward_pass"] == {"frames_revised": 0, "seconds": 0.0, "iterations": 0,
                                         "smoothing_sigma_frames": 0.0}
     assert track["backward_pass"]["smoothing_sigma_frames"] == 0.7
-    assert track["backward_pass"]["iterations"] == Tracker.revisit_iterations == 24
-    assert all(f["hypothesis"] != "backward" for f in forward["frames"])
+    assert track["backward_pass"]["iterations"] == Tracker.revisit_iterations == 12
+    assert all(f["hypothesis"] not in ("backward", "refined") for f in forward["frames"])
     # a quicker backward pass on request; a count below 1 is refused before anything runs
     r = subprocess.run([sys.executable, "-m", "core", "track", "--sequence", str(seq), "--person",
                         str(tmp_path / "person" / "person.json"), "--backward-iterations", "3", "--out",
@@ -662,6 +662,46 @@ def test_the_backward_pass_mends_the_frames_after_a_jump_from_the_later_ones(mod
     # sequence 18.0, 11.6, 13.5 against 21.6, 16.6, 15.5 mm
     assert after[:, 1].mean() < 0.7 * after[:, 0].mean()
     assert (whole[:, 1] < whole[:, 0]).all()
+
+
+def test_the_backward_pass_refines_a_forward_pose_that_stopped_short(model, body):
+    """A frame whose forward pose has its left thigh 0.35 rad off about each axis (five forward
+    iterations left it short), and a later frame whose pose faces away (nothing to track it
+    from): the backward pass
+    refines the frame's own pose by its iterations (hypothesis "refined") and keeps it, nearer
+    the truth than the forward pose; without revisit_refine what it may keep is no nearer (the
+    turned-away fit, measured 325 mm off: front and back are alike in depth)."""
+    from core.personalize import yaw_index
+    from core.track import TrackFrame
+
+    rest, shape = body
+    view, seg = _frame(model, rest, named_pose(model, "walk"), seed=1)
+    truth = np.asarray(view["pose"], dtype=np.float64)
+
+    def error(tracker, p):
+        return 1000 * np.linalg.norm(transform(tracker.cam_from_model, tracker.kernel.joints(p))
+                                     - view["joints"], axis=1).mean()
+
+    results = {}
+    for refine in (True, False):
+        tracker = Tracker(model, shape, CAM, None, revisit_refine=refine, cam_from_model=view["camera_from_model"],
+                          previous=truth.copy())
+        short = truth.copy()
+        thigh = np.flatnonzero(model.dofs.bone == model.bone_index("LeftUpLeg"))
+        short[3 + thigh] += 0.35
+        short[3:] = np.clip(short[3:], tracker.kernel.lower, tracker.kernel.upper)
+        away = truth.copy()
+        away[yaw_index(model)] += np.pi
+        frame = TrackFrame(1, 1 / 30, short, transform(tracker.cam_from_model, tracker.kernel.joints(short)),
+                           0.0, "previous", 0.0)
+        better = tracker.revisit(frame, seg, away, None)
+        results[refine] = (error(tracker, short), None if better is None else
+                           (better.hypothesis, error(tracker, better.pose)))
+    print("forward pose, revisited (joint error mm):", results)
+    forward_mm, revisited = results[True]
+    # measured 35.4 -> 12.4 mm
+    assert revisited is not None and revisited[0] == "refined" and revisited[1] < 0.5 * forward_mm
+    assert results[False][1] is None or results[False][1][1] > forward_mm
 
 
 @pytest.fixture(scope="module")

@@ -174,7 +174,7 @@ def test_the_panels_backward_pass_setting_reaches_the_tracker(tracked, registere
     (the default run's backward pass revised some)."""
     _, _, full = tracked
     assert full["backward_pass"]["frames_revised"] > 0
-    assert any(f["hypothesis"] == "backward" for f in full["frames"])
+    assert any(f["hypothesis"] in ("backward", "refined") for f in full["frames"])
     bpy.ops.wm.read_factory_settings(use_empty=True)
     new_rig(model, shape, "Forward")
     bpy.context.scene.scan_to_rig.track_backward = False
@@ -182,7 +182,7 @@ def test_the_panels_backward_pass_setting_reaches_the_tracker(tracked, registere
     assert bpy.ops.scan_to_rig.track(sequence=str(sequence), output_dir=str(out)) == {"FINISHED"}
     doc = json.loads((out / "track.json").read_text())
     assert len(doc["frames"]) == N_FRAMES and doc["backward_pass"]["frames_revised"] == 0
-    assert not any(f["hypothesis"] == "backward" for f in doc["frames"])
+    assert not any(f["hypothesis"] in ("backward", "refined") for f in doc["frames"])
 
 
 def test_the_panels_backward_iterations_reach_the_tracker(tracked, registered, model, shape, sequence, tmp_path):
