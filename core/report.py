@@ -345,7 +345,11 @@ def plot_tracking(track: dict, errors: dict | None, path: Path) -> Path:
               label=f"mean {1000 * sec.mean():.0f} ms = {1 / max(sec.mean(), 1e-9):.1f} frames/s")
     b.set_xlabel("time (s)")
     b.set_ylabel("time per frame (ms)")
-    b.set_title("tracking speed", fontsize=10)
+    # the per-frame times are the forward pass's (what would run live); the offline backward
+    # pass has one total, given in the title
+    back = (track.get("backward_pass") or {}).get("seconds") or 0.0
+    b.set_title("tracking speed, forward pass" + (f"\n(then the backward pass: {back:.1f} s)" if back else ""),
+                fontsize=10)
     b.set_ylim(bottom=0)
     b.legend(fontsize=8)
     b.grid(alpha=0.3)
@@ -565,7 +569,9 @@ def write_report(out_dir, person, *, model=None, depth: dict | None = None, came
         secs = tk["seconds"]
         tn = {"file": str(track), "frames": int(len(secs)), "skipped_frames": len(tk.get("skipped_frames") or []),
               "frames_per_second": round(len(secs) / float(secs.sum()), 2) if secs.sum() > 0 else None,
-              "seconds": round(float(secs.sum()), 2), "fit_score_mm": _stats(1000 * tk["score"])}
+              "seconds": round(float(secs.sum()), 2), "fit_score_mm": _stats(1000 * tk["score"]),
+              # frames_per_second and seconds are the forward pass's; this is the offline pass after it
+              "backward_pass": tk.get("backward_pass")}
         if errors is not None:
             tn["joint_error_mm"] = _stats(errors["per_joint"])
             tn["joint_error_mm_by_part"] = {k: round(float(errors[k].mean()), 1) for k in PARTS if k in errors}

@@ -69,6 +69,8 @@ def test_main_job_writes_every_output(main_run):
     # the frame rate is the forward pass's; the offline backward pass's time is given beside it
     assert summary["track"]["backward_seconds"] > 0 and 0 <= summary["track"]["frames_revised"] <= 121
     assert "frames/s (forward pass; backward pass" in stderr
+    report = json.loads((out / "report.json").read_text())["tracking"]
+    assert report["backward_pass"]["seconds"] == summary["track"]["backward_seconds"]
 
 
 def test_report_pictures_are_real_images(main_run):
