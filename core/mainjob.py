@@ -143,7 +143,7 @@ def run_main(inp: MainInputs, progress_factory=None) -> dict:
         headline["shape_error_mm"] = n["shape_vs_truth"].get("vertex_mean_mm")
     if "tracking" in n:
         headline["tracking_frames_per_second"] = n["tracking"].get("frames_per_second")
-        headline["tracking_backward_seconds"] = summary.get("track", {}).get("backward_seconds")
+        headline["tracking_backward_seconds"] = (n["tracking"].get("backward_pass") or {}).get("seconds")
         if "joint_error_mm" in n["tracking"]:
             headline["tracking_joint_error_mm"] = n["tracking"]["joint_error_mm"].get("mean")
     summary["headline"] = headline

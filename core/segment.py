@@ -772,7 +772,13 @@ def follow_person(depth: np.ndarray, camera: Camera, previous: Segmentation, *, 
                         stats={"followed": True, "regions": int(keep.sum())})
 
 
-def pixel_normals(zimg: np.ndarray, camera: Camera, u: np.ndarray, v: np.ndarray, jump: float = 0.05) -> np.ndarray:
+# the depth jump (m) across which a pixel's normal is not taken (`pixel_normals`, and its compiled
+# twin `core.track_jit.pixel_normals`, which the tracker calls with it)
+NORMAL_JUMP = 0.05
+
+
+def pixel_normals(zimg: np.ndarray, camera: Camera, u: np.ndarray, v: np.ndarray,
+                  jump: float = NORMAL_JUMP) -> np.ndarray:
     """Unit normals (n, 3), facing the camera, at pixels (u, v) (n,) of a depth image zimg (H, W)
     metres (0 = nothing), from central differences with the pixel's 4 neighbours; (0, 0, 0)
     where a neighbour is missing or across a depth jump > `jump` m."""

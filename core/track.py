@@ -46,6 +46,7 @@ from .errors import InputError
 from .model import BodyModel
 from .personalize import align_view, sole_vertices, yaw_index
 from .posedb import PoseDB, root_yaw
+from .segment import NORMAL_JUMP, pixel_normals
 from .skinning import vertex_normals
 from .track_fast import PoseKernel, dominant_bones, normal_equations, plane_normal_equations, surface_subset
 
@@ -298,7 +299,7 @@ class Tracker:
                                           dominant=dominant_all), jit=self.jit, rest=rest)
         self.soles = sole_vertices(m)
         if self.n_soles is not None:
-            self.soles = spread_subset(m.rest_vertices(self.shape), self.soles, self.n_soles)
+            self.soles = spread_subset(rest_v, self.soles, self.n_soles)
         self.sole_kernel = PoseKernel(m, self.shape, self.soles, jit=self.jit, rest=rest)
         self.height = m.height(self.shape)
         self.before = None                     # the pose two frames back, for the velocity
@@ -393,10 +394,8 @@ class Tracker:
                 cam = self.camera
                 if self.kernel.jit:
                     normals_cam = _jit.pixel_normals(zimg, float(cam.fx), float(cam.fy), float(cam.cx),
-                                                     float(cam.cy), px[:, 0], px[:, 1], 0.05)
+                                                     float(cam.cy), px[:, 0], px[:, 1], NORMAL_JUMP)
                 else:
-                    from .segment import pixel_normals
-
                     normals_cam = pixel_normals(zimg, cam, px[:, 0], px[:, 1])
         P = points_cam @ M[:3, :3].T + M[:3, 3]
         # the k-d tree serves the numpy path only (the compiled one sweeps the points itself)
@@ -998,9 +997,9 @@ def track_sequence(model: BodyModel, shape, sequence, posedb: PoseDB | None = No
     backward: the sequence is recorded, so after the forward pass every frame is visited again
     from the last to the first (`Tracker.revisit`): the local fit from the later frame's pose
     and, refined further, the forward pass's own, the better kept where it explains the depth
-    better than the forward pass's pose ("backward" / "refined" in the frame's hypothesis). The start, which the forward pass reaches from a pose found from
-    scratch, and stretches the forward pass reached late are then tracked from the frames after
-    them. Not for the database-only baseline (its frames are independent by design).
+    better than the forward pass's pose ("backward" / "refined" in the frame's hypothesis).
+    The start, which the forward pass reaches from a pose found from scratch, and stretches the
+    forward pass reached late are then tracked from the frames after them. Not for the database-only baseline (its frames are independent by design).
     `tracker.backward_seconds` is its time, `tracker.revised` the frames it changed.
 
     smooth: after the backward pass, the poses are smoothed over time (`smooth_frames`, a
@@ -1111,14 +1110,12 @@ def track_sequence(model: BodyModel, shape, sequence, posedb: PoseDB | None = No
     return frames, tracker
 
 
-
-
 def smooth_frames(tracker: "Tracker", frames: list[TrackFrame], sigma: float) -> list[TrackFrame]:
     """The frames with their poses smoothed over time by a Gaussian of `sigma` frames (and the
     joints posed again from them), within each run of consecutive frames: a skipped frame, or a
-    time step over 1.5 times the median one (frames dropped by the camera), splits a run. The root's angles, whose range spans more than a turn, are unwrapped first
-    (a heading of 179 and one of -181 degrees are the same) and brought back within their limits
-    after; the others stay within theirs (a weighted mean of poses inside them). Scores and
+    time step over 1.5 times the median one (frames dropped by the camera), splits a run. The
+    root's angles, whose range spans more than a turn, are unwrapped first (a heading of 179
+    and one of -181 degrees are the same) and brought back within their limits after; the others stay within theirs (a weighted mean of poses inside them). Scores and
     hypotheses stay those of the fit."""
     from scipy.ndimage import gaussian_filter1d
 

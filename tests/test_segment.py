@@ -504,7 +504,7 @@ def test_a_walker_cut_into_legs_and_upper_body_is_joined():
 
 
 def test_follow_person_tracks_a_moving_person_and_hands_back_when_lost():
-    from core.segment import follow_person, pixel_normals
+    from core.segment import NORMAL_JUMP, follow_person, pixel_normals
 
     depth0, _ = render([person_cyl(-0.2, 2.8), person_box(1.1, 3.0)], noise=0.002)
     P, valid = grid(depth0)
@@ -530,7 +530,7 @@ def test_follow_person_tracks_a_moving_person_and_hands_back_when_lost():
         u = np.concatenate([nxt.pixels[:, 0], [0, CAM.width - 1, 5, 5]])
         v = np.concatenate([nxt.pixels[:, 1], [5, 5, 0, CAM.height - 1]])
         compiled = track_jit.pixel_normals(zimg, float(CAM.fx), float(CAM.fy), float(CAM.cx), float(CAM.cy),
-                                           u, v, 0.05)
+                                           u, v, NORMAL_JUMP)
         assert np.abs(compiled - pixel_normals(zimg, CAM, u, v)).max() < 1e-12
         assert np.any(compiled, axis=1).mean() > 0.8 and not np.any(compiled[-4:])
     # gone from its box: hand back to a full segmentation

@@ -667,9 +667,8 @@ def test_the_backward_pass_mends_the_frames_after_a_jump_from_the_later_ones(mod
 def test_the_backward_pass_refines_a_forward_pose_that_stopped_short(model, body):
     """A frame whose forward pose has its left thigh 0.35 rad off about each axis (five forward
     iterations left it short), and a later frame whose pose faces away (nothing to track it
-    from): the backward pass
-    refines the frame's own pose by its iterations (hypothesis "refined") and keeps it, nearer
-    the truth than the forward pose; without revisit_refine what it may keep is no nearer (the
+    from): the backward pass refines the frame's own pose by its iterations (hypothesis
+    "refined") and keeps it, nearer the truth than the forward pose; without revisit_refine what it may keep is no nearer (the
     turned-away fit, measured 325 mm off: front and back are alike in depth)."""
     from core.personalize import yaw_index
     from core.track import TrackFrame
