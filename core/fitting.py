@@ -125,53 +125,6 @@ class FitProblem:
             row += 3 * Nc * has_p + Nc * has_n
         return layout, row
 
-    def _evaluate_compact(self, x: np.ndarray) -> Evaluation:
-        shape, poses = self.unpack(x)
-        n = self.n_params
-        nv = self.R * self.fit_shape + self.np_ * self.fit_pose
-        prior_r, prior_J, prior_g = [], [], []
-        self._priors(shape, poses, True, n, prior_r, prior_J, prior_g)
-        layout, n_data = self._data_layout()
-        m = n_data + sum(len(p) for p in prior_r)
-        r = np.empty(m)
-        g = np.empty(m, dtype=np.int64)
-        kins, joint_jacs = self._skeletons(shape, poses, True)
-        blocks = []
-        group = 0
-        for v, (view, cache, (row, has_p, has_n, Nc)) in enumerate(zip(self.views, self.caches, layout)):
-            k = self.pose_index[v]
-            w = view.corr.weights()
-            n_row = row + 3 * Nc * has_p
-            Jc = np.empty((3 * Nc * has_p + Nc * has_n, nv))
-            dM = Jc[: 3 * Nc].reshape(Nc, 3, nv) if has_p else np.empty((Nc, 3, nv))
-            vj = vertex_jacobian(self.model, shape, poses[k], view.corr.vertex, want_shape=self.fit_shape,
-                                 want_pose=self.fit_pose, cache=cache, out=dM, kin=kins[k],
-                                 joint_jac=joint_jacs.get(k))
-            diff = vj.posed.vertices - view.corr.target
-            if has_n:   # before the point rows are scaled in place: they hold dM
-                nrm = view.corr.normal
-                s = np.sqrt(view.normal_weight * w)
-                r[n_row: n_row + Nc] = s * np.sum(diff * nrm, axis=1)
-                np.matmul((s[:, None] * nrm)[:, None, :], dM, out=Jc[3 * Nc * has_p:, None, :])
-            if has_p:
-                s = np.sqrt(view.point_weight * w)
-                r[row: n_row] = (s[:, None] * diff).ravel()
-                g[row: n_row] = group + np.repeat(np.arange(Nc), 3) if view.robust else -1
-                group += Nc * view.robust
-                if np.any(s != 1.0):
-                    dM *= s[:, None, None]
-            if has_n:
-                g[n_row: n_row + Nc] = group + np.arange(Nc) if view.robust else -1
-                group += Nc * view.robust
-            blocks.append(Jc)
-        row = n_data
-        for pr, pg in zip(prior_r, prior_g):
-            r[row: row + len(pr)] = pr
-            g[row: row + len(pr)] = pg
-            row += len(pr)
-        blocks.append(np.concatenate(prior_J) if prior_J else np.zeros((0, n)))
-        return Evaluation(r, None, g, blocks=tuple(blocks))
-
     def _skeletons(self, shape, poses, jacobian: bool):
         """Per pose index: the skeleton's Kinematics and (if the shape is free and a Jacobian is
         wanted) its joint translation Jacobian. Views in one pose (a depth view and its floor
@@ -188,76 +141,68 @@ class FitProblem:
         """Residuals, groups and the dense Jacobian (m, n) at x; with `self.compact` (what `fit`
         sets) the Jacobian comes as blocks instead (`Evaluation.blocks`: per view its rows'
         compact Jacobian over the columns it touches, then the prior rows), for
-        `normal_equations`, and `Evaluation.J` is None."""
-        if self.compact and jacobian:
-            return self._evaluate_compact(x)
+        `normal_equations`, and `Evaluation.J` is None. The dense J is those blocks scattered into
+        their columns (each view's rows leave the other views' pose columns at zero)."""
         shape, poses = self.unpack(x)
         n = self.n_params
         nv = self.R * self.fit_shape + self.np_ * self.fit_pose    # columns one view touches
+        want = jacobian and nv > 0
         prior_r, prior_J, prior_g = [], [], []
         self._priors(shape, poses, jacobian, n, prior_r, prior_J, prior_g)
         layout, n_data = self._data_layout()
         m = n_data + sum(len(p) for p in prior_r)
         r = np.empty(m)
         g = np.empty(m, dtype=np.int64)
-        # With one view (or the shape alone) every entry of J gets written; otherwise each view's
-        # rows leave the other views' pose columns at zero.
-        J = None
-        if jacobian:
-            J = np.empty((m, n)) if len(self.poses0) == 1 or not self.fit_pose else np.zeros((m, n))
+        kins, joint_jacs = self._skeletons(shape, poses, want)
+        blocks = []
         group = 0
-        kins, joint_jacs = self._skeletons(shape, poses, jacobian and nv > 0)
         for v, (view, cache, (row, has_p, has_n, Nc)) in enumerate(zip(self.views, self.caches, layout)):
-            cols = self._view_columns(v)
-            want = jacobian and nv > 0
+            k = self.pose_index[v]
             w = view.corr.weights()
             n_row = row + 3 * Nc * has_p
-            # dM (Nc, 3, nv): the shape block, then this view's pose block. Where those columns
-            # are adjacent in J, vertex_jacobian writes straight into the point rows of J.
-            in_place = want and has_p and all(a[1].stop == b[1].start for a, b in zip(cols, cols[1:]))
-            dM = None
-            if in_place:
-                Jp = J[row: n_row].reshape(Nc, 3, n)
-                dM = Jp[:, :, cols[0][1].start: cols[-1][1].stop]
-            elif want:
-                dM = np.empty((Nc, 3, nv))
-            vj = vertex_jacobian(self.model, shape, poses[self.pose_index[v]], view.corr.vertex,
+            Jc = dM = None
+            if want:
+                # dM (Nc, 3, nv): the shape block, then the pose block; written straight into
+                # the point rows of the view's block when it has them
+                Jc = np.empty((3 * Nc * has_p + Nc * has_n, nv))
+                dM = Jc[: 3 * Nc].reshape(Nc, 3, nv) if has_p else np.empty((Nc, 3, nv))
+            vj = vertex_jacobian(self.model, shape, poses[k], view.corr.vertex,
                                  want_shape=want and self.fit_shape, want_pose=want and self.fit_pose,
-                                 cache=cache, out=dM, kin=kins[self.pose_index[v]],
-                                 joint_jac=joint_jacs.get(self.pose_index[v]))
+                                 cache=cache, out=dM, kin=kins[k], joint_jac=joint_jacs.get(k))
             diff = vj.posed.vertices - view.corr.target
-            if has_n:   # before the point rows are scaled in place: they may hold dM
+            if has_n:   # before the point rows are scaled in place: they hold dM
                 nrm = view.corr.normal
                 s = np.sqrt(view.normal_weight * w)
                 r[n_row: n_row + Nc] = s * np.sum(diff * nrm, axis=1)
                 if want:
                     # <dM, N> with N held fixed within this linearisation (seed eqs. 8, 10)
-                    proj = np.matmul((s[:, None] * nrm)[:, None, :], dM)[:, 0]
-                    for src, dst in cols:
-                        J[n_row: n_row + Nc, dst] = proj[:, src]
+                    np.matmul((s[:, None] * nrm)[:, None, :], dM, out=Jc[3 * Nc * has_p:, None, :])
             if has_p:
                 s = np.sqrt(view.point_weight * w)
                 r[row: n_row] = (s[:, None] * diff).ravel()
                 g[row: n_row] = group + np.repeat(np.arange(Nc), 3) if view.robust else -1
                 group += Nc * view.robust
-                if want and in_place:
-                    if np.any(s != 1.0):
-                        dM *= s[:, None, None]
-                elif want:
-                    Jp = J[row: n_row].reshape(Nc, 3, n)
-                    for src, dst in cols:
-                        np.multiply(dM[:, :, src], s[:, None, None], out=Jp[:, :, dst])
+                if want and np.any(s != 1.0):
+                    dM *= s[:, None, None]
             if has_n:
                 g[n_row: n_row + Nc] = group + np.arange(Nc) if view.robust else -1
                 group += Nc * view.robust
+            blocks.append(Jc)
         row = n_data
-        for pr, pj, pg in zip(prior_r, prior_J, prior_g):
-            k = len(pr)
-            r[row: row + k] = pr
-            g[row: row + k] = pg
-            if jacobian:
-                J[row: row + k] = pj
-            row += k
+        for pr, pg in zip(prior_r, prior_g):
+            r[row: row + len(pr)] = pr
+            g[row: row + len(pr)] = pg
+            row += len(pr)
+        if not jacobian:
+            return Evaluation(r, None, g)
+        J_prior = np.concatenate(prior_J) if prior_J else np.zeros((0, n))
+        if self.compact:
+            return Evaluation(r, None, g, blocks=tuple(blocks) + (J_prior,))
+        J = np.zeros((m, n))
+        for (start, stop, cols), Jc in zip(self._rows, blocks):
+            if Jc is not None and len(cols):
+                J[start:stop, cols] = Jc
+        J[n_data:] = J_prior
         return Evaluation(r, J, g)
 
     def normal_equations(self, ev: Evaluation, weights: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
