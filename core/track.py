@@ -999,8 +999,9 @@ def track_sequence(model: BodyModel, shape, sequence, posedb: PoseDB | None = No
     and, refined further, the forward pass's own, the better kept where it explains the depth
     better than the forward pass's pose ("backward" / "refined" in the frame's hypothesis).
     The start, which the forward pass reaches from a pose found from scratch, and stretches the
-    forward pass reached late are then tracked from the frames after them. Not for the database-only baseline (its frames are independent by design).
-    `tracker.backward_seconds` is its time, `tracker.revised` the frames it changed.
+    forward pass reached late are then tracked from the frames after them. Not for the
+    database-only baseline (its frames are independent by design). `tracker.backward_seconds`
+    is its time, `tracker.revised` the frames it changed.
 
     smooth: after the backward pass, the poses are smoothed over time (`smooth_frames`, a
     Gaussian of this many frames; 0: not). Like the backward pass it needs the later frames, so
@@ -1083,6 +1084,7 @@ def track_sequence(model: BodyModel, shape, sequence, posedb: PoseDB | None = No
     t1 = time.perf_counter()
     tracker.backward_iterations = len(tracker.revisit_schedule)
     later, before = frames[-1].pose, None
+    stopped = False
     for k in range(len(frames) - 2, -1, -1):
         f = frames[k]
         try:
@@ -1101,9 +1103,9 @@ def track_sequence(model: BodyModel, shape, sequence, posedb: PoseDB | None = No
         done = len(frames) - 1 - k
         if progress is not None and progress(share + (1 - share) * done / (len(frames) - 1),
                                              f"backward pass: frame {done}/{len(frames) - 1}"):
-            tracker.backward_seconds = time.perf_counter() - t1
-            return frames, tracker
-    if smooth > 0:
+            stopped = True
+            break
+    if smooth > 0 and not stopped:
         frames = smooth_frames(tracker, frames, smooth)
         tracker.smoothed = float(smooth)
     tracker.backward_seconds = time.perf_counter() - t1
@@ -1115,8 +1117,9 @@ def smooth_frames(tracker: "Tracker", frames: list[TrackFrame], sigma: float) ->
     joints posed again from them), within each run of consecutive frames: a skipped frame, or a
     time step over 1.5 times the median one (frames dropped by the camera), splits a run. The
     root's angles, whose range spans more than a turn, are unwrapped first (a heading of 179
-    and one of -181 degrees are the same) and brought back within their limits after; the others stay within theirs (a weighted mean of poses inside them). Scores and
-    hypotheses stay those of the fit."""
+    and one of -181 degrees are the same) and brought back within their limits after; the
+    others stay within theirs (a weighted mean of poses inside them). Scores and hypotheses stay
+    those of the fit."""
     from scipy.ndimage import gaussian_filter1d
 
     k = tracker.kernel

@@ -38,10 +38,9 @@ def vertex_areas(vertices: np.ndarray, triangles: np.ndarray) -> np.ndarray:
     return np.bincount(triangles.ravel(), weights=np.repeat(a / 3.0, 3), minlength=len(vertices))
 
 
-def dominant_bones(model: BodyModel, index: np.ndarray | None = None) -> np.ndarray:
-    """The bone with the largest skin weight of each vertex (all, or those of `index`) (n,)."""
-    W = model.weights if index is None else model.weights[index]
-    return np.asarray(W.toarray().argmax(axis=1)).ravel()     # dense: sparse argmax is slow
+def dominant_bones(model: BodyModel) -> np.ndarray:
+    """The bone with the largest skin weight of each vertex (V,)."""
+    return np.asarray(model.weights.toarray().argmax(axis=1)).ravel()     # dense: sparse argmax is slow
 
 
 def surface_subset(model: BodyModel, shape, n: int, min_per_bone: int = 6, seed: int = 0,
@@ -90,10 +89,10 @@ class PoseKernel:
         self.index = np.asarray(index, dtype=np.int64)
         # rest: the person's rest vertices and their normals (V, 3) each, when the caller has
         # them (the full mesh's normals are most of a kernel's set-up)
-        full, normals = rest if rest is not None else (None, None)
-        if full is None:
+        if rest is None:
             full = model.rest_vertices(shape)
-            normals = vertex_normals(full, model.triangles)
+            rest = (full, vertex_normals(full, model.triangles))
+        full, normals = rest
         self.X = full[self.index]
         self.normals0 = normals[self.index]
         self.W = model.weights[self.index].toarray()

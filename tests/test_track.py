@@ -14,7 +14,8 @@ from core.posedb import (PERMUTATIONS, build_posedb, default_poses, end_effector
                          save_posedb)
 from core.segment import segment_person
 from core.synth import named_pose, synthesize
-from core.track import RESET_SCHEDULE, TRACK_SCHEDULE, Tracker, TrackWarning, track_sequence, write_track
+from core.track import (RESET_SCHEDULE, SMOOTH_SIGMA, TRACK_SCHEDULE, Tracker, TrackWarning, track_sequence,
+                        write_track)
 
 CAM = Camera.preset("kinect1").resized(320, 240)
 
@@ -662,6 +663,27 @@ def test_the_backward_pass_mends_the_frames_after_a_jump_from_the_later_ones(mod
     # sequence 18.0, 11.6, 13.5 against 21.6, 16.6, 15.5 mm
     assert after[:, 1].mean() < 0.7 * after[:, 0].mean()
     assert (whole[:, 1] < whole[:, 0]).all()
+
+
+def test_a_stop_in_the_backward_pass_keeps_the_forward_poses_it_had_not_reached(model, walk):
+    """progress() returning True in the backward pass ends the run: every frame is returned, the
+    frames the pass had not reached with their forward poses, and the smoothing (which needs the
+    whole pass) is not applied; its time so far is recorded."""
+    seq, truth, shape = walk
+    short = _subsequence(seq, range(12))
+    forward, _ = track_sequence(model, shape, short, posedb=None, backward=False)
+
+    def stop_after_four(fraction, message):
+        return message.startswith("backward pass: frame 4/")
+
+    frames, tracker = track_sequence(model, shape, short, posedb=None, progress=stop_after_four)
+    assert [f.index for f in frames] == [f.index for f in forward]
+    # the pass runs from frame 10 down; stopped after 4 of them, frames 0..6 are the forward ones
+    for f, g in zip(frames[:7], forward[:7]):
+        assert np.array_equal(f.pose, g.pose) and f.hypothesis == g.hypothesis
+    assert tracker.smoothed == 0.0 and tracker.backward_seconds > 0
+    whole, tracker = track_sequence(model, shape, short, posedb=None)
+    assert tracker.smoothed == SMOOTH_SIGMA
 
 
 def test_the_backward_pass_refines_a_forward_pose_that_stopped_short(model, body):
