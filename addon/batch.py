@@ -71,8 +71,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--no-posedb", action="store_true", help="track without the pose database")
     p.add_argument("--no-backward", action="store_true",
                    help="the forward pass alone, as in real time: no backward pass from the later frames")
-    p.add_argument("--backward-iterations", type=positive_int, default=12, metavar="N",
-                   help="ICP iterations per frame of each of the backward pass's two fits (the forward pass runs 5)")
+    p.add_argument("--backward-iterations", type=positive_int, metavar="N",
+                   help="ICP iterations per frame of each of the backward pass's two fits (default: the "
+                        "panel's Backward Iterations; the forward pass runs 5)")
     p.add_argument("--track-out", default="", help="folder for track.json and track.bvh")
     p.add_argument("--frame-start", type=int, default=1, help="frame number of the sequence's first frame")
     outputs(p)
@@ -184,7 +185,8 @@ def cmd_personalize(args) -> dict:
     if args.track:
         _run_op(bpy.ops.scan_to_rig.track, sequence=args.track, posedb=args.posedb, use_posedb=not args.no_posedb,
                 output_dir=args.track_out, frame_start=args.frame_start, backward=not args.no_backward,
-                backward_iterations=args.backward_iterations, rig=arm.name)
+                rig=arm.name, **({} if args.backward_iterations is None
+                                 else {"backward_iterations": args.backward_iterations}))
     written = _exports(arm.name, exports)
     blend = save_blend(args.out)
     return {"blend": str(blend), "exports": written, **_summary(arm)}

@@ -202,7 +202,7 @@ class TrackInputs:
     output_dir: where track.json and track.bvh go ('' = not written); backward: after the
     forward pass, track the recorded frames again from the last to the first, keep the better
     fit of each and smooth the motion (False: the forward pass alone, as in real time);
-    backward_iterations: ICP iterations per frame of that pass (`Tracker.revisit_iterations`)."""
+    backward_iterations: ICP iterations per frame of that pass (None: `Tracker.revisit_iterations`)."""
 
     sequence: str = ""
     posedb: str = ""
@@ -211,7 +211,7 @@ class TrackInputs:
     pixel: tuple | None = None
     output_dir: str = ""
     backward: bool = True
-    backward_iterations: int = 12
+    backward_iterations: int | None = None
 
     def check(self) -> None:
         if not self.sequence:
@@ -222,7 +222,7 @@ class TrackInputs:
         for p in (self.intrinsics, self.posedb if self.use_posedb else ""):
             if p and not Path(p).is_file():
                 raise InputError(p, "file not found")
-        if self.backward and self.backward_iterations < 1:
+        if self.backward and self.backward_iterations is not None and self.backward_iterations < 1:
             raise InputError(None, f"the backward pass needs at least 1 iteration per frame, got {self.backward_iterations}")
 
 
@@ -315,7 +315,8 @@ def run_track(prepared: PreparedTrack, progress=None) -> TrackOutcome:
 
     frames, tracker = track_sequence(prepared.model, prepared.shape, seq, prepared.posedb, inputs.pixel,
                                      progress=report, backward=inputs.backward,
-                                     revisit_iterations=inputs.backward_iterations)
+                                     **({} if inputs.backward_iterations is None
+                                        else {"revisit_iterations": inputs.backward_iterations}))
     if not frames:
         if stopped:
             raise Cancelled("cancelled before the first frame was tracked")

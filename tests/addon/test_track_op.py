@@ -186,14 +186,17 @@ def test_the_panels_backward_pass_setting_reaches_the_tracker(tracked, registere
 
 
 def test_the_panels_backward_iterations_reach_the_tracker(tracked, registered, model, shape, sequence, tmp_path):
-    """The panel's Backward Iterations default to the tracker's own and set the backward pass's
-    ICP iterations per frame (a quicker pass for a long recording without numba)."""
+    """The panel's Backward Iterations (and the operator's) default to the tracker's own and set
+    the backward pass's ICP iterations per frame (a quicker pass for a long recording without
+    numba)."""
     _, _, full = tracked
     assert full["backward_pass"]["iterations"] == track.Tracker.revisit_iterations
     bpy.ops.wm.read_factory_settings(use_empty=True)
     new_rig(model, shape, "Quick")
     settings = bpy.context.scene.scan_to_rig
     assert settings.track_backward_iterations == track.Tracker.revisit_iterations
+    op_default = bpy.ops.scan_to_rig.track.get_rna_type().properties["backward_iterations"].default
+    assert op_default == track.Tracker.revisit_iterations            # a script's call without the panel
     settings.track_backward_iterations = 2
     out = tmp_path / "quick"
     assert bpy.ops.scan_to_rig.track(sequence=str(sequence), output_dir=str(out)) == {"FINISHED"}
