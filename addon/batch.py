@@ -44,7 +44,7 @@ PACKAGE = "scan_to_rig"
 
 
 def _parser() -> argparse.ArgumentParser:
-    from ..core.cli import positive_int
+    from ..core.app.cli import positive_int
 
     ap = argparse.ArgumentParser(prog="batch.py", description="Scan to Rig headless runs (see the module docstring)")
     sub = ap.add_subparsers(dest="command", required=True)
@@ -135,7 +135,7 @@ def save_blend(path) -> Path:
     import bpy
 
     from ..core.errors import InputError
-    from ..core.fileio import atomic_path
+    from ..core.io.files import atomic_path
 
     path = Path(path).resolve()
     with atomic_path(path, suffix=".blend") as tmp:
@@ -195,10 +195,10 @@ def cmd_personalize(args) -> dict:
 def _view_points(person, person_path: Path, view: str, model_from_cam) -> "np.ndarray":
     """The person's depth points of `view` (N, 3) in the model frame: the depth image named in
     person.json, segmented again (no fit)."""
-    from ..core.camera import Camera, load_intrinsics, transform
-    from ..core.depthio import read_depth
+    from ..core.io.camera import Camera, load_intrinsics, transform
+    from ..core.io.depth import read_depth
     from ..core.errors import InputError
-    from ..core.segment import segment_person
+    from ..core.fit.segment import segment_person
 
     inputs = person.extra.get("inputs", {}) or {}
     if not inputs.get(view):
@@ -226,10 +226,10 @@ def cmd_build(args) -> dict:
     from . import animation
     from .jobs import cached_model, read_track_json
     from .rig import build_person_rig
-    from ..core.camera import invert
+    from ..core.io.camera import invert
     from ..core.errors import InputError
-    from ..core.model import DEFAULT_MODEL
-    from ..core.person import load_person, sha256
+    from ..core.body.model import DEFAULT_MODEL
+    from ..core.body.person import load_person, sha256
 
     exports = _check_outputs(args)
     person_path = Path(args.person).resolve()

@@ -17,7 +17,7 @@ Unreal's FBX importers turn into their forward axis:
 `export_rig` selects only the rig's armature and body (not the depth points), exports with
 `use_selection`, and restores the selection, the active object, the object mode and the current
 frame afterwards, also when the export fails. The file is written to a temporary name beside the
-destination and moved into place (core.fileio.atomic_path).
+destination and moved into place (core.io.files.atomic_path).
 """
 from __future__ import annotations
 
@@ -27,7 +27,7 @@ import bpy
 
 from .rig import rig_body
 from ..core.errors import InputError
-from ..core.fileio import atomic_path
+from ..core.io.files import atomic_path
 
 FORMATS = {"GLB": ".glb", "FBX": ".fbx"}
 

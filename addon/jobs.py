@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from ..core.errors import InputError, ScanToRigError
-from ..core.model import DEFAULT_MODEL, load_model
+from ..core.body.model import DEFAULT_MODEL, load_model
 
 _MODELS: dict = {}
 
@@ -133,7 +133,7 @@ class PersonalizeInputs:
 
 @dataclass
 class PersonalizeOutcome:
-    """A finished fit. fit: core.personalize.PersonFit; view: the name of the view whose pose the
+    """A finished fit. fit: core.fit.personalize.PersonFit; view: the name of the view whose pose the
     rig takes (the front image, or the scan); pose (3 + D,); points (N, 3) that view's points in
     the model frame (m); doc: the `inputs` of person.json; written: (person.json, rest.obj) or ()."""
 
@@ -151,9 +151,9 @@ class PersonalizeOutcome:
 def run_personalize(inputs: PersonalizeInputs, progress=None) -> PersonalizeOutcome:
     """Fit a person as `python -m core personalize` does (and write person.json / rest.obj when
     inputs.output_dir is set). Safe to run in a worker thread: it does not touch bpy."""
-    from ..core.camera import Camera, load_intrinsics
-    from ..core.person import write_fit
-    from ..core.personalize import personalize_depth, personalize_scan
+    from ..core.io.camera import Camera, load_intrinsics
+    from ..core.body.person import write_fit
+    from ..core.fit.personalize import personalize_depth, personalize_scan
 
     inputs.check()
     model_path = Path(inputs.model) if inputs.model else DEFAULT_MODEL
@@ -168,7 +168,7 @@ def run_personalize(inputs: PersonalizeInputs, progress=None) -> PersonalizeOutc
         fit = personalize_scan(model, inputs.scan, progress=progress)
         doc = {"scan": inputs.scan}
     else:
-        from ..core.meshio import write_obj
+        from ..core.io.mesh import write_obj
 
         with tempfile.TemporaryDirectory(prefix="scan_to_rig_") as tmp:
             # the core reads scans from files (units, up axis, heading are found there)
@@ -229,8 +229,8 @@ class TrackInputs:
 @dataclass
 class PreparedTrack:
     """Everything a tracking run reads before it starts (cheap, on the main thread, so that bad
-    inputs are reported at once): sequence (core.sequence.Sequence: metadata only), posedb
-    (core.posedb.PoseDB or None)."""
+    inputs are reported at once): sequence (core.synth.sequence.Sequence: metadata only), posedb
+    (core.track.posedb.PoseDB or None)."""
 
     inputs: TrackInputs
     model: object
@@ -241,7 +241,7 @@ class PreparedTrack:
 
 @dataclass
 class TrackOutcome:
-    """A finished (or cancelled) tracking run. frames: core.track.TrackFrame list, the frames done
+    """A finished (or cancelled) tracking run. frames: core.track.tracker.TrackFrame list, the frames done
     (all of them unless cancelled); camera_from_model (4, 4): the tracker's model frame in the
     sequence's camera (OpenCV, m); fps: the sequence's frame rate; points (N, 3): the first
     tracked frame's person points in the model frame (m; empty when its segmentation failed);
@@ -268,9 +268,9 @@ class TrackOutcome:
 
 def prepare_track(inputs: TrackInputs, model, shape) -> PreparedTrack:
     """Read the sequence's metadata and the pose database; every problem is an InputError."""
-    from ..core.camera import load_intrinsics
-    from ..core.posedb import load_posedb
-    from ..core.sequence import read_sequence
+    from ..core.io.camera import load_intrinsics
+    from ..core.track.posedb import load_posedb
+    from ..core.synth.sequence import read_sequence
 
     inputs.check()
     camera = load_intrinsics(inputs.intrinsics) if inputs.intrinsics else None
@@ -283,8 +283,8 @@ def prepare_track(inputs: TrackInputs, model, shape) -> PreparedTrack:
 
 def _first_points(prepared: PreparedTrack, frame, cam_from_model, pixel) -> np.ndarray:
     """The person's depth points of tracked `frame` in the tracker's model frame (N, 3)."""
-    from ..core.camera import invert, transform
-    from ..core.segment import segment_person
+    from ..core.io.camera import invert, transform
+    from ..core.fit.segment import segment_person
 
     seq = prepared.sequence
     depth = seq.frame(frame.index)
@@ -297,12 +297,13 @@ def _first_points(prepared: PreparedTrack, frame, cam_from_model, pixel) -> np.n
 
 
 def run_track(prepared: PreparedTrack, progress=None) -> TrackOutcome:
-    """Track the sequence (core.track.track_sequence) and write track.json / track.bvh when
+    """Track the sequence (core.track.tracker.track_sequence) and write track.json / track.bvh when
     inputs.output_dir is set. progress(fraction, message) returning True stops the tracker after
     the frame it is on: the outcome then holds the frames done so far (cancelled=True). No frame
     tracked: an InputError, or Cancelled when the run was cancelled first. No bpy: runs in a
     worker thread."""
-    from ..core.track import track_sequence, write_track
+    from ..core.track.tracker import track_sequence
+    from ..core.track.trackfile import write_track
 
     inputs, seq = prepared.inputs, prepared.sequence
     stopped = []
@@ -338,38 +339,11 @@ def read_track_json(path, model) -> TrackOutcome:
     """A track.json written by `python -m core track` (or the Track operator) as a TrackOutcome
     for `model`: the frames' poses and times, the camera frame, the skipped frames. Its bones and
     pose layout must be the model's; every problem is an InputError naming the file."""
-    from ..core.fileio import read_document
-    from ..core.track import TRACK_FORMAT, TRACK_VERSION, TrackFrame
+    from ..core.track.trackfile import read_track
 
-    path = Path(path)
-    doc = read_document(path, "track file", TRACK_FORMAT, TRACK_VERSION)
-    try:
-        if list(doc["bone_names"]) != list(model.bone_names):
-            raise InputError(path, "its bones are not the body model's")
-        if list(doc["dof_layout"]) != list(model.summary()["dof_layout"]):
-            raise InputError(path, "its pose layout does not match the body model's (another model file?)")
-        fps = float(doc["fps"])
-        cam = np.asarray(doc["camera_from_model"], dtype=np.float64).reshape(4, 4)
-        frames = []
-        for f in doc["frames"]:
-            pose = np.asarray(f["pose"], dtype=np.float64)
-            joints = np.array([f["joints"][n] for n in model.bone_names], dtype=np.float64)
-            frames.append(TrackFrame(int(f["index"]), float(f["time"]), pose, joints,
-                                     float(f.get("fit_score_m", np.nan)), str(f.get("hypothesis", "")),
-                                     float(f.get("seconds", 0.0))))
-        skipped = list(doc.get("skipped_frames", []))
-        inputs = dict(doc.get("inputs", {}))
-    except InputError:
-        raise
-    except (KeyError, TypeError, ValueError, AttributeError) as e:
-        raise InputError(path, f"incomplete track file ({type(e).__name__}: {e})") from e
-    if not frames:
-        raise InputError(path, "the track has no frames")
-    if any(f.pose.shape != (model.dofs.size,) or not np.all(np.isfinite(f.pose)) for f in frames):
-        raise InputError(path, f"every frame's pose must be {model.dofs.size} finite numbers")
-    times = np.array([f.time for f in frames])
-    if not (np.isfinite(fps) and fps > 0) or np.any(np.diff(times) <= 0):
-        raise InputError(path, "the frame rate must be positive and the frame times increasing")
+    track = read_track(path, model)
+    path, frames, cam, fps, skipped, inputs = (track.path, track.frames, track.camera_from_model, track.fps,
+                                               track.skipped, track.inputs)
     bvh = path.with_suffix(".bvh")
     return TrackOutcome(frames=frames, camera_from_model=cam, fps=fps, n_frames=len(frames) + len(skipped),
                         cancelled=False, points=np.zeros((0, 3)), skipped=skipped,

@@ -16,7 +16,7 @@ from .jobs import (BackgroundJob, Cancelled, PersonalizeInputs, TrackInputs, pre
                    run_track)
 from .props import CAMERA_ITEMS, EXPORT_ITEMS, SOURCE_ITEMS
 from ..core.errors import InputError, ScanToRigError
-from ..core.model import DEFAULT_MODEL
+from ..core.body.model import DEFAULT_MODEL
 
 # The interactive fit running in a worker thread (at most one at a time).
 _RUNNING: list = []
@@ -265,7 +265,7 @@ class SCAN_TO_RIG_OT_personalize(ScanToRigOperator, JobProgressUI, bpy.types.Ope
         return self._build(context, outcome)
 
     def _build(self, context, outcome):
-        from ..core.person import sha256
+        from ..core.body.person import sha256
 
         model, fit = outcome.model, outcome.fit
         shipped = outcome.model_path.resolve() == DEFAULT_MODEL.resolve()

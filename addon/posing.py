@@ -5,7 +5,7 @@ Why the mapping is exact. Blender poses a bone as
 
     pose_b = pose_parent @ rest_parent^-1 @ rest_b @ basis_b,     deform_b = pose_b @ rest_b^-1
 
-and the core's bone transform g_b (model rest -> posed, `core.kinematics`) composes the same way,
+and the core's bone transform g_b (model rest -> posed, `core.body.kinematics`) composes the same way,
 g_b = g_parent @ [rotation of b's DOFs about b's rest head]. So deform_b == g_b for every bone
 when each bone's basis is the rotation of its own DOFs written in its rest frame. We build every
 Blender bone so that its rest frame (Bone.matrix_local's 3x3) equals `model.frames[b]` exactly
@@ -27,8 +27,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..core.kinematics import rodrigues
-from ..core.rig import bone_frame
+from ..core.body.kinematics import rodrigues
+from ..core.body.rig import bone_frame
 
 # Blender rotation modes the rig uses: they are part of the mapping above.
 ROOT_ROTATION_MODE = "QUATERNION"

@@ -8,7 +8,7 @@ import bpy
 from bpy.props import (BoolProperty, CollectionProperty, EnumProperty, FloatProperty, IntProperty, IntVectorProperty,
                        PointerProperty, StringProperty)
 
-from ..core.camera import PRESETS
+from ..core.io.camera import PRESETS
 
 SOURCE_ITEMS = [
     ("DEPTH", "Depth Images", "Front and (optionally) back depth image of the person"),

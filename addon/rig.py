@@ -188,7 +188,7 @@ def build_person_rig(model, shape, pose=None, *, name: str = "Person", points=No
                      info: dict | None = None, matrix_world=None, context=None) -> PersonRig:
     """Build the rig of one person (see the module docstring) and return its datablocks.
 
-    model: core.model.BodyModel; shape (R,) its coefficients; pose (3 + D,) or None (rest pose);
+    model: core.body.model.BodyModel; shape (R,) its coefficients; pose (3 + D,) or None (rest pose);
     points (N, 3) model-frame points to show beside it, or None; parent: the collection to put
     the new collection in (default: the scene's); info: extra JSON-able data for the `scan_to_rig`
     custom property (e.g. model_path, model_sha256, inputs, person_json); matrix_world (4, 4):

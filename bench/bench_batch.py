@@ -5,8 +5,8 @@ memory of each worker.
 Issue 8: "Benchmark: throughput (people per minute) with 1 and 2 workers, and memory per worker."
 
 The inputs are N held-out MakeHuman bodies (keys --first-key ..) written by
-``core.synth.synth_command`` (pose "scan", both views, Kinect v1 intrinsics and noise, 2.8 m) into
-one folder; each configuration runs ``core.batch.run_batch`` on that folder into a fresh output
+``core.synth.render.synth_command`` (pose "scan", both views, Kinect v1 intrinsics and noise, 2.8 m) into
+one folder; each configuration runs ``core.app.batch.run_batch`` on that folder into a fresh output
 folder, so nothing is skipped. Throughput = people done / wall time of the whole batch, which
 includes starting the workers (a spawned interpreter each, importing numpy/scipy and loading the
 model once). "s per person" is the mean wall time of one input inside its worker, "CPU s" the
@@ -37,14 +37,14 @@ import time  # noqa: E402
 from collections import defaultdict  # noqa: E402
 from pathlib import Path  # noqa: E402
 
-from core.batch import read_summary, run_batch  # noqa: E402
+from core.app.batch import read_summary, run_batch
 
 
 def make_inputs(root: Path, people: int, first_key: int) -> float:
     """N synthetic pairs under root/person_KK/; returns the seconds it took."""
-    from core.makehuman import BodySampler
-    from core.model import load_model
-    from core.synth import synth_command
+    from core.body.makehuman import BodySampler
+    from core.body.model import load_model
+    from core.synth.render import synth_command
 
     t0 = time.perf_counter()
     model, sampler = load_model(), BodySampler()

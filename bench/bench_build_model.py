@@ -227,8 +227,8 @@ def _compare(space, lam_svd: np.ndarray, vt: np.ndarray) -> dict:
 
 
 def bench_stages(sizes: list[int], runs: int, svd_runs: int) -> dict[int, dict]:
-    from core import makehuman
-    from core.shape_space import build_shape_space
+    from core.body import makehuman
+    from core.body.shape_space import build_shape_space
 
     can_reset = _reset_peak()
     print("## Stages (one process; peak RSS = this process's high-water mark during the stage, "
@@ -350,7 +350,7 @@ def main(argv=None) -> int:
                     print(f"| {S} | {c['max_rel_eig']:.2e} | {c['min_cos']:.12f} | {c['max_angle']:.2e} "
                           f"| {c['min_vec_cos']:.9f} ({c['worst_vec']}) | {c['gap']:.3f} |")
             print()
-        from core.makehuman import N_BODY
+        from core.body.makehuman import N_BODY
         p3 = 3 * N_BODY
         print(f"Not run: PCA through the explicit 3P x 3P covariance (3P = {p3}): the float64 "
               f"matrix alone is {p3 * p3 * 8 / GB:.1f} GB ({p3 * p3 * 8 / 2**30:.1f} GiB), beyond "

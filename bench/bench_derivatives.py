@@ -30,11 +30,11 @@ from scipy.optimize import least_squares  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from core.energies import Correspondences, vertex_jacobian  # noqa: E402
-from core.fitting import FitProblem, Priors, View  # noqa: E402
-from core.model import load_model  # noqa: E402
-from core.skinning import vertex_normals  # noqa: E402
-from core.solver import SolverOptions, levenberg_marquardt  # noqa: E402
+from core.fit.energies import Correspondences, vertex_jacobian
+from core.fit.problem import FitProblem, Priors, View
+from core.body.model import load_model
+from core.body.skinning import vertex_normals
+from core.fit.solver import SolverOptions, levenberg_marquardt
 
 
 def make_problem(model, n, seed):

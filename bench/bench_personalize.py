@@ -12,7 +12,7 @@ the overlay picture. No ground truth exists: say so."
 Three parts; each prints Markdown tables (nothing is asserted, timings included):
 
 1. Depth path. Held-out MakeHuman bodies (``BodySampler.heldout(key)``, keys --first-key ..),
-   each written by ``core.synth.synth_command`` (pose "scan", front view and a turned-around,
+   each written by ``core.synth.render.synth_command`` (pose "scan", front view and a turned-around,
    slightly re-posed back view, Kinect v1 intrinsics 640x480 and Kinect v1 noise, the distance
    drawn uniformly in [--min-distance, --max-distance] per body from --seed) into a temporary
    folder, then ``personalize_depth(model, front.png, back.png, camera)``. Only that call is
@@ -61,13 +61,20 @@ from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
 
-from core.camera import Camera, transform  # noqa: E402
-from core.meshio import read_mesh  # noqa: E402
-from core.model import load_model  # noqa: E402
-from core.personalize import (personalize, personalize_depth, personalize_scan,  # noqa: E402
-                              turned_pose, view_from_points, visible_vertices)
-from core.skinning import vertex_normals  # noqa: E402
-from core.synth import named_pose, synth_command  # noqa: E402
+from core.io.camera import Camera, transform
+from core.io.mesh import read_mesh
+from core.body.model import load_model
+from core.fit.personalize import (
+    personalize,
+    personalize_depth,
+    personalize_scan,
+    view_from_points,
+    visible_vertices,
+)
+from core.body.poses import turned_pose
+from core.body.skinning import vertex_normals
+from core.body.poses import named_pose
+from core.synth.render import synth_command
 
 DEFAULT_PCD = REPO.parent / "shared" / "data" / "real" / "five_people.pcd"
 DEFAULT_OUT = REPO / "out" / "bench_personalize"
@@ -315,7 +322,7 @@ def run_real(model, args, out: Path) -> dict | None:
         print(f"Skipped: {pcd} is absent.\n")
         return None
     try:
-        from core.depthio import read_point_cloud
+        from core.io.depth import read_point_cloud
 
         cloud = read_point_cloud(pcd)
     except Exception as e:
@@ -471,7 +478,7 @@ def main(argv=None) -> int:
           f"{os.cpu_count()} CPUs; OMP/OPENBLAS/MKL_NUM_THREADS=1, {affinity}.\n")
     t = time.perf_counter()
     model = load_model()
-    from core.makehuman import BodySampler
+    from core.body.makehuman import BodySampler
 
     sampler = BodySampler()
     print(f"Model: {model.n_vertices} vertices, {model.n_components} shape components, {model.dofs.size} pose "

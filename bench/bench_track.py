@@ -6,7 +6,7 @@ synthetic front/back pair (not from the true shape)."
 
 For every held-out body (``--bodies``, MakeHuman ``BodySampler.heldout(key)``):
 
-1. Personalization. ``core.synth.synth_command`` writes the body's front/back pair (pose "scan",
+1. Personalization. ``core.synth.render.synth_command`` writes the body's front/back pair (pose "scan",
    Kinect v1 640x480, Kinect v1 noise, at the body's distance) and ``personalize_depth`` fits the
    shape. The tracker gets that fitted shape, never the true one.
 2. For every clip (``--clips``) and image size (``--sizes``; the 640x480 size only for the clips
@@ -97,14 +97,20 @@ from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
 
-from core.camera import Camera, transform  # noqa: E402
-from core.model import load_model  # noqa: E402
-from core.personalize import personalize_depth  # noqa: E402
-from core.posedb import load_posedb  # noqa: E402
-from core.sequence import (_retarget_bvh, parse_size, place_motion, read_sequence, read_truth,  # noqa: E402
-                           synth_sequence_command)
-from core.synth import synth_command  # noqa: E402
-from core.track import track_sequence  # noqa: E402
+from core.io.camera import Camera, transform
+from core.body.model import load_model
+from core.fit.personalize import personalize_depth
+from core.track.posedb import load_posedb
+from core.synth.sequence import (
+    _retarget_bvh,
+    parse_size,
+    place_motion,
+    read_sequence,
+    read_truth,
+    synth_sequence_command,
+)
+from core.synth.render import synth_command
+from core.track.tracker import track_sequence
 
 DEFAULT_CMU = REPO.parent / "shared" / "data" / "cmu"
 DEFAULT_OUT = REPO / "out" / "bench_track"
@@ -686,7 +692,7 @@ def main(argv=None) -> int:
           f"{os.cpu_count()} CPUs; OMP/OPENBLAS/MKL_NUM_THREADS=1, {affinity}.\n")
     t = time.perf_counter()
     model = load_model()
-    from core.makehuman import BodySampler
+    from core.body.makehuman import BodySampler
 
     sampler = BodySampler()
     posedb = load_posedb(args.posedb, model=model)
@@ -697,7 +703,7 @@ def main(argv=None) -> int:
           f"{'every clip' if 'all' in args.big_clips else ', '.join(args.big_clips) or 'no clip'}); "
           f"at most {args.frames} frames at 30 fps; Kinect v1 noise; seed {args.seed}.\n")
 
-    from core import track_jit
+    from core.track import kernels_numba as track_jit
 
     warm = track_jit.warm_up()          # compiled before any timed run (none without numba)
     if track_jit.AVAILABLE:

@@ -233,19 +233,19 @@ def _depth_image(W=64, H=48) -> np.ndarray:
 
 
 def _camera(W=64, H=48):
-    from core.camera import Camera
+    from core.io.camera import Camera
 
     return Camera(W, H, 58.5, 58.5, (W - 1) / 2, (H - 1) / 2, 0.001)
 
 
 def _make_png(d: Path) -> Path:
-    from core.depthio import write_depth_png
+    from core.io.depth import write_depth_png
 
     return write_depth_png(d / "depth.png", _depth_image() / 1000.0)
 
 
 def _read_png(p: Path):
-    from core.depthio import read_depth
+    from core.io.depth import read_depth
 
     read_depth(p)
     return read_depth(p, _camera())
@@ -262,7 +262,7 @@ def _make_npz(d: Path) -> Path:
 
 
 def _read_depth_array(p: Path):
-    from core.depthio import read_depth
+    from core.io.depth import read_depth
 
     return read_depth(p, _camera())
 
@@ -293,7 +293,7 @@ def _make_pcd(data: str):
 
 
 def _read_cloud(p: Path):
-    from core.depthio import read_point_cloud
+    from core.io.depth import read_point_cloud
 
     c = read_point_cloud(p)
     if c.grid is not None:
@@ -302,7 +302,7 @@ def _read_cloud(p: Path):
 
 
 def _read_scan(p: Path):
-    from core.depthio import read_scan
+    from core.io.depth import read_scan
 
     return read_scan(p)
 
@@ -393,7 +393,7 @@ def _make_bvh(d: Path) -> Path:
 
 
 def _read_bvh(p: Path):
-    from core.bvh import read_bvh
+    from core.io.bvh import read_bvh
 
     m = read_bvh(p)
     _, P = m.world()
@@ -409,7 +409,7 @@ def _make_intrinsics(d: Path) -> Path:
 
 
 def _read_intrinsics(p: Path):
-    from core.camera import load_intrinsics
+    from core.io.camera import load_intrinsics
 
     return load_intrinsics(p)
 
@@ -419,7 +419,7 @@ _MODEL_CACHE: dict = {}
 
 def shipped_model():
     """The shipped model and its path (loaded once)."""
-    from core.model import DEFAULT_MODEL, load_model
+    from core.body.model import DEFAULT_MODEL, load_model
 
     if "model" not in _MODEL_CACHE:
         _MODEL_CACHE["model"] = load_model(DEFAULT_MODEL)
@@ -427,7 +427,7 @@ def shipped_model():
 
 
 def _make_person(d: Path) -> Path:
-    from core.person import write_person
+    from core.body.person import write_person
 
     model, path = shipped_model()
     pose = np.zeros(3 + model.dofs.size)
@@ -439,7 +439,7 @@ def _make_person(d: Path) -> Path:
 
 
 def _read_person(p: Path):
-    from core.person import load_person
+    from core.body.person import load_person
 
     model, path = shipped_model()
     return load_person(p, model, path)
@@ -449,7 +449,7 @@ def _make_model(d: Path) -> Path:
     """A valid model file of the shipped model cut to 2 shape components (small and quick)."""
     from dataclasses import replace
 
-    from core.model import save_model
+    from core.body.model import save_model
 
     model, _ = shipped_model()
     small = replace(model, basis=model.basis[:2], variances=model.variances[:2])
@@ -457,7 +457,7 @@ def _make_model(d: Path) -> Path:
 
 
 def _read_model(p: Path):
-    from core.model import load_model
+    from core.body.model import load_model
 
     m = load_model(p)
     m.summary()
@@ -465,7 +465,7 @@ def _read_model(p: Path):
 
 
 def _make_posedb(d: Path) -> Path:
-    from core.posedb import build_posedb, default_poses, save_posedb
+    from core.track.posedb import build_posedb, default_poses, save_posedb
 
     model, _ = shipped_model()
     db = build_posedb(model, default_poses(model, 20, 0), {"source": "fuzz seed"})
@@ -474,14 +474,14 @@ def _make_posedb(d: Path) -> Path:
 
 
 def _read_posedb(p: Path):
-    from core.posedb import load_posedb
+    from core.track.posedb import load_posedb
 
     model, _ = shipped_model()
     return load_posedb(p, model)
 
 
 def _make_sequence_folder(d: Path) -> Path:
-    from core.depthio import write_depth_png
+    from core.io.depth import write_depth_png
 
     seq = d / "sequence"
     seq.mkdir()
@@ -493,7 +493,7 @@ def _make_sequence_folder(d: Path) -> Path:
 
 
 def _read_sequence(p: Path):
-    from core.sequence import read_sequence
+    from core.synth.sequence import read_sequence
 
     s = read_sequence(p)
     for _ in s.iter_frames():

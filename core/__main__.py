@@ -1,6 +1,6 @@
 """`python -m core ...`: the command line of Scan to Rig (see core/cli.py)."""
 import sys
 
-from .cli import main
+from .app.cli import main
 
 sys.exit(main())

@@ -8,9 +8,9 @@ here, and sample_scans/README.md says what each folder holds and how it was made
                scanner-like frame (Y up, a fixed random heading and offset, metres), as
                bench/bench_personalize.py part 2 makes them; truth.json and truth_rest.obj
     sequence/  4 s at 30 fps, 320x240, Kinect v1 noise, of body 7 performing the project's own
-               motion (core.motions): `python -m core synth-sequence --bvh
+               motion (core.body.motions): `python -m core synth-sequence --bvh
                sample_scans/motion/wave_march_squat.bvh --shape-seed 7 --size 320x240 ...`
-    motion/    that motion as BVH (core.motions.write_motion_bvh, on the mean body's skeleton)
+    motion/    that motion as BVH (core.body.motions.write_motion_bvh, on the mean body's skeleton)
 
 Run from the repository root:  PYTHONPATH=. .venv/bin/python scripts/make_sample_scans.py
 (add --out DIR to write elsewhere). It replaces the four folders and leaves README.md alone.
@@ -31,8 +31,8 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from core.fileio import write_text_atomic  # noqa: E402
-from core.meshio import write_obj  # noqa: E402
+from core.io.files import write_text_atomic
+from core.io.mesh import write_obj
 
 PAIR_KEY = 7            # held-out body of the pair and the sequence
 SCAN_KEY = 8            # held-out body of the full scan (another person)
@@ -64,7 +64,8 @@ def make_scan(out: Path, model, sampler) -> dict:
     """scan/scan.ply (binary PLY, posed mesh, triangles), truth.json, truth_rest.obj."""
     import trimesh
 
-    from core.synth import named_pose, posed_heads
+    from core.body.poses import named_pose
+    from core.synth.render import posed_heads
 
     out.mkdir(parents=True, exist_ok=True)
     params, verts = sampler.heldout(SCAN_KEY)
@@ -121,9 +122,9 @@ def main(argv=None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
 
-    from core.makehuman import BodySampler
-    from core.model import load_model
-    from core.motions import DEFAULT_FPS, MOTION_NAME, project_motion, write_motion_bvh
+    from core.body.makehuman import BodySampler
+    from core.body.model import load_model
+    from core.body.motions import DEFAULT_FPS, MOTION_NAME, project_motion, write_motion_bvh
 
     model = load_model()
     sampler = BodySampler()

@@ -10,7 +10,7 @@ from support import REPO, SHARED_DATA  # noqa: F401
 
 @pytest.fixture(scope="session")
 def model():
-    from core.model import DEFAULT_MODEL, load_model
+    from core.body.model import DEFAULT_MODEL, load_model
 
     if not DEFAULT_MODEL.exists():
         pytest.skip(f"shipped model {DEFAULT_MODEL} is missing (python -m core build-model --out it)")
@@ -19,7 +19,7 @@ def model():
 
 @pytest.fixture(scope="session")
 def sampler():
-    from core import makehuman
+    from core.body import makehuman
 
     try:
         return makehuman.BodySampler(makehuman.asset_root())

@@ -2,7 +2,7 @@
 status 2, no traceback and no output left behind. The README's table ("Bad input: what you
 get") lists each case with the message the user gets and the test id here.
 
-Cases run in-process (`core.cli.main(argv)` returns the exit code). Almost all of them fail
+Cases run in-process (`core.app.cli.main(argv)` returns the exit code). Almost all of them fail
 before any fitting; the few graceful results (a person cut by the image border, an empty frame
 in a sequence) run one short fit or three tracked frames.
 
@@ -24,7 +24,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from core.cli import main
+from core.app.cli import main
 from support import REPO
 
 SAMPLES = REPO / "sample_scans"
@@ -105,8 +105,8 @@ def _two_people(tmp: Path) -> Path:
 
 def _person(tmp: Path, change: Callable[[dict], dict] | None = None, name: str = "person.json") -> Path:
     """A valid person.json of the shipped model (zero shape, no fit needed), optionally changed."""
-    from core.model import DEFAULT_MODEL, load_model
-    from core.person import person_document
+    from core.body.model import DEFAULT_MODEL, load_model
+    from core.body.person import person_document
 
     model = load_model(DEFAULT_MODEL)
     doc = person_document(model, DEFAULT_MODEL, np.zeros(model.n_components),
@@ -139,7 +139,7 @@ def _seq_case(edit: Callable[[Path], Path]):
 
 
 def _model_arrays() -> dict:
-    from core.model import DEFAULT_MODEL
+    from core.body.model import DEFAULT_MODEL
 
     with np.load(DEFAULT_MODEL, allow_pickle=False) as z:
         return {k: z[k] for k in z.files}
@@ -466,12 +466,12 @@ def test_empty_and_corrupt_frames_in_a_sequence_are_skipped(tmp_path, capsys):
 # --- outputs: checked before the work, never half-written --------------------------------------
 
 def test_unwritable_output_is_refused_before_fitting(tmp_path, capsys, monkeypatch):
-    import core.personalize
+    import core.fit.personalize
 
     def no_fit(*a, **k):
         raise AssertionError("fitted before checking the output folder")
 
-    monkeypatch.setattr(core.personalize, "personalize_depth", no_fit)
+    monkeypatch.setattr(core.fit.personalize, "personalize_depth", no_fit)
     _w(tmp_path / "afile", "x")
     code, err = _run(capsys, _depth(tmp_path, PAIR / "front.png")[:-1] + [tmp_path / "afile" / "sub"])
     assert code == 2 and "is a file, not a folder" in err
@@ -513,7 +513,7 @@ def test_no_reader_unpickles():
 def test_check_writable_folder_names_the_folder_and_why(tmp_path, where):
     """The helper the commands can call before their work (see the README's bad-input table)."""
     from core.errors import InputError
-    from core.fileio import check_writable_folder
+    from core.io.files import check_writable_folder
 
     if where == "under-a-file":
         _w(tmp_path / "afile", "x")

@@ -15,12 +15,20 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from core.batch import (SUMMARY_COLUMNS, BatchSettings, add_batch_parser, cmd_batch, discover_inputs,
-                        previous_state, read_summary, run_batch)
-from core.camera import load_intrinsics
-from core.depthio import read_depth, write_depth_png
+from core.app.batch import (
+    SUMMARY_COLUMNS,
+    BatchSettings,
+    add_batch_parser,
+    cmd_batch,
+    discover_inputs,
+    previous_state,
+    read_summary,
+    run_batch,
+)
+from core.io.camera import load_intrinsics
+from core.io.depth import read_depth, write_depth_png
 from core.errors import InputError, ScanToRigError
-from core.synth import synth_command
+from core.synth.render import synth_command
 from support import REPO
 
 SAMPLE_SCAN = REPO / "sample_scans" / "scan"
@@ -318,7 +326,7 @@ def test_batch_tracks_sequences_with_the_person_beside_them(pool_run, tmp_path):
 # --- Ctrl-C -------------------------------------------------------------------------------------
 
 CLI = ("import argparse, sys\n"
-       "from core.batch import add_batch_parser\n"
+       "from core.app.batch import add_batch_parser\n"
        "p = argparse.ArgumentParser()\n"
        "add_batch_parser(p.add_subparsers(dest='command', required=True))\n"
        "a = p.parse_args(sys.argv[1:])\n"

@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from core.skinning import normalize, vertex_normals
+from core.body.skinning import normalize, vertex_normals
 from support import random_pose
 
 

@@ -8,12 +8,12 @@ import sys
 import numpy as np
 import pytest
 
-from core.build_model import build_from_makehuman, build_from_meshes, rig_targets
+from core.body.build import build_from_makehuman, build_from_meshes, rig_targets
 from core.errors import InputError
-from core.meshio import write_obj
-from core.model import FORMAT_VERSION, load_model, save_model
-from core.rig import load_rig
-from core.shape_space import build_shape_space
+from core.io.mesh import write_obj
+from core.body.model import FORMAT_VERSION, load_model, save_model
+from core.body.rig import load_rig
+from core.body.shape_space import build_shape_space
 from support import REPO
 
 

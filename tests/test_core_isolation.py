@@ -10,9 +10,10 @@ from support import REPO
 SCRIPT = """
 import importlib, pkgutil, sys
 import core
-for m in (m for m in pkgutil.iter_modules(core.__path__) if m.name != "__main__"):
-    importlib.import_module("core." + m.name)
-from core import makehuman
+for m in pkgutil.walk_packages(core.__path__, "core."):
+    if not m.name.endswith("__main__"):
+        importlib.import_module(m.name)
+from core.body import makehuman
 try:
     makehuman.asset_root()
 except makehuman.AssetError:

@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from core.camera import Camera
-from core.depthio import Cloud, read_depth, read_point_cloud, read_scan, write_depth_png
+from core.io.camera import Camera
+from core.io.depth import Cloud, read_depth, read_point_cloud, read_scan, write_depth_png
 from core.errors import InputError
 
 CAM = Camera.preset("kinect1", 160, 120)

@@ -4,11 +4,17 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from core import energies
-from core.energies import (Correspondences, d_normal, d_normal_gradient, d_point, d_point_gradient,
-                           vertex_jacobian)
-from core.fitting import FitProblem, Priors, View
-from core.skinning import normalize
+from core.fit import energies
+from core.fit.energies import (
+    Correspondences,
+    d_normal,
+    d_normal_gradient,
+    d_point,
+    d_point_gradient,
+    vertex_jacobian,
+)
+from core.fit.problem import FitProblem, Priors, View
+from core.body.skinning import normalize
 from support import random_pose
 
 H = 1e-6          # central differences in float64: truncation ~h^2, round-off ~1e-16/h

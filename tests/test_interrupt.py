@@ -21,8 +21,8 @@ PAIR = REPO / "sample_scans" / "pair"
 @pytest.fixture(scope="module")
 def person(tmp_path_factory):
     """person.json with the sample person's true shape (the tracker only needs the shape)."""
-    from core.model import DEFAULT_MODEL, load_model
-    from core.person import write_person
+    from core.body.model import DEFAULT_MODEL, load_model
+    from core.body.person import write_person
 
     if not (SEQUENCE / "frame_00000.png").exists():
         pytest.skip("sample_scans/sequence is missing")

@@ -4,8 +4,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from core.kinematics import (DofSet, ancestors_matrix, forward_kinematics,
-                             joint_translation_jacobian, rodrigues)
+from core.body.kinematics import (
+    DofSet,
+    ancestors_matrix,
+    forward_kinematics,
+    joint_translation_jacobian,
+    rodrigues,
+)
 
 
 def _chain(rng, B=5):

@@ -1,4 +1,4 @@
-"""core.makehuman: MakeHuman assets, macro blending and the adult body sampler."""
+"""core.body.makehuman: MakeHuman assets, macro blending and the adult body sampler."""
 from __future__ import annotations
 
 import gzip
@@ -8,7 +8,7 @@ import json
 import numpy as np
 import pytest
 
-from core import makehuman as mh
+from core.body import makehuman as mh
 
 try:
     ROOT = mh.asset_root()

@@ -7,8 +7,16 @@ import math
 import numpy as np
 import pytest
 
-from core.measure import (MEASUREMENTS, circumference, hull_perimeter, measure_body, measure_shape,
-                          mesh_edges, section_points, trunk_edges)
+from core.fit.measure import (
+    MEASUREMENTS,
+    circumference,
+    hull_perimeter,
+    measure_body,
+    measure_shape,
+    mesh_edges,
+    section_points,
+    trunk_edges,
+)
 
 
 def tube(centre_xy, a: float, b: float, n: int = 720, rings: int = 5, height: float = 1.0):
@@ -101,7 +109,7 @@ def test_measurements_follow_a_scaled_body(model):
 
 
 def test_measurements_grow_with_height_and_weight(model, sampler):
-    from core.personalize import shape_for_height
+    from core.fit.personalize import shape_for_height
 
     short, tall = measure_shape(model, shape_for_height(model, 1.6)), measure_shape(model, shape_for_height(model, 1.85))
     assert short["height"] == pytest.approx(1.6, abs=2e-3) and tall["height"] == pytest.approx(1.85, abs=2e-3)

@@ -1,11 +1,11 @@
-"""The project's own motion (core.motions): within the joint limits, smooth, standing on the
+"""The project's own motion (core.body.motions): within the joint limits, smooth, standing on the
 floor, and a BVH round trip that `synth-sequence --bvh` renders back to the same joints."""
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from core.motions import DEFAULT_FPS, keyframes, project_motion, write_motion_bvh
+from core.body.motions import DEFAULT_FPS, keyframes, project_motion, write_motion_bvh
 
 
 @pytest.fixture(scope="module")
@@ -51,12 +51,12 @@ def test_motion_is_smooth_and_stands_on_the_floor(model, motion):
 
 
 def test_motion_bvh_round_trip_and_render(model, motion, tmp_path):
-    from core.bvh import read_bvh
-    from core.camera import transform
-    from core.model import DEFAULT_MODEL
-    from core.person import write_person
-    from core.retarget import retarget
-    from core.sequence import read_truth, synth_sequence_command
+    from core.io.bvh import read_bvh
+    from core.io.camera import transform
+    from core.body.model import DEFAULT_MODEL
+    from core.body.person import write_person
+    from core.body.retarget import retarget
+    from core.synth.sequence import read_truth, synth_sequence_command
 
     path = write_motion_bvh(tmp_path / "motion.bvh", model, motion)
     back = read_bvh(path)

@@ -1,5 +1,5 @@
-"""The project's everyday motions (core.motions.MOTIONS) and the default pose database made from
-them (core.posedb.default_poses, the shipped core/data/posedb_default.npz): every motion within
+"""The project's everyday motions (core.body.motions.MOTIONS) and the default pose database made from
+them (core.track.posedb.default_poses, the shipped core/data/posedb_default.npz): every motion within
 the joint limits and on the floor, mirrored frames really mirror, the motions do what their names
 say (a run's knees fold, a sitter's hips and knees reach ~90 deg, ...), and the shipped database
 holds poses near running and sitting frames."""
@@ -8,9 +8,18 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from core.motions import AIRBORNE, DEFAULT_FPS, JACK_HOP, JACK_PERIOD, MOTIONS, mirror_poses
-from core.posedb import (DEFAULT_MOTION_VARIANTS, MOTION_SHARE, build_posedb, canonical, default_motion_poses,
-                         default_poses, default_provenance, load_posedb, pose_feature)
+from core.body.motions import AIRBORNE, DEFAULT_FPS, JACK_HOP, JACK_PERIOD, MOTIONS, mirror_poses
+from core.track.posedb import (
+    DEFAULT_MOTION_VARIANTS,
+    MOTION_SHARE,
+    build_posedb,
+    canonical,
+    default_motion_poses,
+    default_poses,
+    default_provenance,
+    load_posedb,
+    pose_feature,
+)
 
 
 @pytest.fixture(scope="module")
@@ -223,8 +232,8 @@ def test_a_motion_database_holds_poses_near_running_and_sitting(model, motions):
 @pytest.mark.parametrize("name", ["run", "sit-stand"])
 def test_motion_command_writes_any_project_motion_as_bvh(model, motions, tmp_path, name, capsys):
     """`python -m core motion --name NAME` writes that motion; read back it has every frame."""
-    from core.bvh import read_bvh
-    from core.cli import main
+    from core.io.bvh import read_bvh
+    from core.app.cli import main
 
     out = tmp_path / f"{name}.bvh"
     assert main(["motion", "--name", name, "--fps", "30", "--out", str(out)]) == 0
@@ -233,7 +242,7 @@ def test_motion_command_writes_any_project_motion_as_bvh(model, motions, tmp_pat
 
 
 def test_motion_and_posedb_commands_refuse_bad_numbers(tmp_path, capsys):
-    from core.cli import main
+    from core.app.cli import main
 
     assert main(["motion", "--fps", "0", "--out", str(tmp_path / "m.bvh")]) == 2
     assert "--fps must be within (0, 1000], got 0" in capsys.readouterr().err

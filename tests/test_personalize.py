@@ -10,12 +10,13 @@ import numpy as np
 import pytest
 import trimesh
 
-from core.camera import load_intrinsics
-from core.depthio import read_depth, write_depth_png
-from core.meshio import read_mesh
-from core.person import load_person, sha256
-from core.personalize import personalize_depth, personalize_scan
-from core.synth import named_pose, synth_command
+from core.io.camera import load_intrinsics
+from core.io.depth import read_depth, write_depth_png
+from core.io.mesh import read_mesh
+from core.body.person import load_person, sha256
+from core.fit.personalize import personalize_depth, personalize_scan
+from core.body.poses import named_pose
+from core.synth.render import synth_command
 from support import REPO
 
 
@@ -118,7 +119,8 @@ def test_full_scan_in_another_frame_and_units(model, sampler, tmp_path):
 def test_floor_contacts_hold_the_lowest_sole_vertices_and_stop_penetration(model):
     """One-sided floor terms: every sole vertex below the floor, plus the lowest few of each foot,
     get a plane constraint; sole vertices above the floor (a rolled foot, the arch) are left free."""
-    from core.personalize import floor_contacts, sole_vertices
+    from core.fit.personalize import floor_contacts
+    from core.body.poses import sole_vertices
 
     soles = sole_vertices(model)
     feet = np.sign(model.mean[soles, 0])
@@ -214,9 +216,10 @@ def test_cli_bad_inputs_give_one_clear_line_and_write_nothing(pairs, tmp_path):
 def test_real_kinect_frame_one_view_fit(model):
     """The real Kinect v1 frame (five_people.pcd): the nearest person, seen from the back, fits
     with small residuals both ways (no ground truth exists for this frame)."""
-    from core.camera import Camera
-    from core.depthio import read_point_cloud
-    from core.personalize import personalize, turned_pose, view_from_points
+    from core.io.camera import Camera
+    from core.io.depth import read_point_cloud
+    from core.fit.personalize import personalize, view_from_points
+    from core.body.poses import turned_pose
     from support import SHARED_DATA
 
     path = SHARED_DATA / "real" / "five_people.pcd"

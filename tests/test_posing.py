@@ -6,8 +6,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from core.rig import bone_frame
-from core.skinning import blend_transforms, skin_points
+from core.body.rig import bone_frame
+from core.body.skinning import blend_transforms, skin_points
 from repo_package import repo_module
 from support import random_pose
 

@@ -1,6 +1,6 @@
 """The visual report on a tiny synthetic case: a depth pair of a held-out body with the person set
 to its true shape and poses, a short rendered sequence of the project's motion, and track.json
-files written by core.track.write_track from the true poses (one moved 2 cm sideways). The
+files written by core.track.tracker.write_track from the true poses (one moved 2 cm sideways). The
 pictures must be real images of the expected size, the HTML must reference only files that
 exist, and the numbers must be the ones the inputs imply."""
 from __future__ import annotations
@@ -14,16 +14,25 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from core.camera import Camera, transform
+from core.io.camera import Camera, transform
 from core.errors import InputError
-from core.report import BODY_SIZE, DPI, FIT_SIZE, STRIP_SIZE, TRACK_SIZE, read_track, tracking_errors, write_report
+from core.app.report import (
+    BODY_SIZE,
+    DPI,
+    FIT_SIZE,
+    STRIP_SIZE,
+    TRACK_SIZE,
+    read_track,
+    tracking_errors,
+    write_report,
+)
 
 KEY = 3
 SHIFT = 0.02        # m: the "tracked" poses are the true ones moved this far along the model's x
 
 
 def _track(path, model, shape, truth, shift: float, sequence):
-    from core.track import TrackFrame, write_track
+    from core.track.trackfile import TrackFrame, write_track
 
     T = truth["camera_from_model"]
     frames = []
@@ -40,11 +49,11 @@ def _track(path, model, shape, truth, shift: float, sequence):
 
 @pytest.fixture(scope="module")
 def case(model, sampler, tmp_path_factory):
-    from core.model import DEFAULT_MODEL
-    from core.motions import project_motion
-    from core.person import write_person
-    from core.sequence import read_truth, render_sequence
-    from core.synth import synth_command
+    from core.body.model import DEFAULT_MODEL
+    from core.body.motions import project_motion
+    from core.body.person import write_person
+    from core.synth.sequence import read_truth, render_sequence
+    from core.synth.render import synth_command
 
     d = tmp_path_factory.mktemp("report")
     synth_command(KEY, "both", "scan", "kinect1", 2.8, "kinect1", d / "pair", seed=0, model=model, sampler=sampler)

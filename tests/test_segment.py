@@ -10,10 +10,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from core.camera import Camera
-from core.depthio import estimate_intrinsics, normals_from_depth, unproject
+from core.io.camera import Camera
+from core.io.depth import estimate_intrinsics, normals_from_depth, unproject
 from core.errors import InputError
-from core.segment import fit_floor, head_split, segment_person
+from core.fit.segment import fit_floor, head_split, segment_person
 from support import SHARED_DATA
 
 CAM = Camera.preset("kinect1", 320, 240)
@@ -401,7 +401,7 @@ def real_frame():
     pytest.importorskip("pypcd4", reason="pypcd4 is not installed in this environment")
     if not REAL.is_file():
         pytest.skip(f"real depth frame {REAL} is absent")
-    from core.depthio import read_point_cloud
+    from core.io.depth import read_point_cloud
 
     return read_point_cloud(REAL)
 
@@ -504,7 +504,7 @@ def test_a_walker_cut_into_legs_and_upper_body_is_joined():
 
 
 def test_follow_person_tracks_a_moving_person_and_hands_back_when_lost():
-    from core.segment import NORMAL_JUMP, follow_person, pixel_normals
+    from core.fit.segment import NORMAL_JUMP, follow_person, pixel_normals
 
     depth0, _ = render([person_cyl(-0.2, 2.8), person_box(1.1, 3.0)], noise=0.002)
     P, valid = grid(depth0)
@@ -523,8 +523,8 @@ def test_follow_person_tracks_a_moving_person_and_hands_back_when_lost():
     few = pixel_normals(zimg, CAM, nxt.pixels[::50, 0], nxt.pixels[::50, 1])
     ok = np.any(few, axis=1) & both[::50]
     assert ok.mean() > 0.7 and np.median(np.einsum("ij,ij->i", few[ok], full[::50][ok])) > 0.99
-    # the tracker's compiled copy (core.track_jit) gives the same normals, border pixels included
-    from core import track_jit
+    # the tracker's compiled copy (core.track.kernels_numba) gives the same normals, border pixels included
+    from core.track import kernels_numba as track_jit
 
     if track_jit.AVAILABLE:
         u = np.concatenate([nxt.pixels[:, 0], [0, CAM.width - 1, 5, 5]])

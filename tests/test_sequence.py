@@ -8,11 +8,21 @@ import shutil
 import numpy as np
 import pytest
 
-from core.camera import Camera, transform
-from core.depthio import write_depth_png
+from core.io.camera import Camera, transform
+from core.io.depth import write_depth_png
 from core.errors import InputError
-from core.sequence import (Sequence, frame_numbers, parse_size, place_motion, read_sequence, read_truth,
-                           render_sequence, resample_indices, resample_poses, synth_sequence_command)
+from core.synth.sequence import (
+    Sequence,
+    frame_numbers,
+    parse_size,
+    place_motion,
+    read_sequence,
+    read_truth,
+    render_sequence,
+    resample_indices,
+    resample_poses,
+    synth_sequence_command,
+)
 
 CAM = Camera.preset("kinect1", 320, 240)
 SMALL = Camera(32, 24, 30.0, 30.0, 15.5, 11.5)
@@ -20,12 +30,12 @@ SMALL = Camera(32, 24, 30.0, 30.0, 15.5, 11.5)
 
 def _bent_arm_motion(model, n=6):
     """Poses from rest to bent elbows and a raised right arm, the root sliding 10 cm to +X."""
-    from core.synth import _bend, _turn
+    from core.body.poses import bend, turn
 
     end = model.zero_pose()
-    _bend(model, end, "LeftForeArm", 60.0)
-    _bend(model, end, "RightForeArm", 45.0)
-    _turn(model, end, "RightArm", [1.0, 0.0, 0.0], -30.0)
+    bend(model, end, "LeftForeArm", 60.0)
+    bend(model, end, "RightForeArm", 45.0)
+    turn(model, end, "RightArm", [1.0, 0.0, 0.0], -30.0)
     w = np.linspace(0.0, 1.0, n)[:, None]
     poses = w * end
     poses[:, 0] = np.linspace(0.0, 0.10, n)
@@ -77,7 +87,7 @@ def test_first_frame_stands_on_the_floor_and_jumps_are_kept(model, tmp_path):
 
 
 def test_joints_reproject_onto_the_body(rendered, model):
-    from core.synth import render_depth
+    from core.synth.render import render_depth
 
     out, _, _ = rendered
     truth = read_truth(out)
@@ -99,7 +109,7 @@ def test_joints_reproject_onto_the_body(rendered, model):
 
 
 def test_read_sequence_reads_the_render_back(rendered, model):
-    from core.synth import render_depth, scene_meshes
+    from core.synth.render import render_depth, scene_meshes
 
     out, _, _ = rendered
     seq = read_sequence(out)
@@ -176,7 +186,7 @@ def test_resampling_picks_nearest_frames_and_interpolates_the_root():
 
 
 def test_place_motion_faces_the_camera_and_starts_at_the_origin(model):
-    from core.personalize import turned_pose, yaw_index
+    from core.body.poses import turned_pose, yaw_index
 
     poses = np.repeat(turned_pose(model, math.radians(70.0))[None], 4, axis=0)
     poses[:, :2] = [0.8, -0.4]
@@ -210,13 +220,13 @@ def test_synth_sequence_from_bvh_round_trip(model, tmp_path, fps):
     """Our poses written as a 120 fps BVH and read back by synth-sequence: at 30 fps the frames
     are every fourth pose, turned to face the camera and moved to the origin; at 25 fps the root
     translation is interpolated between the nearest BVH frames."""
-    pytest.importorskip("core.retarget")
-    from core.bvh import write_motion
-    from core.model import DEFAULT_MODEL
-    from core.person import write_person
-    from core.personalize import turned_pose
-    from core.retarget import pose_to_bvh_motion
-    from core.synth import named_pose
+    pytest.importorskip("core.body.retarget")
+    from core.io.bvh import write_motion
+    from core.body.model import DEFAULT_MODEL
+    from core.body.person import write_person
+    from core.body.poses import turned_pose
+    from core.body.retarget import pose_to_bvh_motion
+    from core.body.poses import named_pose
 
     n = 13
     walk = named_pose(model, "walk")

@@ -4,10 +4,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from core.energies import Correspondences
-from core.fitting import Priors, View, fit
-from core.skinning import vertex_normals
-from core.solver import SolverOptions, robust_rho_and_weight
+from core.fit.energies import Correspondences
+from core.fit.problem import Priors, View, fit
+from core.body.skinning import vertex_normals
+from core.fit.solver import SolverOptions, robust_rho_and_weight
 from support import random_pose
 
 

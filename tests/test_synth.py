@@ -8,12 +8,23 @@ import math
 import numpy as np
 import pytest
 
-from core.camera import Camera, camera_from_model, load_intrinsics, transform
+from core.io.camera import Camera, camera_from_model, load_intrinsics, transform
 from core.errors import InputError
-from core.synth import (NOISE_MODELS, POSE_NAMES, add_kinect_noise, disparity_step, face_normals,
-                        grid_mesh, incidence_angles, named_pose, noise_sigma, perturb,
-                        render_depth, rest_arm_abduction, synth_command, synthesize, turn_around,
-                        write_synth, ray_directions)
+from core.synth.render import (
+    NOISE_MODELS,
+    add_kinect_noise,
+    disparity_step,
+    face_normals,
+    grid_mesh,
+    incidence_angles,
+    noise_sigma,
+    render_depth,
+    synth_command,
+    synthesize,
+    write_synth,
+    ray_directions,
+)
+from core.body.poses import POSE_NAMES, named_pose, perturb, rest_arm_abduction, turn_around
 
 CAM = Camera.preset("kinect1")
 

@@ -6,16 +6,24 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from core.camera import Camera, invert, transform
-from core.depthio import normals_from_depth
+from core.io.camera import Camera, invert, transform
+from core.io.depth import normals_from_depth
 from core.errors import InputError
-from core.features import geodesic_extrema
-from core.posedb import (PERMUTATIONS, build_posedb, default_poses, end_effectors, load_posedb, pose_feature,
-                         save_posedb)
-from core.segment import segment_person
-from core.synth import named_pose, synthesize
-from core.track import (RESET_SCHEDULE, SMOOTH_SIGMA, TRACK_SCHEDULE, Tracker, TrackWarning, track_sequence,
-                        write_track)
+from core.track.features import geodesic_extrema
+from core.track.posedb import (
+    PERMUTATIONS,
+    build_posedb,
+    default_poses,
+    end_effectors,
+    load_posedb,
+    pose_feature,
+    save_posedb,
+)
+from core.fit.segment import segment_person
+from core.body.poses import named_pose
+from core.synth.render import synthesize
+from core.track.tracker import RESET_SCHEDULE, SMOOTH_SIGMA, TRACK_SCHEDULE, Tracker, TrackWarning, track_sequence
+from core.track.trackfile import write_track
 
 CAM = Camera.preset("kinect1").resized(320, 240)
 
@@ -55,7 +63,7 @@ def test_pose_feature_ignores_heading_and_position(model):
     pose = named_pose(model, "walk")
     moved = pose.copy()
     moved[:3] += (0.5, -1.0, 0.1)
-    from core.personalize import yaw_index
+    from core.body.poses import yaw_index
 
     moved[yaw_index(model)] += 1.3
     assert np.allclose(pose_feature(model, None, pose), pose_feature(model, None, moved), atol=1e-9)
@@ -76,7 +84,7 @@ def test_geodesic_extrema_pruned_search_matches_the_full_one(model, body):
     points as taking the minimum over complete runs."""
     from scipy.sparse.csgraph import dijkstra
 
-    from core.features import pixel_graph
+    from core.track.features import pixel_graph
 
     rest, _ = body
     _, seg = _frame(model, rest, named_pose(model, "walk"), seed=3)
@@ -96,12 +104,12 @@ def test_geodesic_extrema_pruned_search_matches_the_full_one(model, body):
 
 @pytest.mark.parametrize("name, seed", [("walk", 3), ("scan", 1), ("relaxed", 7)])
 def test_compiled_geodesic_extrema_match_scipy_dijkstra(model, body, name, seed):
-    """The compiled pixel graph and Dijkstra (core.track_jit) give the same graph distances as
+    """The compiled pixel graph and Dijkstra (core.track.kernels_numba) give the same graph distances as
     scipy's csgraph, with and without a search limit, and so the same extrema."""
     from scipy.sparse.csgraph import dijkstra
 
-    from core.features import pixel_graph
-    from core.track_jit import graph_dijkstra, pixel_neighbours
+    from core.track.features import pixel_graph
+    from core.track.kernels_numba import graph_dijkstra, pixel_neighbours
 
     _needs_jit(True)
     rest, _ = body
@@ -126,7 +134,7 @@ def test_screening_keeps_the_hypothesis_that_fits(model, body, n_coarse):
     headings, another stance), after two iterations each only the best is refined on, and that
     is the one near the truth, ending within a few centimetres of it; also when the two
     screening iterations run on the coarse level (300 vertices and points, the default)."""
-    from core.personalize import yaw_index
+    from core.body.poses import yaw_index
 
     rest, shape = body
     truth = named_pose(model, "walk")
@@ -155,7 +163,7 @@ def test_a_raised_arm_out_of_reach_of_the_local_fit_is_anchored_on_its_extremum(
     does not explain, so `Tracker.anchors` gives it to the right arm's tip; the local fit with
     that anchor brings the hand up, without it the gated correspondences leave it down; on the
     fitted pose no anchor is left."""
-    from core.motions import project_motion
+    from core.body.motions import project_motion
 
     rest, shape = body
     motion = project_motion(model)
@@ -237,9 +245,9 @@ def test_track_command_writes_track_json_and_bvh(model, sampler, tmp_path):
     import subprocess
     import sys
 
-    from core.bvh import read_bvh
-    from core.model import DEFAULT_MODEL
-    from core.person import write_person
+    from core.io.bvh import read_bvh
+    from core.body.model import DEFAULT_MODEL
+    from core.body.person import write_person
     from support import REPO, SHARED_DATA
 
     clip = SHARED_DATA / "cmu" / "131_01.bvh"
@@ -302,7 +310,8 @@ def test_smoothing_follows_runs_of_frames_and_keeps_headings_and_limits(model):
     one across it; a heading of 179 degrees next to one of -179 (the same turn, 2 degrees
     apart) is smoothed as such, not averaged to 0; every pose stays within the joint limits; the
     joints are those of the smoothed pose."""
-    from core.track import TrackFrame, smooth_frames
+    from core.track.tracker import smooth_frames
+    from core.track.trackfile import TrackFrame
 
     rng = np.random.default_rng(0)
     tracker = Tracker(model, np.zeros(model.n_components), CAM, None, cam_from_model=np.eye(4))
@@ -348,7 +357,7 @@ def test_smoothing_follows_runs_of_frames_and_keeps_headings_and_limits(model):
 # --- the fast kernels ------------------------------------------------------------------------
 
 def _needs_jit(jit: bool) -> None:
-    from core import track_jit
+    from core.track import kernels_numba as track_jit
 
     if jit and not track_jit.AVAILABLE:
         pytest.skip("numba is not installed (or SCAN_TO_RIG_JIT=0): only the numpy kernels run")
@@ -358,9 +367,9 @@ def _needs_jit(jit: bool) -> None:
 def test_pose_kernel_matches_the_general_model_code(model, rng, jit):
     """The tracker's specialised kinematics, skinning and pose Jacobian on a vertex subset agree
     with BodyModel.kinematics / pose / posed_joints and energies.vertex_jacobian, both in numpy
-    and compiled (core.track_jit), and so does the pose Jacobian with finite differences."""
-    from core.energies import vertex_jacobian
-    from core.track_fast import PoseKernel, normal_equations, plane_normal_equations, surface_subset
+    and compiled (core.track.kernels_numba), and so does the pose Jacobian with finite differences."""
+    from core.fit.energies import vertex_jacobian
+    from core.track.kernels_numpy import PoseKernel, normal_equations, plane_normal_equations, surface_subset
     from support import random_pose
 
     _needs_jit(jit)
@@ -430,7 +439,7 @@ def test_nearest_pairs_match_kd_tree_queries_both_ways(rng):
     from scipy.spatial import cKDTree
 
     _needs_jit(True)
-    from core.track_jit import nearest_pairs
+    from core.track.kernels_numba import nearest_pairs
 
     for na, npts, bound in ((300, 500, 0.15), (250, 480, 0.35), (40, 500, 0.05), (0, 100, 0.1), (20, 0, 0.1)):
         A = rng.normal(0, 1, (na, 3)) * [0.2, 0.15, 0.5]
@@ -456,7 +465,7 @@ def walk(model, sampler, tmp_path_factory):
     """36 frames (30 fps, 320x240, Kinect v1 noise) of CMU 131_01 on held-out body 4 at 2.6 m,
     and that body's shape (its projection into the shape space: these tests are about tracking,
     not personalization)."""
-    from core.sequence import read_sequence, read_truth, synth_sequence_command
+    from core.synth.sequence import read_sequence, read_truth, synth_sequence_command
     from support import SHARED_DATA
 
     clip = SHARED_DATA / "cmu" / "131_01.bvh"
@@ -529,8 +538,8 @@ def test_compiled_icp_iteration_matches_the_numpy_one(model, body):
 def test_compiled_kernels_track_as_the_numpy_ones(model, walk):
     """With and without numba the tracker (look-ups and searches included) follows the walk
     to the same joints: the compiled kernels change the speed, not the result."""
-    from core.posedb import load_posedb
-    from core.track import track_sequence
+    from core.track.posedb import load_posedb
+    from core.track.tracker import track_sequence
 
     _needs_jit(True)
     seq, truth, shape = walk
@@ -561,7 +570,13 @@ def side_step(model, sampler, tmp_path_factory):
     """40 frames of the CMU walk 131_01 on held-out body 4, facing the camera at 2.6 m, while the
     whole body slides sideways at 3 cm per frame (0.9 m/s) from 0.6 m left to 0.6 m right: a
     motion that frame-to-frame tracking follows, until frames are dropped."""
-    from core.sequence import _retarget_bvh, place_motion, read_sequence, read_truth, synth_sequence_command
+    from core.synth.sequence import (
+        _retarget_bvh,
+        place_motion,
+        read_sequence,
+        read_truth,
+        synth_sequence_command,
+    )
     from support import SHARED_DATA
 
     clip = SHARED_DATA / "cmu" / "131_01.bvh"
@@ -604,11 +619,11 @@ def test_a_sideways_jump_is_followed_at_once(model, side_step):
 
 @pytest.fixture(scope="module")
 def wave_jump(model, sampler, tmp_path_factory):
-    """The project's wave-march-squat motion (`core.motions`), 45 frames, held-out body 4 at 2.6 m,
+    """The project's wave-march-squat motion (`core.body.motions`), 45 frames, held-out body 4 at 2.6 m,
     320x240, with frames 6..19 dropped: the right arm jumps from hanging to raised above the
     shoulder between two frames."""
-    from core.motions import project_motion
-    from core.sequence import place_motion, read_sequence, read_truth, synth_sequence_command
+    from core.body.motions import project_motion
+    from core.synth.sequence import place_motion, read_sequence, read_truth, synth_sequence_command
 
     _, verts = sampler.heldout(4)
     rest = verts[: model.n_vertices]
@@ -692,8 +707,8 @@ def test_the_backward_pass_refines_a_forward_pose_that_stopped_short(model, body
     from): the backward pass refines the frame's own pose by its iterations (hypothesis
     "refined") and keeps it, nearer the truth than the forward pose; without revisit_refine what it may keep is no nearer (the
     turned-away fit, measured 325 mm off: front and back are alike in depth)."""
-    from core.personalize import yaw_index
-    from core.track import TrackFrame
+    from core.body.poses import yaw_index
+    from core.track.trackfile import TrackFrame
 
     rest, shape = body
     view, seg = _frame(model, rest, named_pose(model, "walk"), seed=1)
@@ -729,7 +744,7 @@ def test_the_backward_pass_refines_a_forward_pose_that_stopped_short(model, body
 def sit_jump(model, sampler, tmp_path_factory):
     """CMU 75_17 (sitting down), 40 frames, held-out body 4 at 2.6 m, 320x240, with frames
     10..24 dropped: standing before the jump, sitting down or seated after it."""
-    from core.sequence import read_sequence, read_truth, synth_sequence_command
+    from core.synth.sequence import read_sequence, read_truth, synth_sequence_command
     from support import SHARED_DATA
 
     clip = SHARED_DATA / "cmu" / "75_17.bvh"
@@ -790,9 +805,9 @@ def test_tracked_bvh_rereads_to_the_tracked_joints(model, walk, tmp_path):
     puts every joint where track.json says it is (camera coordinates)."""
     import json
 
-    from core.bvh import read_bvh
-    from core.camera import transform
-    from core.retarget import BVH_AXES
+    from core.io.bvh import read_bvh
+    from core.io.camera import transform
+    from core.body.retarget import BVH_AXES
 
     seq, truth, shape = walk
     frames, tracker = track_sequence(model, shape, _subsequence(seq, range(8)), posedb=None)
@@ -814,8 +829,8 @@ def test_bad_frames_are_skipped_with_a_warning(model, walk, tmp_path):
     TrackWarning and listed in track.json; the others are tracked."""
     import shutil
 
-    from core.depthio import write_depth_png
-    from core.sequence import read_sequence
+    from core.io.depth import write_depth_png
+    from core.synth.sequence import read_sequence
 
     seq, truth, shape = walk
     folder = tmp_path / "seq"
@@ -840,8 +855,8 @@ def test_bad_frames_are_skipped_with_a_warning(model, walk, tmp_path):
 def test_sequences_that_cannot_be_tracked_give_clear_errors(tmp_path):
     """A folder without intrinsics, or with frames of mixed sizes, is refused when it is read
     (before any tracking), naming the file and the problem."""
-    from core.depthio import write_depth_png
-    from core.sequence import read_sequence
+    from core.io.depth import write_depth_png
+    from core.synth.sequence import read_sequence
 
     folder = tmp_path / "seq"
     folder.mkdir()
@@ -867,12 +882,12 @@ def test_a_forearm_across_the_trunk_fitted_to_the_wrong_arm_is_swapped_back(mode
     under the local fit: in the depth a forearm in front of the trunk is a forearm either way.
     The first frame's arm swap (`Tracker.swaps`), refined, explains the depth better and has
     both hands where they are."""
-    from core.synth import _bend, _turn
+    from core.body.poses import bend, turn
 
     rest, shape = body
     pose = named_pose(model, "relaxed")
-    _turn(model, pose, "LeftArm", np.array([1.0, 0.0, 0.0]), -30.0)       # the upper arm forward
-    _bend(model, pose, "LeftForeArm", 60.0)                                # the forearm across
+    turn(model, pose, "LeftArm", np.array([1.0, 0.0, 0.0]), -30.0)       # the upper arm forward
+    bend(model, pose, "LeftForeArm", 60.0)                                # the forearm across
     view, seg = _frame(model, rest, pose)
     truth = view["pose"]
     tracker = Tracker(model, shape, CAM, None, cam_from_model=view["camera_from_model"])

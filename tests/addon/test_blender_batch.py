@@ -13,12 +13,13 @@ import pytest
 
 bpy = pytest.importorskip("bpy")
 
-from core.model import DEFAULT_MODEL  # noqa: E402
-from core.person import write_person  # noqa: E402
-from core.posedb import load_posedb  # noqa: E402
-from core.sequence import read_sequence, synth_sequence_command  # noqa: E402
-from core.synth import named_pose  # noqa: E402
-from core.track import track_sequence, write_track  # noqa: E402
+from core.body.model import DEFAULT_MODEL
+from core.body.person import write_person
+from core.track.posedb import load_posedb
+from core.synth.sequence import read_sequence, synth_sequence_command
+from core.body.poses import named_pose
+from core.track.tracker import track_sequence
+from core.track.trackfile import write_track
 from support import REPO  # noqa: E402
 from ui_standins import evaluated_vertices  # noqa: E402
 
@@ -155,7 +156,7 @@ def test_backward_iterations_below_one_are_refused(tmp_path):
 def test_personalize_command_fits_tracks_and_exports(computed, model, sampler, tmp_path):
     """The whole chain through the operators: a synthetic front/back pair, the fit, the sequence
     tracked onto the new rig, an FBX export and the .blend."""
-    from core.synth import synth_command
+    from core.synth.render import synth_command
 
     pair = tmp_path / "pair"
     synth_command(11, "both", "scan", "kinect1", 2.7, "kinect1", pair, seed=2, model=model, sampler=sampler)

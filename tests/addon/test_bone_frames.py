@@ -1,4 +1,4 @@
-"""core.rig.bone_frame must give exactly the axes Blender gives a bone with that head, tail, roll."""
+"""core.body.rig.bone_frame must give exactly the axes Blender gives a bone with that head, tail, roll."""
 from __future__ import annotations
 
 import numpy as np
@@ -6,7 +6,7 @@ import pytest
 
 bpy = pytest.importorskip("bpy")
 
-from core.rig import bone_frame  # noqa: E402
+from core.body.rig import bone_frame
 
 
 def _blender_frames(cases):

@@ -82,7 +82,8 @@ out["pkg_file"] = pkg.__file__
 addon = importlib.import_module(PKG + ".addon")
 core = importlib.import_module(PKG + ".core")
 out["addon_file"], out["core_file"] = addon.__file__, core.__file__
-modules = [m.name for m in pkgutil.iter_modules(core.__path__) if m.name != "__main__"]
+modules = [m.name[len(PKG + ".core."):] for m in pkgutil.walk_packages(core.__path__, PKG + ".core.")
+           if not m.name.endswith("__main__")]
 for name in modules:
     try:
         importlib.import_module(PKG + ".core." + name)
@@ -105,13 +106,13 @@ out["lib_files"] = lib_files
 # and writers, PNG (Pillow), OBJ through trimesh, PCD binary_compressed (pypcd4, pydantic, lzf),
 # a point-to-mesh distance (libigl).
 import numpy as np
-model_mod = importlib.import_module(PKG + ".core.model")
+model_mod = importlib.import_module(PKG + ".core.body.model")
 model = model_mod.load_model()
 out["model"] = {"path": str(model_mod.DEFAULT_MODEL), "vertices": int(model.mean.shape[0]),
                 "bones": len(model.bone_names)}
 work = tempfile.mkdtemp(dir=argv["work"])
-depthio = importlib.import_module(PKG + ".core.depthio")
-meshio = importlib.import_module(PKG + ".core.meshio")
+depthio = importlib.import_module(PKG + ".core.io.depth")
+meshio = importlib.import_module(PKG + ".core.io.mesh")
 depth = np.full((4, 6), 2.5)
 depth[0, 0] = 0.0
 back = depthio.read_depth(depthio.write_depth_png(os.path.join(work, "d.png"), depth))
@@ -231,7 +232,7 @@ def check_round_trip(out: dict) -> None:
     for key in ("pkg_file", "addon_file", "core_file"):
         assert out[key].startswith(root + os.sep), (key, out[key])
     assert out["model"]["path"].startswith(root + os.sep), "the shipped model must come from the zip"
-    assert "personalize" in out["core_modules"] and "model" in out["core_modules"]
+    assert "fit.personalize" in out["core_modules"] and "body.model" in out["core_modules"]
     assert out["top_level_core"] == [], "core must be imported relatively, as a subpackage"
     # The add-on registered its classes, all from addon/ (core never defines a bpy class).
     assert inst["classes"], "enabling must register the add-on's classes"
@@ -255,7 +256,7 @@ def check_round_trip(out: dict) -> None:
 @pytest.fixture(scope="module")
 def pair(model, sampler, tmp_path_factory) -> Path:
     """A synthetic front/back depth pair of held-out body 11, made with the repository's core."""
-    from core.synth import synth_command
+    from core.synth.render import synth_command
 
     d = tmp_path_factory.mktemp("pair")
     synth_command(11, "both", "scan", "kinect1", 2.7, "kinect1", d, seed=2, model=model, sampler=sampler)

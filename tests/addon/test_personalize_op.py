@@ -10,10 +10,10 @@ import pytest
 
 bpy = pytest.importorskip("bpy")
 
-from core.camera import load_intrinsics  # noqa: E402
-from core.depthio import read_depth, write_depth_png  # noqa: E402
-from core.person import load_person  # noqa: E402
-from core.synth import synth_command  # noqa: E402
+from core.io.camera import load_intrinsics
+from core.io.depth import read_depth, write_depth_png
+from core.body.person import load_person
+from core.synth.render import synth_command
 from repo_package import repo_module  # noqa: E402
 from ui_standins import ESC, TIMER, StandIns, evaluated_vertices  # noqa: E402
 
@@ -167,7 +167,7 @@ def test_a_real_fit_stops_when_cancelled(pair):
 def test_a_mesh_object_as_the_scan(registered, model, sampler):
     """The selected mesh object is the scan: a held-out body in the scanning pose, moved and turned in
     the scene; the fit finds its shape and the rig lies on it."""
-    from core.synth import named_pose
+    from core.body.poses import named_pose
 
     bpy.ops.wm.read_factory_settings(use_empty=True)
     _, verts = sampler.heldout(12)

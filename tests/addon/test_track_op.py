@@ -14,17 +14,17 @@ import pytest
 
 bpy = pytest.importorskip("bpy")
 
-from core.model import DEFAULT_MODEL  # noqa: E402
-from core.person import write_person  # noqa: E402
-from core.sequence import synth_sequence_command  # noqa: E402
-from core.synth import named_pose  # noqa: E402
+from core.body.model import DEFAULT_MODEL
+from core.body.person import write_person
+from core.synth.sequence import synth_sequence_command
+from core.body.poses import named_pose
 from repo_package import repo_module  # noqa: E402
 from ui_standins import ESC, TIMER, StandIns, evaluated_vertices  # noqa: E402
 
 rig = repo_module("addon.rig")
 jobs = repo_module("addon.jobs")
 animation = repo_module("addon.animation")
-track = repo_module("core.track")           # the extension's own copy of the core, as jobs uses
+track = repo_module("core.track.tracker")           # the extension's own copy of the core, as jobs uses
 
 N_FRAMES = 10
 KINDS = ("objects", "meshes", "armatures", "collections", "actions")

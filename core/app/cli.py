@@ -1,0 +1,496 @@
+"""Command line: `python -m core COMMAND [options]`; `python -m core COMMAND --help` for each.
+
+Expected failures (bad input, missing assets) print one line `error: FILE: problem` on stderr and
+exit with status 2; progress goes to stderr, results (JSON) to stdout.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import InputError, ScanToRigError
+from ..io.files import check_writable_folder
+
+
+def _log(msg: str) -> None:
+    print(msg, file=sys.stderr, flush=True)
+
+
+def cmd_build_model(args) -> int:
+    from ..body.build import build_from_makehuman, build_from_meshes
+    from ..body.model import save_model
+
+    if args.meshes:
+        model = build_from_meshes(args.meshes, args.components, args.explained, args.max_components, log=_log)
+    else:
+        model = build_from_makehuman(args.samples, args.seed, args.components, args.explained,
+                                     args.max_components, log=_log)
+    save_model(model, args.out)
+    _log(f"wrote {args.out} ({Path(args.out).stat().st_size / 1e6:.1f} MB): "
+         f"{model.n_vertices} vertices, {model.n_components} components "
+         f"({100 * model.explained[model.n_components - 1]:.2f}% variance), {model.n_bones} bones, "
+         f"{model.dofs.size} pose parameters")
+    return 0
+
+
+def cmd_info(args) -> int:
+    from ..body.model import load_model
+
+    print(json.dumps(load_model(args.model).summary(), indent=2))
+    return 0
+
+
+def cmd_main(args) -> int:
+    """The main job: personalize the pair, track the sequence, build the Blender scene and its
+    exports, write the report (core/mainjob.py). Defaults: the inputs in sample_scans/."""
+    from .mainjob import MainInputs, run_main, sample_inputs
+    from ..body.model import DEFAULT_MODEL, save_model
+
+    if args.model is None and not DEFAULT_MODEL.exists():
+        from ..body.build import build_from_makehuman
+
+        _log(f"{DEFAULT_MODEL} is missing: building the default model")
+        save_model(build_from_makehuman(log=_log), DEFAULT_MODEL)
+    out = Path(args.out)
+    if args.front:
+        inp = MainInputs(front=Path(args.front), back=Path(args.back) if args.back else None,
+                         intrinsics=Path(args.intrinsics) if args.intrinsics else None, camera=args.camera,
+                         sequence=Path(args.sequence) if args.sequence else None,
+                         truth=Path(args.truth) if args.truth else None, out=out)
+    else:
+        inp = sample_inputs(out, args.pair, args.sequence)
+        if args.truth:
+            inp.truth = Path(args.truth)
+    if args.no_track:
+        inp.sequence = None
+    inp.model = Path(args.model) if args.model else None
+    inp.posedb = Path(args.posedb) if args.posedb else None
+    inp.blender = not args.no_blender
+    inp.log = _log
+    summary = run_main(inp, progress_factory=_progress_bar)
+    _log("")
+    _log(f"main job done in {summary['seconds']:.0f} s; everything is in {out}/:")
+    for step in ("personalize", "track", "blender", "report"):
+        for key, value in summary.get(step, {}).items():
+            if isinstance(value, str) and (key != "skipped"):
+                _log(f"  {step:11s} {key:9s} {value}")
+    h = summary["headline"]
+    line = [f"height {100 * h['height_m']:.1f} cm", f"fit {h['fit_seconds']:.1f} s",
+            f"residual median {h['fit_residual_median_mm']:.1f} mm"]
+    if h.get("shape_error_mm") is not None:
+        line.append(f"shape error vs truth {h['shape_error_mm']:.1f} mm")
+    if h.get("tracking_frames_per_second") is not None:
+        back = h.get("tracking_backward_seconds")
+        line.append(f"tracking {h['tracking_frames_per_second']:.1f} frames/s"
+                    + (f" (forward pass; backward pass {back:.1f} s)" if back else ""))
+    if h.get("tracking_joint_error_mm") is not None:
+        line.append(f"joint error vs truth {h['tracking_joint_error_mm']:.0f} mm")
+    _log("  " + ", ".join(line))
+    print(json.dumps(summary, indent=2))
+    return 0
+
+
+def cmd_report(args) -> int:
+    from ..body.model import DEFAULT_MODEL, load_model
+    from .report import write_report
+
+    model = load_model(Path(args.model) if args.model else DEFAULT_MODEL)
+    depth = {k: v for k, v in (("front", args.front), ("back", args.back)) if v} or None
+    result = write_report(args.out, args.person, model=model, depth=depth, camera=args.intrinsics,
+                          truth=args.truth, track=args.track, sequence=args.sequence,
+                          sequence_truth=args.sequence_truth)
+    _log(f"wrote {result['html']} with {len(result['pictures'])} pictures in {result['seconds']:.1f} s")
+    print(json.dumps({"report": str(result["html"]), "numbers": str(result["json"]),
+                      "pictures": sorted(p.name for p in result["pictures"].values())}))
+    return 0
+
+
+def positive_int(text: str) -> int:
+    """An argparse type: a whole number >= 1."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be at least 1, got {text}")
+    return value
+
+
+def _non_negative(text: str) -> float:
+    """An argparse type: a finite number >= 0."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not math.isfinite(value) or value < 0:
+        raise argparse.ArgumentTypeError(f"must be a finite number >= 0, got {text}")
+    return value
+
+
+def _motion_names() -> list[str]:
+    from ..body.motions import MOTIONS
+
+    return list(MOTIONS)
+
+
+def cmd_motion(args) -> int:
+    from ..body.model import DEFAULT_MODEL, load_model
+    from ..body.motions import MOTIONS, write_motion_bvh
+
+    if not (math.isfinite(args.fps) and 0 < args.fps <= 1000):
+        raise InputError(None, f"--fps must be within (0, 1000], got {args.fps:g}")
+    model = load_model(Path(args.model) if args.model else DEFAULT_MODEL)
+    poses = MOTIONS[args.name](model, args.fps)
+    path = write_motion_bvh(args.out, model, poses, args.fps)
+    _log(f"wrote {path}: {args.name}, {len(poses)} frames at {args.fps:g} fps ({(len(poses) - 1) / args.fps:.2f} s)")
+    print(json.dumps({"bvh": str(path), "motion": args.name, "frames": len(poses), "fps": args.fps}))
+    return 0
+
+
+def cmd_synth(args) -> int:
+    from ..synth.render import synth_command
+
+    summary = synth_command(args.shape_seed, args.view, args.pose, args.camera, args.distance,
+                            args.noise, args.out, seed=args.seed)
+    print(json.dumps(summary, indent=2))
+    return 0
+
+
+def _progress_bar(desc: str):
+    """A tqdm bar on stderr driven by progress(fraction, message) callbacks."""
+    from tqdm import tqdm
+
+    bar = tqdm(total=1000, desc=desc, file=sys.stderr, bar_format="{desc}: {percentage:3.0f}%|{bar}| {postfix}")
+
+    def progress(fraction: float, message: str) -> bool:
+        bar.n = int(1000 * fraction)
+        bar.set_postfix_str(message)
+        bar.refresh()
+        return False
+
+    return bar, progress
+
+
+def _camera(args):
+    from ..io.camera import Camera, load_intrinsics
+
+    if args.intrinsics:
+        return load_intrinsics(args.intrinsics)
+    return Camera.preset(args.camera)
+
+
+def cmd_personalize(args) -> int:
+    from ..body.model import DEFAULT_MODEL, load_model
+    from ..body.person import write_fit
+    from ..fit.personalize import personalize_depth, personalize_scan
+
+    model_path = Path(args.model) if args.model else DEFAULT_MODEL
+    model = load_model(model_path)
+    if not args.scan and not args.front:
+        raise ScanToRigError("give --front (and --back) depth images, or --scan FILE")
+    check_writable_folder(args.out)                     # before the fit, not after it
+    bar, progress = _progress_bar("personalize")
+    try:
+        if args.scan:
+            result = personalize_scan(model, args.scan, progress=progress)
+            inputs = {"scan": str(args.scan)}
+        else:
+            camera = _camera(args)
+            pixels = (tuple(args.front_pixel) if args.front_pixel else None,
+                      tuple(args.back_pixel) if args.back_pixel else None)
+            result = personalize_depth(model, args.front, args.back, camera, pixels, progress=progress)
+            inputs = {"front": str(args.front), "back": str(args.back) if args.back else None,
+                      "intrinsics": str(args.intrinsics) if args.intrinsics else f"preset:{args.camera}"}
+    finally:
+        bar.close()
+    for name, seg in result.stats.get("segmentation", {}).items():
+        if isinstance(seg, dict) and seg.get("truncated"):
+            _log(f"warning: {inputs.get(name)}: the person is cut by the image border; fitted from the visible part")
+    person, obj = write_fit(args.out, model, model_path, result, inputs)
+    _log(f"wrote {person} and {obj}: height {model.height(result.shape):.3f} m, residual median "
+         f"{result.stats['residual_median_mm']:.1f} mm, {result.stats['seconds']:.1f} s")
+    print(json.dumps({"person": str(person), "rest_mesh": str(obj), "height_m": round(model.height(result.shape), 4),
+                      "fit": {k: v for k, v in result.stats.items() if not isinstance(v, dict)}}, indent=2))
+    return 0
+
+
+def cmd_synth_sequence(args) -> int:
+    from ..synth.sequence import parse_size, synth_sequence_command
+
+    width, height = parse_size(args.size) if args.size else (None, None)
+    bar, progress = _progress_bar("synth-sequence")
+    try:
+        summary = synth_sequence_command(bvh=args.bvh, shape_seed=args.shape_seed, person=args.person,
+                                         fps=args.fps, noise=args.noise, camera=args.camera, width=width,
+                                         height=height, distance=args.distance, frames=args.frames,
+                                         out_dir=args.out, seed=args.seed, turn=args.turn, progress=progress)
+    finally:
+        bar.close()
+    print(json.dumps(summary, indent=2, default=str))
+    return 0
+
+
+def cmd_track(args) -> int:
+    from ..body.model import DEFAULT_MODEL, load_model
+    from ..body.person import load_person
+    from ..track.posedb import load_posedb
+    from ..synth.sequence import read_sequence
+    from ..track.tracker import SMOOTH_SIGMA, track_sequence
+    from ..track.trackfile import write_track
+
+    model_path = Path(args.model) if args.model else DEFAULT_MODEL
+    model = load_model(model_path)
+    person = load_person(args.person, model, model_path)
+    camera = _camera(args) if args.intrinsics else None
+    sequence = read_sequence(args.sequence, camera)
+    posedb = None if args.no_posedb else load_posedb(args.posedb, model)
+    check_writable_folder(args.out)
+    bar, progress = _progress_bar("track")
+    try:
+        frames, tracker = track_sequence(model, person.shape, sequence, posedb,
+                                         tuple(args.pixel) if args.pixel else None, progress,
+                                         backward=not args.no_backward,
+                                         smooth=SMOOTH_SIGMA if args.smooth is None else args.smooth,
+                                         **({} if args.backward_iterations is None
+                                            else {"revisit_iterations": args.backward_iterations}))
+    finally:
+        bar.close()
+    if not frames:
+        raise ScanToRigError(f"{args.sequence}: no frame could be tracked")
+    js, bvh = write_track(args.out, model, person.shape, frames, tracker, sequence.fps,
+                          {"sequence": str(args.sequence), "person": str(args.person)})
+    secs = sum(f.seconds for f in frames)
+    _log(f"wrote {js} and {bvh}: {len(frames)} frames, {len(frames) / secs:.1f} frames/s "
+         f"(forward pass; the backward pass revised {tracker.revised} in {tracker.backward_seconds:.1f} s)")
+    print(json.dumps({"track": str(js), "bvh": str(bvh), "frames": len(frames),
+                      "frames_per_second": round(len(frames) / secs, 2), "frames_revised": tracker.revised,
+                      "backward_seconds": round(tracker.backward_seconds, 3)}))
+    return 0
+
+
+def cmd_build_posedb(args) -> int:
+    from ..body.model import load_model
+    from ..track.posedb import build_posedb, default_poses, default_provenance, save_posedb
+
+    model = load_model(args.model)
+    if not args.bvh:
+        if not 0.0 <= args.motion_share <= 1.0:
+            raise InputError(None, f"--motion-share must be within 0..1, got {args.motion_share}")
+        db = build_posedb(model, default_poses(model, args.samples, args.seed, args.motion_share),
+                          default_provenance(args.samples, args.seed, args.motion_share))
+    else:
+        from ..io.bvh import read_bvh
+        from ..body.retarget import retarget
+
+        files = []
+        for item in args.bvh:
+            p = Path(item)
+            found = sorted(p.glob("*.bvh")) if p.is_dir() else [p]
+            if not found:
+                raise InputError(p, "no .bvh files in this folder")
+            files += found
+        poses = []
+        for f in files:
+            motion = read_bvh(f)
+            step = max(1, int(round(motion.fps / args.fps)))
+            # the MotionBuilder conversion adds a T-pose as frame 0
+            first = 1 if any(n.endswith("HandIndex1") for n in motion.names) else 0
+            r = retarget(motion, model, frames=np.arange(first, motion.n_frames, step))
+            poses.append(r.poses)
+            _log(f"{f.name}: {motion.n_frames} frames at {motion.fps:g} fps, kept every {step}th; "
+                 f"unmatched BVH bones: {', '.join(r.unmatched_bvh) or 'none'}")
+        db = build_posedb(model, np.concatenate(poses), {"source": "bvh", "files": [f.name for f in files]})
+    save_posedb(db, model, args.out)
+    _log(f"wrote {args.out}: {len(db)} poses")
+    print(json.dumps({"out": str(args.out), "entries": len(db), "provenance": db.provenance}))
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m core", description=(
+        "Scan to Rig: personalized body rigs from depth images (Helten et al., 3DV 2013)."))
+    sub = p.add_subparsers(dest="command", metavar="COMMAND", required=True)
+
+    b = sub.add_parser("build-model", help="build a body model (.npz) from the MakeHuman corpus or your meshes",
+                       description="Build the shape eigenmatrix, joint regressor and rig into a model file. "
+                                   "Without --meshes it samples S bodies from the MakeHuman assets.")
+    b.add_argument("--meshes", metavar="DIR", help="folder of registered OBJ/PLY meshes in the MakeHuman body topology")
+    b.add_argument("--samples", type=int, default=1000, metavar="S", help="bodies to sample (default 1000)")
+    b.add_argument("--components", type=int, metavar="R", help="components to keep (default: by --explained)")
+    b.add_argument("--explained", type=float, default=0.99, help="explained variance to reach (default 0.99)")
+    b.add_argument("--max-components", type=int, default=40, help="cap on R when chosen by variance (default 40)")
+    b.add_argument("--seed", type=int, default=0, help="sampling seed (default 0)")
+    b.add_argument("--out", required=True, metavar="FILE.npz", help="model file to write")
+    b.set_defaults(func=cmd_build_model)
+
+    i = sub.add_parser("info", help="print a model's summary as JSON",
+                       description="Print one JSON object describing a model file (default: the shipped model).")
+    i.add_argument("model", nargs="?", metavar="MODEL.npz", help="model file (default: the shipped model)")
+    i.set_defaults(func=cmd_info)
+
+    sy = sub.add_parser("synth", help="render Kinect-like depth of a held-out synthetic person, with truth",
+                        description="Render front/back depth images (16-bit PNG, mm) of a held-out MakeHuman "
+                                    "body (never in the model's corpus) with a Kinect-like noise model; "
+                                    "writes front.png, back.png, intrinsics.json, truth.json, truth_rest.obj.")
+    sy.add_argument("--shape-seed", type=int, required=True, metavar="K", help="held-out body number")
+    sy.add_argument("--view", choices=("front", "back", "both"), default="both")
+    sy.add_argument("--pose", default="scan", metavar="NAME", help="rest, scan, relaxed or walk (default scan)")
+    sy.add_argument("--camera", default="kinect1", help="camera preset: kinect1, kinect2, azure")
+    sy.add_argument("--distance", type=float, default=2.5, metavar="M", help="camera distance in metres (default 2.5)")
+    sy.add_argument("--noise", default="kinect1", help="kinect1, kinect2 or none (default kinect1)")
+    sy.add_argument("--seed", type=int, default=0, help="noise and pose-perturbation seed")
+    sy.add_argument("--out", required=True, metavar="DIR")
+    sy.set_defaults(func=cmd_synth)
+
+    pe = sub.add_parser("personalize", help="fit a personal body to two depth images or a full scan",
+                        description="Estimate the person's shape (and a pose per view) from a front and a back "
+                                    "depth image, one view, or a full scan; writes DIR/person.json and DIR/rest.obj.")
+    pe.add_argument("--front", metavar="F", help="front depth image (16-bit PNG in mm, .npy or .npz)")
+    pe.add_argument("--back", metavar="B", help="back depth image (the person turned around)")
+    pe.add_argument("--scan", metavar="FILE", help="full scan instead: mesh (OBJ/PLY/glTF) or point cloud (PLY/PCD/OBJ)")
+    pe.add_argument("--intrinsics", metavar="J", help="intrinsics JSON (default: the --camera preset)")
+    pe.add_argument("--camera", default="kinect1", help="camera preset when there is no --intrinsics (default kinect1)")
+    pe.add_argument("--front-pixel", type=int, nargs=2, metavar=("U", "V"), help="a pixel on the person in the front image")
+    pe.add_argument("--back-pixel", type=int, nargs=2, metavar=("U", "V"), help="a pixel on the person in the back image")
+    pe.add_argument("--model", metavar="M", help="body model file (default: the shipped model)")
+    pe.add_argument("--out", required=True, metavar="DIR")
+    pe.set_defaults(func=cmd_personalize)
+
+    ss = sub.add_parser("synth-sequence", help="render a depth sequence of a person moving as a BVH clip, with truth",
+                        description="Retarget a BVH clip onto a held-out body (or a personalized person) and render "
+                                    "16-bit PNG depth frames with Kinect-like noise; writes frame_NNNNN.png, "
+                                    "intrinsics.json, timestamps.txt and truth.json (joints per frame, camera frame).")
+    ss.add_argument("--bvh", required=True, metavar="FILE")
+    who = ss.add_mutually_exclusive_group()
+    who.add_argument("--shape-seed", type=int, metavar="K", help="held-out body K (default 0)")
+    who.add_argument("--person", metavar="person.json", help="a personalized person instead")
+    ss.add_argument("--fps", type=float, default=30.0)
+    ss.add_argument("--noise", default="kinect1", help="kinect1, kinect2 or none")
+    ss.add_argument("--camera", default="kinect1", help="camera preset")
+    ss.add_argument("--size", metavar="WxH", help="resample the camera, e.g. 320x240")
+    ss.add_argument("--frames", type=int, metavar="N", help="render at most N frames")
+    ss.add_argument("--distance", type=float, default=2.8, metavar="M", help="camera distance (default 2.8 m)")
+    ss.add_argument("--turn", type=float, default=0.0, metavar="DEG", help="turn the motion's heading (e.g. 90: across the view)")
+    ss.add_argument("--seed", type=int, default=0)
+    ss.add_argument("--out", required=True, metavar="DIR")
+    ss.set_defaults(func=cmd_synth_sequence)
+
+    tr = sub.add_parser("track", help="track a person through a depth sequence (work in progress)",
+                        description="Track the personalized person through a depth sequence (folder of 16-bit PNG "
+                                    "frames with intrinsics.json, or an .npz stack); writes DIR/track.json and "
+                                    "DIR/track.bvh. Work in progress: see the README's status.")
+    tr.add_argument("--sequence", required=True, metavar="DIR")
+    tr.add_argument("--person", required=True, metavar="person.json")
+    tr.add_argument("--posedb", metavar="FILE.npz", help="pose database (default: the shipped one)")
+    tr.add_argument("--no-posedb", action="store_true",
+                    help="frame-to-frame fitting alone: no database look-ups, no extremum anchors")
+    tr.add_argument("--intrinsics", metavar="J", help="intrinsics JSON overriding the sequence's")
+    tr.add_argument("--camera", default="kinect1", help=argparse.SUPPRESS)
+    tr.add_argument("--pixel", type=int, nargs=2, metavar=("U", "V"), help="a pixel on the person in the first frame")
+    tr.add_argument("--no-backward", action="store_true",
+                    help="the forward pass alone, as in real time: no backward pass from the later frames")
+    tr.add_argument("--backward-iterations", type=positive_int, metavar="N",
+                    help="ICP iterations per frame of each of the backward pass's two fits, from the later "
+                         "frame and from the forward pass's pose (default: Tracker.revisit_iterations, 12; "
+                         "the forward pass runs 5): fewer is faster and less accurate")
+    tr.add_argument("--smooth", type=_non_negative, metavar="FRAMES",
+                    help="after the backward pass, smooth the poses over time by a Gaussian of this many "
+                         "frames (default: core.track.tracker.SMOOTH_SIGMA, 0.7; 0: not)")
+    tr.add_argument("--model", metavar="M")
+    tr.add_argument("--out", required=True, metavar="DIR")
+    tr.set_defaults(func=cmd_track)
+
+    pd = sub.add_parser("build-posedb", help="build the tracker's pose database from BVH motion (or the project's own poses)",
+                        description="Retarget BVH clips onto the model's skeleton and store their poses with "
+                                    "end-effector features; without --bvh, poses the project makes itself.")
+    pd.add_argument("--bvh", nargs="*", metavar="DIR_OR_FILE", help="BVH files or folders of them")
+    pd.add_argument("--fps", type=float, default=30.0, help="keep poses at about this rate (default 30)")
+    pd.add_argument("--samples", type=int, default=3000, help="poses to generate without --bvh (default 3000)")
+    pd.add_argument("--seed", type=int, default=0)
+    pd.add_argument("--motion-share", type=float, default=0.0, metavar="S",
+                    help="without --bvh: this share of the poses from the project's own motions (walk, run, sit down, "
+                         "jumping jacks, kick, pick up, reach; core/motions.py), the rest named-pose variations "
+                         "(default 0: the shipped database; 0.6 with --samples 5000 helps the database-only "
+                         "baseline, not the tracker: see README)")
+    pd.add_argument("--model", metavar="M", help="body model file (default: the shipped model)")
+    pd.add_argument("--out", required=True, metavar="FILE.npz")
+    pd.set_defaults(func=cmd_build_posedb)
+
+    rp = sub.add_parser("report", help="write the visual report (HTML + PNG pictures) of a personalization and a track",
+                        description="Write DIR/report.html, its PNG pictures and DIR/report.json: the depth against the "
+                                    "fitted body, the body beside the mean body with its measurements, and the tracking "
+                                    "(error against the truth, speed, frames with the skeleton). Only --person is required.")
+    rp.add_argument("--person", required=True, metavar="person.json")
+    rp.add_argument("--front", metavar="F", help="front depth image (default: the one person.json records)")
+    rp.add_argument("--back", metavar="B", help="back depth image (default: the one person.json records)")
+    rp.add_argument("--intrinsics", metavar="J", help="intrinsics of the depth images (default: person.json's)")
+    rp.add_argument("--truth", metavar="truth.json", help="truth of a synthetic pair or scan (truth_rest.obj beside it)")
+    rp.add_argument("--track", metavar="track.json")
+    rp.add_argument("--sequence", metavar="DIR", help="the tracked depth sequence (default: the one track.json records)")
+    rp.add_argument("--sequence-truth", metavar="truth.json", help="default: DIR/truth.json of the sequence, if any")
+    rp.add_argument("--model", metavar="M")
+    rp.add_argument("--out", required=True, metavar="DIR")
+    rp.set_defaults(func=cmd_report)
+
+    mo = sub.add_parser("motion", help="write one of the project's own motions (default wave-march-squat, 4 s) as BVH",
+                        description="Write a motion core.body.motions makes from keyframes (no outside data) as a BVH "
+                                    "file, to render with synth-sequence --bvh.")
+    mo.add_argument("--name", default="wave-march-squat", choices=_motion_names(),
+                    help="which motion (default wave-march-squat: the sample sequence's)")
+    mo.add_argument("--fps", type=float, default=30.0)
+    mo.add_argument("--model", metavar="M", help="body model file (default: the shipped model)")
+    mo.add_argument("--out", required=True, metavar="FILE.bvh")
+    mo.set_defaults(func=cmd_motion)
+
+    m = sub.add_parser("main", help="the main job: depth pair + sequence -> animated rig (.blend, .glb, .fbx) + report",
+                       description="Personalize the person from a front/back depth pair, track them through a depth "
+                                   "sequence, build the Blender scene (rig, skinned mesh, keyframes, depth points) and "
+                                   "save OUT/person.blend, export OUT/person.glb and OUT/person.fbx, and write "
+                                   "OUT/report.html. Without inputs it runs on sample_scans/.")
+    m.add_argument("--pair", metavar="DIR", help="folder with front.png, back.png, intrinsics.json [truth.json] "
+                                                 "(default sample_scans/pair)")
+    m.add_argument("--front", metavar="F", help="front depth image instead of --pair")
+    m.add_argument("--back", metavar="B", help="back depth image (with --front)")
+    m.add_argument("--intrinsics", metavar="J", help="intrinsics JSON (with --front; default: the --camera preset)")
+    m.add_argument("--camera", default="kinect1", help="camera preset without --intrinsics (default kinect1)")
+    m.add_argument("--truth", metavar="truth.json", help="the pair's truth, for the report's error numbers")
+    m.add_argument("--sequence", metavar="DIR", help="depth sequence to track (default sample_scans/sequence)")
+    m.add_argument("--no-track", action="store_true", help="personalize only")
+    m.add_argument("--posedb", metavar="FILE.npz", help="pose database (default: the shipped one)")
+    m.add_argument("--no-blender", action="store_true", help="skip the Blender scene and the exports")
+    m.add_argument("--model", metavar="MODEL.npz", help="model file (default: the shipped model)")
+    m.add_argument("--out", default="out", metavar="DIR", help="output folder (default out/)")
+    m.set_defaults(func=cmd_main)
+
+    from .batch import add_batch_parser
+
+    add_batch_parser(sub)
+    return p
+
+
+def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:
+    """Warnings (a skipped frame, ...) as one line `warning: ...` on stderr, above any progress bar."""
+    from tqdm import tqdm
+
+    tqdm.write(f"warning: {message}", file=sys.stderr)
+
+
+def main(argv: list[str] | None = None) -> int:
+    import warnings
+
+    args = build_parser().parse_args(argv)
+    with warnings.catch_warnings():                 # restores the warning display afterwards
+        warnings.showwarning = _show_warning
+        try:
+            return args.func(args)
+        except ScanToRigError as e:
+            _log(f"error: {e}")
+            return 2
+        except KeyboardInterrupt:
+            _log("interrupted")
+            return 130
