@@ -229,7 +229,7 @@ class TrackInputs:
 @dataclass
 class PreparedTrack:
     """Everything a tracking run reads before it starts (cheap, on the main thread, so that bad
-    inputs are reported at once): sequence (core.synth.sequence.Sequence: metadata only), posedb
+    inputs are reported at once): sequence (core.io.sequence.Sequence: metadata only), posedb
     (core.track.posedb.PoseDB or None)."""
 
     inputs: TrackInputs
@@ -270,7 +270,7 @@ def prepare_track(inputs: TrackInputs, model, shape) -> PreparedTrack:
     """Read the sequence's metadata and the pose database; every problem is an InputError."""
     from ..core.io.camera import load_intrinsics
     from ..core.track.posedb import load_posedb
-    from ..core.synth.sequence import read_sequence
+    from ..core.io.sequence import read_sequence
 
     inputs.check()
     camera = load_intrinsics(inputs.intrinsics) if inputs.intrinsics else None

@@ -101,14 +101,8 @@ from core.io.camera import Camera, transform
 from core.body.model import load_model
 from core.fit.personalize import personalize_depth
 from core.track.posedb import load_posedb
-from core.synth.sequence import (
-    _retarget_bvh,
-    parse_size,
-    place_motion,
-    read_sequence,
-    read_truth,
-    synth_sequence_command,
-)
+from core.synth.sequence import _retarget_bvh, parse_size, place_motion, synth_sequence_command
+from core.io.sequence import read_sequence, read_truth
 from core.synth.render import synth_command
 from core.track.tracker import track_sequence
 

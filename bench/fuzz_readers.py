@@ -493,7 +493,7 @@ def _make_sequence_folder(d: Path) -> Path:
 
 
 def _read_sequence(p: Path):
-    from core.synth.sequence import read_sequence
+    from core.io.sequence import read_sequence
 
     s = read_sequence(p)
     for _ in s.iter_frames():

@@ -56,7 +56,8 @@ def test_motion_bvh_round_trip_and_render(model, motion, tmp_path):
     from core.body.model import DEFAULT_MODEL
     from core.body.person import write_person
     from core.body.retarget import retarget
-    from core.synth.sequence import read_truth, synth_sequence_command
+    from core.synth.sequence import synth_sequence_command
+    from core.io.sequence import read_truth
 
     path = write_motion_bvh(tmp_path / "motion.bvh", model, motion)
     back = read_bvh(path)

@@ -52,7 +52,8 @@ def case(model, sampler, tmp_path_factory):
     from core.body.model import DEFAULT_MODEL
     from core.body.motions import project_motion
     from core.body.person import write_person
-    from core.synth.sequence import read_truth, render_sequence
+    from core.synth.sequence import render_sequence
+    from core.io.sequence import read_truth
     from core.synth.render import synth_command
 
     d = tmp_path_factory.mktemp("report")

@@ -11,18 +11,8 @@ import pytest
 from core.io.camera import Camera, transform
 from core.io.depth import write_depth_png
 from core.errors import InputError
-from core.synth.sequence import (
-    Sequence,
-    frame_numbers,
-    parse_size,
-    place_motion,
-    read_sequence,
-    read_truth,
-    render_sequence,
-    resample_indices,
-    resample_poses,
-    synth_sequence_command,
-)
+from core.synth.sequence import parse_size, place_motion, render_sequence, resample_indices, resample_poses, synth_sequence_command
+from core.io.sequence import Sequence, frame_numbers, read_sequence, read_truth
 
 CAM = Camera.preset("kinect1", 320, 240)
 SMALL = Camera(32, 24, 30.0, 30.0, 15.5, 11.5)

@@ -465,7 +465,8 @@ def walk(model, sampler, tmp_path_factory):
     """36 frames (30 fps, 320x240, Kinect v1 noise) of CMU 131_01 on held-out body 4 at 2.6 m,
     and that body's shape (its projection into the shape space: these tests are about tracking,
     not personalization)."""
-    from core.synth.sequence import read_sequence, read_truth, synth_sequence_command
+    from core.synth.sequence import synth_sequence_command
+    from core.io.sequence import read_sequence, read_truth
     from support import SHARED_DATA
 
     clip = SHARED_DATA / "cmu" / "131_01.bvh"
@@ -570,13 +571,8 @@ def side_step(model, sampler, tmp_path_factory):
     """40 frames of the CMU walk 131_01 on held-out body 4, facing the camera at 2.6 m, while the
     whole body slides sideways at 3 cm per frame (0.9 m/s) from 0.6 m left to 0.6 m right: a
     motion that frame-to-frame tracking follows, until frames are dropped."""
-    from core.synth.sequence import (
-        _retarget_bvh,
-        place_motion,
-        read_sequence,
-        read_truth,
-        synth_sequence_command,
-    )
+    from core.synth.sequence import _retarget_bvh, place_motion, synth_sequence_command
+    from core.io.sequence import read_sequence, read_truth
     from support import SHARED_DATA
 
     clip = SHARED_DATA / "cmu" / "131_01.bvh"
@@ -623,7 +619,8 @@ def wave_jump(model, sampler, tmp_path_factory):
     320x240, with frames 6..19 dropped: the right arm jumps from hanging to raised above the
     shoulder between two frames."""
     from core.body.motions import project_motion
-    from core.synth.sequence import place_motion, read_sequence, read_truth, synth_sequence_command
+    from core.synth.sequence import place_motion, synth_sequence_command
+    from core.io.sequence import read_sequence, read_truth
 
     _, verts = sampler.heldout(4)
     rest = verts[: model.n_vertices]
@@ -744,7 +741,8 @@ def test_the_backward_pass_refines_a_forward_pose_that_stopped_short(model, body
 def sit_jump(model, sampler, tmp_path_factory):
     """CMU 75_17 (sitting down), 40 frames, held-out body 4 at 2.6 m, 320x240, with frames
     10..24 dropped: standing before the jump, sitting down or seated after it."""
-    from core.synth.sequence import read_sequence, read_truth, synth_sequence_command
+    from core.synth.sequence import synth_sequence_command
+    from core.io.sequence import read_sequence, read_truth
     from support import SHARED_DATA
 
     clip = SHARED_DATA / "cmu" / "75_17.bvh"
@@ -830,7 +828,7 @@ def test_bad_frames_are_skipped_with_a_warning(model, walk, tmp_path):
     import shutil
 
     from core.io.depth import write_depth_png
-    from core.synth.sequence import read_sequence
+    from core.io.sequence import read_sequence
 
     seq, truth, shape = walk
     folder = tmp_path / "seq"
@@ -856,7 +854,7 @@ def test_sequences_that_cannot_be_tracked_give_clear_errors(tmp_path):
     """A folder without intrinsics, or with frames of mixed sizes, is refused when it is read
     (before any tracking), naming the file and the problem."""
     from core.io.depth import write_depth_png
-    from core.synth.sequence import read_sequence
+    from core.io.sequence import read_sequence
 
     folder = tmp_path / "seq"
     folder.mkdir()

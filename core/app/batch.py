@@ -409,7 +409,7 @@ def _personalize(inp: BatchInput, settings: BatchSettings, log) -> dict:
 def _track(inp: BatchInput, settings: BatchSettings, log) -> dict:
     from ..io.camera import Camera
     from ..body.person import load_person
-    from ..synth.sequence import read_sequence
+    from ..io.sequence import read_sequence
     from ..track.tracker import track_sequence
     from ..track.trackfile import write_track
 

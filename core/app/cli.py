@@ -239,7 +239,7 @@ def cmd_track(args) -> int:
     from ..body.model import DEFAULT_MODEL, load_model
     from ..body.person import load_person
     from ..track.posedb import load_posedb
-    from ..synth.sequence import read_sequence
+    from ..io.sequence import read_sequence
     from ..track.tracker import SMOOTH_SIGMA, track_sequence
     from ..track.trackfile import write_track
 

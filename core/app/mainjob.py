@@ -100,7 +100,7 @@ def run_main(inp: MainInputs, progress_factory=None) -> dict:
     track_json = None
     if inp.sequence is not None:
         from ..track.posedb import load_posedb
-        from ..synth.sequence import read_sequence
+        from ..io.sequence import read_sequence
         from ..track.tracker import track_sequence
         from ..track.trackfile import write_track
 

@@ -511,7 +511,7 @@ def write_report(out_dir, person, *, model=None, depth: dict | None = None, came
             raise InputError(path, "no camera intrinsics for this depth image (pass camera=)")
     tk = seq = st = errors = None
     if track is not None:
-        from ..synth.sequence import read_sequence, read_truth
+        from ..io.sequence import read_sequence, read_truth
 
         tk = read_track(track)
         seq_path = sequence if sequence is not None else _resolve((tk.get("inputs") or {}).get("sequence"),

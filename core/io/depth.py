@@ -45,18 +45,13 @@ def read_depth(path: str | Path, camera: Camera | None = None) -> np.ndarray:
     scale = camera.depth_scale if camera is not None else 0.001
     suffix = path.suffix.lower()
     if suffix == ".png":
-        raw = _read_png16(path)
+        raw = read_png16(path)
     elif suffix in (".npy", ".npz"):
-        raw = _load_array(path, key="depth")
+        raw = load_array(path, key="depth")
     else:
         raise InputError(path, f"unsupported depth image format {path.suffix!r} "
                                f"(use a 16-bit PNG, .npy or .npz)")
-    return _check_depth(raw, path, camera, scale)
-
-
-def _file_kind(path: Path) -> str:
-    """What a file that is not the expected kind looks like (for the error)."""
-    return file_kind(path)
+    return check_depth(raw, path, camera, scale)
 
 
 # Largest depth image accepted (pixels): Azure Kinect's WFOV is 1024 x 1024; 4096 x 4096 leaves
@@ -64,13 +59,13 @@ def _file_kind(path: Path) -> str:
 MAX_PIXELS = 4096 * 4096
 
 
-def _read_png16(path: Path) -> np.ndarray:
+def read_png16(path: Path) -> np.ndarray:
     from PIL import Image, UnidentifiedImageError
 
     with open(path, "rb") as f:
         head = f.read(33)
     if head[:8] != b"\x89PNG\r\n\x1a\n":
-        raise InputError(path, f"not a PNG file (it is {_file_kind(path)}); expected a 16-bit depth PNG")
+        raise InputError(path, f"not a PNG file (it is {file_kind(path)}); expected a 16-bit depth PNG")
     if len(head) == 33 and head[12:16] == b"IHDR":
         width, height = struct.unpack(">II", head[16:24])
         if width * height > MAX_PIXELS:
@@ -97,12 +92,12 @@ def _read_png16(path: Path) -> np.ndarray:
     return arr
 
 
-def _load_array(path: Path, key: str) -> np.ndarray:
+def load_array(path: Path, key: str) -> np.ndarray:
     """One array from a .npy, or from a .npz (`key`, or its only array); never unpickles."""
     with open(path, "rb") as f:
         magic = f.read(6)
     if magic != b"\x93NUMPY" and not magic.startswith(b"PK"):
-        raise InputError(path, f"not a readable NumPy file (it is {_file_kind(path)}, not .npy/.npz data)")
+        raise InputError(path, f"not a readable NumPy file (it is {file_kind(path)}, not .npy/.npz data)")
     try:
         loaded = np.load(path, allow_pickle=False)
     except ValueError as e:
@@ -134,7 +129,7 @@ def _load_array(path: Path, key: str) -> np.ndarray:
     return loaded
 
 
-def _check_depth(raw: np.ndarray, path: Path, camera: Camera | None, scale: float) -> np.ndarray:
+def check_depth(raw: np.ndarray, path: Path, camera: Camera | None, scale: float) -> np.ndarray:
     if raw.dtype.kind not in "uif":
         raise InputError(path, f"depth must be numbers, got dtype {raw.dtype}")
     if raw.ndim != 2:
@@ -449,7 +444,7 @@ def _load_ply(path: Path) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | N
 
     with open(path, "rb") as f:
         if f.read(3) != b"ply":
-            raise InputError(path, f"not a PLY file (it is {_file_kind(path)})")
+            raise InputError(path, f"not a PLY file (it is {file_kind(path)})")
         f.seek(0)
         try:
             d = load_ply(f)
@@ -516,7 +511,7 @@ def _read_obj_points(path: Path) -> Cloud:
 
 
 def _read_npy_cloud(path: Path) -> Cloud:
-    arr = _load_array(path, key="points")
+    arr = load_array(path, key="points")
     if arr.dtype.kind not in "uif":
         raise InputError(path, f"points must be numbers, got dtype {arr.dtype}")
     arr = arr.astype(np.float64)

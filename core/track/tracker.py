@@ -978,7 +978,7 @@ SMOOTH_SIGMA = 0.7
 def track_sequence(model: BodyModel, shape, sequence, posedb: PoseDB | None = None, pixel=None,
                    progress=None, far: float = 6.0, backward: bool = True, smooth: float = SMOOTH_SIGMA,
                    **options) -> tuple[list[TrackFrame], "Tracker"]:
-    """Track every frame of a `core.synth.sequence.Sequence`. The person is chosen in the first frame
+    """Track every frame of a `core.io.sequence.Sequence`. The person is chosen in the first frame
     (the image centre, or `pixel`) and then followed inside the previous frame's person box
     (`core.fit.segment.follow_person`, the floor of the first frame reused: the camera is static);
     when that fails, the frame is segmented from scratch at the previous person's centre pixel.

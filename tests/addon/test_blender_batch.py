@@ -16,7 +16,8 @@ bpy = pytest.importorskip("bpy")
 from core.body.model import DEFAULT_MODEL
 from core.body.person import write_person
 from core.track.posedb import load_posedb
-from core.synth.sequence import read_sequence, synth_sequence_command
+from core.synth.sequence import synth_sequence_command
+from core.io.sequence import read_sequence
 from core.body.poses import named_pose
 from core.track.tracker import track_sequence
 from core.track.trackfile import write_track
