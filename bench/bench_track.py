@@ -57,10 +57,10 @@ decoding or segmentation), how many frames per 100 asked the pose database (look
 many were searched like the first frame because the fit was poor (searches, `Tracker.relocalize`).
 
 Tracker seeds (--track-seeds 0 1 2): the tracker samples its depth points at random, and it is
-chaotic: whether a limb is lost and found again can turn on that sampling, so one sequence can be
-tracked to 50 mm with one seed and 140 mm with another (measured). Each sequence is then tracked
-once per seed by each tracker, all runs' frames are scored together, and the tables list each
-seed's mean too; an A/B on one seed is not to be trusted below some 10 mm.
+chaotic: whether a limb is lost and found again can turn on that sampling, so one sequence can
+track to twice the error with one seed as with another (docs/benchmarks.md). Each sequence is
+then tracked once per seed by each tracker, all runs' frames are scored together, and the tables
+list each seed's mean too; an A/B on one seed is not to be trusted below some 10 mm.
 
 Threads are pinned to one (OMP/OpenBLAS/MKL set before numpy is imported) and the process is
 bound to one CPU, so frames per second are for one core.

@@ -4,8 +4,8 @@
     joints(phi)    = regressor @ rest(phi) = J_mean + J_basis phi   heads and tails (B, 3) each
     posed(phi,chi) = Theta_chi(p)[rest(phi)(p)]                     linear blend skinning
 
-The model file is a `.npz` without pickled objects; see `save_model` / `load_model` and the
-"Model file" section of the README for its arrays.
+The model file is a `.npz` without pickled objects; see `save_model` / `load_model` and
+docs/design.md ("The model file") for its arrays.
 """
 from __future__ import annotations
 

@@ -2,7 +2,7 @@
 standing in front of the camera who waves, marches on the spot while turning a little, squats and
 stands up again. It drives the sample depth sequence (sample_scans/sequence) and the tests.
 
-The motion is a list of keyframes, each a model pose built with the helpers of `core.synth.render`
+The motion is a list of keyframes, each a model pose built with the helpers of `core.body.poses`
 (`named_pose`, `abduct_arms`, `turn`, `bend`), interpolated per pose parameter with monotone
 cubic (PCHIP) curves: C1-smooth, and between two keys a value never leaves the range of those two
 keys, so every frame is within the joint limits when the keys are (they are clipped to them).

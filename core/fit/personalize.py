@@ -22,9 +22,8 @@ The method (Helten et al. 2013, sect. 3.2, with the seed's derivatives), and wha
      cut off or merged with the floor, and without it the legs' length drifts;
    - the back view's root near the front view's (the person turns on the spot).
    d_normal (point to plane) carries most of the weight (normal_weight 3, point_weight 0.2):
-   nearest-neighbour point-to-point pairs hold surfaces from sliding along each other, so the
-   fit converged far more slowly with equal weights (measured on 6 held-out noisy pairs: 9.7 ->
-   7.3 mm mean vertex error at the same iteration count).
+   nearest-neighbour point-to-point pairs hold surfaces from sliding along each other, so with
+   equal weights the fit converges far more slowly (docs/experiments.md, Personalization).
 3. Statistics: the distance from every data point to the fitted surface (libigl's
    point_mesh_squared_distance).
 
@@ -89,7 +88,7 @@ class Stage:
 
 # Robust scales sit above the noise of a Kinect v1 at 2-3 m (about 1 cm axial, plus disparity
 # quantisation): a Geman-McClure scale at the noise level treats good points as half outliers,
-# which both slows the fit and biases it (measured: 10.5 -> 9.7 mm mean vertex error).
+# which both slows the fit and biases it.
 DEFAULT_STAGES = (
     Stage(iterations=2, samples=600, gate=0.25, robust=0.05, shape_prior=3e-2, fit_shape=False),
     Stage(iterations=3, samples=800, gate=0.12, robust=0.05, shape_prior=1e-2, lm_steps=3),
@@ -99,7 +98,7 @@ DEFAULT_STAGES = (
 
 
 # A full scan (noise-free, nothing hidden) supports smaller robust scales and a weaker shape
-# prior late: on noise-free scans of held-out bodies, 5.3 -> 4.7 mm mean vertex error.
+# prior late, which fit noise-free scans of held-out bodies more closely.
 SCAN_STAGES = (
     DEFAULT_STAGES[0],
     Stage(iterations=3, samples=800, gate=0.12, robust=0.05, shape_prior=1e-2, lm_steps=3),
@@ -149,10 +148,10 @@ LIMB_SIGMA = 0.5
 
 
 # A full scan shows the whole surface: the fit can then trade a rotation of the clavicles against
-# the shape of the shoulders and upper arms (measured on noise-free scans of held-out bodies: the
-# clavicles turned 3 degrees and the arms 4 degrees back, and 4.7 mm mean vertex error instead of
-# 3.7 mm). A tighter prior on them settles it. From two depth views the same prior made the fits
-# worse (7.4 -> 8.0 mm): there the clavicle also absorbs what the views do not show.
+# the shape of the shoulders and upper arms (the clavicles and arms turn back a few degrees to
+# make up for shoulder shape). A tighter prior on them settles it. From two depth views it is not
+# used: there the clavicle also absorbs what the views do not show, and the prior makes the fits
+# worse.
 SCAN_EXTRA_SIGMA = {"LeftShoulder": 0.2, "RightShoulder": 0.2}
 
 
@@ -218,11 +217,8 @@ def correspondences(vertices: np.ndarray, normals: np.ndarray, visible: np.ndarr
                     samples: int, gate: float, rng, min_cos: float = 0.2) -> Correspondences:
     """Model -> data and data -> model pairs (vertex, target, model normal) within `gate` metres
     whose normals agree (cos > `min_cos` when the data has normals); at most `samples` of each,
-    drawn at random.
-
-    (Dropping model -> data pairs of vertices seen at grazing angles, where depth cameras lose
-    pixels, was tried: it made the fits worse, 7.3 -> 9.4 mm on 6 held-out pairs. The silhouette
-    carries the body's width.)"""
+    drawn at random. Model -> data pairs of vertices seen at grazing angles are kept, though depth
+    cameras lose pixels there: the silhouette carries the body's width."""
     vis = visible if len(visible) <= samples else rng.choice(visible, samples, replace=False)
     d1, j1 = view.tree.query(vertices[vis], distance_upper_bound=gate)
     ok1 = np.isfinite(d1)
@@ -284,8 +280,7 @@ def floor_contacts(soles: np.ndarray, positions: np.ndarray, floor: np.ndarray, 
     Pulling every sole vertex onto the plane (as `floor_terms` alone does) is biased: a real sole
     is not flat, a foot is a little rolled or pitched, and the mean body's "within 1 cm of the
     lowest point" includes vertices that stand above the floor; forcing them down squashes the
-    legs and shifts the body along the vertical (fitting noise-free synthetic pairs from the true
-    poses and the best in-span shape, the fit drifted 1.3-1.6 mm less far with this)."""
+    legs and shifts the body along the vertical."""
     n, d = floor[:3], floor[3]
     h = positions @ n + d
     active = h < 0
@@ -430,9 +425,8 @@ def _run_stages(model: BodyModel, views, poses0, stages, normal_weight, seed, pr
 def fit_statistics(model: BodyModel, shape, poses, views, max_points: int = 10000) -> dict:
     """Distances (mm) from each view's points to the fitted, posed surface, and from its visible
     vertices to the nearest point. Views with more than `max_points` points are measured on a
-    fixed random subset of that many (on synthetic Kinect pairs of ~30000 points per view the
-    mean and median moved by at most 0.06 mm; the exact distance to the surface is the costly
-    part). "points" is the view's full count."""
+    fixed random subset of that many: the exact distance to the surface is the costly part, and
+    the mean and median barely move. "points" is the view's full count."""
     import igl
 
     out = {}

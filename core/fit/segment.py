@@ -2,7 +2,7 @@
 person-sized choice.
 
 Input is in camera coordinates (OpenCV: x right, y down, z forward, metres): an organized grid
-(H, W, 3) from `depthio.unproject` or an organized PCD, or an unorganized cloud (N, 3).
+(H, W, 3) from `core.io.depth.unproject` or an organized PCD, or an unorganized cloud (N, 3).
 
 Steps and rules (defaults in the signature of `segment_person`):
 1. Depth band: keep readings with near <= z <= far.
@@ -685,7 +685,7 @@ def grid_normals_fast(C: np.ndarray, mask: np.ndarray, jump: float = 0.05) -> np
     """Unit normals (3, h, w) of an organized grid given channels first, C (3, h, w) metres, from
     central differences between the pixel's mask neighbours, facing the camera; (0, 0, 0) where a
     neighbour is missing or lies across a depth jump > `jump` m. Cheaper than
-    `depthio.normals_from_depth` (no one-sided fallback), for the tracker's per-frame data."""
+    `core.io.depth.normals_from_depth` (no one-sided fallback), for the tracker's per-frame data."""
     h, w = mask.shape
     N = np.zeros_like(C)
     if h < 3 or w < 3:

@@ -1,5 +1,6 @@
-"""Synthetic depth images of a known body: a z-buffer rasterizer, Kinect-like sensor noise, named
-poses, and the `synth` command that writes a front and a back view with their ground truth.
+"""Synthetic depth images of a known body: a z-buffer rasterizer, Kinect-like sensor noise, scenes
+(floor, wall), and the `synth` command that writes a front and a back view with their ground
+truth (the named poses are `core.body.poses`').
 
 Frames: the model frame is metres, Z up, the person faces -Y; the camera frame is OpenCV (x right,
 y down, z forward); `core.io.camera.camera_from_model` maps one to the other. Depth images are (H, W)
