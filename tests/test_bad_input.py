@@ -1,6 +1,6 @@
 """Every bad input through the user-facing commands: one line `error: FILE: problem`, exit
-status 2, no traceback and no output left behind. The README's table ("Bad input: what you
-get") lists each case with the message the user gets and the test id here.
+status 2, no traceback and no output left behind. The table in docs/bad-input.md ("Bad input:
+what you get") lists each case with the message the user gets and the test id here.
 
 Cases run in-process (`core.app.cli.main(argv)` returns the exit code). Almost all of them fail
 before any fitting; the few graceful results (a person cut by the image border, an empty frame
@@ -511,7 +511,7 @@ def test_no_reader_unpickles():
 
 @pytest.mark.parametrize("where", ["under-a-file", "proc"])
 def test_check_writable_folder_names_the_folder_and_why(tmp_path, where):
-    """The helper the commands can call before their work (see the README's bad-input table)."""
+    """The helper the commands can call before their work (see docs/bad-input.md)."""
     from core.errors import InputError
     from core.io.files import check_writable_folder
 
