@@ -11,7 +11,6 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import dijkstra
 
-from . import kernels_numba as track_jit
 
 
 def pixel_graph(pixels: np.ndarray, points: np.ndarray, max_jump: float = 0.05) -> sp.csr_matrix:
@@ -39,24 +38,20 @@ def pixel_graph(pixels: np.ndarray, points: np.ndarray, max_jump: float = 0.05) 
 
 
 def geodesic_extrema(points: np.ndarray, pixels: np.ndarray, n: int = 5, step: int = 2,
-                     jit: bool | None = None) -> np.ndarray:
+                     graph_search=None) -> np.ndarray:
     """The first n geodesic extrema (n, 3) of a person's points (M, 3) with pixels (M, 2); the
     grid is thinned to every `step`-th pixel for speed. Points unreachable from the centre (other
-    blobs) are ignored. jit: the compiled graph and searches of `core.track.kernels_numba` (None: when numba
-    is there); else scipy's sparse graph and dijkstra (the reference: the same extrema)."""
+    blobs) are ignored. graph_search(U, P, max_jump): the shortest-path search over the thinned
+    pixels U (m, 2) and points P (m, 3), a function search(start, limit) -> distances (m,)
+    (`core.track.kernels_numba.graph_search`, compiled); default scipy's sparse graph and
+    dijkstra (the reference: the same extrema)."""
     keep = (pixels[:, 0] % step == 0) & (pixels[:, 1] % step == 0)
     P, U = points[keep], pixels[keep] // step
     if len(P) < n + 1:
         raise ValueError("too few points for geodesic extrema")
     start = int(np.argmin(np.linalg.norm(P - P.mean(axis=0), axis=1)))
-    if jit is None:
-        jit = track_jit.AVAILABLE
-    if jit:       # the same graph and searches, compiled (a third of a look-up's cost otherwise)
-        nbr, wt = track_jit.pixel_neighbours(np.ascontiguousarray(U, dtype=np.int64), np.ascontiguousarray(P, float),
-                                             0.05 * step)
-
-        def search(i, limit=np.inf):
-            return track_jit.graph_dijkstra(nbr, wt, i, limit)
+    if graph_search is not None:
+        search = graph_search(U, P, 0.05 * step)
     else:
         g = pixel_graph(U, P, max_jump=0.05 * step)
 

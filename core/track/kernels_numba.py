@@ -27,6 +27,7 @@ import tempfile
 
 import numpy as np
 
+from ..fit.segment import NORMAL_JUMP
 
 
 def _cache_dir() -> str:
@@ -631,6 +632,18 @@ def graph_dijkstra(nbr, wt, start, limit):
     return dist
 
 
+def graph_search(U, P, max_jump):
+    """The shortest-path search of `core.track.features.geodesic_extrema` compiled: over the
+    8-neighbour graph of pixels U (m, 2) with points P (m, 3) (`pixel_neighbours`), a function
+    search(start, limit=inf) -> distances (m,) (`graph_dijkstra`)."""
+    nbr, wt = pixel_neighbours(np.ascontiguousarray(U, dtype=np.int64), np.ascontiguousarray(P, float), max_jump)
+
+    def search(i, limit=np.inf):
+        return graph_dijkstra(nbr, wt, i, limit)
+
+    return search
+
+
 _warm = False
 
 
@@ -689,3 +702,79 @@ def _compile_all() -> None:
     gn_update(np.eye(m), np.ones(m), np.zeros(m), np.ones(m), np.zeros(m), 0.0, -np.ones(D), np.ones(D), 0.35, 0.15)
     nbr, wt = pixel_neighbours(np.array([[0, 0], [1, 0]], i8), np.zeros((2, 3), f8), 0.1)
     graph_dijkstra(nbr, wt, 0, np.inf)
+
+
+class NumbaKernels:
+    """`core.track.kernels.Kernels` compiled (the functions above); `kernel` is a
+    `core.track.kernels.PoseKernel`. Made only when `AVAILABLE`."""
+
+    name = "numba"
+
+    def fk(self, k, pose):
+        return fk(pose, k.K, k.K2, k.dof_bone, k.heads, k.parents, k.axes)
+
+    def positions(self, k, f):
+        R, t = f[:2]
+        return skin(R, t, k.X, k.normals0, k.widx, k.ww, False)[0]
+
+    def skin(self, k, f):
+        R, t = f[:2]
+        return skin(R, t, k.X, k.normals0, k.widx, k.ww, True)
+
+    def jacobian(self, k, f, rows=None):
+        R, t, omega, point = f
+        rows = np.arange(len(k.X)) if rows is None else np.asarray(rows, dtype=np.int64)
+        return jacobian(R, t, omega, point, k.X, k.widx, k.ww, k.below_dof, k.Wd, rows)
+
+    def plane_normal_equations(self, k, f, rows, normal, offset, weight):
+        R, t, omega, point = f
+        return plane_normal_equations(R, t, omega, point, k.X, k.widx, k.ww, k.below_dof, k.Wd, k.cols, k.ncol,
+                                      np.asarray(rows, dtype=np.int64), np.asarray(normal, dtype=np.float64),
+                                      np.asarray(offset, dtype=np.float64), np.asarray(weight, dtype=np.float64))
+
+    def normal_equations(self, k, f, V, vertex, target, normal, weight, plane=1.0, point=0.2, jacobian=None):
+        # the tracker's own normal equations are inside `icp_terms`; this is the same assembly
+        # from correspondences given one by one (per-vertex sums, then `_assemble`)
+        d = V[vertex] - target
+        dn = np.einsum("ki,ki->k", d, normal)
+        energy = float(np.sum(weight * (plane * dn * dn + point * np.einsum("ki,ki->k", d, d))))
+        M = (plane * weight)[:, None, None] * normal[:, :, None] * normal[:, None, :]
+        M[:, [0, 1, 2], [0, 1, 2]] += (point * weight)[:, None]
+        Ms, rs = np.zeros((len(V), 3, 3)), np.zeros((len(V), 3))
+        np.add.at(Ms, vertex, M)
+        np.add.at(rs, vertex, np.einsum("kij,kj->ki", M, d))
+        used = np.zeros(len(V), np.bool_)
+        used[vertex] = True
+        J = self.jacobian(k, f) if jacobian is None else np.ascontiguousarray(jacobian, dtype=np.float64)
+        H, g = _assemble(Ms, rs, used, J, k.cols, k.ncol)
+        return H, g, energy
+
+    def visibility(self, V, N, cam_from_model, camera, zimg, centre, behind):
+        return visibility(V, N, np.ascontiguousarray(cam_from_model, dtype=np.float64), float(camera.fx),
+                          float(camera.fy), float(camera.cx), float(camera.cy), zimg, centre, behind)
+
+    def pairs(self, V, seen, fac, data, bound):
+        dA, jA, d2, j2 = nearest_pairs(V[fac], data.points, bound)
+        inner = seen[fac]              # the seen vertices are facing ones
+        return dA[inner], jA[inner], d2, j2
+
+    def icp_terms(self, k, f, V, N, seen, vis, fac, data, gate, c, bound, J, point_weight):
+        return icp_terms(V, N, seen, fac, data.points, data.normals, gate, c, bound, J, k.cols, k.ncol, point_weight)
+
+    def fit_stats(self, V, N, vis, fac, d1, j1, d2, j2, gap, points, cap, lost_m, limbs):
+        return fit_stats(V, N, vis, fac, d1, j1, d2, j2, gap, points, cap, lost_m, limbs)
+
+    def facing_centroid(self, V, N, centre):
+        return facing_centroid(V, N, centre)
+
+    def gn_update(self, H, g, pose, prior, target, damping, lower, upper, max_angle, max_shift):
+        gn_update(H, g, pose, prior, target, damping, lower, upper, max_angle, max_shift)
+
+    def pixel_normals(self, zimg, camera, u, v):
+        return pixel_normals(zimg, float(camera.fx), float(camera.fy), float(camera.cx), float(camera.cy), u, v,
+                             NORMAL_JUMP)
+
+    def geodesic_extrema(self, points, pixels):
+        from .features import geodesic_extrema
+
+        return geodesic_extrema(points, pixels, graph_search=graph_search)

@@ -1,0 +1,447 @@
+"""The per-frame tracker (`Tracker`): local pose optimisation from the previous frame, checked and,
+when it looks wrong, replaced by a hypothesis from the pose database (Helten et al. 2013, sect. 4,
+after Baak et al. 2011).
+
+Per frame the person's points (a fixed budget, sampled) are taken into the model frame of the
+static camera. The local hypothesis is the previous pose moved on by a damped constant-velocity
+prediction, refined by a few pose-only ICP / Gauss-Newton iterations on a fixed, area-uniform
+subset of the person's model vertices (`Tracker.icp`), with the person's shape fixed. With a
+database the fit is also anchored on free geodesic extrema (`core.track.search.anchors`).
+Visibility is judged against the depth itself: a vertex counts as seen when it faces the camera,
+projects inside the image and is not behind the person's depth there. The fit is then checked
+(a limb over free space, much of the depth unexplained, a fit much worse than usual) and the
+database asked (`core.track.search.recover`); the first frame, and a later one whose fit is poor
+in absolute terms, are searched from scratch (`core.track.search.first_frame`).
+
+The kernels (numpy or numba, `core.track.kernels`) are chosen once, when the tracker is made."""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from ..body.model import BodyModel
+from ..body.poses import sole_vertices, yaw_index
+from ..body.skinning import vertex_normals
+from ..fit.personalize import align_view
+from ..io.camera import Camera, invert, plane_in_model, transform
+from . import search
+from .kernels import PoseKernel, select_kernels
+from .posedb import PoseDB
+from .search import LIMBS, hypothesis_poses
+from .settings import TRACK_SCHEDULE, TrackerSettings
+from .state import TrackerState
+from .subset import dominant_bones, spread_subset, surface_subset
+from .trackfile import TrackFrame
+
+_DEBUG = bool(__import__("os").environ.get("SCAN_TO_RIG_TRACK_DEBUG"))
+# Hands and toes are a few pixels at 320x240: their angles are held near neutral
+WEAK_BONES = ("LeftHand", "RightHand", "LeftToeBase", "RightToeBase")
+BEHIND = 0.06             # m: a vertex this far behind the person's depth at its pixel is hidden
+
+
+@dataclass
+class FrameData:
+    """A frame's person in the model frame: points (n, 3) sampled, normals (n, 3) (zero rows where
+    the depth gives none), zimg (H, W) the person's camera depth (m, 0 off the person: for the
+    occlusion test), centroid (3,); `tree`, a k-d tree over the points, is built on first use
+    (the numpy kernels' correspondences)."""
+
+    points: np.ndarray
+    normals: np.ndarray
+    zimg: np.ndarray
+    centroid: np.ndarray
+    seg: object = None
+    extrema: np.ndarray | None = None      # geodesic extrema (5, 3), model frame, when computed
+    coarse: "FrameData | None" = None      # the first n of the (random) sample, for `screen`
+    _tree: cKDTree | None = field(default=None, repr=False)
+
+    @property
+    def tree(self) -> cKDTree:
+        if self._tree is None:
+            self._tree = cKDTree(self.points)
+        return self._tree
+
+    def head(self, n: int) -> "FrameData":
+        """The frame with only its first n sampled points (the sample is in random order, so
+        they are a random subset of it): the screening level of `search.screen`."""
+        if len(self.points) <= n:
+            return self
+        if self.coarse is None or len(self.coarse.points) != n:
+            self.coarse = FrameData(self.points[:n], self.normals[:n], self.zimg, self.centroid, self.seg)
+        return self.coarse
+
+
+class Tracker:
+    """One tracking run: the model, the person's shape (R,), the camera and the pose database
+    (None: the local-only tracker, frame-to-frame fitting alone), with `settings` (a
+    `TrackerSettings`; keyword `options` override its fields). cam_from_model (4, 4): a known
+    camera frame (default: found on the first frame); previous (3 + D,): a pose to track on
+    from (default: the first frame is searched). The per-run state is `state` (its counters
+    are also readable as attributes: skipped, lookups, revised, ...)."""
+
+    def __init__(self, model: BodyModel, shape, camera: Camera, posedb: PoseDB | None,
+                 settings: TrackerSettings | None = None, *, cam_from_model: np.ndarray | None = None,
+                 previous: np.ndarray | None = None, **options):
+        self.settings = s = replace(settings or TrackerSettings(), **options)
+        self.model, self.camera, self.posedb = model, camera, posedb
+        self.shape = np.asarray(shape, dtype=np.float64)
+        self.kernels = select_kernels(s.backend)
+        self.state = TrackerState(rng=np.random.default_rng(s.seed), wait=s.cooldown, previous=previous,
+                                  cam_from_model=cam_from_model)
+        self.schedule, self.revisit_schedule = s.schedule, s.revisit_schedule
+        self._kernels_and_levels()
+        self._limb_tables()
+
+    def _kernels_and_levels(self) -> None:
+        """The vertex subsets and their kernels: the fitted level, the screening level, the soles."""
+        m, s = self.model, self.settings
+        # the person's rest mesh, made once for every subset and kernel
+        self.rest = m.rest_vertices(self.shape)
+        self._rest = (self.rest, vertex_normals(self.rest, m.triangles))
+        self.dominant = dominant_bones(m)
+        self.subset = surface_subset(m, self.shape, s.n_vertices, seed=s.seed, rest=self.rest, dominant=self.dominant)
+        self.kernel = self._kernel(self.subset)
+        self.coarse_kernel = self.kernel if s.n_coarse is None else self._kernel(
+            surface_subset(m, self.shape, s.n_coarse, seed=s.seed, rest=self.rest, dominant=self.dominant))
+        soles = sole_vertices(m)
+        if s.n_soles is not None:
+            soles = spread_subset(self.rest, soles, s.n_soles)
+        self.sole_kernel = self._kernel(soles)
+        self.height = m.height(self.shape)
+        D = len(m.dofs.bone)
+        self.sigma_t = np.full(3 + D, 0.5)
+        self.sigma_t[:3] = 0.1
+        self.weak = np.zeros(3 + D, bool)
+        self.weak[3:] = [m.bone_names[b] in WEAK_BONES for b in m.dofs.bone]
+        self.k_yaw = yaw_index(m)
+        # whole-body hypotheses of the later searches (which need a database) besides the named
+        # poses: a person seated or crouched is far from every standing pose, and the database's
+        # features (the geodesic extrema) miss the hands on the knees or the cut-off legs
+        poses = hypothesis_poses(m)
+        self.search_poses = {name: poses[name] for name in ("seated", "crouched")} \
+            if s.search_low and self.posedb is not None else {}
+        self.named_poses = {name: poses[name] for name in ("rest", "relaxed", "walk")} | self.search_poses
+
+    def _kernel(self, index) -> PoseKernel:
+        return PoseKernel(self.model, self.shape, index, self.kernels, rest=self._rest)
+
+    def _limb_tables(self) -> None:
+        """Per limb: its DOFs, its vertices on each level (L, N) bool, its root joint and reach,
+        and `tip_kernel`: the limb tips, the top of the head, then the elbows and knees."""
+        m, rest_v = self.model, self.rest
+        self.limb_dofs, self.limb_root, self.limb_reach = {}, {}, {}
+        masks, coarse = [], []
+        for limb, bones in LIMBS.items():
+            ids = [m.bone_index(b) for b in bones]
+            below = m.ancestors[:, ids].any(axis=1)             # the limb's bones and all below
+            self.limb_dofs[limb] = 3 + np.flatnonzero(np.isin(m.dofs.bone, ids))
+            masks.append(below[self.dominant[self.kernel.index]])
+            coarse.append(below[self.dominant[self.coarse_kernel.index]])
+        self.limb_masks, self.coarse_limb_masks = np.array(masks, bool), np.array(coarse, bool)
+        self.swap_dofs = {"arms swapped": np.concatenate([self.limb_dofs["left arm"], self.limb_dofs["right arm"]]),
+                          "legs swapped": np.concatenate([self.limb_dofs["left leg"], self.limb_dofs["right leg"]])}
+        # each limb's tip (the vertex nearest its last bone's tail) and reach from its root joint,
+        # for resets of a lost limb onto a geodesic extremum
+        heads, tails = m.joints(self.shape)
+        tips = []
+        for limb, bones in LIMBS.items():
+            tip = tails[m.bone_index(bones[-1])] if "leg" in limb else tails[m.bone_index(bones[-1][:-4] + "HandFinger1")]
+            tips.append(int(np.argmin(np.linalg.norm(rest_v - tip, axis=1))))
+            root = m.bone_index(bones[1] if "arm" in limb else bones[0])
+            self.limb_root[limb] = root
+            self.limb_reach[limb] = float(np.linalg.norm(rest_v[tips[-1]] - heads[root]))
+        # a fifth row: the top of the head (the head's geodesic extremum); then each limb's middle
+        # joint (elbow, knee): a bent arm's geodesic extremum is its elbow
+        tips.append(int(np.argmin(np.linalg.norm(rest_v - tails[m.bone_index("Head")], axis=1))))
+        for limb, bones in LIMBS.items():
+            mid = heads[m.bone_index(bones[2] if "arm" in limb else bones[1])]
+            tips.append(int(np.argmin(np.linalg.norm(rest_v - mid, axis=1))))
+        self.tip_kernel = self._kernel(np.array(tips))
+
+    # the state's counters and camera frame, for the track file and the reports
+    cam_from_model = property(lambda self: self.state.cam_from_model)
+    previous = property(lambda self: self.state.previous)
+    skipped = property(lambda self: self.state.skipped)
+    lookups = property(lambda self: self.state.lookups)
+    relocalizations = property(lambda self: self.state.relocalizations)
+    revised = property(lambda self: self.state.revised)
+    backward_seconds = property(lambda self: self.state.backward_seconds)
+    backward_iterations = property(lambda self: self.state.backward_iterations)
+    smoothed = property(lambda self: self.state.smoothed)
+
+    # --- data -------------------------------------------------------------------------------
+    def _fix_camera(self, cam_from_model: np.ndarray, floor) -> None:
+        st = self.state
+        st.cam_from_model = cam_from_model
+        st.model_from_cam = invert(cam_from_model)
+        st.floor = None if floor is None else plane_in_model(floor, cam_from_model)
+        st.camera_centre = np.ascontiguousarray(st.model_from_cam[:3, 3])
+
+    def frame_data(self, seg) -> FrameData:
+        """The frame's sampled points in the model frame (the camera is static: its frame is
+        fixed on the first frame, as is the floor)."""
+        st = self.state
+        points_cam, normals_cam = seg.points, seg.normals
+        if st.model_from_cam is None:
+            cam_from_model = st.cam_from_model
+            if cam_from_model is None:
+                body = self.model.pose(self.shape, self.model.zero_pose()).vertices
+                up = None if seg.floor is None else np.asarray(seg.floor[:3], float)
+                cam_from_model = align_view(points_cam, body, up)
+            self._fix_camera(cam_from_model, seg.floor)
+        M = st.model_from_cam
+        zimg = np.zeros((self.camera.height, self.camera.width))
+        if seg.pixels is not None:
+            zimg[seg.pixels[:, 1], seg.pixels[:, 0]] = points_cam[:, 2]
+        if len(points_cam) > self.settings.n_points:
+            pick = st.rng.choice(len(points_cam), self.settings.n_points, replace=False)
+            points_cam, normals_cam = points_cam[pick], normals_cam[pick]
+            if seg.pixels is not None and not np.any(normals_cam):
+                # a followed frame comes without normals: compute them at the samples only
+                px = seg.pixels[pick]
+                normals_cam = self.kernels.pixel_normals(zimg, self.camera, px[:, 0], px[:, 1])
+        P = points_cam @ M[:3, :3].T + M[:3, 3]
+        return FrameData(P, normals_cam @ M[:3, :3].T, zimg, P.mean(axis=0), seg)
+
+    def visible(self, V, N, data: FrameData):
+        """Visibility of posed subset vertices V (n, 3) with normals N against the frame's depth:
+        (seen, facing, gap). facing (n,) bool: facing the camera and projecting inside the image;
+        seen: facing and not behind the person's depth there (an arm behind the back); gap (n,)
+        m: observed depth minus the vertex's depth where the person is seen at its pixel (> 0:
+        the camera sees through the model there, free space), `inf` where the pixel shows no
+        person (the model covers background)."""
+        return self.kernels.visibility(V, N, self.state.cam_from_model, self.camera, data.zimg,
+                                       self.state.camera_centre, BEHIND)
+
+    # --- the local fit ----------------------------------------------------------------------
+    def icp(self, pose: np.ndarray, data: FrameData, schedule=None, ref: np.ndarray | None = None,
+            cap: float = 0.15, anchors=None, coarse: bool = False) -> tuple[np.ndarray, tuple]:
+        """Pose-only ICP: per (gate, robust scale) of `schedule` (default TRACK_SCHEDULE) one Gauss-Newton step on fresh correspondences (model ->
+        data and data -> model within the gate, normals agreeing), robust Geman-McClure weights,
+        a pull towards `ref` (the prediction), hands and toes held near neutral, the soles kept
+        above the floor, the joint limits as bounds. anchors: optional (rows, targets) from
+        `search.anchors`, each `tip_kernel` row pulled onto its target in the first
+        anchor_iterations iterations: the pull brings a limb the gated correspondences cannot
+        reach back to where the depth has it. coarse: on the screening level (`coarse_kernel`
+        and as many of the frame's points).
+
+        Returns the pose and the fit statistics of the last iteration's correspondences (see
+        `stats`; they describe the pose before that last, small, step)."""
+        s, kern, st = self.settings, self.kernels, self.state
+        schedule = TRACK_SCHEDULE if schedule is None else schedule
+        k, limbs = self.kernel, self.limb_masks
+        if coarse and s.n_coarse is not None:
+            k, limbs, data = self.coarse_kernel, self.coarse_limb_masks, data.head(s.n_coarse)
+        pose = np.array(pose, dtype=np.float64)
+        ref = pose.copy() if ref is None else ref
+        prior = s.temporal / self.sigma_t ** 2 + np.where(self.weak, s.weak_prior, 0.0)
+        target = np.where(self.weak, 0.0, ref)         # the weak bones are pulled to neutral
+        stats = (np.inf, {}, 1.0)
+        J = None
+        for it, (gate, c) in enumerate(schedule):
+            fk = k.fk(pose)
+            if it % s.refresh == 0:
+                J = k.jacobian(fk)
+            V, N = k.skin(fk)
+            seen, facing, gap = self.visible(V, N, data)
+            vis, fac = np.flatnonzero(seen), np.flatnonzero(facing)
+            if len(vis) < 20:
+                break
+            # data -> model against every vertex facing the camera, hidden or not: a limb that
+            # slipped behind the trunk is still pulled out by the depth of the real limb;
+            # only the last iteration's statistics look beyond the gate (up to cap)
+            last = it == len(schedule) - 1
+            bound = max(gate, cap) if last else gate
+            H, g, n, d1, j1, d2, j2 = kern.icp_terms(k, fk, V, N, seen, vis, fac, data, gate, c, bound, J,
+                                                     s.point_weight)
+            if last:
+                stats = self.stats(V, N, vis, fac, d1, j1, d2, j2, gap, data, cap, limbs)
+            if n < 20:
+                break
+            if st.floor is not None:
+                # one-sided floor contact: soles below the floor are pushed up onto it (feet may
+                # lift); the sole kernel shares the skeleton, so the same fk serves
+                S = self.sole_kernel.positions(fk)
+                h = S @ st.floor[:3] + st.floor[3]
+                below = np.flatnonzero(h < 0)
+                if len(below):
+                    Hf, gf = self.sole_kernel.plane_normal_equations(fk, below, np.asarray(st.floor[:3], float),
+                                                                     h[below], np.full(len(below), 0.5 / len(below)))
+                    H += Hf
+                    g += gf
+            if anchors is not None and it < s.anchor_iterations and len(anchors[0]):
+                rows, goal = anchors
+                T = self.tip_kernel.skin(fk)[0][rows] - goal
+                Jt = self.tip_kernel.jacobian(fk, rows)
+                H += s.anchor_weight * np.einsum("kip,kiq->pq", Jt, Jt)
+                g += s.anchor_weight * np.einsum("kip,ki->p", Jt, T)
+            # a step is at most 0.35 rad / 0.15 m: far correspondences must not throw a limb around
+            kern.gn_update(H, g, pose, prior, target, s.damping, k.lower, k.upper, 0.35, 0.15)
+        return pose, stats
+
+    def stats(self, V, N, vis, fac, d1, j1, d2, j2, gap, data, cap, limbs=None):
+        """(score, limb shares, unexplained share) of posed subset vertices V with normals N,
+        from the nearest data point j1 (distance d1, m) of each visible vertex vis, the nearest
+        facing vertex fac[j2] (distance d2) of each data point (inf beyond the query bound),
+        and the depth gaps of all subset vertices (see `visible`).
+
+        Per pair the residual is the distance to the vertex's tangent plane plus a quarter of
+        the full distance, capped at `cap`: with a few hundred vertices the full distance alone
+        is a few centimetres everywhere and hides real misfits. score (m): the mean residual
+        both ways (a sparse Hausdorff-like distance: a lost limb, many points far off, still
+        costs where a median would not see it) plus the capped mean depth gap of the visible
+        vertices (a limb floating in front of the trunk is close to the trunk's points in 3D,
+        but the camera sees through it). A limb's share {limb: share}: of its visible vertices,
+        those in free space or over background (gap > lost_m). Unexplained: the share of data
+        points without a visible vertex within lost_m. limbs (L, N) bool: each limb's vertices
+        among V's (default `limb_masks`, the fitted subset's)."""
+        limbs = self.limb_masks if limbs is None else limbs
+        score, shares, unexplained = self.kernels.fit_stats(V, N, vis, fac, d1, j1, d2, j2, gap, data.points, cap,
+                                                            self.settings.lost_m, limbs)
+        return score, dict(zip(LIMBS, shares.tolist())), unexplained
+
+    def evaluate(self, pose: np.ndarray, data: FrameData, cap: float = 0.15):
+        """(score, limb shares, unexplained share) of a pose (see `stats`)."""
+        V, N = self.kernel.skin(self.kernel.fk(pose))
+        seen, facing, gap = self.visible(V, N, data)
+        vis, fac = np.flatnonzero(seen), np.flatnonzero(facing)
+        if len(vis) < 10:
+            return np.inf, {}, 1.0
+        d1, j1, d2, j2 = self.kernels.pairs(V, seen, fac, data, cap)
+        return self.stats(V, N, vis, fac, d1, j1, d2, j2, gap, data, cap)
+
+    def visible_centroid(self, pose: np.ndarray) -> np.ndarray:
+        """Centroid (3,) of the subset vertices facing the camera in `pose` (model frame, m)."""
+        V, N = self.kernel.skin(self.kernel.fk(pose))
+        return self.kernels.facing_centroid(V, N, self.state.camera_centre)
+
+    def place(self, pose: np.ndarray, data: FrameData) -> np.ndarray:
+        """The pose moved (root translation only) so its visible vertices' centroid lies on the
+        data's centroid."""
+        pose = np.array(pose, dtype=np.float64)
+        pose[:3] += data.centroid - self.visible_centroid(pose)
+        return pose
+
+    def extrapolate(self, last: np.ndarray, before: np.ndarray | None) -> np.ndarray:
+        """The damped constant-velocity prediction (3 + D,) from the pose `last` and the one
+        before it (None: no velocity, `last` itself), the angles clipped to the joint limits."""
+        pred = np.array(last, dtype=np.float64)
+        if before is not None:
+            pred += self.settings.velocity * (last - before)
+            pred[3:] = np.clip(pred[3:], self.kernel.lower, self.kernel.upper)
+        return pred
+
+    # --- one frame ----------------------------------------------------------------------------
+    def step(self, index: int, t: float, seg) -> TrackFrame:
+        """Track one frame given its segmentation (`core.fit.segment.Segmentation`, camera frame)."""
+        t0 = time.perf_counter()
+        s, st = self.settings, self.state
+        data = self.frame_data(seg)
+        if s.database_only:
+            score, name, pose = search.database_only(self, data)
+        elif st.previous is None:
+            score, name, pose = search.first_frame(self, data)
+        else:
+            score, name, pose = self._local(index, data)
+        st.scores.append(score)
+        st.last_centroid = data.centroid
+        # a jump to another hypothesis is no motion: the velocity restarts from it
+        st.before = st.previous if name == "previous" else None
+        st.previous = pose
+        joints = transform(st.cam_from_model, self.kernel.joints(pose))
+        return TrackFrame(index, t, pose, joints, score, name, time.perf_counter() - t0)
+
+    def _predict(self, data: FrameData) -> np.ndarray:
+        st = self.state
+        pred = self.extrapolate(st.previous, st.before)
+        if self.settings.follow_centroid and st.last_centroid is not None:
+            # the root moves with the person's points: a runner crossing the view moves 10-15 cm
+            # a frame, more than the damped velocity and the ICP's gates catch up with. The
+            # points' centroid also moves when the body bends (sitting down lowers it without
+            # moving the root as much), so the model's own centroid change between the previous
+            # pose and the predicted angles is taken off
+            pred[:3] = st.previous[:3]
+            moved = self.visible_centroid(pred) - self.visible_centroid(st.previous)
+            pred[:3] += (data.centroid - st.last_centroid) - moved
+        return pred
+
+    def _local(self, index: int, data: FrameData) -> tuple[float, str, np.ndarray]:
+        """A later frame: the local fit from the prediction, then, when it looks wrong, a
+        database look-up, and when it is poor in absolute terms, a search like the first frame's."""
+        s, st = self.settings, self.state
+        pred = self._predict(data)
+        # the extremum anchors share the database's depth features: the local-only tracker
+        # (no database, the benchmark's baseline) is frame-to-frame fitting alone
+        anchors = search.anchors(self, pred, data) if s.anchor_weight > 0 and self.posedb is not None \
+            and (s.anchor_gate is None or st.suspect) else None
+        if _DEBUG and anchors is not None:
+            print(f"   anchors on tip-kernel rows {anchors[0]}")
+        pose, (score, shares, unexplained) = self.icp(pred, data, self.schedule, ref=pred, anchors=anchors)
+        name = "previous"
+        typical = float(np.median(st.scores[-30:])) if st.scores else score
+        # a limb counts as lost in its second frame running: one bad frame is often noise
+        lost_now = {limb for limb, sh in shares.items() if sh > s.lost_share}
+        lost = sorted(lost_now & st.lost_before)
+        st.lost_before = lost_now
+        bad = score > s.bad_ratio * typical
+        # the next frame looks for extremum anchors (`anchor_gate`) after this one
+        st.suspect = bool(lost_now) or bad or (s.anchor_gate is not None and unexplained > s.anchor_gate)
+        # a look-up costs several local fits: at most one per `cooldown` frames, unless the fit
+        # is much worse than usual. With `backoff`, after each look-up that changed nothing the
+        # wait doubles (up to max_cooldown): a limb that stays "lost" while no hypothesis
+        # explains it better (an arm against the trunk) asks every few frames in vain. Likewise
+        # a bad fit then skips the wait only while look-ups for it help: a jump is bad in one
+        # frame; a motion the local fit follows poorly (sitting down) is bad for many, and
+        # moving the old pose or database poses onto it loses every time
+        due = index - st.last_lookup >= st.wait or (bad and not (s.backoff and st.bad_in_vain))
+        if not bad:
+            st.bad_in_vain = False
+        if _DEBUG:
+            print(f"frame {index}: score {score * 1000:.0f} typical {typical * 1000:.0f} lost {lost} "
+                  f"shares {[round(v, 2) for v in shares.values()]} unexplained {unexplained:.2f} due {due}")
+        if self.posedb is not None and (lost or bad) and due:
+            st.last_lookup = index
+            st.lookups += 1
+            score, name, pose = search.recover(self, pose, score, data, lost, bad)
+            if s.backoff:
+                st.wait = s.cooldown if name != "previous" else min(2 * st.wait, s.max_cooldown)
+            st.bad_in_vain = bad and name == "previous"
+        if self.posedb is not None and s.relocalize is not None and score > s.relocalize \
+                and index - st.last_global >= s.relocalize_every:
+            # lost from the start (the first frame's search found nothing near), the fit is poor
+            # in absolute terms while its own history calls it typical: search again
+            st.last_global = index
+            st.relocalizations += 1
+            g = search.first_frame(self, data, low=True)
+            if _DEBUG:
+                print(f"   relocalize: {g[1]} {g[0] * 1000:.0f} against {score * 1000:.0f}")
+            if g[0] < score * s.switch_margin:
+                score, name, pose = g[0], f"global:{g[1]}", g[2]
+        return score, name, pose
+
+    def revisit(self, frame: TrackFrame, seg, later: np.ndarray, before: np.ndarray | None) -> TrackFrame | None:
+        """The backward pass's step (`core.track.tracker.track_sequence`): `frame` again, from
+        `later` (the pose of the frame after it, (3 + D,)) moved back by the damped velocity from
+        `before` (the one after that, None: no velocity) and placed on the person's points,
+        refined by the local fit. With revisit_refine, the frame's own pose is also refined by
+        the same iterations (hypothesis "refined"). Each pose and the frame's own are scored on
+        the same fresh sample of the frame's points; the revisited frame with the best one when
+        that is not the frame's own, else None."""
+        data = self.frame_data(seg)
+        pred = self.place(self.extrapolate(later, before), data)
+        pose, _ = self.icp(pred, data, self.revisit_schedule, ref=pred)
+        score, name = self.evaluate(pose, data)[0], "backward"
+        forward = self.evaluate(frame.pose, data)[0]
+        if self.settings.revisit_refine:
+            refined, _ = self.icp(frame.pose, data, self.revisit_schedule, ref=frame.pose)
+            refined_score = self.evaluate(refined, data)[0]
+            if refined_score < score:
+                pose, score, name = refined, refined_score, "refined"
+        if not score < forward:
+            return None
+        joints = transform(self.state.cam_from_model, self.kernel.joints(pose))
+        # seconds stays the forward step's: the real-time cost (the pass has its own total)
+        return TrackFrame(frame.index, frame.time, pose, joints, score, name, frame.seconds)

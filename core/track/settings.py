@@ -1,0 +1,133 @@
+"""The tracker's tunables (`TrackerSettings`) and its fixed ICP schedules.
+
+Everything here is chosen before a run and never changes during it; what changes is in
+`core.track.state.TrackerState`. The numbers behind the defaults are in docs/experiments.md
+("Tracker")."""
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+
+# (gate m, robust scale m) per ICP iteration: the local fit, a look-up's hypotheses, and the first
+# frame's (and a search's) coarse-to-fine fit, which ends at the local fit's finest gate
+TRACK_SCHEDULE = ((0.15, 0.05), (0.10, 0.03), (0.07, 0.02), (0.05, 0.015))
+RESET_SCHEDULE = ((0.2, 0.06), (0.12, 0.04), (0.07, 0.02), (0.05, 0.015))
+INIT_SCHEDULE = ((0.35, 0.12),) * 3 + ((0.2, 0.07),) * 3 + ((0.12, 0.04),) * 3 + ((0.07, 0.02),) * 3 \
+    + ((0.05, 0.015),) * 4
+
+BACKENDS = ("auto", "numpy", "numba")
+
+
+def local_schedule(n: int) -> tuple:
+    """n ICP iterations of the local fit: TRACK_SCHEDULE, its finest gate repeated beyond it."""
+    return TRACK_SCHEDULE[:n] + TRACK_SCHEDULE[-1:] * max(0, n - len(TRACK_SCHEDULE))
+
+
+@dataclass(frozen=True)
+class TrackerSettings:
+    """Every tunable of the tracker, grouped below; the defaults are the shipped tracker.
+
+    Budgets (counts). n_vertices: model vertices fitted (an area-uniform subset); n_points: depth
+    points sampled per frame; n_soles: sole vertices kept above the floor (None: all ~600);
+    n_coarse: vertices and points of the screening level (`search.screen`; None: the full
+    budgets); candidates: database poses per look-up; seed: of the vertex subsets and the point
+    sampling.
+
+    The local fit (`Tracker.icp`). local_iterations: ICP iterations per frame, the last ones at
+    TRACK_SCHEDULE's finest gate. Data residuals are normalised by the number of
+    correspondences, so temporal (the pull towards the prediction, per (angle / 0.5 rad)^2 and
+    (translation / 0.1 m)^2), weak_prior (hands and toes towards neutral, per rad^2) and the
+    sole/floor weight are relative to the mean squared residual. point_weight: the point-to-point
+    share next to point-to-plane (1); velocity: the damping of the constant-velocity prediction
+    (0..1); damping: Levenberg-Marquardt's share of the diagonal; refresh: the pose Jacobian is
+    recomputed every `refresh` iterations (in between the stale one still gives a descent
+    direction); follow_centroid: the root's prediction follows the person's points.
+
+    Look-ups (`search.recover`). A limb is lost when more than lost_share of its visible
+    vertices sit in free space or over background by more than lost_m (m), two frames running;
+    the fit is bad when its score exceeds bad_ratio times the median of the last 30 frames.
+    Either asks the database, at most once per `cooldown` frames unless bad; with `backoff` the
+    wait doubles after each look-up that changed nothing, up to max_cooldown frames, and a bad
+    fit skips the wait only while look-ups for it help. A hypothesis replaces a good local fit
+    only when its score is below switch_margin times the fit's.
+
+    Extremum anchors (`search.anchors`, used with a database only). anchor_weight: the pull of a
+    limb tip onto a free geodesic extremum (per m^2) in the first anchor_iterations iterations;
+    an extremum is free when no vertex is within anchor_explained (m) and no tip, elbow, knee or
+    head within anchor_min (m); it goes to the tip beyond anchor_mid x the limb's reach, else to
+    the elbow (knee); anchor_gate: anchors only after a suspect frame (more than this share of
+    the depth unexplained, a limb lost, or a bad fit; None: every frame).
+
+    Searches (`search.first_frame`). first_coarse: coarse iterations over all of the first
+    frame's hypotheses; first_keep: how many are then fitted to the end; first_halve /
+    search_halve: successive halving of those in the first frame / a later search (None: all
+    go to the end); first_swaps: the winner is also tried with its arms, and its legs, swapped.
+    relocalize (m): a later frame whose local fit scores above this is searched like the first,
+    at most once every relocalize_every frames (None: never; needs a database); search_low:
+    those searches also try a seated and a crouched pose.
+
+    The backward pass (`core.track.backward`). revisit_iterations: ICP iterations of each of its
+    local fits (None: local_iterations); revisit_refine: the frame's own forward pose is refined
+    too and the better fit kept.
+
+    database_only: no local tracking, every frame from the database alone (the benchmark's
+    second baseline). backend: the kernels, "numba" (compiled), "numpy" (the reference, the same
+    results to rounding) or "auto" (numba when it can be imported)."""
+
+    n_vertices: int = 800
+    n_points: int = 800
+    n_soles: int | None = None
+    n_coarse: int | None = 300
+    local_iterations: int = 5
+    revisit_iterations: int | None = 12
+    revisit_refine: bool = True
+    candidates: int = 2
+    seed: int = 0
+    temporal: float = 3e-6
+    velocity: float = 0.5
+    lost_m: float = 0.06
+    lost_share: float = 0.35
+    damping: float = 0.0
+    refresh: int = 4
+    first_keep: int = 4
+    first_coarse: int = 4
+    first_halve: int | None = None
+    search_halve: int | None = 4
+    first_swaps: bool = True
+    cooldown: int = 10
+    max_cooldown: int = 20
+    backoff: bool = False
+    switch_margin: float = 0.85
+    bad_ratio: float = 1.5
+    point_weight: float = 0.2
+    weak_prior: float = 1e-4
+    database_only: bool = False
+    follow_centroid: bool = True
+    anchor_weight: float = 0.1
+    anchor_explained: float = 0.16
+    anchor_iterations: int = 4
+    anchor_min: float = 0.15
+    anchor_mid: float = 0.65
+    anchor_gate: float | None = 0.10
+    relocalize: float | None = 0.10
+    relocalize_every: int = 3
+    search_low: bool = True
+    backend: str = "auto"
+
+    def __post_init__(self):
+        if self.backend not in BACKENDS:
+            raise ValueError(f"backend must be one of {', '.join(BACKENDS)}, got {self.backend!r}")
+
+    @property
+    def schedule(self) -> tuple:
+        """The local fit's (gate, scale) schedule, forward."""
+        return local_schedule(self.local_iterations)
+
+    @property
+    def revisit_schedule(self) -> tuple:
+        """The backward pass's local fit schedule."""
+        return local_schedule(self.revisit_iterations or self.local_iterations)
+
+    @classmethod
+    def names(cls) -> tuple[str, ...]:
+        """The settings' names (the keyword arguments of `Tracker` and `track_sequence`)."""
+        return tuple(f.name for f in fields(cls))
