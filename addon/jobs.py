@@ -202,7 +202,7 @@ class TrackInputs:
     output_dir: where track.json and track.bvh go ('' = not written); backward: after the
     forward pass, track the recorded frames again from the last to the first, keep the better
     fit of each and smooth the motion (False: the forward pass alone, as in real time);
-    backward_iterations: ICP iterations per frame of that pass (None: `Tracker.revisit_iterations`)."""
+    backward_iterations: ICP iterations per frame of that pass (None: `TrackerSettings.revisit_iterations`)."""
 
     sequence: str = ""
     posedb: str = ""

@@ -22,10 +22,35 @@ from core.track.posedb import (
 from core.fit.segment import segment_person
 from core.body.poses import named_pose
 from core.synth.render import synthesize
-from core.track.tracker import RESET_SCHEDULE, SMOOTH_SIGMA, TRACK_SCHEDULE, Tracker, TrackWarning, track_sequence
+from core.track import search
+from core.track.kernels import select_kernels
+from core.track.tracker import (
+    RESET_SCHEDULE,
+    SMOOTH_SIGMA,
+    TRACK_SCHEDULE,
+    Tracker,
+    TrackerSettings,
+    TrackWarning,
+    track_sequence,
+)
 from core.track.trackfile import write_track
 
 CAM = Camera.preset("kinect1").resized(320, 240)
+
+
+def _needs_numba(backend: str) -> None:
+    from core.track import kernels_numba
+
+    if backend == "numba" and not kernels_numba.AVAILABLE:
+        pytest.skip("numba is not installed (or SCAN_TO_RIG_JIT=0): only the numpy kernels run")
+
+
+@pytest.fixture(params=["numpy", "numba"])
+def backend(request) -> str:
+    """The tracker's kernels: each test that takes this runs once per backend (numba skipped
+    when it cannot be imported)."""
+    _needs_numba(request.param)
+    return request.param
 
 
 @pytest.fixture(scope="module")
@@ -99,7 +124,7 @@ def test_geodesic_extrema_pruned_search_matches_the_full_one(model, body):
         full.append(P[far])
         d = dijkstra(g, indices=far)
         best = np.minimum(best, np.where(np.isfinite(d), d, np.inf))
-    assert np.allclose(geodesic_extrema(seg.points, seg.pixels, jit=False), np.array(full))
+    assert np.allclose(geodesic_extrema(seg.points, seg.pixels), np.array(full))
 
 
 @pytest.mark.parametrize("name, seed", [("walk", 3), ("scan", 1), ("relaxed", 7)])
@@ -111,7 +136,7 @@ def test_compiled_geodesic_extrema_match_scipy_dijkstra(model, body, name, seed)
     from core.track.features import pixel_graph
     from core.track.kernels_numba import graph_dijkstra, pixel_neighbours
 
-    _needs_jit(True)
+    _needs_numba("numba")
     rest, _ = body
     _, seg = _frame(model, rest, named_pose(model, name), seed=seed)
     keep = (seg.pixels[:, 0] % 2 == 0) & (seg.pixels[:, 1] % 2 == 0)
@@ -124,8 +149,8 @@ def test_compiled_geodesic_extrema_match_scipy_dijkstra(model, body, name, seed)
         mine = graph_dijkstra(nbr, wt, start, limit)
         assert np.array_equal(np.isinf(ref), np.isinf(mine))
         assert np.allclose(mine[np.isfinite(mine)], ref[np.isfinite(ref)], atol=1e-12)
-    assert np.allclose(geodesic_extrema(seg.points, seg.pixels, jit=True),
-                       geodesic_extrema(seg.points, seg.pixels, jit=False))
+    assert np.allclose(select_kernels("numba").geodesic_extrema(seg.points, seg.pixels),
+                       select_kernels("numpy").geodesic_extrema(seg.points, seg.pixels))
 
 
 @pytest.mark.parametrize("n_coarse", [None, 300])
@@ -151,13 +176,13 @@ def test_screening_keeps_the_hypothesis_that_fits(model, body, n_coarse):
         hyps.append((name, p))
     hyps.append(("rest", model.zero_pose()))
     hyps = [(n, tracker.place(p, data)) for n, p in hyps]
-    out = tracker.screen(hyps[::-1], data, ((0.2, 0.06), (0.12, 0.04), (0.07, 0.02), (0.05, 0.015)), keep=1)
+    out = search.screen(tracker, hyps[::-1], data, ((0.2, 0.06), (0.12, 0.04), (0.07, 0.02), (0.05, 0.015)), keep=1)
     assert len(out) == 1 and out[0][1] == "near"
     joints = transform(tracker.cam_from_model, tracker.kernel.joints(out[0][2]))
     assert 1000 * np.linalg.norm(joints - view["joints"], axis=1).mean() < 40.0
 
 
-def test_a_raised_arm_out_of_reach_of_the_local_fit_is_anchored_on_its_extremum(model, body):
+def test_a_raised_arm_out_of_reach_of_the_local_fit_is_anchored_on_its_extremum(model, body, backend):
     """The prediction has the right arm hanging, the depth shows it raised above the shoulder
     (the wave motion's frames 5 and 20): the raised hand is a geodesic extremum the predicted body
     does not explain, so `Tracker.anchors` gives it to the right arm's tip; the local fit with
@@ -169,11 +194,11 @@ def test_a_raised_arm_out_of_reach_of_the_local_fit_is_anchored_on_its_extremum(
     motion = project_motion(model)
     down, up = motion[5], motion[20]
     view0, seg0 = _frame(model, rest, down, seed=1)
-    tracker = Tracker(model, shape, CAM, load_posedb(model=model))
+    tracker = Tracker(model, shape, CAM, load_posedb(model=model), backend=backend)
     tracker.step(0, 0.0, seg0)
     view, seg = _frame(model, rest, up, seed=2)
     data = tracker.frame_data(seg)
-    rows, goal = tracker.anchors(tracker.previous, data)
+    rows, goal = search.anchors(tracker, tracker.previous, data)
     hand = model.bone_index("RightHand")
     true_joints = transform(invert(tracker.cam_from_model), view["joints"])
     nearest = model.bone_names[int(np.argmin(np.linalg.norm(true_joints - goal[0], axis=1)))] if len(goal) else None
@@ -191,10 +216,10 @@ def test_a_raised_arm_out_of_reach_of_the_local_fit_is_anchored_on_its_extremum(
     print("right hand error (mm):", {k: round(v) for k, v in err.items()})
     assert err["anchored"] < 100.0 and err["free"] > 250.0       # measured 74 and 397 mm
     # once the arm is up, the extremum is explained: no anchor pulls on a fit that is right
-    assert len(tracker.anchors(fitted["anchored"], data)[0]) == 0
+    assert len(search.anchors(tracker, fitted["anchored"], data)[0]) == 0
 
 
-def test_a_tracker_lost_from_the_start_finds_the_person_by_searching_like_the_first_frame(model, body):
+def test_a_tracker_lost_from_the_start_finds_the_person_by_searching_like_the_first_frame(model, body, backend):
     """The tracker starts half a metre beside the person (as when the first frame's search chose
     wrong): the gated correspondences cannot reach the depth, and since the fit has never been
     better its own history calls the poor score typical, so no look-up is asked for. The score
@@ -204,13 +229,13 @@ def test_a_tracker_lost_from_the_start_finds_the_person_by_searching_like_the_fi
     rest, shape = body
     pose = named_pose(model, "walk")
     views = [_frame(model, rest, pose, seed=s) for s in range(4)]
-    start = Tracker(model, shape, CAM, None)
+    start = Tracker(model, shape, CAM, None, backend=backend)
     start.step(0, 0.0, views[0][1])
     off = start.previous.copy()
     off[0] += 0.5                                            # the model frame's x: sideways
     err = {}
-    for label, relocalize in (("relocalize", Tracker.relocalize), ("none", None)):
-        tracker = Tracker(model, shape, CAM, load_posedb(model=model), relocalize=relocalize,
+    for label, relocalize in (("relocalize", TrackerSettings.relocalize), ("none", None)):
+        tracker = Tracker(model, shape, CAM, load_posedb(model=model), relocalize=relocalize, backend=backend,
                           cam_from_model=start.cam_from_model, previous=off.copy())
         errors = []
         for i in (1, 2, 3):
@@ -223,12 +248,12 @@ def test_a_tracker_lost_from_the_start_finds_the_person_by_searching_like_the_fi
     assert err["none"][1] == 0 and min(err["none"][0]) > 200.0
 
 
-def test_tracker_follows_a_slow_motion(model, body):
+def test_tracker_follows_a_slow_motion(model, body, backend):
     """From the scan pose a quarter of the way into a stride over 6 frames: joints within 40 mm
     on average in every frame."""
     rest, shape = body
     a, b = named_pose(model, "scan"), named_pose(model, "walk")
-    tracker = Tracker(model, shape, CAM, None)
+    tracker = Tracker(model, shape, CAM, None, backend=backend)
     errors = []
     for i, w in enumerate(np.linspace(0.0, 0.25, 6)):
         view, seg = _frame(model, rest, (1 - w) * a + w * b, seed=i)
@@ -288,7 +313,7 @@ def test_track_command_writes_track_json_and_bvh(model, sampler, tmp_path):
     assert forward["backward_pass"] == {"frames_revised": 0, "seconds": 0.0, "iterations": 0,
                                         "smoothing_sigma_frames": 0.0}
     assert track["backward_pass"]["smoothing_sigma_frames"] == 0.7
-    assert track["backward_pass"]["iterations"] == Tracker.revisit_iterations == 12
+    assert track["backward_pass"]["iterations"] == TrackerSettings.revisit_iterations == 12
     assert all(f["hypothesis"] not in ("backward", "refined") for f in forward["frames"])
     # a quicker backward pass on request; a count below 1 is refused before anything runs
     r = subprocess.run([sys.executable, "-m", "core", "track", "--sequence", str(seq), "--person",
@@ -356,31 +381,22 @@ def test_smoothing_follows_runs_of_frames_and_keeps_headings_and_limits(model):
 
 # --- the fast kernels ------------------------------------------------------------------------
 
-def _needs_jit(jit: bool) -> None:
-    from core.track import kernels_numba as track_jit
-
-    if jit and not track_jit.AVAILABLE:
-        pytest.skip("numba is not installed (or SCAN_TO_RIG_JIT=0): only the numpy kernels run")
-
-
-@pytest.mark.parametrize("jit", [False, True], ids=["numpy", "compiled"])
-def test_pose_kernel_matches_the_general_model_code(model, rng, jit):
+def test_pose_kernel_matches_the_general_model_code(model, rng, backend):
     """The tracker's specialised kinematics, skinning and pose Jacobian on a vertex subset agree
     with BodyModel.kinematics / pose / posed_joints and energies.vertex_jacobian, both in numpy
     and compiled (core.track.kernels_numba), and so does the pose Jacobian with finite differences."""
     from core.fit.energies import vertex_jacobian
-    from core.track.kernels_numpy import PoseKernel, normal_equations, plane_normal_equations, surface_subset
+    from core.track.kernels import PoseKernel
+    from core.track.subset import surface_subset
     from support import random_pose
-
-    _needs_jit(jit)
 
     shape = rng.normal(0, 1, model.n_components) * np.sqrt(model.variances)
     index = surface_subset(model, shape, 300)
     # spread over the body: every bone with DOFs dominates some of the chosen vertices
     dominant = np.asarray(model.weights[index].argmax(axis=1)).ravel()
     assert set(model.dofs.bone) <= set(dominant)
-    kernel = PoseKernel(model, shape, index, jit=jit)
-    assert kernel.jit == jit
+    kernel = PoseKernel(model, shape, index, backend)
+    assert kernel.backend.name == backend
     pose = random_pose(model, rng)
     fk = kernel.fk(pose)
     kin = model.kinematics(shape, pose)
@@ -408,7 +424,7 @@ def test_pose_kernel_matches_the_general_model_code(model, rng, jit):
     vert = rng.integers(0, len(index), K)
     target = V[vert] + rng.normal(0, 0.02, (K, 3))
     w = rng.random(K)
-    H, g, E = normal_equations(kernel, fk, V, vert, target, N[vert], w)
+    H, g, E = kernel.normal_equations(fk, V, vert, target, N[vert], w)
 
     def energy(p):
         d = kernel.skin(kernel.fk(p))[0][vert] - target
@@ -423,13 +439,79 @@ def test_pose_kernel_matches_the_general_model_code(model, rng, jit):
     assert np.allclose(kernel.positions(fk), V, atol=1e-12)
     n = np.array([0.1, -0.2, 1.0]) / np.linalg.norm([0.1, -0.2, 1.0])
     h = rng.normal(0, 0.02, K)
-    Hp, gp, _ = normal_equations(kernel, fk, V, vert, V[vert] - h[:, None] * n, np.tile(n, (K, 1)), w,
-                                 plane=1.0, point=0.0)
-    Hq, gq = plane_normal_equations(kernel, fk, vert, n, h, w)
+    Hp, gp, _ = kernel.normal_equations(fk, V, vert, V[vert] - h[:, None] * n, np.tile(n, (K, 1)), w,
+                                        plane=1.0, point=0.0)
+    Hq, gq = kernel.plane_normal_equations(fk, vert, n, h, w)
     assert np.allclose(Hq, Hp, atol=1e-12 * np.abs(Hp).max()) and np.allclose(gq, gp, atol=1e-12 * np.abs(gp).max())
     # a stale Jacobian passed in gives the same equations as one computed there
-    H2, g2, E2 = normal_equations(kernel, fk, V, vert, target, N[vert], w, jacobian=J)
+    H2, g2, E2 = kernel.normal_equations(fk, V, vert, target, N[vert], w, jacobian=J)
     assert np.allclose(H2, H, atol=1e-12 * np.abs(H).max()) and np.allclose(g2, g) and E2 == pytest.approx(E)
+
+
+def test_the_two_backends_give_the_same_kernel_outputs(model, rng):
+    """The numpy and the numba kernels (`core.track.kernels`) on one pose and one vertex subset:
+    the same forward kinematics, skinning, Jacobian (all rows and some), normal equations (point
+    and plane) and Gauss-Newton update, to 1e-9."""
+    from core.track.kernels import PoseKernel
+    from core.track.subset import surface_subset
+    from support import random_pose
+
+    _needs_numba("numba")
+    shape = rng.normal(0, 1, model.n_components) * np.sqrt(model.variances)
+    index = surface_subset(model, shape, 300)
+    a, b = PoseKernel(model, shape, index, "numpy"), PoseKernel(model, shape, index, "numba")
+    pose = random_pose(model, rng)
+    fa, fb = a.fk(pose), b.fk(pose)
+    for x, y in zip(fa, fb):
+        assert np.abs(x - y).max() < 1e-9
+    for x, y in zip(a.skin(fa), b.skin(fb)):
+        assert np.abs(x - y).max() < 1e-9
+    rows = np.sort(rng.choice(len(index), 40, replace=False))
+    J = a.jacobian(fa)
+    assert np.abs(J - b.jacobian(fb)).max() < 1e-9
+    assert np.abs(a.jacobian(fa, rows) - b.jacobian(fb, rows)).max() < 1e-9
+    V, N = a.skin(fa)
+    vert = rng.integers(0, len(index), 200)
+    target = V[vert] + rng.normal(0, 0.02, (200, 3))
+    w = rng.random(200)
+    (Ha, ga, Ea), (Hb, gb, Eb) = (k.normal_equations(f, V, vert, target, N[vert], w, jacobian=J)
+                                  for k, f in ((a, fa), (b, fb)))
+    assert np.abs(Ha - Hb).max() < 1e-9 * max(1.0, np.abs(Ha).max()) and np.abs(ga - gb).max() < 1e-9
+    assert Ea == pytest.approx(Eb, abs=1e-12)
+    n = np.array([0.0, 0.0, 1.0])
+    h = rng.normal(0, 0.02, 40)
+    (Pa, qa), (Pb, qb) = (k.plane_normal_equations(f, rows, n, h, w[:40]) for k, f in ((a, fa), (b, fb)))
+    assert np.abs(Pa - Pb).max() < 1e-9 and np.abs(qa - qb).max() < 1e-9
+    steps = []
+    for k in (a, b):
+        p = pose.copy()
+        k.backend.gn_update(Ha.copy(), ga.copy(), p, np.full(len(p), 1e-3), pose, 0.0, k.lower, k.upper, 0.35, 0.15)
+        steps.append(p)
+    assert np.abs(steps[0] - steps[1]).max() < 1e-9 and np.abs(steps[0] - pose).max() > 1e-6
+
+
+def test_the_backend_is_chosen_once_and_auto_falls_back_on_numpy(model, monkeypatch):
+    """The "auto" backend is numba when it can be imported, else numpy; asking for numba without it is an
+    error, as is an unknown backend; both backends implement the whole `Kernels` interface."""
+    from core.track import kernels_numba
+    from core.track.kernels import Kernels
+    from core.track.kernels_numpy import NumpyKernels
+
+    assert isinstance(NumpyKernels(), Kernels) and isinstance(kernels_numba.NumbaKernels(), Kernels)
+    expected = "numba" if kernels_numba.AVAILABLE else "numpy"
+    assert select_kernels("auto").name == expected == select_kernels().name
+    monkeypatch.setattr(kernels_numba, "AVAILABLE", False)
+    assert select_kernels("auto").name == "numpy"
+    with pytest.raises(ValueError, match="numba"):
+        select_kernels("numba")
+    with pytest.raises(ValueError, match="backend"):
+        TrackerSettings(backend="cuda")
+    with pytest.raises(Exception):
+        TrackerSettings().n_points = 5                 # frozen: a run's settings do not change
+    tracker = Tracker(model, np.zeros(model.n_components), CAM, None, n_points=500)
+    assert tracker.settings.n_points == 500 and tracker.kernels.name == "numpy"
+    assert all(k.backend is tracker.kernels for k in (tracker.kernel, tracker.coarse_kernel, tracker.sole_kernel,
+                                                      tracker.tip_kernel))
 
 
 def test_nearest_pairs_match_kd_tree_queries_both_ways(rng):
@@ -438,7 +520,7 @@ def test_nearest_pairs_match_kd_tree_queries_both_ways(rng):
     nothing is within the bound (also for an empty set)."""
     from scipy.spatial import cKDTree
 
-    _needs_jit(True)
+    _needs_numba("numba")
     from core.track.kernels_numba import nearest_pairs
 
     for na, npts, bound in ((300, 500, 0.15), (250, 480, 0.35), (40, 500, 0.05), (0, 100, 0.1), (20, 0, 0.1)):
@@ -490,12 +572,13 @@ def _errors(frames, true_joints) -> np.ndarray:
     return np.array([1000 * np.linalg.norm(f.joints - true_joints[f.index], axis=1).mean() for f in frames])
 
 
-def test_tracker_follows_a_cmu_walk(model, walk):
+def test_tracker_follows_a_cmu_walk(model, walk, backend):
     """With the shipped database, the walk is followed: after the first few frames (the first
     frame starts from scratch) the mean joint error stays low, every frame is tracked, and the
     fast path segments the frames after the first."""
     seq, truth, shape = walk
-    frames, tracker = track_sequence(model, shape, _subsequence(seq, range(24)), posedb=load_posedb(model=model))
+    frames, tracker = track_sequence(model, shape, _subsequence(seq, range(24)), posedb=load_posedb(model=model),
+                                     backend=backend)
     err = _errors(frames, truth["joints"])
     print("joint error per frame (mm):", np.round(err).astype(int))
     assert len(frames) == 24 and not tracker.skipped
@@ -507,7 +590,7 @@ def test_compiled_icp_iteration_matches_the_numpy_one(model, body):
     """One frame's visibility test and ICP fit (correspondences both ways, gating, normal
     agreement, robust weights, normal equations, floor) give the same result compiled and in
     numpy, from a start 5 cm and a few degrees off, on the full and on the coarse level."""
-    _needs_jit(True)
+    _needs_numba("numba")
     rest, shape = body
     truth = named_pose(model, "walk")
     view, seg = _frame(model, rest, truth, seed=3)
@@ -515,13 +598,13 @@ def test_compiled_icp_iteration_matches_the_numpy_one(model, body):
     start[3:] += np.random.default_rng(4).normal(0, 0.08, len(start) - 3)
     start[:3] += [0.05, -0.03, 0.02]
     out = []
-    for jit in (False, True):
-        tracker = Tracker(model, shape, CAM, None, jit=jit)
-        assert tracker.kernel.jit == jit
+    for backend in ("numpy", "numba"):
+        tracker = Tracker(model, shape, CAM, None, backend=backend)
+        assert tracker.kernel.backend.name == backend
         tracker.step(0, 0.0, seg)                      # fixes the camera frame on the person
         data = tracker.frame_data(seg)
         V, N = tracker.kernel.skin(tracker.kernel.fk(start))
-        out.append((tracker._visible(V, N, data), tracker.icp(start, data), tracker.icp(start, data, coarse=True)))
+        out.append((tracker.visible(V, N, data), tracker.icp(start, data), tracker.icp(start, data, coarse=True)))
     (vis_a, (pose_a, stats_a), coarse_a), (vis_b, (pose_b, stats_b), coarse_b) = out
     # the screening level (fewer vertices and points) too
     assert np.abs(coarse_a[0] - coarse_b[0]).max() < 1e-9 and coarse_a[1][0] == pytest.approx(coarse_b[1][0], abs=1e-12)
@@ -541,10 +624,10 @@ def test_compiled_kernels_track_as_the_numpy_ones(model, walk):
     from core.track.posedb import load_posedb
     from core.track.tracker import track_sequence
 
-    _needs_jit(True)
+    _needs_numba("numba")
     seq, truth, shape = walk
     short = _subsequence(seq, range(12))
-    runs = [track_sequence(model, shape, short, load_posedb(), jit=jit)[0] for jit in (False, True)]
+    runs = [track_sequence(model, shape, short, load_posedb(), backend=b)[0] for b in ("numpy", "numba")]
     assert [f.index for f in runs[0]] == [f.index for f in runs[1]] == list(range(12))
     gap = max(float(np.abs(a.joints - b.joints).max()) for a, b in zip(*runs))
     assert gap < 1e-4, f"joints {gap * 1000:.3f} mm apart"
@@ -899,9 +982,10 @@ def test_a_forearm_across_the_trunk_fitted_to_the_wrong_arm_is_swapped_back(mode
         joints = transform(tracker.cam_from_model, tracker.kernel.joints(p))
         return 1000 * np.linalg.norm(joints[hands] - view["joints"][hands], axis=1)
 
-    arms = dict(tracker.swaps(truth))["arms swapped"]
+    arms = dict(search.swaps(tracker, truth))["arms swapped"]
     wrong, _ = tracker.icp(arms, data, TRACK_SCHEDULE * 3, ref=arms)
-    swapped = {name: p for _, name, p in tracker.screen(tracker.swaps(wrong), data, RESET_SCHEDULE * 2, keep=2)}
+    swapped = {name: p for _, name, p in search.screen(tracker, search.swaps(tracker, wrong), data, RESET_SCHEDULE * 2,
+                                                       keep=2)}
     right = swapped["arms swapped"]
     scores = tracker.evaluate(wrong, data)[0], tracker.evaluate(right, data)[0]
     print("hand errors (mm) of the wrong-arm fit:", np.round(hand_errors(wrong)), "swapped back:",

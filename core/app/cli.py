@@ -396,7 +396,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="the forward pass alone, as in real time: no backward pass from the later frames")
     tr.add_argument("--backward-iterations", type=positive_int, metavar="N",
                     help="ICP iterations per frame of each of the backward pass's two fits, from the later "
-                         "frame and from the forward pass's pose (default: Tracker.revisit_iterations, 12; "
+                         "frame and from the forward pass's pose (default: TrackerSettings.revisit_iterations, 12; "
                          "the forward pass runs 5): fewer is faster and less accurate")
     tr.add_argument("--smooth", type=_non_negative, metavar="FRAMES",
                     help="after the backward pass, smooth the poses over time by a Gaussian of this many "

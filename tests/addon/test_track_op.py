@@ -190,13 +190,13 @@ def test_the_panels_backward_iterations_reach_the_tracker(tracked, registered, m
     the backward pass's ICP iterations per frame (a quicker pass for a long recording without
     numba)."""
     _, _, full = tracked
-    assert full["backward_pass"]["iterations"] == track.Tracker.revisit_iterations
+    assert full["backward_pass"]["iterations"] == track.TrackerSettings.revisit_iterations
     bpy.ops.wm.read_factory_settings(use_empty=True)
     new_rig(model, shape, "Quick")
     settings = bpy.context.scene.scan_to_rig
-    assert settings.track_backward_iterations == track.Tracker.revisit_iterations
+    assert settings.track_backward_iterations == track.TrackerSettings.revisit_iterations
     op_default = bpy.ops.scan_to_rig.track.get_rna_type().properties["backward_iterations"].default
-    assert op_default == track.Tracker.revisit_iterations            # a script's call without the panel
+    assert op_default == track.TrackerSettings.revisit_iterations            # a script's call without the panel
     settings.track_backward_iterations = 2
     out = tmp_path / "quick"
     assert bpy.ops.scan_to_rig.track(sequence=str(sequence), output_dir=str(out)) == {"FINISHED"}
