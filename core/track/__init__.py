@@ -1,3 +1,4 @@
-"""The tracker: local pose optimisation from the previous frame, stabilised by a pose-database
-look-up (features from geodesic extrema of the depth points); its kernels (numpy and numba); the
-pose database; and the track file (track.json, track.bvh)."""
+"""The tracker: its settings (`settings`) and per-run state (`state`); the algorithm (`tracker`:
+whole sequences, `frame_tracker`: one frame, `search`: the pose-database look-ups and searches);
+its kernels behind one interface (`kernels`), with a numpy and a numba backend; the vertex subsets,
+the depth features and the pose database; and the track file (track.json, track.bvh)."""

@@ -1,4 +1,4 @@
-"""Compiled versions (numba) of the tracker's per-iteration kernels in `core.track.kernels_numpy`.
+"""The tracker's kernels compiled by numba (`NumbaKernels`, see `core.track.kernels.Kernels`).
 
 The numpy kernels there are already batched, but one ICP iteration still makes a few hundred
 small numpy calls (the forward kinematics walks 31 bones, the normal equations gather and sum
@@ -9,12 +9,12 @@ Jacobian row is non-zero only in the translation and the DOFs of the bones above
 third of the 60 columns).
 
 numba is optional. Without it (or with the environment variable SCAN_TO_RIG_JIT=0) `AVAILABLE` is
-False and `core.track.kernels_numpy` keeps its numpy path, which stays the reference: the tests check that
-both agree to rounding. The compiled code is cached on disk (numba's `cache=True`, in
+False and the tracker uses `core.track.kernels_numpy`, which stays the reference: the tests check
+that both agree to rounding. The compiled code is cached on disk (numba's `cache=True`, in
 `core/__pycache__/numba-numpy<version>/`, or the temporary folder when that is read-only), so only
 the first run after a change pays the few seconds of compilation.
 
-Shapes, as in `core.track.kernels_numpy.PoseKernel`: B bones, D pose DOFs (n = 3 + D parameters), N subset
+Shapes, as in `core.track.kernels.PoseKernel`: B bones, D pose DOFs (n = 3 + D parameters), N subset
 vertices; sparse skin weights as padded tables widx (N, S) bone indices and ww (N, S) weights
 (0 where a vertex has fewer than S bones); per vertex the non-zero Jacobian columns cols (N, C)
 (padded with -1, the first ncol[v] used).
@@ -69,7 +69,7 @@ def _compiled(f):
 @_compiled
 def fk(pose, K, K2, dof_bone, heads, parents, axes):
     """Bone transforms R (B, 3, 3), t (B, 3), spatial DOF axes omega (D, 3) and axis points
-    (D, 3) of pose (3 + D,): `PoseKernel.fk` (DOFs of a bone contiguous and applied in order,
+    (D, 3) of pose (3 + D,): `NumpyKernels.fk` (DOFs of a bone contiguous and applied in order,
     parents before children)."""
     D = dof_bone.shape[0]
     B = parents.shape[0]
@@ -249,7 +249,7 @@ def _assemble(M, r, used, J, cols, ncol):
 def plane_normal_equations(R, t, omega, point, X, widx, ww, below, Wd, cols, ncol, rows, nrm, offset, weight):
     """H (n, n), g (n,) of sum_i weight_i (<v_i, N> - <q_i, N>)^2 over vertices `rows` against
     planes sharing the unit normal nrm (3,), offset_i = <v_i - q_i, N> (m): as
-    `core.track.kernels_numpy.plane_normal_equations`, the Jacobian's projection on N only
+    `NumpyKernels.plane_normal_equations`, the Jacobian's projection on N only
     (N . (omega_k x Z) = Z . (N x omega_k))."""
     D = point.shape[0]
     n = 3 + D
@@ -345,7 +345,7 @@ def nearest_pairs(A, P, bound):
 @_compiled
 def visibility(V, N, T, fx, fy, cx, cy, zimg, centre, behind):
     """seen, facing (n,) bool and gap (n,) m of posed vertices V (n, 3) with normals N against
-    a depth image zimg (H, W) m, as `Tracker._visible`: T (4, 4) camera from model, (fx, fy, cx,
+    a depth image zimg (H, W) m, as `Kernels.visibility`: T (4, 4) camera from model, (fx, fy, cx,
     cy) the intrinsics (pixels), centre (3,) the camera centre (model frame); facing: towards the
     camera and inside the image; gap: observed minus model depth where the pixel shows the
     person, inf elsewhere; seen: facing with gap > -behind."""
@@ -375,13 +375,13 @@ def visibility(V, N, T, fx, fy, cx, cy, zimg, centre, behind):
 
 @_compiled
 def icp_terms(V, N, seen, fac, points, pnormals, gate, c, bound, J, cols, ncol, point_w):
-    """One ICP iteration's Gauss-Newton terms, as the numpy path of `Tracker.icp` with
-    `core.track.kernels_numpy.normal_equations`: correspondences both ways within `bound` (`nearest_pairs`:
+    """One ICP iteration's Gauss-Newton terms, as `NumpyKernels.icp_terms` with
+    `NumpyKernels.normal_equations`: correspondences both ways within `bound` (`nearest_pairs`:
     each seen vertex's nearest data point, each data point's nearest facing vertex fac (k,)),
     those nearer than `gate` whose normals agree (model and data normal dot > 0.2, or no data
     normal), Geman-McClure weights (c^2 / (c^2 + d^2))^2 divided by their count, point-to-plane
     (model normal) plus point_w point-to-point. Returns H (n, n), g (n,), the count, and for
-    `Tracker._stats` d1, j1 (per seen vertex, in index order), d2, j2 (per data point, j2 into fac)."""
+    `Kernels.fit_stats` d1, j1 (per seen vertex, in index order), d2, j2 (per data point, j2 into fac)."""
     Nv = V.shape[0]
     A = np.empty((fac.shape[0], 3))
     for a in range(fac.shape[0]):
@@ -446,7 +446,7 @@ def icp_terms(V, N, seen, fac, points, pnormals, gate, c, bound, J, cols, ncol, 
 
 @_compiled
 def fit_stats(V, N, vis, fac, d1, j1, d2, j2, gap, points, cap, lost_m, limbs):
-    """`Tracker._stats` compiled: (score, limb shares (L,), unexplained share) of posed vertices
+    """`Kernels.fit_stats` compiled: (score, limb shares (L,), unexplained share) of posed vertices
     V (n, 3), normals N, from the pairs d1, j1 (per visible vertex vis), d2, j2 (per data point
     of points (p, 3), j2 into fac), the depth gaps gap (n,), capped at cap (m); limbs (L, n)
     bool: each limb's vertices; lost_m (m) the free-space depth gap of a lost limb."""
@@ -499,7 +499,7 @@ def fit_stats(V, N, vis, fac, d1, j1, d2, j2, gap, points, cap, lost_m, limbs):
 @_compiled
 def facing_centroid(V, N, centre):
     """Centroid (3,) of the vertices V (n, 3) whose normals N face the point centre (3,) (all of
-    them when none does): `Tracker.visible_centroid`."""
+    them when none does): `Kernels.facing_centroid`."""
     acc = np.zeros(3)
     tot = np.zeros(3)
     k = 0
