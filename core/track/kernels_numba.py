@@ -1,4 +1,4 @@
-"""Compiled versions (numba) of the tracker's per-iteration kernels in `core.track.kernels_numpy`.
+"""The tracker's kernels compiled by numba (`NumbaKernels`, see `core.track.kernels.Kernels`).
 
 The numpy kernels there are already batched, but one ICP iteration still makes a few hundred
 small numpy calls (the forward kinematics walks 31 bones, the normal equations gather and sum
@@ -9,12 +9,12 @@ Jacobian row is non-zero only in the translation and the DOFs of the bones above
 third of the 60 columns).
 
 numba is optional. Without it (or with the environment variable SCAN_TO_RIG_JIT=0) `AVAILABLE` is
-False and `core.track.kernels_numpy` keeps its numpy path, which stays the reference: the tests check that
-both agree to rounding. The compiled code is cached on disk (numba's `cache=True`, in
+False and the tracker uses `core.track.kernels_numpy`, which stays the reference: the tests check
+that both agree to rounding. The compiled code is cached on disk (numba's `cache=True`, in
 `core/__pycache__/numba-numpy<version>/`, or the temporary folder when that is read-only), so only
 the first run after a change pays the few seconds of compilation.
 
-Shapes, as in `core.track.kernels_numpy.PoseKernel`: B bones, D pose DOFs (n = 3 + D parameters), N subset
+Shapes, as in `core.track.kernels.PoseKernel`: B bones, D pose DOFs (n = 3 + D parameters), N subset
 vertices; sparse skin weights as padded tables widx (N, S) bone indices and ww (N, S) weights
 (0 where a vertex has fewer than S bones); per vertex the non-zero Jacobian columns cols (N, C)
 (padded with -1, the first ncol[v] used).
@@ -27,6 +27,7 @@ import tempfile
 
 import numpy as np
 
+from ..fit.segment import NORMAL_JUMP
 
 
 def _cache_dir() -> str:
@@ -68,7 +69,7 @@ def _compiled(f):
 @_compiled
 def fk(pose, K, K2, dof_bone, heads, parents, axes):
     """Bone transforms R (B, 3, 3), t (B, 3), spatial DOF axes omega (D, 3) and axis points
-    (D, 3) of pose (3 + D,): `PoseKernel.fk` (DOFs of a bone contiguous and applied in order,
+    (D, 3) of pose (3 + D,): `NumpyKernels.fk` (DOFs of a bone contiguous and applied in order,
     parents before children)."""
     D = dof_bone.shape[0]
     B = parents.shape[0]
@@ -248,7 +249,7 @@ def _assemble(M, r, used, J, cols, ncol):
 def plane_normal_equations(R, t, omega, point, X, widx, ww, below, Wd, cols, ncol, rows, nrm, offset, weight):
     """H (n, n), g (n,) of sum_i weight_i (<v_i, N> - <q_i, N>)^2 over vertices `rows` against
     planes sharing the unit normal nrm (3,), offset_i = <v_i - q_i, N> (m): as
-    `core.track.kernels_numpy.plane_normal_equations`, the Jacobian's projection on N only
+    `NumpyKernels.plane_normal_equations`, the Jacobian's projection on N only
     (N . (omega_k x Z) = Z . (N x omega_k))."""
     D = point.shape[0]
     n = 3 + D
@@ -344,7 +345,7 @@ def nearest_pairs(A, P, bound):
 @_compiled
 def visibility(V, N, T, fx, fy, cx, cy, zimg, centre, behind):
     """seen, facing (n,) bool and gap (n,) m of posed vertices V (n, 3) with normals N against
-    a depth image zimg (H, W) m, as `Tracker._visible`: T (4, 4) camera from model, (fx, fy, cx,
+    a depth image zimg (H, W) m, as `Kernels.visibility`: T (4, 4) camera from model, (fx, fy, cx,
     cy) the intrinsics (pixels), centre (3,) the camera centre (model frame); facing: towards the
     camera and inside the image; gap: observed minus model depth where the pixel shows the
     person, inf elsewhere; seen: facing with gap > -behind."""
@@ -374,13 +375,13 @@ def visibility(V, N, T, fx, fy, cx, cy, zimg, centre, behind):
 
 @_compiled
 def icp_terms(V, N, seen, fac, points, pnormals, gate, c, bound, J, cols, ncol, point_w):
-    """One ICP iteration's Gauss-Newton terms, as the numpy path of `Tracker.icp` with
-    `core.track.kernels_numpy.normal_equations`: correspondences both ways within `bound` (`nearest_pairs`:
+    """One ICP iteration's Gauss-Newton terms, as `NumpyKernels.icp_terms` with
+    `NumpyKernels.normal_equations`: correspondences both ways within `bound` (`nearest_pairs`:
     each seen vertex's nearest data point, each data point's nearest facing vertex fac (k,)),
     those nearer than `gate` whose normals agree (model and data normal dot > 0.2, or no data
     normal), Geman-McClure weights (c^2 / (c^2 + d^2))^2 divided by their count, point-to-plane
     (model normal) plus point_w point-to-point. Returns H (n, n), g (n,), the count, and for
-    `Tracker._stats` d1, j1 (per seen vertex, in index order), d2, j2 (per data point, j2 into fac)."""
+    `Kernels.fit_stats` d1, j1 (per seen vertex, in index order), d2, j2 (per data point, j2 into fac)."""
     Nv = V.shape[0]
     A = np.empty((fac.shape[0], 3))
     for a in range(fac.shape[0]):
@@ -445,7 +446,7 @@ def icp_terms(V, N, seen, fac, points, pnormals, gate, c, bound, J, cols, ncol, 
 
 @_compiled
 def fit_stats(V, N, vis, fac, d1, j1, d2, j2, gap, points, cap, lost_m, limbs):
-    """`Tracker._stats` compiled: (score, limb shares (L,), unexplained share) of posed vertices
+    """`Kernels.fit_stats` compiled: (score, limb shares (L,), unexplained share) of posed vertices
     V (n, 3), normals N, from the pairs d1, j1 (per visible vertex vis), d2, j2 (per data point
     of points (p, 3), j2 into fac), the depth gaps gap (n,), capped at cap (m); limbs (L, n)
     bool: each limb's vertices; lost_m (m) the free-space depth gap of a lost limb."""
@@ -498,7 +499,7 @@ def fit_stats(V, N, vis, fac, d1, j1, d2, j2, gap, points, cap, lost_m, limbs):
 @_compiled
 def facing_centroid(V, N, centre):
     """Centroid (3,) of the vertices V (n, 3) whose normals N face the point centre (3,) (all of
-    them when none does): `Tracker.visible_centroid`."""
+    them when none does): `Kernels.facing_centroid`."""
     acc = np.zeros(3)
     tot = np.zeros(3)
     k = 0
@@ -631,6 +632,18 @@ def graph_dijkstra(nbr, wt, start, limit):
     return dist
 
 
+def graph_search(U, P, max_jump):
+    """The shortest-path search of `core.track.features.geodesic_extrema` compiled: over the
+    8-neighbour graph of pixels U (m, 2) with points P (m, 3) (`pixel_neighbours`), a function
+    search(start, limit=inf) -> distances (m,) (`graph_dijkstra`)."""
+    nbr, wt = pixel_neighbours(np.ascontiguousarray(U, dtype=np.int64), np.ascontiguousarray(P, float), max_jump)
+
+    def search(i, limit=np.inf):
+        return graph_dijkstra(nbr, wt, i, limit)
+
+    return search
+
+
 _warm = False
 
 
@@ -689,3 +702,79 @@ def _compile_all() -> None:
     gn_update(np.eye(m), np.ones(m), np.zeros(m), np.ones(m), np.zeros(m), 0.0, -np.ones(D), np.ones(D), 0.35, 0.15)
     nbr, wt = pixel_neighbours(np.array([[0, 0], [1, 0]], i8), np.zeros((2, 3), f8), 0.1)
     graph_dijkstra(nbr, wt, 0, np.inf)
+
+
+class NumbaKernels:
+    """`core.track.kernels.Kernels` compiled (the functions above); `kernel` is a
+    `core.track.kernels.PoseKernel`. Made only when `AVAILABLE`."""
+
+    name = "numba"
+
+    def fk(self, k, pose):
+        return fk(pose, k.K, k.K2, k.dof_bone, k.heads, k.parents, k.axes)
+
+    def positions(self, k, f):
+        R, t = f[:2]
+        return skin(R, t, k.X, k.normals0, k.widx, k.ww, False)[0]
+
+    def skin(self, k, f):
+        R, t = f[:2]
+        return skin(R, t, k.X, k.normals0, k.widx, k.ww, True)
+
+    def jacobian(self, k, f, rows=None):
+        R, t, omega, point = f
+        rows = np.arange(len(k.X)) if rows is None else np.asarray(rows, dtype=np.int64)
+        return jacobian(R, t, omega, point, k.X, k.widx, k.ww, k.below_dof, k.Wd, rows)
+
+    def plane_normal_equations(self, k, f, rows, normal, offset, weight):
+        R, t, omega, point = f
+        return plane_normal_equations(R, t, omega, point, k.X, k.widx, k.ww, k.below_dof, k.Wd, k.cols, k.ncol,
+                                      np.asarray(rows, dtype=np.int64), np.asarray(normal, dtype=np.float64),
+                                      np.asarray(offset, dtype=np.float64), np.asarray(weight, dtype=np.float64))
+
+    def normal_equations(self, k, f, V, vertex, target, normal, weight, plane=1.0, point=0.2, jacobian=None):
+        # the tracker's own normal equations are inside `icp_terms`; this is the same assembly
+        # from correspondences given one by one (per-vertex sums, then `_assemble`)
+        d = V[vertex] - target
+        dn = np.einsum("ki,ki->k", d, normal)
+        energy = float(np.sum(weight * (plane * dn * dn + point * np.einsum("ki,ki->k", d, d))))
+        M = (plane * weight)[:, None, None] * normal[:, :, None] * normal[:, None, :]
+        M[:, [0, 1, 2], [0, 1, 2]] += (point * weight)[:, None]
+        Ms, rs = np.zeros((len(V), 3, 3)), np.zeros((len(V), 3))
+        np.add.at(Ms, vertex, M)
+        np.add.at(rs, vertex, np.einsum("kij,kj->ki", M, d))
+        used = np.zeros(len(V), np.bool_)
+        used[vertex] = True
+        J = self.jacobian(k, f) if jacobian is None else np.ascontiguousarray(jacobian, dtype=np.float64)
+        H, g = _assemble(Ms, rs, used, J, k.cols, k.ncol)
+        return H, g, energy
+
+    def visibility(self, V, N, cam_from_model, camera, zimg, centre, behind):
+        return visibility(V, N, np.ascontiguousarray(cam_from_model, dtype=np.float64), float(camera.fx),
+                          float(camera.fy), float(camera.cx), float(camera.cy), zimg, centre, behind)
+
+    def pairs(self, V, seen, fac, data, bound):
+        dA, jA, d2, j2 = nearest_pairs(V[fac], data.points, bound)
+        inner = seen[fac]              # the seen vertices are facing ones
+        return dA[inner], jA[inner], d2, j2
+
+    def icp_terms(self, k, f, V, N, seen, vis, fac, data, gate, c, bound, J, point_weight):
+        return icp_terms(V, N, seen, fac, data.points, data.normals, gate, c, bound, J, k.cols, k.ncol, point_weight)
+
+    def fit_stats(self, V, N, vis, fac, d1, j1, d2, j2, gap, points, cap, lost_m, limbs):
+        return fit_stats(V, N, vis, fac, d1, j1, d2, j2, gap, points, cap, lost_m, limbs)
+
+    def facing_centroid(self, V, N, centre):
+        return facing_centroid(V, N, centre)
+
+    def gn_update(self, H, g, pose, prior, target, damping, lower, upper, max_angle, max_shift):
+        gn_update(H, g, pose, prior, target, damping, lower, upper, max_angle, max_shift)
+
+    def pixel_normals(self, zimg, camera, u, v):
+        return pixel_normals(zimg, float(camera.fx), float(camera.fy), float(camera.cx), float(camera.cy), u, v,
+                             NORMAL_JUMP)
+
+    def geodesic_extrema(self, points, pixels):
+        from .features import geodesic_extrema
+
+        return geodesic_extrema(points, pixels, graph_search=graph_search)
