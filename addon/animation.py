@@ -29,7 +29,7 @@ import bpy
 import numpy as np
 
 from . import posing
-from .rig import INFO_KEY
+from .rig import INFO_KEY, idprop_safe
 
 # BezTriple interpolation enum value of 'LINEAR' (Blender's BEZT_IPO_LIN), for foreach_set
 _LINEAR = 1
@@ -179,14 +179,12 @@ def apply_motion(arm_obj, model, poses, times, fps: float, info: dict | None = N
     scene's range and rate follow; `info` (JSON-able) goes into the rig's `scan_to_rig` property
     as "motion" and onto the action, with the frame numbers. A previous motion action of ours
     that nothing else uses is removed (after the new one is in place)."""
-    from .rig import _idprop_safe
-
     scene = scene or bpy.context.scene
     frames = frame_numbers(times, fps, start)
     name = name or f"{arm_obj.name} motion"
     old = arm_obj.animation_data.action if arm_obj.animation_data is not None else None
     action = write_motion(arm_obj, model, poses, frames, name)
-    data = _idprop_safe({**(info or {}), "action": action.name, "frames": len(frames), "fps": float(fps),
+    data = idprop_safe({**(info or {}), "action": action.name, "frames": len(frames), "fps": float(fps),
                          "frame_start": float(frames[0]), "frame_end": float(frames[-1])})
     action[INFO_KEY] = data
     arm_obj[INFO_KEY]["motion"] = data
@@ -201,7 +199,7 @@ def apply_motion(arm_obj, model, poses, times, fps: float, info: dict | None = N
 
 def apply_track(arm_obj, model, outcome, scene=None, start: int = 1, add_points: bool = True,
                 name: str | None = None) -> bpy.types.Action:
-    """A tracking run (jobs.TrackOutcome) onto its rig: the frames done as one Action
+    """A tracking run (core.app.pipeline.TrackResult) onto its rig: the frames done as one Action
     (apply_motion), the track's data in the rig's `scan_to_rig` property as "motion" (kind
     "track": sequence, camera_from_model (4x4, the tracker's model frame in the sequence's camera),
     the tracked frame indices, skipped frames, whether it was cancelled, track.json/.bvh written),

@@ -8,7 +8,7 @@ Commands:
               [--back-pixel U V] | --scan FILE
               [--model M] [--name NAME] [--no-points] [--person-out DIR]
               [--track SEQ [--posedb FILE | --no-posedb] [--no-backward] [--backward-iterations N]
-               [--track-out DIR]
+               [--smooth FRAMES] [--track-out DIR]
                [--frame-start N]]
               --out OUT.blend [--export OUT.glb|OUT.fbx ...]
       runs the add-on's operators synchronously: Personalize (person.json and rest.obj into
@@ -44,7 +44,7 @@ PACKAGE = "scan_to_rig"
 
 
 def _parser() -> argparse.ArgumentParser:
-    from ..core.app.cli import positive_int
+    from ..core.app.argtypes import camera_presets, non_negative, positive_int
 
     ap = argparse.ArgumentParser(prog="batch.py", description="Scan to Rig headless runs (see the module docstring)")
     sub = ap.add_subparsers(dest="command", required=True)
@@ -61,9 +61,12 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--back", default="", help="back depth image")
     p.add_argument("--scan", default="", help="a full-body scan file instead of depth images")
     p.add_argument("--intrinsics", default="", help="camera intrinsics JSON")
-    p.add_argument("--camera", default="kinect1", help="camera preset when no intrinsics are given")
-    p.add_argument("--front-pixel", type=int, nargs=2, metavar=("U", "V"), default=(-1, -1))
-    p.add_argument("--back-pixel", type=int, nargs=2, metavar=("U", "V"), default=(-1, -1))
+    p.add_argument("--camera", default="kinect1",
+                   help=f"camera preset when no intrinsics are given: {camera_presets()} (default kinect1)")
+    p.add_argument("--front-pixel", type=int, nargs=2, metavar=("U", "V"), default=(-1, -1),
+                   help="a pixel on the person in the front image")
+    p.add_argument("--back-pixel", type=int, nargs=2, metavar=("U", "V"), default=(-1, -1),
+                   help="a pixel on the person in the back image")
     p.add_argument("--no-points", action="store_true", help="do not add the depth points")
     p.add_argument("--person-out", default="", help="folder for person.json and rest.obj")
     p.add_argument("--track", default="", metavar="SEQ", help="a depth sequence to track onto the rig")
@@ -74,6 +77,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--backward-iterations", type=positive_int, metavar="N",
                    help="ICP iterations per frame of each of the backward pass's two fits (default: the "
                         "panel's Backward Iterations; the forward pass runs 5)")
+    p.add_argument("--smooth", type=non_negative, metavar="FRAMES",
+                   help="sigma in frames of the temporal smoothing after the backward pass (default: the "
+                        "tracker's; 0: not)")
     p.add_argument("--track-out", default="", help="folder for track.json and track.bvh")
     p.add_argument("--frame-start", type=int, default=1, help="frame number of the sequence's first frame")
     outputs(p)
@@ -186,7 +192,8 @@ def cmd_personalize(args) -> dict:
         _run_op(bpy.ops.scan_to_rig.track, sequence=args.track, posedb=args.posedb, use_posedb=not args.no_posedb,
                 output_dir=args.track_out, frame_start=args.frame_start, backward=not args.no_backward,
                 rig=arm.name, **({} if args.backward_iterations is None
-                                 else {"backward_iterations": args.backward_iterations}))
+                                 else {"backward_iterations": args.backward_iterations}),
+                **({} if args.smooth is None else {"smooth": args.smooth}))
     written = _exports(arm.name, exports)
     blend = save_blend(args.out)
     return {"blend": str(blend), "exports": written, **_summary(arm)}

@@ -9,10 +9,10 @@ import traceback
 
 import bpy
 import numpy as np
-from bpy.props import BoolProperty, EnumProperty, IntProperty, IntVectorProperty, StringProperty
+from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, IntVectorProperty, StringProperty
 
 from . import animation, export, rig, shape
-from .jobs import (BackgroundJob, Cancelled, PersonalizeInputs, TrackInputs, prepare_track, run_personalize,
+from .jobs import (BackgroundJob, Cancelled, PersonalizeRequest, TrackRequest, prepare_track, run_personalize,
                    run_track)
 from .props import CAMERA_ITEMS, EXPORT_ITEMS, SOURCE_ITEMS
 from ..core.errors import InputError, ScanToRigError
@@ -228,21 +228,28 @@ class SCAN_TO_RIG_OT_personalize(ScanToRigOperator, JobProgressUI, bpy.types.Ope
 
     # --- inputs ---------------------------------------------------------------------------------
 
-    def _inputs(self, context) -> PersonalizeInputs:
+    def _inputs(self, context) -> PersonalizeRequest:
         v = lambda n: self._value(context, n)  # noqa: E731
         source = v("source")
-        inputs = PersonalizeInputs(source="POINTS" if source == "OBJECT" else source,
-                                   front=_abspath(v("front")), back=_abspath(v("back")),
-                                   scan=_abspath(v("scan")), intrinsics=_abspath(v("intrinsics")),
-                                   camera=v("camera"), model=_abspath(v("model")),
-                                   output_dir=_abspath(v("output_dir")),
-                                   pixels=tuple(_pixel(v(n)) for n in ("front_pixel", "back_pixel")))
-        if source == "OBJECT":
+        request = PersonalizeRequest(model=_abspath(v("model")) or None, out=_abspath(v("output_dir")) or None)
+        if source == "DEPTH":
+            request.front, request.back = _abspath(v("front")) or None, _abspath(v("back")) or None
+            request.intrinsics, request.camera = _abspath(v("intrinsics")) or None, v("camera")
+            request.front_pixel, request.back_pixel = (_pixel(v(n)) for n in ("front_pixel", "back_pixel"))
+            if not request.front:
+                raise InputError(None, "no front depth image given")
+        elif source == "SCAN":
+            request.scan = _abspath(v("scan")) or None
+            if not request.scan:
+                raise InputError(None, "no scan file given")
+        elif source == "OBJECT":
             obj = self._scan_object(context)
-            inputs.scan_points, inputs.scan_faces = _mesh_points(obj, context)
-            inputs.scan_label = obj.name
-        inputs.check()
-        return inputs
+            request.scan_points, request.scan_faces = _mesh_points(obj, context)
+            request.scan_label = f"blender object {obj.name}"
+        else:
+            raise InputError(None, f"unknown input source {source!r}")
+        request.check()
+        return request
 
     def _scan_object(self, context):
         if self.properties.is_property_set("scan_object"):
@@ -265,21 +272,20 @@ class SCAN_TO_RIG_OT_personalize(ScanToRigOperator, JobProgressUI, bpy.types.Ope
         return self._build(context, outcome)
 
     def _build(self, context, outcome):
-        from ..core.body.person import sha256
-
-        model, fit = outcome.model, outcome.fit
-        shipped = outcome.model_path.resolve() == DEFAULT_MODEL.resolve()
-        info = {"model_path": "" if shipped else str(outcome.model_path),
-                "model_sha256": sha256(outcome.model_path), "view": outcome.view, "inputs": outcome.inputs,
-                "person_json": str(outcome.written[0]) if outcome.written else "",
-                "fit": {k: v for k, v in fit.stats.items() if isinstance(v, (int, float, str))}}
+        result = outcome.result
+        model, person = result.model, result.person
+        shipped = result.model_path.resolve() == DEFAULT_MODEL.resolve()
+        info = {"model_path": "" if shipped else str(result.model_path),
+                "model_sha256": person.model_sha256, "view": result.view, "inputs": result.inputs,
+                "person_json": str(result.person_json) if result.person_json else "",
+                "fit": {k: v for k, v in result.stats.items() if isinstance(v, (int, float, str))}}
         name = self._value(context, "name") or "Person"
-        points = outcome.points if self._value(context, "add_points") else None
+        points = result.points if self._value(context, "add_points") else None
         world = None if np.allclose(outcome.world_from_model, np.eye(4)) else outcome.world_from_model
-        built = rig.build_person_rig(model, fit.shape, outcome.pose, name=name, points=points, info=info,
+        built = rig.build_person_rig(model, person.shape, result.pose, name=name, points=points, info=info,
                                      matrix_world=world, context=context)
-        self.report({"INFO"}, f"Personalized {built.collection.name!r}: height {model.height(fit.shape):.3f} m, "
-                              f"residual median {fit.stats.get('residual_median_mm', float('nan')):.1f} mm")
+        self.report({"INFO"}, f"Personalized {built.collection.name!r}: height {model.height(person.shape):.3f} m, "
+                              f"residual median {result.stats.get('residual_median_mm', float('nan')):.1f} mm")
         return {"FINISHED"}
 
     # --- interactive: the fit in a worker thread, a modal timer for progress and Esc ------------
@@ -353,6 +359,9 @@ class SCAN_TO_RIG_OT_track(ScanToRigOperator, JobProgressUI, bpy.types.Operator)
                                      description="ICP iterations per frame of each of the backward pass's "
                                      "two fits (the forward pass runs 5): fewer is faster, more follows "
                                      "the depth more closely")
+    smooth: FloatProperty(name="Smoothing", default=0.7, min=0.0, options={"SKIP_SAVE"},
+                          description="Sigma in frames of the temporal smoothing after the backward pass (0: "
+                          "none; unset: the tracker's default)")
     add_points: BoolProperty(name="Add Points", default=True, options={"SKIP_SAVE"},
                              description="Also add the first tracked frame's depth points beside the rig")
     frame_start: IntProperty(name="Start Frame", default=1, options={"SKIP_SAVE"},
@@ -370,11 +379,13 @@ class SCAN_TO_RIG_OT_track(ScanToRigOperator, JobProgressUI, bpy.types.Operator)
         v = lambda n: self._value(context, n)  # noqa: E731
         arm = active_rig(context, self.rig)
         model = shape.model_for_rig(arm)
-        inputs = TrackInputs(sequence=_abspath(v("sequence")), posedb=_abspath(v("posedb")),
-                             use_posedb=bool(v("use_posedb")), intrinsics=_abspath(v("intrinsics")),
-                             pixel=_pixel(v("pixel")), output_dir=_abspath(v("output_dir")),
-                             backward=bool(v("backward")), backward_iterations=int(v("backward_iterations")))
-        return arm, prepare_track(inputs, model, shape.get_shape(arm))
+        request = TrackRequest(sequence=_abspath(v("sequence")), posedb=_abspath(v("posedb")) or None,
+                               use_posedb=bool(v("use_posedb")), intrinsics=_abspath(v("intrinsics")) or None,
+                               pixel=_pixel(v("pixel")), out=_abspath(v("output_dir")) or None,
+                               backward=bool(v("backward")), backward_iterations=int(v("backward_iterations")),
+                               # unset: the tracker's own smoothing (a property cannot say "default")
+                               smooth=float(self.smooth) if self.properties.is_property_set("smooth") else None)
+        return arm, prepare_track(request, model, shape.get_shape(arm))
 
     def _apply(self, context, arm_name, model, outcome):
         arm = bpy.data.objects.get(arm_name)

@@ -95,6 +95,29 @@ def write_rest_bones(edit_bones, rest: posing.RestBones) -> None:
     edit_bones.foreach_set("roll", rest.rolls.astype(np.float32))
 
 
+# --- the shape sliders' data (addon/shape.py moves the body with them) ----------------------------
+
+SLIDERS = "scan_to_rig_shape"          # the Object collection property of the sliders (addon/props.py)
+
+
+def sigmas(model) -> np.ndarray:
+    """Standard deviation (R,) of each shape coefficient in the model's distribution."""
+    return np.sqrt(np.maximum(model.variances, 1e-30))
+
+
+def init_sliders(arm_obj, model, shape) -> None:
+    """Fill the rig's sliders with `shape` (R,), in standard deviations, without triggering their
+    update callbacks (a no-op when the add-on's properties are not registered)."""
+    if not hasattr(arm_obj, SLIDERS):
+        return
+    items = getattr(arm_obj, SLIDERS)
+    items.clear()
+    for i, v in enumerate(np.asarray(shape) / sigmas(model)):
+        item = items.add()
+        item.name = f"Shape {i + 1}"
+        item["value"] = float(v)      # ID-property write: no update callback per item
+
+
 # --- building ------------------------------------------------------------------------------------
 
 def _add_bones(obj: bpy.types.Object, model, shape, context) -> None:
@@ -195,8 +218,6 @@ def build_person_rig(model, shape, pose=None, *, name: str = "Person", points=No
     where the model frame goes in the scene, set on the armature and the points objects (default
     identity: the model frame is the world frame). The new armature is made the active, selected
     object. On failure nothing is left behind."""
-    from . import shape as shape_service
-
     context = context or bpy.context
     shape = posing.coefficients(model, shape)
     if pose is not None and np.shape(pose) != (model.dofs.size,):
@@ -232,13 +253,13 @@ def build_person_rig(model, shape, pose=None, *, name: str = "Person", points=No
         data = {"version": INFO_VERSION, "bone_names": list(model.bone_names),
                 "shape": [float(x) for x in shape], "fitted_shape": [float(x) for x in shape],
                 "pose": [float(x) for x in (model.zero_pose() if pose is None else pose)]}
-        data.update(_idprop_safe(info or {}))
+        data.update(idprop_safe(info or {}))
         arm_obj[INFO_KEY] = data
         # the collection points to its armature and holds what never changes (no shape: the
         # sliders change the armature's copy)
         coll[INFO_KEY] = {"armature": arm_obj,
                           **{k: v for k, v in data.items() if k not in ("bone_names", "shape", "fitted_shape", "pose")}}
-        shape_service.init_sliders(arm_obj, model, shape)
+        init_sliders(arm_obj, model, shape)
         if matrix_world is not None:
             import mathutils
 
@@ -258,16 +279,16 @@ def build_person_rig(model, shape, pose=None, *, name: str = "Person", points=No
     return PersonRig(collection=coll, armature=arm_obj, mesh=body, points=pts)
 
 
-def _idprop_safe(value):
+def idprop_safe(value):
     """A JSON-able value as ID properties hold it: None -> '', tuples -> lists, numpy -> lists."""
     if value is None:
         return ""
     if isinstance(value, dict):
-        return {str(k): _idprop_safe(v) for k, v in value.items()}
+        return {str(k): idprop_safe(v) for k, v in value.items()}
     if isinstance(value, (list, tuple)):
-        return [_idprop_safe(v) for v in value]
+        return [idprop_safe(v) for v in value]
     if isinstance(value, np.ndarray):
-        return _idprop_safe(value.tolist())
+        return idprop_safe(value.tolist())
     if isinstance(value, np.generic):
         return value.item()
     return value

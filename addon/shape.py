@@ -16,10 +16,11 @@ import numpy as np
 
 from . import posing
 from .jobs import cached_model
-from .rig import INFO_KEY, edit_bones_of, rig_body, write_rest_bones
+from .rig import INFO_KEY, SLIDERS, edit_bones_of, init_sliders, rig_body, sigmas, write_rest_bones
 from ..core.errors import InputError
 
-SLIDERS = "scan_to_rig_shape"          # the Object collection property of the sliders
+__all__ = ["SLIDERS", "apply_shape", "get_shape", "init_sliders", "model_for_rig", "on_slider_changed",
+           "reset_shape", "set_shape", "sigmas", "slider_shape"]
 
 
 def model_for_rig(arm_obj):
@@ -36,24 +37,6 @@ def model_for_rig(arm_obj):
 def get_shape(arm_obj) -> np.ndarray:
     """The rig's current shape coefficients (R,)."""
     return np.asarray(arm_obj[INFO_KEY]["shape"], dtype=np.float64)
-
-
-def sigmas(model) -> np.ndarray:
-    """Standard deviation (R,) of each shape coefficient in the model's distribution."""
-    return np.sqrt(np.maximum(model.variances, 1e-30))
-
-
-def init_sliders(arm_obj, model, shape) -> None:
-    """Fill the rig's sliders with `shape` (R,) without triggering their update callbacks
-    (a no-op when the add-on's properties are not registered)."""
-    if not hasattr(arm_obj, SLIDERS):
-        return
-    items = getattr(arm_obj, SLIDERS)
-    items.clear()
-    for i, v in enumerate(np.asarray(shape) / sigmas(model)):
-        item = items.add()
-        item.name = f"Shape {i + 1}"
-        item["value"] = float(v)      # ID-property write: no update callback per item
 
 
 def slider_shape(arm_obj, model) -> np.ndarray:

@@ -16,13 +16,13 @@ from PIL import Image
 
 from core.io.camera import Camera, transform
 from core.errors import InputError
+from core.track.trackfile import read_track
 from core.app.report import (
     BODY_SIZE,
     DPI,
     FIT_SIZE,
     STRIP_SIZE,
     TRACK_SIZE,
-    read_track,
     tracking_errors,
     write_report,
 )
@@ -131,11 +131,11 @@ def test_full_report(model, case, tmp_path):
 
 def test_exact_track_has_small_error(model, case):
     track = read_track(case.track_exact)
-    err = tracking_errors(track, case.seq_truth, list(track["bone_names"]))
+    err = tracking_errors(track, case.seq_truth, track.bone_names)
     assert err["per_joint"].shape == (len(case.seq_truth["poses"]), model.n_bones)
     # only the difference between the true mesh and its projection on the shape space remains
     assert err["mean"].max() < 6.0
-    shifted = tracking_errors(read_track(case.track), case.seq_truth, list(track["bone_names"]))
+    shifted = tracking_errors(read_track(case.track), case.seq_truth, track.bone_names)
     assert np.all(shifted["mean"] > err["mean"] + 10.0)
 
 

@@ -46,7 +46,7 @@ Parallelism. With the process pool (default) every worker is a fresh (spawned) i
 loads the model (and pose database) once in its initializer, with OMP/OpenBLAS/MKL threads pinned
 to 1 (N workers then use N cores, not N x cores). With --scheduler ADDRESS the same per-input
 function runs on a Dask cluster (`distributed.Client(ADDRESS)`); each Dask worker process loads
-the model once (a module-level cache keyed by the model file) and Dask's nanny already sets the
+the model once (the pipeline's cache, keyed by the model file) and Dask's nanny already sets the
 BLAS thread variables to 1. The Dask workers must import this project (same checkout on
 PYTHONPATH) and see the input and output folders at the same absolute paths (a shared file
 system), since paths are sent, not data; the model file must also be readable here (its sha256
@@ -72,11 +72,9 @@ import os
 import resource
 import socket
 import sys
-import threading
 import time
 import traceback
 import warnings
-import zipfile
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
@@ -85,6 +83,8 @@ from typing import Callable
 
 from ..errors import InputError, ScanToRigError
 from ..io.files import check_writable_folder, write_text_atomic
+from .argtypes import camera_presets, non_negative, positive_int
+from .pipeline import npz_has
 
 KINDS = ("personalize", "track")
 DEPTH_SUFFIXES = (".png", ".npy", ".npz")
@@ -136,16 +136,6 @@ def _views_in(folder: Path, files: list[str]) -> dict[str, list[str]]:
         if stem in found and suffix.lower() in DEPTH_SUFFIXES:
             found[stem].append(name)
     return found
-
-
-def _npz_has(path: Path, array: str) -> bool:
-    """Whether the .npz at `path` holds an array named `array`, judged from its member names (an
-    unreadable file holds none): `depth` marks a depth sequence stack, `fx` one with intrinsics."""
-    try:
-        with zipfile.ZipFile(path) as zf:
-            return f"{array}.npy" in zf.namelist()
-    except (OSError, zipfile.BadZipFile):
-        return False
 
 
 def _has_frame_pngs(files: list[str]) -> bool:
@@ -204,7 +194,7 @@ def discover_inputs(root: str | Path, out: str | Path, kind: str = "personalize"
             add(folder, "sequence", {"sequence": folder, "intrinsics": intrinsics, "person": who},
                 None if who else f"no person.json in {folder} or {folder.parent}, and no --person given")
         for name in files:
-            if name.lower().endswith(".npz") and _npz_has(folder / name, "depth"):
+            if name.lower().endswith(".npz") and npz_has(folder / name, "depth"):
                 add(folder / name, "sequence", {"sequence": folder / name, "intrinsics": intrinsics, "person": who},
                     None if who else f"no person.json in {folder} or {folder.parent}, and no --person given")
     return sorted(found, key=lambda b: b.id)
@@ -214,30 +204,28 @@ def discover_inputs(root: str | Path, out: str | Path, kind: str = "personalize"
 
 @dataclass(frozen=True)
 class BatchSettings:
-    """What every input of a batch shares. model / posedb: file paths (None: the shipped ones of
-    the worker's checkout); camera: preset name for inputs without intrinsics.json (None: kinect1
-    for pairs, and sequences then need their own intrinsics)."""
+    """What every input of a batch shares: the options of the pipeline's requests
+    (core/app/pipeline.py) that are not per input. model / posedb: file paths (None: the shipped
+    ones of the worker's checkout); camera: preset name for inputs without intrinsics.json (None:
+    kinect1 for pairs, and sequences then need their own intrinsics); no_posedb, no_backward,
+    backward_iterations, smooth: as `track`'s options of those names."""
 
     kind: str = "personalize"
     model: str | None = None
     camera: str | None = None
     posedb: str | None = None
     no_posedb: bool = False
+    no_backward: bool = False
+    backward_iterations: int | None = None
+    smooth: float | None = None
 
 
 class Interrupted(Exception):
     """The batch was asked to stop while this input was running."""
 
 
-_CACHE: dict = {}                 # (what, path, mtime, size) -> loaded object, per worker process
-_CACHE_LOCK = threading.Lock()    # Dask may run several tasks in one process (threads)
 _STOP = None                      # multiprocessing Event set by the parent on Ctrl-C (process pool)
 _STARTED = None                   # multiprocessing SimpleQueue of the input ids begun (process pool)
-
-
-def _file_key(path: Path) -> tuple:
-    st = path.stat()
-    return str(path), st.st_mtime_ns, st.st_size
 
 
 def _model_path(settings: BatchSettings) -> Path:
@@ -247,36 +235,19 @@ def _model_path(settings: BatchSettings) -> Path:
 
 
 def cached_model(settings: BatchSettings):
-    """The body model, loaded once per process (keyed by the file, its mtime and size)."""
-    from ..body.model import load_model
+    """The body model, loaded once per process (the pipeline's cache)."""
+    from .pipeline import load_model_cached
 
-    path = _model_path(settings)
-    try:
-        key = ("model", *_file_key(path))
-    except OSError as e:
-        raise InputError(path, f"model file not readable ({e.strerror or e})") from e
-    with _CACHE_LOCK:
-        if key not in _CACHE:
-            _CACHE[key] = load_model(path)
-        return _CACHE[key]
+    return load_model_cached(_model_path(settings))
 
 
 def cached_posedb(settings: BatchSettings):
     """The tracker's pose database (None with no_posedb), loaded once per process."""
-    from ..track.posedb import DEFAULT_POSEDB, load_posedb
+    from .pipeline import load_posedb_cached
 
     if settings.no_posedb:
         return None
-    model = cached_model(settings)
-    path = Path(settings.posedb) if settings.posedb else DEFAULT_POSEDB
-    try:
-        key = ("posedb", *_file_key(path), id(model))
-    except OSError as e:
-        raise InputError(path, f"pose database not readable ({e.strerror or e})") from e
-    with _CACHE_LOCK:
-        if key not in _CACHE:
-            _CACHE[key] = load_posedb(path, model)
-        return _CACHE[key]
+    return load_posedb_cached(settings.posedb, cached_model(settings))
 
 
 def _init_worker(settings: BatchSettings, stop, started=None) -> None:
@@ -310,7 +281,7 @@ def _undo_dask_malloc_trim() -> str | None:
     """Dask's nanny starts workers with MALLOC_TRIM_THRESHOLD_=65536 (to hand freed memory back
     to the OS). Setting it also switches off glibc's adaptive mmap threshold, so every array over
     128 KB is mapped and unmapped afresh: the fit then spends about twice the CPU time in page
-    faults (measured: 3.8 s instead of 1.9 s per pair). Here the adaptive steady state is set
+    faults (docs/experiments.md, Application). Here the adaptive steady state is set
     instead (mmap above 32 MB, trim above 64 MB: what glibc settles at by itself), once per
     process; returns what was done, or None. Only glibc Linux; elsewhere nothing changes."""
     if _ALLOCATOR["checked"]:
@@ -372,74 +343,68 @@ def _progress_to(log: Callable[[str], None], step: float = 0.1):
     return progress
 
 
-def _personalize(inp: BatchInput, settings: BatchSettings, log) -> dict:
-    from ..io.camera import Camera, load_intrinsics
-    from ..body.person import write_fit
-    from ..fit.personalize import personalize_depth, personalize_scan
+# Request fields each input fills in (from what discovery found, and OUT/<id>/), and those a batch
+# cannot set: one pixel on the person means nothing across many inputs.
+PER_INPUT_FIELDS = {"personalize": ("front", "back", "scan", "intrinsics", "out"),
+                    "track": ("sequence", "person", "intrinsics", "out")}
+NOT_IN_BATCH = ("front_pixel", "back_pixel", "pixel")
 
-    model = cached_model(settings)
-    model_path = _model_path(settings)
-    progress = _progress_to(log)
+
+def personalize_request(inp: BatchInput, settings: BatchSettings):
+    """The pipeline's PersonalizeRequest of one input (a pair or a scan)."""
+    from .pipeline import PersonalizeRequest
+
     f = inp.files
+    if inp.kind == "scan":
+        return PersonalizeRequest(scan=f["scan"], model=settings.model, out=inp.out)
+    return PersonalizeRequest(front=f["front"], back=f.get("back"), intrinsics=f.get("intrinsics"),
+                              camera=settings.camera or "kinect1", model=settings.model, out=inp.out)
+
+
+def track_request(inp: BatchInput, settings: BatchSettings):
+    """The pipeline's TrackRequest of one input (a sequence). Its intrinsics are the sequence's own
+    (read by the sequence reader), else the --camera preset."""
+    from .pipeline import TrackRequest
+
+    f = inp.files
+    return TrackRequest(sequence=f["sequence"], person=f["person"], camera=settings.camera,
+                        posedb=settings.posedb, use_posedb=not settings.no_posedb,
+                        backward=not settings.no_backward, backward_iterations=settings.backward_iterations,
+                        smooth=settings.smooth, model=settings.model, out=inp.out)
+
+
+def _personalize(inp: BatchInput, settings: BatchSettings, log) -> dict:
+    from .pipeline import Cancelled, personalize_job
+
+    request = personalize_request(inp, settings)
+    if inp.kind == "pair" and not request.intrinsics:
+        log(f"camera: preset:{request.camera} (no intrinsics.json beside the images)")
     try:
-        if inp.kind == "scan":
-            result = personalize_scan(model, f["scan"], progress=progress)
-            inputs = {"scan": f["scan"]}
-        else:
-            if "intrinsics" in f:
-                camera, where = load_intrinsics(f["intrinsics"]), f["intrinsics"]
-            else:
-                name = settings.camera or "kinect1"
-                camera, where = Camera.preset(name), f"preset:{name}"
-                log(f"camera: {where} (no intrinsics.json beside the images)")
-            result = personalize_depth(model, f["front"], f.get("back"), camera, progress=progress)
-            inputs = {"front": f["front"], "back": f.get("back"), "intrinsics": where}
-    except KeyboardInterrupt as e:             # personalize's answer to progress() returning True
-        raise Interrupted("stopped while fitting") from e
-    if _stopping():
-        raise Interrupted("stopped before writing the outputs")
-    person, obj = write_fit(inp.out, model, model_path, result, inputs)
-    height = round(model.height(result.shape), 4)
-    residual = result.stats["residual_median_mm"]
-    log(f"wrote {person} and {obj}: height {height:.3f} m, residual median {residual:.1f} mm, "
-        f"fit {result.stats['seconds']:.1f} s")
-    return {"height_m": height, "residual_median_mm": residual}
+        result = personalize_job(request, progress=_progress_to(log), cancel=_stopping)
+    except Cancelled as e:
+        raise Interrupted(str(e)) from e
+    log(f"wrote {result.person_json} and {result.rest_obj}: height {result.height_m:.3f} m, residual median "
+        f"{result.residual_median_mm:.1f} mm, fit {result.seconds:.1f} s")
+    return {"height_m": result.height_m, "residual_median_mm": result.residual_median_mm}
 
 
 def _track(inp: BatchInput, settings: BatchSettings, log) -> dict:
-    from ..io.camera import Camera
-    from ..body.person import load_person
-    from ..synth.sequence import read_sequence
-    from ..track.tracker import track_sequence
-    from ..track.trackfile import write_track
+    from .pipeline import Cancelled, prepare_track, track_job
 
-    model = cached_model(settings)
-    f = inp.files
-    seq_path = Path(f["sequence"])
-    camera = None
-    own = "intrinsics" in f or (seq_path.suffix.lower() == ".npz" and _npz_has(seq_path, "fx"))
-    if settings.camera and not own:
-        camera = Camera.preset(settings.camera)
-        log(f"camera: preset:{settings.camera}")
-    person = load_person(f["person"], model, _model_path(settings))
-    sequence = read_sequence(seq_path, camera)
-    for note in sequence.notes:
+    prepared = prepare_track(track_request(inp, settings))
+    if prepared.intrinsics:
+        log(f"camera: {prepared.intrinsics}")
+    for note in prepared.sequence.notes:
         log(f"note: {note}")
-    posedb = cached_posedb(settings)
-    frames, tracker = track_sequence(model, person.shape, sequence, posedb, None, _progress_to(log))
-    for s in tracker.skipped:
+    try:
+        result = track_job(prepared, progress=_progress_to(log), cancel=_stopping)
+    except Cancelled as e:
+        raise Interrupted(str(e)) from e
+    for s in result.skipped:
         log(f"frame {s['index']} skipped: {s['reason']}")
-    if _stopping():
-        # track_sequence returns the frames done so far when asked to stop: never write those
-        raise Interrupted(f"stopped after {len(frames)} of {len(sequence)} frames")
-    if not frames:
-        raise InputError(seq_path, "no frame could be tracked")
-    js, bvh = write_track(inp.out, model, person.shape, frames, tracker, sequence.fps,
-                          {"sequence": str(seq_path), "person": f["person"]})
-    secs = sum(fr.seconds for fr in frames)
-    fps = round(len(frames) / secs, 2) if secs > 0 else None
-    log(f"wrote {js} and {bvh}: {len(frames)} frames, {fps} frames/s")
-    return {"frames": len(frames), "frames_per_second": fps}
+    log(f"wrote {result.track_json} and {result.track_bvh}: {len(result.frames)} frames, "
+        f"{result.frames_per_second} frames/s")
+    return {"frames": len(result.frames), "frames_per_second": result.frames_per_second}
 
 
 def _describe_error(inp: BatchInput, e: BaseException) -> str:
@@ -771,7 +736,9 @@ def run_batch(inputs: str | Path, out: str | Path, settings: BatchSettings = Bat
     cached_model(settings)
     if settings.kind == "track":
         cached_posedb(settings)
-    _CACHE.clear()                               # the workers load their own; free this copy
+    from .pipeline import clear_cache
+
+    clear_cache()                                # the workers load their own; free this copy
     model_sha = sha256(model_path)
 
     rows: dict[str, dict] = {}
@@ -838,12 +805,19 @@ def run_batch(inputs: str | Path, out: str | Path, settings: BatchSettings = Bat
 
 # --- the command -----------------------------------------------------------------------------
 
+def settings_from_args(args) -> BatchSettings:
+    """BatchSettings of parsed `batch` arguments (model and posedb as absolute paths: the workers
+    may run elsewhere)."""
+    return BatchSettings(kind=args.kind, model=str(Path(args.model).resolve()) if args.model else None,
+                         camera=args.camera, posedb=str(Path(args.posedb).resolve()) if args.posedb else None,
+                         no_posedb=args.no_posedb, no_backward=args.no_backward,
+                         backward_iterations=args.backward_iterations, smooth=args.smooth)
+
+
 def cmd_batch(args) -> int:
     """`python -m core batch`: exit status 0 when every input is done (or was done earlier), 1 when
     some failed, 130 when interrupted; 2 (the CLI's) when the batch cannot run at all."""
-    settings = BatchSettings(kind=args.kind, model=str(Path(args.model).resolve()) if args.model else None,
-                             camera=args.camera, posedb=str(Path(args.posedb).resolve()) if args.posedb else None,
-                             no_posedb=args.no_posedb)
+    settings = settings_from_args(args)
     try:
         result = run_batch(args.inputs, args.out, settings, workers=args.workers, scheduler=args.scheduler,
                            person=args.person, retry_failed=args.retry_failed,
@@ -878,9 +852,18 @@ def add_batch_parser(sub) -> argparse.ArgumentParser:
                     help="track: the person for sequences without person.json in their folder or its parent")
     ba.add_argument("--model", metavar="M", help="body model file (default: the shipped model)")
     ba.add_argument("--camera", metavar="PRESET",
-                    help="camera preset for inputs without intrinsics.json (pairs default to kinect1)")
+                    help=f"camera preset for inputs without intrinsics.json: {camera_presets()} (pairs default "
+                         f"to kinect1; sequences then need their own intrinsics)")
     ba.add_argument("--posedb", metavar="FILE.npz", help="track: pose database (default: the shipped one)")
-    ba.add_argument("--no-posedb", action="store_true", help="track: local optimisation only")
+    ba.add_argument("--no-posedb", action="store_true",
+                    help="track: frame-to-frame fitting alone: no database look-ups, no extremum anchors")
+    ba.add_argument("--no-backward", action="store_true",
+                    help="track: the forward pass alone, as in real time: no backward pass from the later frames")
+    ba.add_argument("--backward-iterations", type=positive_int, metavar="N",
+                    help="track: ICP iterations per frame of the backward pass's fits (default: the tracker's)")
+    ba.add_argument("--smooth", type=non_negative, metavar="FRAMES",
+                    help="track: sigma in frames of the temporal smoothing after the backward pass (default: "
+                         "the tracker's; 0: not)")
     ba.add_argument("--retry-failed", action="store_true", help="run again the inputs that failed earlier")
     ba.add_argument("--no-progress", action="store_true", help="no progress bar")
     ba.set_defaults(func=cmd_batch)

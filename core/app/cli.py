@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError, ScanToRigError
-from ..io.files import check_writable_folder
+from .argtypes import camera_presets, non_negative, positive_int
 
 
 def _log(msg: str) -> None:
@@ -110,28 +110,6 @@ def cmd_report(args) -> int:
     return 0
 
 
-def positive_int(text: str) -> int:
-    """An argparse type: a whole number >= 1."""
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be at least 1, got {text}")
-    return value
-
-
-def _non_negative(text: str) -> float:
-    """An argparse type: a finite number >= 0."""
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not math.isfinite(value) or value < 0:
-        raise argparse.ArgumentTypeError(f"must be a finite number >= 0, got {text}")
-    return value
-
-
 def _motion_names() -> list[str]:
     from ..body.motions import MOTIONS
 
@@ -176,45 +154,43 @@ def _progress_bar(desc: str):
     return bar, progress
 
 
-def _camera(args):
-    from ..io.camera import Camera, load_intrinsics
+def request_from_args(cls, args):
+    """A pipeline request (core/app/pipeline.py) from parsed arguments: each field from the option
+    of its name, or the negated flag of NEGATED_FLAGS (`--no-posedb` -> use_posedb=False); options
+    not given leave the field's default."""
+    from dataclasses import fields
 
-    if args.intrinsics:
-        return load_intrinsics(args.intrinsics)
-    return Camera.preset(args.camera)
+    from .pipeline import NEGATED_FLAGS
+
+    given = vars(args)
+    negated = {field_name: flag for flag, field_name in NEGATED_FLAGS.items()}
+    kw = {}
+    for f in fields(cls):
+        if f.name in negated and negated[f.name] in given:
+            kw[f.name] = not given[negated[f.name]]
+        elif given.get(f.name) is not None:
+            value = given[f.name]
+            kw[f.name] = tuple(value) if isinstance(value, list) else value
+    return cls(**kw)
 
 
 def cmd_personalize(args) -> int:
-    from ..body.model import DEFAULT_MODEL, load_model
-    from ..body.person import write_fit
-    from ..fit.personalize import personalize_depth, personalize_scan
+    from .pipeline import PersonalizeRequest, personalize_job
 
-    model_path = Path(args.model) if args.model else DEFAULT_MODEL
-    model = load_model(model_path)
     if not args.scan and not args.front:
         raise ScanToRigError("give --front (and --back) depth images, or --scan FILE")
-    check_writable_folder(args.out)                     # before the fit, not after it
+    request = request_from_args(PersonalizeRequest, args)
     bar, progress = _progress_bar("personalize")
     try:
-        if args.scan:
-            result = personalize_scan(model, args.scan, progress=progress)
-            inputs = {"scan": str(args.scan)}
-        else:
-            camera = _camera(args)
-            pixels = (tuple(args.front_pixel) if args.front_pixel else None,
-                      tuple(args.back_pixel) if args.back_pixel else None)
-            result = personalize_depth(model, args.front, args.back, camera, pixels, progress=progress)
-            inputs = {"front": str(args.front), "back": str(args.back) if args.back else None,
-                      "intrinsics": str(args.intrinsics) if args.intrinsics else f"preset:{args.camera}"}
+        result = personalize_job(request, progress=progress)
     finally:
         bar.close()
-    for name, seg in result.stats.get("segmentation", {}).items():
-        if isinstance(seg, dict) and seg.get("truncated"):
-            _log(f"warning: {inputs.get(name)}: the person is cut by the image border; fitted from the visible part")
-    person, obj = write_fit(args.out, model, model_path, result, inputs)
-    _log(f"wrote {person} and {obj}: height {model.height(result.shape):.3f} m, residual median "
-         f"{result.stats['residual_median_mm']:.1f} mm, {result.stats['seconds']:.1f} s")
-    print(json.dumps({"person": str(person), "rest_mesh": str(obj), "height_m": round(model.height(result.shape), 4),
+    for name in result.truncated:
+        _log(f"warning: {result.inputs.get(name)}: the person is cut by the image border; fitted from the visible part")
+    _log(f"wrote {result.person_json} and {result.rest_obj}: height {result.height_m:.3f} m, residual median "
+         f"{result.residual_median_mm:.1f} mm, {result.seconds:.1f} s")
+    print(json.dumps({"person": str(result.person_json), "rest_mesh": str(result.rest_obj),
+                      "height_m": result.height_m,
                       "fit": {k: v for k, v in result.stats.items() if not isinstance(v, dict)}}, indent=2))
     return 0
 
@@ -236,40 +212,20 @@ def cmd_synth_sequence(args) -> int:
 
 
 def cmd_track(args) -> int:
-    from ..body.model import DEFAULT_MODEL, load_model
-    from ..body.person import load_person
-    from ..track.posedb import load_posedb
-    from ..synth.sequence import read_sequence
-    from ..track.tracker import SMOOTH_SIGMA, track_sequence
-    from ..track.trackfile import write_track
+    from .pipeline import TrackRequest, track_job
 
-    model_path = Path(args.model) if args.model else DEFAULT_MODEL
-    model = load_model(model_path)
-    person = load_person(args.person, model, model_path)
-    camera = _camera(args) if args.intrinsics else None
-    sequence = read_sequence(args.sequence, camera)
-    posedb = None if args.no_posedb else load_posedb(args.posedb, model)
-    check_writable_folder(args.out)
+    request = request_from_args(TrackRequest, args)
     bar, progress = _progress_bar("track")
     try:
-        frames, tracker = track_sequence(model, person.shape, sequence, posedb,
-                                         tuple(args.pixel) if args.pixel else None, progress,
-                                         backward=not args.no_backward,
-                                         smooth=SMOOTH_SIGMA if args.smooth is None else args.smooth,
-                                         **({} if args.backward_iterations is None
-                                            else {"revisit_iterations": args.backward_iterations}))
+        result = track_job(request, progress=progress)
     finally:
         bar.close()
-    if not frames:
-        raise ScanToRigError(f"{args.sequence}: no frame could be tracked")
-    js, bvh = write_track(args.out, model, person.shape, frames, tracker, sequence.fps,
-                          {"sequence": str(args.sequence), "person": str(args.person)})
-    secs = sum(f.seconds for f in frames)
-    _log(f"wrote {js} and {bvh}: {len(frames)} frames, {len(frames) / secs:.1f} frames/s "
-         f"(forward pass; the backward pass revised {tracker.revised} in {tracker.backward_seconds:.1f} s)")
-    print(json.dumps({"track": str(js), "bvh": str(bvh), "frames": len(frames),
-                      "frames_per_second": round(len(frames) / secs, 2), "frames_revised": tracker.revised,
-                      "backward_seconds": round(tracker.backward_seconds, 3)}))
+    _log(f"wrote {result.track_json} and {result.track_bvh}: {len(result.frames)} frames, "
+         f"{result.frames_per_second:.1f} frames/s (forward pass; the backward pass revised "
+         f"{result.frames_revised} in {result.backward_seconds:.1f} s)")
+    print(json.dumps({"track": str(result.track_json), "bvh": str(result.track_bvh), "frames": len(result.frames),
+                      "frames_per_second": result.frames_per_second, "frames_revised": result.frames_revised,
+                      "backward_seconds": round(result.backward_seconds, 3)}))
     return 0
 
 
@@ -315,6 +271,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m core", description=(
         "Scan to Rig: personalized body rigs from depth images (Helten et al., 3DV 2013)."))
     sub = p.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    presets = camera_presets()
 
     b = sub.add_parser("build-model", help="build a body model (.npz) from the MakeHuman corpus or your meshes",
                        description="Build the shape eigenmatrix, joint regressor and rig into a model file. "
@@ -338,13 +295,14 @@ def build_parser() -> argparse.ArgumentParser:
                                     "body (never in the model's corpus) with a Kinect-like noise model; "
                                     "writes front.png, back.png, intrinsics.json, truth.json, truth_rest.obj.")
     sy.add_argument("--shape-seed", type=int, required=True, metavar="K", help="held-out body number")
-    sy.add_argument("--view", choices=("front", "back", "both"), default="both")
+    sy.add_argument("--view", choices=("front", "back", "both"), default="both",
+                    help="which depth images to render (default both)")
     sy.add_argument("--pose", default="scan", metavar="NAME", help="rest, scan, relaxed or walk (default scan)")
-    sy.add_argument("--camera", default="kinect1", help="camera preset: kinect1, kinect2, azure")
+    sy.add_argument("--camera", default="kinect1", help=f"camera preset: {presets} (default kinect1)")
     sy.add_argument("--distance", type=float, default=2.5, metavar="M", help="camera distance in metres (default 2.5)")
     sy.add_argument("--noise", default="kinect1", help="kinect1, kinect2 or none (default kinect1)")
     sy.add_argument("--seed", type=int, default=0, help="noise and pose-perturbation seed")
-    sy.add_argument("--out", required=True, metavar="DIR")
+    sy.add_argument("--out", required=True, metavar="DIR", help="folder to write the images and the truth into")
     sy.set_defaults(func=cmd_synth)
 
     pe = sub.add_parser("personalize", help="fit a personal body to two depth images or a full scan",
@@ -354,55 +312,62 @@ def build_parser() -> argparse.ArgumentParser:
     pe.add_argument("--back", metavar="B", help="back depth image (the person turned around)")
     pe.add_argument("--scan", metavar="FILE", help="full scan instead: mesh (OBJ/PLY/glTF) or point cloud (PLY/PCD/OBJ)")
     pe.add_argument("--intrinsics", metavar="J", help="intrinsics JSON (default: the --camera preset)")
-    pe.add_argument("--camera", default="kinect1", help="camera preset when there is no --intrinsics (default kinect1)")
+    pe.add_argument("--camera", default="kinect1",
+                    help=f"camera preset when there is no --intrinsics: {presets} (default kinect1)")
     pe.add_argument("--front-pixel", type=int, nargs=2, metavar=("U", "V"), help="a pixel on the person in the front image")
     pe.add_argument("--back-pixel", type=int, nargs=2, metavar=("U", "V"), help="a pixel on the person in the back image")
     pe.add_argument("--model", metavar="M", help="body model file (default: the shipped model)")
-    pe.add_argument("--out", required=True, metavar="DIR")
+    pe.add_argument("--out", required=True, metavar="DIR", help="folder for person.json and rest.obj (created)")
     pe.set_defaults(func=cmd_personalize)
 
     ss = sub.add_parser("synth-sequence", help="render a depth sequence of a person moving as a BVH clip, with truth",
                         description="Retarget a BVH clip onto a held-out body (or a personalized person) and render "
                                     "16-bit PNG depth frames with Kinect-like noise; writes frame_NNNNN.png, "
                                     "intrinsics.json, timestamps.txt and truth.json (joints per frame, camera frame).")
-    ss.add_argument("--bvh", required=True, metavar="FILE")
+    ss.add_argument("--bvh", required=True, metavar="FILE", help="the BVH motion clip to retarget and render")
     who = ss.add_mutually_exclusive_group()
     who.add_argument("--shape-seed", type=int, metavar="K", help="held-out body K (default 0)")
     who.add_argument("--person", metavar="person.json", help="a personalized person instead")
-    ss.add_argument("--fps", type=float, default=30.0)
-    ss.add_argument("--noise", default="kinect1", help="kinect1, kinect2 or none")
-    ss.add_argument("--camera", default="kinect1", help="camera preset")
+    ss.add_argument("--fps", type=float, default=30.0, help="frames per second to render (default 30)")
+    ss.add_argument("--noise", default="kinect1", help="sensor noise model: kinect1, kinect2 or none (default kinect1)")
+    ss.add_argument("--camera", default="kinect1", help=f"camera preset: {presets} (default kinect1)")
     ss.add_argument("--size", metavar="WxH", help="resample the camera, e.g. 320x240")
     ss.add_argument("--frames", type=int, metavar="N", help="render at most N frames")
     ss.add_argument("--distance", type=float, default=2.8, metavar="M", help="camera distance (default 2.8 m)")
     ss.add_argument("--turn", type=float, default=0.0, metavar="DEG", help="turn the motion's heading (e.g. 90: across the view)")
-    ss.add_argument("--seed", type=int, default=0)
-    ss.add_argument("--out", required=True, metavar="DIR")
+    ss.add_argument("--seed", type=int, default=0, help="noise seed (default 0)")
+    ss.add_argument("--out", required=True, metavar="DIR", help="folder for the frames, intrinsics and truth")
     ss.set_defaults(func=cmd_synth_sequence)
 
-    tr = sub.add_parser("track", help="track a person through a depth sequence (work in progress)",
+    tr = sub.add_parser("track", help="track a personalized person through a depth sequence",
                         description="Track the personalized person through a depth sequence (folder of 16-bit PNG "
-                                    "frames with intrinsics.json, or an .npz stack); writes DIR/track.json and "
-                                    "DIR/track.bvh. Work in progress: see the README's status.")
-    tr.add_argument("--sequence", required=True, metavar="DIR")
-    tr.add_argument("--person", required=True, metavar="person.json")
+                                    "frames with intrinsics.json, or an .npz stack): a forward pass frame by "
+                                    "frame, then a backward pass over the recorded frames and temporal smoothing; "
+                                    "writes DIR/track.json and DIR/track.bvh.")
+    tr.add_argument("--sequence", required=True, metavar="DIR",
+                    help="the depth sequence: a folder of 16-bit depth PNGs (with intrinsics.json, optional "
+                         "timestamps.txt) or an .npz stack")
+    tr.add_argument("--person", required=True, metavar="person.json", help="the person, as personalize wrote it")
     tr.add_argument("--posedb", metavar="FILE.npz", help="pose database (default: the shipped one)")
     tr.add_argument("--no-posedb", action="store_true",
                     help="frame-to-frame fitting alone: no database look-ups, no extremum anchors")
     tr.add_argument("--intrinsics", metavar="J", help="intrinsics JSON overriding the sequence's")
-    tr.add_argument("--camera", default="kinect1", help=argparse.SUPPRESS)
+    tr.add_argument("--camera", metavar="PRESET",
+                    help=f"camera preset for a sequence without intrinsics of its own: {presets} "
+                         f"(default: the sequence's intrinsics.json)")
     tr.add_argument("--pixel", type=int, nargs=2, metavar=("U", "V"), help="a pixel on the person in the first frame")
     tr.add_argument("--no-backward", action="store_true",
                     help="the forward pass alone, as in real time: no backward pass from the later frames")
     tr.add_argument("--backward-iterations", type=positive_int, metavar="N",
                     help="ICP iterations per frame of each of the backward pass's two fits, from the later "
-                         "frame and from the forward pass's pose (default: Tracker.revisit_iterations, 12; "
-                         "the forward pass runs 5): fewer is faster and less accurate")
-    tr.add_argument("--smooth", type=_non_negative, metavar="FRAMES",
+                         "frame and from the forward pass's pose (default: the tracker's, "
+                         "Tracker.revisit_iterations; the forward pass runs fewer): fewer is faster and "
+                         "less accurate")
+    tr.add_argument("--smooth", type=non_negative, metavar="FRAMES",
                     help="after the backward pass, smooth the poses over time by a Gaussian of this many "
-                         "frames (default: core.track.tracker.SMOOTH_SIGMA, 0.7; 0: not)")
-    tr.add_argument("--model", metavar="M")
-    tr.add_argument("--out", required=True, metavar="DIR")
+                         "frames (default: the tracker's, core.track.tracker.SMOOTH_SIGMA; 0: not)")
+    tr.add_argument("--model", metavar="M", help="body model file the person was fitted with (default: the shipped model)")
+    tr.add_argument("--out", required=True, metavar="DIR", help="folder for track.json and track.bvh (created)")
     tr.set_defaults(func=cmd_track)
 
     pd = sub.add_parser("build-posedb", help="build the tracker's pose database from BVH motion (or the project's own poses)",
@@ -411,30 +376,30 @@ def build_parser() -> argparse.ArgumentParser:
     pd.add_argument("--bvh", nargs="*", metavar="DIR_OR_FILE", help="BVH files or folders of them")
     pd.add_argument("--fps", type=float, default=30.0, help="keep poses at about this rate (default 30)")
     pd.add_argument("--samples", type=int, default=3000, help="poses to generate without --bvh (default 3000)")
-    pd.add_argument("--seed", type=int, default=0)
+    pd.add_argument("--seed", type=int, default=0, help="sampling seed without --bvh (default 0)")
     pd.add_argument("--motion-share", type=float, default=0.0, metavar="S",
                     help="without --bvh: this share of the poses from the project's own motions (walk, run, sit down, "
                          "jumping jacks, kick, pick up, reach; core/motions.py), the rest named-pose variations "
                          "(default 0: the shipped database; 0.6 with --samples 5000 helps the database-only "
                          "baseline, not the tracker: see README)")
     pd.add_argument("--model", metavar="M", help="body model file (default: the shipped model)")
-    pd.add_argument("--out", required=True, metavar="FILE.npz")
+    pd.add_argument("--out", required=True, metavar="FILE.npz", help="pose database file to write")
     pd.set_defaults(func=cmd_build_posedb)
 
     rp = sub.add_parser("report", help="write the visual report (HTML + PNG pictures) of a personalization and a track",
                         description="Write DIR/report.html, its PNG pictures and DIR/report.json: the depth against the "
                                     "fitted body, the body beside the mean body with its measurements, and the tracking "
                                     "(error against the truth, speed, frames with the skeleton). Only --person is required.")
-    rp.add_argument("--person", required=True, metavar="person.json")
+    rp.add_argument("--person", required=True, metavar="person.json", help="the person, as personalize wrote it")
     rp.add_argument("--front", metavar="F", help="front depth image (default: the one person.json records)")
     rp.add_argument("--back", metavar="B", help="back depth image (default: the one person.json records)")
     rp.add_argument("--intrinsics", metavar="J", help="intrinsics of the depth images (default: person.json's)")
     rp.add_argument("--truth", metavar="truth.json", help="truth of a synthetic pair or scan (truth_rest.obj beside it)")
-    rp.add_argument("--track", metavar="track.json")
+    rp.add_argument("--track", metavar="track.json", help="a track of the person, as track wrote it")
     rp.add_argument("--sequence", metavar="DIR", help="the tracked depth sequence (default: the one track.json records)")
     rp.add_argument("--sequence-truth", metavar="truth.json", help="default: DIR/truth.json of the sequence, if any")
-    rp.add_argument("--model", metavar="M")
-    rp.add_argument("--out", required=True, metavar="DIR")
+    rp.add_argument("--model", metavar="M", help="body model file (default: the one person.json names, else the shipped model)")
+    rp.add_argument("--out", required=True, metavar="DIR", help="folder for report.html, its pictures and report.json")
     rp.set_defaults(func=cmd_report)
 
     mo = sub.add_parser("motion", help="write one of the project's own motions (default wave-march-squat, 4 s) as BVH",
@@ -442,9 +407,9 @@ def build_parser() -> argparse.ArgumentParser:
                                     "file, to render with synth-sequence --bvh.")
     mo.add_argument("--name", default="wave-march-squat", choices=_motion_names(),
                     help="which motion (default wave-march-squat: the sample sequence's)")
-    mo.add_argument("--fps", type=float, default=30.0)
+    mo.add_argument("--fps", type=float, default=30.0, help="frames per second (default 30)")
     mo.add_argument("--model", metavar="M", help="body model file (default: the shipped model)")
-    mo.add_argument("--out", required=True, metavar="FILE.bvh")
+    mo.add_argument("--out", required=True, metavar="FILE.bvh", help="BVH file to write")
     mo.set_defaults(func=cmd_motion)
 
     m = sub.add_parser("main", help="the main job: depth pair + sequence -> animated rig (.blend, .glb, .fbx) + report",
@@ -457,7 +422,7 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument("--front", metavar="F", help="front depth image instead of --pair")
     m.add_argument("--back", metavar="B", help="back depth image (with --front)")
     m.add_argument("--intrinsics", metavar="J", help="intrinsics JSON (with --front; default: the --camera preset)")
-    m.add_argument("--camera", default="kinect1", help="camera preset without --intrinsics (default kinect1)")
+    m.add_argument("--camera", default="kinect1", help=f"camera preset without --intrinsics: {presets} (default kinect1)")
     m.add_argument("--truth", metavar="truth.json", help="the pair's truth, for the report's error numbers")
     m.add_argument("--sequence", metavar="DIR", help="depth sequence to track (default sample_scans/sequence)")
     m.add_argument("--no-track", action="store_true", help="personalize only")

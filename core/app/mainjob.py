@@ -64,66 +64,52 @@ def blender_available() -> bool:
     return importlib.util.find_spec("bpy") is not None
 
 
+def _step(progress_factory, desc: str, job, *args):
+    """Run job(*args, progress=...) with the progress bar of `progress_factory(desc)`, if any."""
+    bar, progress = progress_factory(desc) if progress_factory else (None, None)
+    try:
+        return job(*args, progress=progress)
+    finally:
+        if bar is not None:
+            bar.close()
+
+
 def run_main(inp: MainInputs, progress_factory=None) -> dict:
     """Run every step; returns a summary {step: paths and headline numbers}. progress_factory(desc)
     -> (bar, progress callback) gives each long step its progress bar (None: silent)."""
-    from ..io.camera import Camera, load_intrinsics
-    from ..body.model import DEFAULT_MODEL, load_model
-    from ..body.person import write_fit
-    from ..fit.personalize import personalize_depth
+    from .pipeline import PersonalizeRequest, TrackRequest, personalize_job, track_job
 
     log = inp.log or (lambda msg: None)
     out = inp.out
     out.mkdir(parents=True, exist_ok=True)
-    model_path = Path(inp.model) if inp.model else DEFAULT_MODEL
-    model = load_model(model_path)
     summary: dict = {"out": str(out)}
     t_all = time.perf_counter()
 
     # 1. personalization
-    camera = load_intrinsics(inp.intrinsics) if inp.intrinsics else Camera.preset(inp.camera)
-    bar, progress = progress_factory("personalize") if progress_factory else (None, None)
-    try:
-        fit = personalize_depth(model, inp.front, inp.back, camera, progress=progress)
-    finally:
-        if bar is not None:
-            bar.close()
-    inputs = {"front": str(inp.front), "back": str(inp.back) if inp.back else None,
-              "intrinsics": str(inp.intrinsics) if inp.intrinsics else f"preset:{inp.camera}"}
-    person_json, rest_obj = write_fit(out / "person", model, model_path, fit, inputs)
-    summary["personalize"] = {"person": str(person_json), "rest_mesh": str(rest_obj),
-                              "height_m": round(model.height(fit.shape), 4), "seconds": round(fit.stats["seconds"], 2),
-                              "residual_median_mm": round(fit.stats["residual_median_mm"], 2)}
-    log(f"personalized: {person_json} (height {model.height(fit.shape):.3f} m, {fit.stats['seconds']:.1f} s)")
+    fit = _step(progress_factory, "personalize", personalize_job,
+                PersonalizeRequest(front=inp.front, back=inp.back, intrinsics=inp.intrinsics, camera=inp.camera,
+                                   model=inp.model, out=out / "person"))
+    person_json = fit.person_json
+    summary["personalize"] = {"person": str(person_json), "rest_mesh": str(fit.rest_obj),
+                              "height_m": fit.height_m, "seconds": round(fit.seconds, 2),
+                              "residual_median_mm": round(fit.residual_median_mm, 2)}
+    log(f"personalized: {person_json} (height {fit.height_m:.3f} m, {fit.seconds:.1f} s)")
 
     # 2. tracking
     track_json = None
     if inp.sequence is not None:
-        from ..track.posedb import load_posedb
-        from ..synth.sequence import read_sequence
-        from ..track.tracker import track_sequence
-        from ..track.trackfile import write_track
-
-        sequence = read_sequence(inp.sequence)
-        posedb = load_posedb(inp.posedb, model)
-        bar, progress = progress_factory("track") if progress_factory else (None, None)
-        try:
-            frames, tracker = track_sequence(model, fit.shape, sequence, posedb, progress=progress)
-        finally:
-            if bar is not None:
-                bar.close()
-        if not frames:
-            raise InputError(inp.sequence, "no frame could be tracked")
-        track_json, track_bvh = write_track(out / "track", model, fit.shape, frames, tracker, sequence.fps,
-                                            {"sequence": str(inp.sequence), "person": str(person_json)})
-        secs = sum(f.seconds for f in frames)
+        tracked = _step(progress_factory, "track", track_job,
+                        TrackRequest(sequence=inp.sequence, person=person_json, posedb=inp.posedb, model=inp.model,
+                                     out=out / "track"))
+        track_json = tracked.track_json
+        n = len(tracked.frames)
         # frames_per_second is the forward pass's (what would run live); the backward pass is offline
-        summary["track"] = {"track": str(track_json), "bvh": str(track_bvh), "frames": len(frames),
-                            "skipped": len(tracker.skipped), "frames_per_second": round(len(frames) / secs, 2),
-                            "frames_revised": tracker.revised,
-                            "backward_seconds": round(tracker.backward_seconds, 3)}
-        log(f"tracked: {track_json} ({len(frames)} frames, {len(frames) / secs:.1f} frames/s in the forward pass; "
-            f"the backward pass revised {tracker.revised} in {tracker.backward_seconds:.1f} s)")
+        summary["track"] = {"track": str(track_json), "bvh": str(tracked.track_bvh), "frames": n,
+                            "skipped": len(tracked.skipped), "frames_per_second": tracked.frames_per_second,
+                            "frames_revised": tracked.frames_revised,
+                            "backward_seconds": round(tracked.backward_seconds, 3)}
+        log(f"tracked: {track_json} ({n} frames, {tracked.frames_per_second:.1f} frames/s in the forward pass; "
+            f"the backward pass revised {tracked.frames_revised} in {tracked.backward_seconds:.1f} s)")
 
     # 3. Blender scene and exports
     if inp.blender:
@@ -134,7 +120,7 @@ def run_main(inp: MainInputs, progress_factory=None) -> dict:
     # 4. report
     from .report import write_report
 
-    rep = write_report(out, person_json, model=model, truth=inp.truth, track=track_json,
+    rep = write_report(out, person_json, model=fit.model, truth=inp.truth, track=track_json,
                        sequence=inp.sequence if track_json else None)
     n = rep["numbers"]
     summary["report"] = {"html": str(rep["html"]), "numbers": str(rep["json"]), "seconds": round(rep["seconds"], 2)}

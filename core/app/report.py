@@ -31,6 +31,7 @@ import numpy as np
 from ..io.camera import Camera, invert, load_intrinsics, transform
 from ..errors import InputError
 from ..io.files import atomic_path, read_json, write_text_atomic
+from ..track.trackfile import TrackFile, read_track
 
 DPI = 100
 FIT_SIZE = (10.0, 6.0)          # inches at DPI: fit_<view>.png is 1000 x 600 pixels
@@ -275,40 +276,15 @@ def plot_bodies(model, shape, measurements: dict, path: Path) -> Path:
 # tracking
 
 
-def read_track(path) -> dict:
-    """track.json (format scan_to_rig.track, version 1) with 'index' (F,), 'time' (F,), 'joints'
-    (F, B, 3) camera frame m, 'poses' (F, 3 + D), 'score' (F,) m and 'seconds' (F,) added as arrays."""
-    from ..io.files import read_document
-    from ..track.trackfile import TRACK_FORMAT, TRACK_VERSION
-
-    path = Path(path)
-    doc = read_document(path, "track file", TRACK_FORMAT, TRACK_VERSION)
-    try:
-        bones = doc["bone_names"]
-        frames = doc["frames"]
-        doc["index"] = np.array([f["index"] for f in frames], dtype=np.int64)
-        doc["time"] = np.array([f["time"] for f in frames], dtype=np.float64)
-        doc["joints"] = np.array([[f["joints"][b] for b in bones] for f in frames],
-                                 dtype=np.float64).reshape(len(frames), len(bones), 3)
-        doc["poses"] = np.array([f["pose"] for f in frames], dtype=np.float64)
-        doc["score"] = np.array([f["fit_score_m"] for f in frames], dtype=np.float64)
-        doc["seconds"] = np.array([f["seconds"] for f in frames], dtype=np.float64)
-    except (KeyError, TypeError, ValueError) as e:
-        raise InputError(path, f"incomplete track file ({e})") from e
-    if not frames:
-        raise InputError(path, "the track has no frames")
-    return doc
-
-
-def tracking_errors(track: dict, truth: dict, bone_names) -> dict:
+def tracking_errors(track: TrackFile, truth: dict, bone_names) -> dict:
     """Per tracked frame joint errors (mm) against a sequence truth (`sequence.read_truth`):
     {"per_joint" (F, B), "mean" (F,), part: (F,) for PARTS}, matched by frame index."""
-    idx = track["index"]
+    idx = track.index
     if idx.max() >= len(truth["joints"]):
         raise InputError(None, "the track has frames beyond the sequence truth")
     tb = list(truth["bone_names"])
     cols = [tb.index(b) for b in bone_names]
-    err = 1000 * np.linalg.norm(track["joints"] - truth["joints"][idx][:, cols], axis=2)
+    err = 1000 * np.linalg.norm(track.joints - truth["joints"][idx][:, cols], axis=2)
     out = {"per_joint": err, "mean": err.mean(axis=1)}
     for part, names in PARTS.items():
         k = [bone_names.index(n) for n in names if n in bone_names]
@@ -317,12 +293,12 @@ def tracking_errors(track: dict, truth: dict, bone_names) -> dict:
     return out
 
 
-def plot_tracking(track: dict, errors: dict | None, path: Path) -> Path:
+def plot_tracking(track: TrackFile, errors: dict | None, path: Path) -> Path:
     """tracking.png (TRACK_SIZE): joint error over time (or the fit score without a truth) and
     the time each frame took."""
     plt = _pyplot()
     fig, (a, b) = plt.subplots(1, 2, figsize=TRACK_SIZE, gridspec_kw={"width_ratios": [2.2, 1]})
-    t = track["time"]
+    t = track.time
     if errors is not None:
         a.plot(t, errors["mean"], color="black", lw=2, label=f"all joints (mean {errors['mean'].mean():.0f} mm)")
         for part, colour in (("trunk", "#1b9e77"), ("arms", "#d95f02"), ("legs", "#7570b3")):
@@ -333,13 +309,13 @@ def plot_tracking(track: dict, errors: dict | None, path: Path) -> Path:
         a.set_ylim(bottom=0)
         a.legend(fontsize=8, loc="upper left")
     else:
-        a.plot(t, 1000 * track["score"], color="black", lw=1.5)
+        a.plot(t, 1000 * track.score, color="black", lw=1.5)
         a.set_ylabel("fit score (mm, two-way mean distance)")
         a.set_title("tracker fit score (no truth for this sequence)", fontsize=10)
         a.set_ylim(bottom=0)
     a.set_xlabel("time (s)")
     a.grid(alpha=0.3)
-    sec = track["seconds"]
+    sec = track.seconds
     b.plot(t, 1000 * sec, color="#444", lw=1)
     b.axhline(1000 * sec.mean(), color="#d62728", lw=1, ls="--",
               label=f"mean {1000 * sec.mean():.0f} ms = {1 / max(sec.mean(), 1e-9):.1f} frames/s")
@@ -347,7 +323,7 @@ def plot_tracking(track: dict, errors: dict | None, path: Path) -> Path:
     b.set_ylabel("time per frame (ms)")
     # the per-frame times are the forward pass's (what would run live); the offline backward
     # pass has one total, given in the title
-    back = (track.get("backward_pass") or {}).get("seconds") or 0.0
+    back = (track.backward_pass or {}).get("seconds") or 0.0
     b.set_title("tracking speed, forward pass" + (f"\n(then the backward pass: {back:.1f} s)" if back else ""),
                 fontsize=10)
     b.set_ylim(bottom=0)
@@ -357,24 +333,24 @@ def plot_tracking(track: dict, errors: dict | None, path: Path) -> Path:
     return _save(fig, path)
 
 
-def plot_strip(track: dict, sequence, parents, truth: dict | None, path: Path, n: int = 6,
+def plot_strip(track: TrackFile, sequence, parents, truth: dict | None, path: Path, n: int = 6,
                errors: dict | None = None) -> Path:
     """tracking_strip.png (STRIP_SIZE): n frames spread over the track, depth in grey with the
     tracked skeleton (red) and the true one (green, thin) drawn over it. With `errors`
     (`tracking_errors`), the frame of the largest mean joint error replaces the nearest pick."""
     plt = _pyplot()
     cam: Camera = sequence.camera
-    F = len(track["index"])
+    F = len(track.index)
     picks = np.unique(np.linspace(0, F - 1, min(n, F)).round().astype(int))
     worst = None
     if errors is not None:
         worst = int(np.argmax(errors["mean"]))
         picks[int(np.argmin(np.abs(picks - worst)))] = worst
         picks = np.unique(picks)
-    joints_px = [cam.project(track["joints"][k]) for k in picks]
+    joints_px = [cam.project(track.joints[k]) for k in picks]
     true_px = None
     if truth is not None:
-        true_px = [cam.project(truth["joints"][track["index"][k]]) for k in picks]
+        true_px = [cam.project(truth["joints"][track.index[k]]) for k in picks]
     # one crop for the whole strip: around every drawn joint, with room for the limbs' ends
     allpx = np.concatenate(joints_px + (true_px or []))
     allpx = allpx[np.all(np.isfinite(allpx), axis=1)]
@@ -383,7 +359,7 @@ def plot_strip(track: dict, sequence, parents, truth: dict | None, path: Path, n
     fig, axes = plt.subplots(1, len(picks), figsize=STRIP_SIZE, squeeze=False)
     axes = axes[0]
     for ax, k, jp, m in zip(axes, picks, joints_px, range(len(picks))):
-        depth = sequence.frame(int(track["index"][k]))
+        depth = sequence.frame(int(track.index[k]))
         crop = depth[v0:v1 + 1, u0:u1 + 1]
         on = crop > 0
         img = np.full(crop.shape, np.nan)
@@ -401,7 +377,7 @@ def plot_strip(track: dict, sequence, parents, truth: dict | None, path: Path, n
             ax.plot(pts[:, 0], pts[:, 1], "o", color=colour, ms=2.0)
         ax.set_xlim(u0 - 0.5, u1 + 0.5)
         ax.set_ylim(v1 + 0.5, v0 - 0.5)
-        label = f"t = {track['time'][k]:.2f} s"
+        label = f"t = {track.time[k]:.2f} s"
         if errors is not None:
             label += f", {errors['mean'][k]:.0f} mm" + (" (worst)" if k == worst else "")
         ax.set_title(label, fontsize=9)
@@ -514,7 +490,7 @@ def write_report(out_dir, person, *, model=None, depth: dict | None = None, came
         from ..synth.sequence import read_sequence, read_truth
 
         tk = read_track(track)
-        seq_path = sequence if sequence is not None else _resolve((tk.get("inputs") or {}).get("sequence"),
+        seq_path = sequence if sequence is not None else _resolve(tk.inputs.get("sequence"),
                                                                   Path(track).parent, Path.cwd())
         seq = read_sequence(seq_path) if seq_path is not None else None
         st_path = sequence_truth
@@ -523,7 +499,7 @@ def write_report(out_dir, person, *, model=None, depth: dict | None = None, came
         if st_path is not None:
             st = read_truth(st_path)
             try:
-                errors = tracking_errors(tk, st, list(tk["bone_names"]))
+                errors = tracking_errors(tk, st, tk.bone_names)
             except (InputError, ValueError) as e:
                 raise InputError(track, f"does not match the sequence truth {st_path}: "
                                         f"{getattr(e, 'problem', e)}") from e
@@ -566,12 +542,12 @@ def write_report(out_dir, person, *, model=None, depth: dict | None = None, came
 
     # --- tracking
     if tk is not None:
-        secs = tk["seconds"]
-        tn = {"file": str(track), "frames": int(len(secs)), "skipped_frames": len(tk.get("skipped_frames") or []),
+        secs = tk.seconds
+        tn = {"file": str(track), "frames": int(len(secs)), "skipped_frames": len(tk.skipped),
               "frames_per_second": round(len(secs) / float(secs.sum()), 2) if secs.sum() > 0 else None,
-              "seconds": round(float(secs.sum()), 2), "fit_score_mm": _stats(1000 * tk["score"]),
+              "seconds": round(float(secs.sum()), 2), "fit_score_mm": _stats(1000 * tk.score),
               # frames_per_second and seconds are the forward pass's; this is the offline pass after it
-              "backward_pass": tk.get("backward_pass")}
+              "backward_pass": tk.backward_pass or None}
         if errors is not None:
             tn["joint_error_mm"] = _stats(errors["per_joint"])
             tn["joint_error_mm_by_part"] = {k: round(float(errors[k].mean()), 1) for k in PARTS if k in errors}

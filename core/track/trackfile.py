@@ -53,6 +53,41 @@ class TrackFile:
     backward_pass: dict
     document: dict = field(repr=False)
 
+    @property
+    def bone_names(self) -> list[str]:
+        """The bones of `joints`, in order (the model's when read with one)."""
+        return list(self.document["bone_names"])
+
+    @property
+    def index(self) -> np.ndarray:
+        """(F,) int64: each frame's index in the sequence."""
+        return np.array([f.index for f in self.frames], dtype=np.int64)
+
+    @property
+    def time(self) -> np.ndarray:
+        """(F,) seconds."""
+        return np.array([f.time for f in self.frames], dtype=np.float64)
+
+    @property
+    def joints(self) -> np.ndarray:
+        """(F, B, 3) joint positions in camera coordinates (m)."""
+        return np.stack([f.joints for f in self.frames])
+
+    @property
+    def poses(self) -> np.ndarray:
+        """(F, 3 + D) poses in the model frame."""
+        return np.stack([f.pose for f in self.frames])
+
+    @property
+    def score(self) -> np.ndarray:
+        """(F,) fit scores (m)."""
+        return np.array([f.score for f in self.frames], dtype=np.float64)
+
+    @property
+    def seconds(self) -> np.ndarray:
+        """(F,) tracking time of each frame (s)."""
+        return np.array([f.seconds for f in self.frames], dtype=np.float64)
+
 
 def track_document(model: BodyModel, frames: list[TrackFrame], tracker, fps: float, inputs: dict) -> dict:
     """The track.json document of `frames` tracked by `tracker` (its camera frame, skipped frames and
