@@ -379,9 +379,8 @@ def build_parser() -> argparse.ArgumentParser:
     pd.add_argument("--seed", type=int, default=0, help="sampling seed without --bvh (default 0)")
     pd.add_argument("--motion-share", type=float, default=0.0, metavar="S",
                     help="without --bvh: this share of the poses from the project's own motions (walk, run, sit down, "
-                         "jumping jacks, kick, pick up, reach; core/motions.py), the rest named-pose variations "
-                         "(default 0: the shipped database; 0.6 with --samples 5000 helps the database-only "
-                         "baseline, not the tracker: see README)")
+                         "jumping jacks, kick, pick up, reach; core/body/motions.py), the rest named-pose "
+                         "variations (default 0: the shipped database; see docs/experiments.md)")
     pd.add_argument("--model", metavar="M", help="body model file (default: the shipped model)")
     pd.add_argument("--out", required=True, metavar="FILE.npz", help="pose database file to write")
     pd.set_defaults(func=cmd_build_posedb)
