@@ -2,6 +2,7 @@
 
     blender -b --factory-startup --python addon/batch.py -- COMMAND [options]
     python addon/batch.py COMMAND [options]          (where the bpy module is installed)
+    python -m addon.batch COMMAND [options]          (the same, from the repository's folder)
 
 Commands:
   personalize --front F [--back B] [--intrinsics J | --camera PRESET] [--front-pixel U V]
@@ -315,6 +316,7 @@ def _bootstrap():
     root = here.parents[1]
     if sys.path and Path(sys.path[0] or ".").resolve() == here.parent:
         sys.path.pop(0)                      # `python addon/batch.py` put addon/ first on the path
+    # (`python -m addon.batch` imported addon/ as a top-level package: harmless, it imports nothing)
     if PACKAGE not in sys.modules:
         spec = importlib.util.spec_from_file_location(PACKAGE, root / "__init__.py",
                                                       submodule_search_locations=[str(root)])

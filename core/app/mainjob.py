@@ -5,7 +5,8 @@ Steps, each writing under the output folder (default `out/`):
 1. personalize the pair            -> person/person.json, person/rest.obj
 2. track the sequence              -> track/track.json, track/track.bvh
 3. build the Blender scene         -> person.blend, person.glb, person.fbx
-   (in a child process running addon/batch.py with the bpy module: the core never imports bpy)
+   (in a child process, `python -m addon.batch build`, with the bpy module: the core never
+   imports bpy)
 4. the report                      -> report.html with its PNG pictures, report.json
 The defaults are the inputs in sample_scans/ (made by the project itself, see its README); any of
 them can be replaced by the user's own.
@@ -24,7 +25,7 @@ from ..errors import InputError, ScanToRigError
 
 REPO = Path(__file__).resolve().parents[2]
 SAMPLES = REPO / "sample_scans"
-BATCH = REPO / "addon" / "batch.py"
+BATCH_MODULE = "addon.batch"        # run in the child as `python -m addon.batch` from REPO
 
 
 @dataclass
@@ -139,14 +140,15 @@ def run_main(inp: MainInputs, progress_factory=None) -> dict:
 
 
 def build_blender_scene(out: Path, person_json: Path, track_json: Path | None, log) -> dict:
-    """Run addon/batch.py `build` in a child Python that has the bpy module: person.blend with the
-    rig, skinned mesh, depth points and keyframes, plus person.glb and person.fbx."""
+    """Run the add-on's headless `build` (`python -m addon.batch`) in a child Python that has the
+    bpy module: person.blend with the rig, skinned mesh, depth points and keyframes, plus
+    person.glb and person.fbx."""
     if not blender_available():
         raise ScanToRigError("the bpy module (Blender as a Python module) is not installed in this Python; "
                              "run the main job with the project's environment (python3 dev.py main), "
                              "or pass --no-blender")
     blend, glb, fbx = out / "person.blend", out / "person.glb", out / "person.fbx"
-    cmd = [sys.executable, str(BATCH), "build", "--person", str(person_json), "--out", str(blend),
+    cmd = [sys.executable, "-m", BATCH_MODULE, "build", "--person", str(person_json), "--out", str(blend),
            "--export", str(glb), "--export", str(fbx), "--points-view", "front"]
     if track_json is not None:
         cmd += ["--track-json", str(track_json)]
@@ -155,6 +157,6 @@ def build_blender_scene(out: Path, person_json: Path, track_json: Path | None, l
     proc = subprocess.run(cmd, cwd=REPO, env=env, capture_output=True, text=True)
     if proc.returncode != 0:
         tail = (proc.stderr or proc.stdout).strip().splitlines()[-5:]
-        raise ScanToRigError(f"{BATCH}: building the Blender scene failed:\n  " + "\n  ".join(tail))
+        raise ScanToRigError(f"{BATCH_MODULE}: building the Blender scene failed:\n  " + "\n  ".join(tail))
     log(f"Blender scene: {blend}, {glb}, {fbx} ({time.perf_counter() - t0:.1f} s)")
     return {"blend": str(blend), "glb": str(glb), "fbx": str(fbx), "seconds": round(time.perf_counter() - t0, 1)}
