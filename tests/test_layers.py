@@ -20,15 +20,29 @@ def _module_name(path: Path) -> str:
     return ".".join(parts)
 
 
-def _imports(path: Path, source: str | None = None) -> list[tuple[int, str]]:
+def _type_only(tree: ast.AST) -> set[int]:
+    """ids of the import nodes under `if TYPE_CHECKING:` (annotations only, never run)."""
+    out = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.If) and getattr(node.test, "id", getattr(node.test, "attr", None)) == "TYPE_CHECKING":
+            out |= {id(n) for stmt in node.body for n in ast.walk(stmt)}
+    return out
+
+
+def _imports(path: Path, source: str | None = None, run_time: bool = False) -> list[tuple[int, str]]:
     """(line, absolute module) of every import of a core module in `path` (its text: `source`,
     default read from the file), names included as submodules where they are ones
-    (`from ..body import poses` -> core.body.poses)."""
+    (`from ..body import poses` -> core.body.poses). run_time: leave out the imports under
+    `if TYPE_CHECKING:`."""
     name = _module_name(path)
     package = name if path.name == "__init__.py" else name.rsplit(".", 1)[0]
     out = []
     text = path.read_text() if source is None else source
-    for node in ast.walk(ast.parse(text, str(path))):
+    tree = ast.parse(text, str(path))
+    skip = _type_only(tree) if run_time else set()
+    for node in ast.walk(tree):
+        if id(node) in skip:
+            continue
         if isinstance(node, ast.Import):
             out += [(node.lineno, a.name) for a in node.names if a.name.split(".")[0] == "core"]
         elif isinstance(node, ast.ImportFrom):
@@ -52,8 +66,8 @@ def _layer(module: str) -> str | None:
     return parts[1] if len(parts) > 1 and parts[1] in LAYERS else None
 
 
-def _graph() -> dict[str, list[tuple[int, str]]]:
-    return {_module_name(p): _imports(p) for p in sorted(CORE.rglob("*.py"))}
+def _graph(run_time: bool = False) -> dict[str, list[tuple[int, str]]]:
+    return {_module_name(p): _imports(p, run_time=run_time) for p in sorted(CORE.rglob("*.py"))}
 
 
 def test_every_core_module_is_in_a_layer():
@@ -75,7 +89,8 @@ def test_no_core_module_imports_from_a_higher_layer():
 
 
 def test_no_import_circles():
-    graph = _graph()
+    """Among the imports that run: one under `if TYPE_CHECKING:` (for an annotation) is no circle."""
+    graph = _graph(run_time=True)
     edges = {m: sorted({t for _, t in imps if t in graph and t != m}) for m, imps in graph.items()}
     # a package's __init__ is imported by its modules' imports; only module-to-module edges count
     edges = {m: [t for t in ts if not (REPO / Path(*t.split(".")) / "__init__.py").exists()]

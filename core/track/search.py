@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import os
 import weakref
+from typing import TYPE_CHECKING
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -30,6 +31,9 @@ from ..body.model import BodyModel
 from ..body.poses import root_yaw
 from ..io.camera import transform
 from .settings import INIT_SCHEDULE, RESET_SCHEDULE
+
+if TYPE_CHECKING:        # annotations only: frame_tracker imports this module
+    from .frame_tracker import FrameData, Tracker
 
 _DEBUG = bool(os.environ.get("SCAN_TO_RIG_TRACK_DEBUG"))
 LIMBS = {"left arm": ("LeftShoulder", "LeftArm", "LeftForeArm", "LeftHand"),
