@@ -24,6 +24,44 @@ PRESETS = {
     "kinect1-registered": dict(width=640, height=480, fx=525.0, fy=525.0, cx=319.5, cy=239.5),
     "kinect2": dict(width=512, height=424, fx=365.5, fy=365.5, cx=255.5, cy=211.5),    # Kinect v2 ToF
     "azure": dict(width=640, height=576, fx=504.0, fy=504.0, cx=319.5, cy=287.5),      # Azure Kinect NFOV unbinned
+
+    # Azure Kinect (and Orbbec Femto Bolt/Mega in Azure Kinect mode) depth modes. One unit's factory
+    # calibration (normalised cx, cy, fx, fy = 0.51227, 0.49451, 0.49212, 0.49217 of its 1024 x 1024
+    # sensor, as printed from calibration.json in panispani/3DReconstruct pointCloudGen/calib.md)
+    # put through the SDK's mode table (core/io/mkv.py DEPTH_MODES): scale to 1024 (unbinned) or
+    # 512 (2x2 binned), minus the crop offset and 0.5 px. Units differ by a few pixels; a
+    # recording's calibration.json is always used instead.
+    "azure-nfov-unbinned": dict(width=640, height=576, fx=503.93, fy=503.98, cx=332.06, cy=325.88),
+    "azure-nfov-binned": dict(width=320, height=288, fx=251.96, fy=251.99, cx=165.78, cy=162.69),
+    "azure-wfov-unbinned": dict(width=1024, height=1024, fx=503.93, fy=503.98, cx=524.06, cy=505.88),
+    "azure-wfov-binned": dict(width=512, height=512, fx=251.96, fy=251.99, cx=261.78, cy=252.69),
+
+    # Intel RealSense D435 / D455 depth (both 87 x 58 deg depth FOV, +-3 deg, in the D400 datasheet):
+    # one unit's `rs-enumerate-devices -c` listing (realsense-ros issue 2788: FOV 89.97 x 58.99 deg):
+    # 640x480 as listed; 1280x720 is its 640x360 mode (fx 320.17, pp 319.57, 177.02) scaled by 2;
+    # 848x480 takes fx from its 848x100 mode (424.23, ppx 423.43) with the principal point row at
+    # the image centre. Units differ by several pixels; a .bag's own camera_info is always used instead.
+    "d435-1280x720": dict(width=1280, height=720, fx=640.35, fy=640.35, cx=639.63, cy=354.53),
+    "d435-848x480": dict(width=848, height=480, fx=424.23, fy=424.23, cx=423.43, cy=239.5),
+    "d435-640x480": dict(width=640, height=480, fx=384.21, fy=384.21, cx=319.48, cy=236.35),
+    "d455-1280x720": dict(width=1280, height=720, fx=640.35, fy=640.35, cx=639.63, cy=354.53),
+    "d455-848x480": dict(width=848, height=480, fx=424.23, fy=424.23, cx=423.43, cy=239.5),
+    "d455-640x480": dict(width=640, height=480, fx=384.21, fy=384.21, cx=319.48, cy=236.35),
+    # Intel RealSense D415 depth: nominal, from the datasheet's 65 x 40 deg (+-2 deg) depth FOV:
+    # fx = fy = 640 / tan(32.5 deg) at 1280x720, principal point at the image centre; 848x480
+    # scaled by 848/1280; 640x480 by 0.6 (the ratio of the 640x480 to the 1280x720 focal length on
+    # the D435 unit above, assumed the same on the D415). Real units differ by tens of pixels: use
+    # the recording's camera_info.
+    "d415-1280x720": dict(width=1280, height=720, fx=1004.6, fy=1004.6, cx=639.5, cy=359.5),
+    "d415-848x480": dict(width=848, height=480, fx=665.55, fy=665.55, cx=423.5, cy=239.5),
+    "d415-640x480": dict(width=640, height=480, fx=602.76, fy=602.76, cx=319.5, cy=239.5),
+
+    # TUM RGB-D benchmark (Sturm et al. 2012, "File Formats" page): the published colour-camera
+    # calibration of each Freiburg Kinect (the depth images are registered to colour), depth PNGs
+    # in 1/5000 m.
+    "tum-fr1": dict(width=640, height=480, fx=517.3, fy=516.5, cx=318.6, cy=255.3, depth_scale=0.0002),
+    "tum-fr2": dict(width=640, height=480, fx=520.9, fy=521.0, cx=325.1, cy=249.7, depth_scale=0.0002),
+    "tum-fr3": dict(width=640, height=480, fx=535.4, fy=539.2, cx=320.1, cy=247.6, depth_scale=0.0002),
 }
 
 
@@ -47,7 +85,8 @@ class Camera:
 
     @classmethod
     def preset(cls, name: str, width: int | None = None, height: int | None = None) -> "Camera":
-        """A preset by name ('kinect1', 'kinect2', 'azure'), optionally resampled to width x height."""
+        """A preset by name (a key of PRESETS: 'kinect1', 'kinect2', 'azure', 'azure-nfov-unbinned',
+        'd435-848x480', 'tum-fr1', ...), optionally resampled to width x height."""
         if name not in PRESETS:
             raise InputError(None, f"unknown camera preset {name!r} (choose from {', '.join(PRESETS)})")
         cam = cls(**PRESETS[name])
