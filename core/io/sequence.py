@@ -1,7 +1,9 @@
-"""Recorded depth sequences: a folder of depth PNGs or an .npz stack, read lazily as a `Sequence`;
-and `read_truth` for the truth.json beside a synthetic one.
+"""Recorded depth sequences, read lazily as a `Sequence` (the `core.io.frames.FrameSource` every
+format shares); and `read_truth` for the truth.json beside a synthetic one.
 
-A recorded sequence on disk is either
+`read_sequence` picks the reader from the path: a folder with `depth.txt` is a TUM RGB-D folder
+(`core.io.tum`), a folder with `metadata.yaml` a ROS 2 bag and a `.bag` file a RealSense / ROS 1
+bag (`core.io.bag`), an `.mkv` an Azure Kinect / Orbbec Femto recording (`core.io.mkv`); else
 
 - a folder of 16-bit single-channel PNG depth frames (depth units of `depth_scale` m, 0 = no
   reading) with `intrinsics.json` (required unless a camera is given) and optionally
@@ -38,6 +40,7 @@ from pathlib import Path
 import numpy as np
 
 from .camera import Camera, load_intrinsics
+from .frames import FrameReader, Recording
 from ..errors import InputError
 from .files import NUMPY_FILE_ERRORS
 
@@ -57,19 +60,21 @@ _DECIMAL_NAME = re.compile(r"^\d+\.\d+$")
 
 @dataclass
 class Sequence:
-    """A depth sequence. frames: the PNG files in order (None for an .npz stack); camera: the
-    intrinsics; timestamps (F,) seconds; fps: 1 / the median frame interval; notes: what was
-    assumed or noticed while reading. `frame(i)` decodes frame i as (H, W) float64 metres
-    (0 = no reading); nothing else is decoded."""
+    """A depth sequence (a `core.io.frames.FrameSource`). frames: the PNG files in order (None for
+    an .npz stack or a recording); camera: the intrinsics; timestamps (F,) seconds; fps: 1 / the
+    median frame interval; notes: what was assumed or noticed while reading; reader: the frames
+    of an .mkv or .bag recording. `frame(i)` decodes frame i as (H, W) float64 metres (0 = no
+    reading); nothing else is decoded."""
 
     frames: list[Path] | None
     camera: Camera
     timestamps: np.ndarray
     fps: float
     notes: list[str] = field(default_factory=list)
-    path: Path | None = None                     # the folder or the .npz
+    path: Path | None = None                     # the folder, the .npz or the recording
     numbers: np.ndarray | None = None            # frame numbers from the file names (folders)
     _stack: np.ndarray | None = field(default=None, repr=False)   # (F, H, W), memmap or array
+    reader: FrameReader | None = field(default=None, repr=False)  # a recording's frames (.mkv, .bag)
 
     def __len__(self) -> int:
         return len(self.timestamps)
@@ -102,6 +107,8 @@ class Sequence:
             if not path.is_file():
                 raise InputError(path, "depth frame has disappeared since the sequence was read")
             return _frame_depth(read_png16(path), path, self.camera)
+        if self.reader is not None:
+            return _frame_depth(self.reader.raw(i), f"{self.path} (frame {i})", self.camera)
         try:
             raw = np.asarray(self._stack[i])
         except (OSError, ValueError) as e:                    # a memmap of a file cut short
@@ -130,20 +137,60 @@ def _frame_depth(raw: np.ndarray, where, camera: Camera) -> np.ndarray:
     return check_depth(raw, where, camera, camera.depth_scale)
 
 
+RECORDING_SUFFIXES = (".mkv", ".bag")
+_KINDS = ("a folder of 16-bit depth PNGs, a TUM RGB-D folder (depth.txt), an .npz stack, an Azure Kinect "
+          "/ Orbbec .mkv, a RealSense / ROS .bag or a ROS 2 bag folder")
+
+
 def read_sequence(path: str | Path, camera: Camera | None = None) -> Sequence:
     """Read a depth sequence's metadata (see the module docstring): a folder of 16-bit PNG
-    frames or an .npz stack. `camera` overrides the intrinsics on disk. Every problem (no frames,
-    a missing or duplicated frame number, bad timestamps, frames of different sizes or of another
-    size than the intrinsics, a corrupt or truncated PNG) is an InputError naming the file."""
+    frames, a TUM RGB-D folder, an .npz stack, an .mkv or .bag recording or a ROS 2 bag folder.
+    `camera` overrides the intrinsics on disk (a recording keeps its own depth units). Every
+    problem (no frames, a missing or duplicated frame number, bad timestamps, frames of different
+    sizes or of another size than the intrinsics, a corrupt or truncated file, a recording without
+    a depth stream) is an InputError naming the file."""
     path = Path(path)
     if not path.exists():
-        raise InputError(path, "depth sequence not found (expected a folder of depth PNGs or an .npz stack)")
+        raise InputError(path, f"depth sequence not found (expected {_KINDS})")
     if path.is_dir():
+        from .tum import is_tum_folder, read_tum
+
+        if is_tum_folder(path):
+            return _from_recording(path, read_tum(path, camera))
+        if (path / "metadata.yaml").is_file():
+            from .bag import read_bag
+
+            return _from_recording(path, read_bag(path, camera))
         return _read_folder(path, camera)
-    if path.suffix.lower() == ".npz":
+    suffix = path.suffix.lower()
+    if suffix == ".npz":
         return _read_stack(path, camera)
-    raise InputError(path, f"not a depth sequence: expected a folder of 16-bit depth PNGs or an .npz "
-                           f"stack, got a {path.suffix or 'suffix-less'} file")
+    if suffix == ".mkv":
+        from .mkv import read_mkv
+
+        return _from_recording(path, read_mkv(path, camera))
+    if suffix == ".bag":
+        from .bag import read_bag
+
+        return _from_recording(path, read_bag(path, camera))
+    raise InputError(path, f"not a depth sequence: expected {_KINDS}, got a {path.suffix or 'suffix-less'} file")
+
+
+def _from_recording(path: Path, rec: Recording) -> Sequence:
+    """A Sequence over a recording reader's result, its times checked like a folder's."""
+    notes = list(rec.notes)
+    times = np.asarray(rec.timestamps, dtype=np.float64)
+    if rec.frames is not None:
+        W, H = _common_size(rec.frames)
+        if (W, H) != (rec.camera.width, rec.camera.height):
+            raise InputError(rec.frames[0], f"frames are {W}x{H} but the intrinsics are "
+                                            f"{rec.camera.width}x{rec.camera.height} (width x height)")
+        _check_times(times, path, lambda k: rec.frames[k].name)
+    else:
+        _check_times(times, path, lambda k: f"frame {k}")
+    fps = _fps_of(times, notes)
+    return Sequence(frames=rec.frames, camera=rec.camera, timestamps=times, fps=fps, notes=notes, path=path,
+                    reader=rec.reader)
 
 
 def png_header(path: Path) -> tuple[int, int, int, int]:
@@ -282,6 +329,20 @@ def _fps_of(t: np.ndarray, notes: list[str]) -> float:
     return 1.0 / float(np.median(np.diff(t)))
 
 
+def _common_size(frames: list[Path]) -> tuple[int, int]:
+    """(width, height) shared by depth PNG files, from their headers (no decoding)."""
+    sizes = np.array([_check_depth_png(p) for p in frames])
+    values, counts = np.unique(sizes, axis=0, return_counts=True)
+    if len(values) > 1:
+        ref = values[np.argmax(counts)]
+        k = int(np.flatnonzero(np.any(sizes != ref, axis=1))[0])
+        first_ref = int(np.flatnonzero(np.all(sizes == ref, axis=1))[0])
+        raise InputError(frames[k], f"frame is {sizes[k][0]}x{sizes[k][1]} but the other frames (e.g. "
+                                    f"{frames[first_ref].name}) are {ref[0]}x{ref[1]}: all frames must "
+                                    f"have one size")
+    return int(sizes[0][0]), int(sizes[0][1])
+
+
 def _read_folder(folder: Path, camera: Camera | None) -> Sequence:
     notes: list[str] = []
     pngs = [p for p in folder.iterdir() if p.suffix.lower() == ".png" and not p.name.startswith(".")
@@ -313,17 +374,7 @@ def _read_folder(folder: Path, camera: Camera | None) -> Sequence:
         numbers = numbers[order]
         _check_numbering(numbers, names, folder, notes)
     frames = [folder / n for n in names]
-
-    sizes = np.array([_check_depth_png(p) for p in frames])      # headers only, no decoding
-    values, counts = np.unique(sizes, axis=0, return_counts=True)
-    if len(values) > 1:
-        ref = values[np.argmax(counts)]
-        k = int(np.flatnonzero(np.any(sizes != ref, axis=1))[0])
-        first_ref = int(np.flatnonzero(np.all(sizes == ref, axis=1))[0])
-        raise InputError(frames[k], f"frame is {sizes[k][0]}x{sizes[k][1]} but the other frames (e.g. "
-                                    f"{frames[first_ref].name}) are {ref[0]}x{ref[1]}: all frames must "
-                                    f"have one size")
-    W, H = (int(x) for x in sizes[0])
+    W, H = _common_size(frames)
 
     intr = folder / "intrinsics.json"
     if camera is None:
