@@ -1,0 +1,403 @@
+"""Sensor recordings read through `read_sequence`: Azure Kinect / Orbbec .mkv, RealSense / ROS 1
+.bag, ROS 2 bag folders and TUM RGB-D folders. Each test file is written here with the format's
+own library (ebmlite for Matroska, rosbags for bags), read back and compared with what was
+written: frames, intrinsics, timestamps; damaged files (truncated, no depth stream, another
+codec or encoding, no frames) give an InputError naming the file and the problem. The sample
+sequence written into a bag and an .mkv reads frame for frame as the PNG folder, and tracks
+through `python -m core track` like it."""
+from __future__ import annotations
+
+import json
+import re
+import struct
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from core.errors import InputError
+from core.io.camera import PRESETS, Camera, load_intrinsics
+from core.io.frames import FrameSource
+from core.io.sequence import Sequence, read_sequence
+from support import REPO
+
+ebmlite = pytest.importorskip("ebmlite", reason="the 'recordings' extra (ebmlite) is not installed")
+pytest.importorskip("rosbags", reason="the 'recordings' extra (rosbags) is not installed")
+
+SEQUENCE = REPO / "sample_scans" / "sequence"
+RNG = np.random.default_rng(7)
+
+
+def _depth_frames(F: int, W: int, H: int) -> np.ndarray:
+    """(F, H, W) uint16 mm: a plausible scene (1-3 m) with holes (0 = no reading)."""
+    d = RNG.integers(1000, 3000, size=(F, H, W)).astype(np.uint16)
+    d[RNG.random((F, H, W)) < 0.1] = 0
+    return d
+
+
+# --------------------------------------------------------------------------------------------
+# Matroska (Azure Kinect) files, written with ebmlite
+
+AZURE_NORMALISED = [0.5122697949409485, 0.49451231956481934, 0.4921168386936188, 0.4921667277812958]
+
+
+def _calibration() -> dict:
+    params = AZURE_NORMALISED + [3.13, 2.32, 0.13, 3.46, 3.35, 0.66, 0.0, 0.0, -5.1e-5, 8.1e-5]
+    return {"CalibrationInformation": {"Cameras": [
+        {"Location": "CALIBRATION_CameraLocationD0", "Purpose": "CALIBRATION_CameraPurposeDepth",
+         "Intrinsics": {"ModelType": "CALIBRATION_LensDistortionModelBrownConrady", "ModelParameterCount": 14,
+                        "ModelParameters": params},
+         "SensorWidth": 1024, "SensorHeight": 1024, "MetricRadius": 1.74,
+         "Rt": {"Rotation": [1, 0, 0, 0, 1, 0, 0, 0, 1], "Translation": [0, 0, 0]}},
+        {"Location": "CALIBRATION_CameraLocationPV0", "Purpose": "CALIBRATION_CameraPurposePhotoVideo",
+         "Intrinsics": {"ModelParameters": [0.5, 0.5, 0.47, 0.63] + [0.0] * 10},
+         "SensorWidth": 4096, "SensorHeight": 3072, "MetricRadius": 0,
+         "Rt": {"Rotation": [1, 0, 0, 0, 1, 0, 0, 0, 1], "Translation": [-0.032, -0.002, 0.004]}}]}}
+
+
+def _track(number: int, name: str, W: int, H: int, fourcc: bytes = b"b16g", codec: str = "V_MS/VFW/FOURCC") -> dict:
+    bih = struct.pack("<IiiHH4sIiiII", 40, W, H, 1, 16, fourcc, W * H * 2, 0, 0, 0, 0)
+    return {"TrackNumber": number, "TrackUID": 1000 + number, "TrackType": 1, "Name": name, "CodecID": codec,
+            "CodecPrivate": bih, "Video": {"PixelWidth": W, "PixelHeight": H}}
+
+
+def write_mkv(path: Path, depth: np.ndarray, times: np.ndarray, *, calibration: dict | None = None,
+              name: str = "DEPTH", fourcc: bytes = b"b16g", codec: str = "V_MS/VFW/FOURCC", colour: bool = True) -> Path:
+    """An Azure Kinect-style .mkv, written with ebmlite's encoder: a COLOR track (junk blocks),
+    the depth track (`depth` (F, H, W) mm as big-endian b16g, one cluster per frame at `times` s,
+    timecodes in microseconds as k4arecorder writes them), calibration.json attached. (ebmlite
+    encodes a master element from a dict; a list value repeats the element.)"""
+    schema = ebmlite.loadSchema("matroska.xml")
+    F, H, W = depth.shape
+    tracks = [_track(2, name, W, H, fourcc, codec)]
+    if colour:
+        tracks.insert(0, {"TrackNumber": 1, "TrackUID": 1001, "TrackType": 1, "Name": "COLOR", "CodecID": "V_MJPEG",
+                          "Video": {"PixelWidth": 64, "PixelHeight": 48}})
+    segment = {"Info": {"TimecodeScale": 1000, "MuxingApp": "test", "WritingApp": "test"},
+               "Tracks": {"TrackEntry": tracks}}
+    if calibration is not None:
+        segment["Attachments"] = {"AttachedFile": [{
+            "FileName": "calibration.json", "FileMimeType": "application/octet-stream",
+            "FileData": json.dumps(calibration).encode(), "FileUID": 77}]}
+    clusters = []
+    for k in range(F):
+        blocks = [b"\x81" + struct.pack(">hB", 0, 0x80) + b"\xff\xd8junk\xff\xd9"] if colour else []
+        blocks.append(b"\x82" + struct.pack(">hB", 0, 0x80) + depth[k].astype(">u2").tobytes())
+        clusters.append({"Timecode": int(round(times[k] * 1e6)), "SimpleBlock": blocks})
+    if clusters:
+        segment["Cluster"] = clusters
+    data = schema.encodes({"EBML": {"EBMLVersion": 1, "EBMLReadVersion": 1, "EBMLMaxIDLength": 4,
+                                    "EBMLMaxSizeLength": 8, "DocType": "matroska", "DocTypeVersion": 4,
+                                    "DocTypeReadVersion": 2},
+                           "Segment": segment})
+    path.write_bytes(data)
+    return path
+
+
+def test_mkv_reads_back_frames_intrinsics_and_times(tmp_path):
+    W, H = 320, 288                                           # Azure Kinect NFOV 2x2 binned
+    depth = _depth_frames(4, W, H)
+    times = np.array([0.0, 0.033333, 0.066667, 0.1])
+    path = write_mkv(tmp_path / "rec.mkv", depth, times, calibration=_calibration())
+    seq = read_sequence(path)
+    assert isinstance(seq, Sequence) and isinstance(seq, FrameSource)
+    assert len(seq) == 4 and seq.frames is None
+    np.testing.assert_allclose(seq.timestamps, times, atol=1e-6)
+    cx, cy, fx, fy = AZURE_NORMALISED
+    # the SDK's NFOV 2x2 binned mode: 512 px binned sensor, crop (96, 90), pixel centres at 0
+    assert seq.camera == Camera(W, H, fx * 512, fy * 512, cx * 512 - 96 - 0.5, cy * 512 - 90 - 0.5, 0.001)
+    for i, t, d in seq.iter_frames():
+        np.testing.assert_array_equal(d, depth[i] * 0.001)
+    np.testing.assert_array_equal(seq.frame(-1), depth[-1] * 0.001)
+
+
+def test_mkv_calibration_gives_the_preset_of_each_depth_mode(tmp_path):
+    names = {(640, 576): "azure-nfov-unbinned", (320, 288): "azure-nfov-binned",
+             (1024, 1024): "azure-wfov-unbinned", (512, 512): "azure-wfov-binned"}
+    from core.io.mkv import depth_intrinsics
+
+    for (W, H), name in names.items():
+        cam = depth_intrinsics(_calibration(), W, H, "x.mkv")
+        p = PRESETS[name]
+        assert (cam.width, cam.height) == (p["width"], p["height"])
+        np.testing.assert_allclose([cam.fx, cam.fy, cam.cx, cam.cy], [p["fx"], p["fy"], p["cx"], p["cy"]], atol=0.01)
+
+
+def _expect(path: Path, pattern: str):
+    with pytest.raises(InputError) as e:
+        read_sequence(path)
+    assert e.value.path == str(path)
+    assert re.search(pattern, e.value.problem), e.value.problem
+
+
+def test_damaged_mkv_files_say_what_is_wrong(tmp_path):
+    W, H = 320, 288
+    depth, times = _depth_frames(3, W, H), np.array([0.0, 1 / 30, 2 / 30])
+    good = write_mkv(tmp_path / "good.mkv", depth, times, calibration=_calibration())
+    cut = tmp_path / "cut.mkv"
+    cut.write_bytes(good.read_bytes()[: int(good.stat().st_size * 0.7)])
+    _expect(cut, r"truncated recording")
+    _expect(write_mkv(tmp_path / "nodepth.mkv", depth, times, calibration=_calibration(), name="IR"),
+            r"no depth track.*COLOR \(V_MJPEG\), IR")
+    _expect(write_mkv(tmp_path / "mjpg.mkv", depth, times, calibration=_calibration(), fourcc=b"MJPG"),
+            r"codec is V_MS/VFW/FOURCC \(fourcc 'MJPG'\); expected 16-bit raw depth")
+    _expect(write_mkv(tmp_path / "empty.mkv", depth[:0], times[:0], calibration=_calibration()),
+            r"no depth frames: the DEPTH track is empty")
+    _expect(write_mkv(tmp_path / "nocal.mkv", depth, times), r"no calibration.json attachment")
+    (tmp_path / "text.mkv").write_text("not a video")
+    _expect(tmp_path / "text.mkv", r"not a Matroska \(.mkv\) file")
+
+
+# --------------------------------------------------------------------------------------------
+# bags, written with rosbags
+
+def _ros1():
+    from rosbags.typesys import Stores, get_typestore
+
+    return get_typestore(Stores.ROS1_NOETIC)
+
+
+def _header(ts, t: float):
+    """A std_msgs/Header at t s (ROS 1 has a seq field, ROS 2 not)."""
+    Header, Time = ts.types["std_msgs/msg/Header"], ts.types["builtin_interfaces/msg/Time"]
+    sec = int(t)
+    extra = {"seq": 0} if "seq" in Header.__dataclass_fields__ else {}
+    return Header(**extra, stamp=Time(sec=sec, nanosec=int(round((t - sec) * 1e9))), frame_id="depth")
+
+
+def _image(ts, t: float, depth: np.ndarray, encoding: str = "mono16"):
+    H, W = depth.shape[:2]
+    data = np.ascontiguousarray(depth).view(np.uint8).reshape(-1)
+    return ts.types["sensor_msgs/msg/Image"](header=_header(ts, t), height=H, width=W, encoding=encoding,
+                                             is_bigendian=0, step=data.size // H, data=data)
+
+
+def _camera_info(ts, cam: Camera):
+    CameraInfo, Roi = ts.types["sensor_msgs/msg/CameraInfo"], ts.types["sensor_msgs/msg/RegionOfInterest"]
+    K = np.array([cam.fx, 0, cam.cx, 0, cam.fy, cam.cy, 0, 0, 1.0])
+    kw = dict(header=_header(ts, 0.0), height=cam.height, width=cam.width, distortion_model="plumb_bob")
+    mats = dict(d=np.zeros(5), k=K, r=np.eye(3).reshape(-1), p=np.zeros(12))
+    lower = "k" in CameraInfo.__dataclass_fields__                  # ROS 2 field names
+    kw.update(mats if lower else {k.upper(): v for k, v in mats.items()})
+    return CameraInfo(**kw, binning_x=0, binning_y=0,
+                      roi=Roi(x_offset=0, y_offset=0, height=0, width=0, do_rectify=False))
+
+
+REALSENSE = "/device_0/sensor_0/Depth_0"
+
+
+def write_realsense_bag(path: Path, depth: np.ndarray, times: np.ndarray, cam: Camera | None, *,
+                        units: float | None = 0.001, encoding: str = "mono16", topic: str = REALSENSE + "/image/data",
+                        raw: np.ndarray | None = None) -> Path:
+    """A RealSense-style ROS 1 bag: depth (F, H, W) on `topic` (header stamps `times` s; bag times
+    from 0), camera_info, the Depth Units option; a colour topic alongside. `raw`: frames as
+    stored when not `depth` (e.g. 0.1 mm units)."""
+    from rosbags.rosbag1 import Writer
+
+    ts = _ros1()
+    frames = depth if raw is None else raw
+    with Writer(path) as w:
+        img = w.add_connection(topic, "sensor_msgs/msg/Image", typestore=ts)
+        col = w.add_connection("/device_0/sensor_1/Color_0/image/data", "sensor_msgs/msg/Image", typestore=ts)
+        if cam is not None:
+            info = w.add_connection(topic.rsplit("/image/data", 1)[0] + "/info/camera_info",
+                                    "sensor_msgs/msg/CameraInfo", typestore=ts)
+            w.write(info, 0, ts.serialize_ros1(_camera_info(ts, cam), "sensor_msgs/msg/CameraInfo"))
+        if units is not None:
+            unit = w.add_connection("/device_0/sensor_0/option/Depth Units/value", "std_msgs/msg/Float32", typestore=ts)
+            w.write(unit, 0, ts.serialize_ros1(ts.types["std_msgs/msg/Float32"](data=units), "std_msgs/msg/Float32"))
+        for k in range(len(frames)):
+            t_bag = int(1e6 + k * 33_000_000)
+            w.write(col, t_bag, ts.serialize_ros1(_image(ts, times[k], np.zeros((4, 6, 3), np.uint8), "rgb8"),
+                                                  "sensor_msgs/msg/Image"))
+            w.write(img, t_bag, ts.serialize_ros1(_image(ts, times[k], frames[k], encoding), "sensor_msgs/msg/Image"))
+    return path
+
+
+def test_realsense_bag_reads_back_frames_intrinsics_units_and_times(tmp_path):
+    W, H = 64, 48
+    cam = Camera(W, H, 38.4, 38.5, 31.7, 23.2, 0.001)
+    depth = _depth_frames(5, W, H)
+    times = 1700000000.0 + np.arange(5) / 30 + 0.0001 * np.arange(5) ** 2
+    raw = (depth * 10).astype(np.uint16)                 # stored in 0.1 mm units (Depth Units 0.0001)
+    path = write_realsense_bag(tmp_path / "rec.bag", depth, times, cam, units=0.0001, raw=raw)
+    seq = read_sequence(path)
+    assert len(seq) == 5 and seq.camera == Camera(W, H, 38.4, 38.5, 31.7, 23.2, 0.0001)
+    np.testing.assert_allclose(seq.timestamps, times, rtol=0, atol=1e-6)
+    order = [3, 0, 4, 1, 2]                              # random access, as the backward pass reads
+    for i in order:
+        np.testing.assert_allclose(seq.frame(i), depth[i] * 0.001, atol=1e-12)
+
+
+def test_ros_bag_with_float_depth_and_a_camera_info_beside_it(tmp_path):
+    from rosbags.rosbag1 import Writer
+
+    ts = _ros1()
+    W, H = 64, 48
+    cam = Camera(W, H, 50.0, 50.0, 32.0, 24.0)
+    metres = _depth_frames(3, W, H).astype(np.float32) * np.float32(0.001)
+    with Writer(tmp_path / "ros.bag") as w:
+        img = w.add_connection("/camera/depth/image_rect", "sensor_msgs/msg/Image", typestore=ts)
+        info = w.add_connection("/camera/depth/camera_info", "sensor_msgs/msg/CameraInfo", typestore=ts)
+        w.write(info, 1, ts.serialize_ros1(_camera_info(ts, cam), "sensor_msgs/msg/CameraInfo"))
+        for k in range(3):
+            w.write(img, 10 + k * 50_000_000, ts.serialize_ros1(_image(ts, 5.0 + k * 0.05, metres[k], "32FC1"),
+                                                                 "sensor_msgs/msg/Image"))
+    seq = read_sequence(tmp_path / "ros.bag")
+    assert (seq.camera.fx, seq.camera.cx, seq.camera.width) == (50.0, 32.0, W)
+    np.testing.assert_allclose(seq.timestamps, [5.0, 5.05, 5.1], atol=1e-6)
+    np.testing.assert_array_equal(seq.frame(1), metres[1].astype(np.float64))
+
+
+def test_ros2_bag_folder(tmp_path):
+    from rosbags.rosbag2 import Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    ts = get_typestore(Stores.ROS2_HUMBLE)
+    W, H = 64, 48
+    cam = Camera(W, H, 40.0, 40.0, 31.5, 23.5)
+    depth = _depth_frames(3, W, H)
+    with Writer(tmp_path / "bag2", version=8) as w:
+        img = w.add_connection("/camera/depth/image_raw", "sensor_msgs/msg/Image", typestore=ts)
+        info = w.add_connection("/camera/depth/camera_info", "sensor_msgs/msg/CameraInfo", typestore=ts)
+        w.write(info, 1, ts.serialize_cdr(_camera_info(ts, cam), "sensor_msgs/msg/CameraInfo"))
+        for k in range(3):
+            w.write(img, 100 + k, ts.serialize_cdr(_image(ts, 2.0 + k / 15, depth[k], "16UC1"), "sensor_msgs/msg/Image"))
+    seq = read_sequence(tmp_path / "bag2")
+    assert seq.camera == Camera(W, H, 40.0, 40.0, 31.5, 23.5, 0.001)
+    np.testing.assert_allclose(seq.timestamps, 2.0 + np.arange(3) / 15, atol=1e-6)
+    np.testing.assert_array_equal(seq.frame(2), depth[2] * 0.001)
+
+
+def test_damaged_bags_say_what_is_wrong(tmp_path):
+    W, H = 64, 48
+    cam = Camera(W, H, 38.4, 38.5, 31.7, 23.2)
+    depth, times = _depth_frames(4, W, H), np.arange(4) / 30
+    good = write_realsense_bag(tmp_path / "good.bag", depth, times, cam)
+    cut = tmp_path / "cut.bag"
+    cut.write_bytes(good.read_bytes()[: int(good.stat().st_size * 0.6)])
+    _expect(cut, r"truncated bag: its index starts at byte \d+ but the file has \d+ bytes")
+    _expect(write_realsense_bag(tmp_path / "notopic.bag", depth, times, cam, topic="/device_0/sensor_0/Infrared_1/image/data"),
+            r"no depth image topic.*Infrared_1/image/data")
+    rgb = np.repeat(depth[..., None].astype(np.uint8), 3, axis=-1)
+    _expect(write_realsense_bag(tmp_path / "rgb.bag", rgb, times, cam, encoding="rgb8"),
+            r"has encoding 'rgb8'; expected 16UC1 or mono16")
+    _expect(write_realsense_bag(tmp_path / "empty.bag", depth[:0], times[:0], cam),
+            r"no depth frames: the topic /device_0/sensor_0/Depth_0/image/data has no messages")
+    _expect(write_realsense_bag(tmp_path / "nocam.bag", depth, times, None), r"no intrinsics: no sensor_msgs/CameraInfo")
+    (tmp_path / "text.bag").write_text("not a bag")
+    _expect(tmp_path / "text.bag", r"not a ROS bag")
+
+
+# --------------------------------------------------------------------------------------------
+# TUM RGB-D folders
+
+def _tum_folder(folder: Path, depth_5000: np.ndarray, times: np.ndarray) -> Path:
+    from PIL import Image
+
+    (folder / "depth").mkdir(parents=True)
+    lines = ["# depth maps", "# file: 'rgbd_dataset_freiburg1_xyz.bag'", "# timestamp filename"]
+    for k, t in enumerate(times):
+        name = f"depth/{t:.6f}.png"
+        Image.fromarray(depth_5000[k].astype(np.uint16)).save(folder / name)
+        lines.append(f"{t:.6f} {name}")
+    (folder / "depth.txt").write_text("\n".join(lines) + "\n")
+    (folder / "rgb").mkdir()
+    return folder
+
+
+def test_tum_folder_reads_at_5000_units_per_metre_with_the_freiburg_preset(tmp_path):
+    raw = (_depth_frames(3, 640, 480).astype(np.uint32) * 5).astype(np.uint16)     # 1/5000 m units
+    times = np.array([1305031102.160407, 1305031102.194330, 1305031102.226738])
+    folder = _tum_folder(tmp_path / "rgbd_dataset_freiburg1_xyz", raw, times)
+    seq = read_sequence(folder)
+    assert seq.camera == Camera(**PRESETS["tum-fr1"]) and seq.camera.depth_scale == 0.0002
+    np.testing.assert_array_equal(seq.timestamps, times)
+    np.testing.assert_allclose(seq.frame(1), raw[1] * 0.0002)
+    assert any("tum-fr1" in n for n in seq.notes)
+
+
+def test_tum_folder_problems(tmp_path):
+    raw = _depth_frames(2, 64, 48) * 5
+    folder = _tum_folder(tmp_path / "mine", raw, np.array([1.0, 1.1]))
+    _expect(folder, r"TUM RGB-D folder without intrinsics")
+    (folder / "intrinsics.json").write_text(Camera(64, 48, 50.0, 50.0, 31.5, 23.5).to_json())
+    seq = read_sequence(folder)
+    assert seq.camera == Camera(64, 48, 50.0, 50.0, 31.5, 23.5, 0.0002)
+    (folder / "depth" / "1.100000.png").unlink()
+    with pytest.raises(InputError) as e:
+        read_sequence(folder)
+    assert e.value.path == str(folder / "depth" / "1.100000.png") and "listed in depth.txt line 5" in e.value.problem
+    (folder / "depth.txt").write_text("# nothing\n")
+    with pytest.raises(InputError, match="no depth frames listed"):
+        read_sequence(folder)
+
+
+# --------------------------------------------------------------------------------------------
+# the sample sequence as a recording
+
+def _sample():
+    if not (SEQUENCE / "intrinsics.json").exists():
+        pytest.skip("sample_scans/ is missing (scripts/make_sample_scans.py makes it)")
+    return read_sequence(SEQUENCE)
+
+
+def _raw_mm(seq: Sequence, i: int) -> np.ndarray:
+    from PIL import Image
+
+    return np.array(Image.open(seq.frames[i])).astype(np.uint16)
+
+
+def test_the_sample_sequence_as_a_bag_and_an_mkv_reads_as_the_png_folder(tmp_path):
+    png = _sample()
+    raw = np.stack([_raw_mm(png, i) for i in range(len(png))])
+    bag = read_sequence(write_realsense_bag(tmp_path / "sample.bag", raw, png.timestamps, png.camera))
+    mkv = read_sequence(write_mkv(tmp_path / "sample.mkv", raw, png.timestamps, colour=False), png.camera)
+    for rec in (bag, mkv):
+        assert rec.camera == png.camera and len(rec) == len(png)
+        np.testing.assert_allclose(rec.timestamps, png.timestamps, atol=1e-6)
+        assert rec.fps == pytest.approx(png.fps, rel=1e-4)
+        for i in range(len(png)):
+            np.testing.assert_array_equal(rec.frame(i), png.frame(i))
+
+
+def _zero_person(folder: Path) -> Path:
+    """A valid person.json of the shipped model (zero shape, no fit needed)."""
+    from core.body.model import DEFAULT_MODEL, load_model
+    from core.body.person import person_document
+
+    model = load_model(DEFAULT_MODEL)
+    doc = person_document(model, DEFAULT_MODEL, np.zeros(model.n_components),
+                          {"front": {"pose": np.zeros(3 + model.dofs.size), "camera_from_model": np.eye(4)}},
+                          {"iterations": 0}, {})
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / "person.json").write_text(json.dumps(doc))
+    return folder / "person.json"
+
+
+@pytest.mark.slow
+def test_track_command_on_a_bag_tracks_as_on_the_png_folder(tmp_path):
+    """`python -m core track --sequence rec.bag` through the normal path: the same poses as the
+    same frames from a PNG folder (forward and backward pass: the bag is read out of order)."""
+    import shutil
+
+    from core.app.cli import main
+
+    png = _sample()
+    n = 6
+    folder = tmp_path / "png"
+    folder.mkdir()
+    for i in range(n):
+        shutil.copy(png.frames[i], folder / png.frames[i].name)
+    shutil.copy(SEQUENCE / "intrinsics.json", folder)
+    (folder / "timestamps.txt").write_text("".join(f"{t!r}\n" for t in png.timestamps[:n]))
+    raw = np.stack([_raw_mm(png, i) for i in range(n)])
+    bag = write_realsense_bag(tmp_path / "rec.bag", raw, png.timestamps[:n], png.camera)
+    person = _zero_person(tmp_path / "person")
+    poses = {}
+    for name, seq in (("png", folder), ("bag", bag)):
+        assert main(["track", "--sequence", str(seq), "--person", str(person), "--out", str(tmp_path / name)]) == 0
+        doc = json.loads((tmp_path / name / "track.json").read_text())
+        poses[name] = np.array([f["pose"] for f in doc["frames"]])
+    assert poses["bag"].shape[0] == n
+    np.testing.assert_array_equal(poses["bag"], poses["png"])
