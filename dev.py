@@ -42,7 +42,8 @@ def _requirements(numpy2: bool = False) -> tuple[list[str], list[str]]:
     meta = tomllib.loads((ROOT / "pyproject.toml").read_text())
     project, tool = meta["project"], meta["tool"]["scan_to_rig"]
     extras = project["optional-dependencies"]
-    reqs = list(project["dependencies"]) + extras["test"] + extras["report"] + extras["batch"] + extras["fast"]
+    reqs = (list(project["dependencies"]) + extras["test"] + extras["report"] + extras["batch"] + extras["fast"]
+            + extras["recordings"])
     if numpy2:
         reqs = [r for r in reqs if not r.startswith("numpy==")] + tool["numpy2"]
     else:
