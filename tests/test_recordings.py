@@ -285,6 +285,13 @@ def test_damaged_bags_say_what_is_wrong(tmp_path):
     _expect(write_realsense_bag(tmp_path / "empty.bag", depth[:0], times[:0], cam),
             r"no depth frames: the topic /device_0/sensor_0/Depth_0/image/data has no messages")
     _expect(write_realsense_bag(tmp_path / "nocam.bag", depth, times, None), r"no intrinsics: no sensor_msgs/CameraInfo")
+    from rosbags.rosbag1 import Writer
+
+    with Writer(tmp_path / "open.bag") as w:                 # a recording killed before it closed
+        w.add_connection(REALSENSE + "/image/data", "sensor_msgs/msg/Image", typestore=_ros1())
+        w.bio.flush()
+        (tmp_path / "killed.bag").write_bytes((tmp_path / "open.bag").read_bytes())
+    _expect(tmp_path / "killed.bag", r"the bag was never closed \(no index")
     (tmp_path / "text.bag").write_text("not a bag")
     _expect(tmp_path / "text.bag", r"not a ROS bag")
 

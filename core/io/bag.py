@@ -181,7 +181,8 @@ def read_bag(path: Path, camera: Camera | None = None) -> Recording:
                 elif (int(msg.height), int(msg.width)) != shape or msg.encoding != encoding:
                     raise InputError(path, f"frame {k} on {topic} is {msg.width}x{msg.height} {msg.encoding}, "
                                            f"the first is {shape[1]}x{shape[0]} {encoding}: one size and encoding")
-                if int(msg.step) * int(msg.height) > len(msg.data):
+                itemsize = np.dtype(ENCODINGS[msg.encoding][0]).itemsize
+                if int(msg.step) < int(msg.width) * itemsize or int(msg.step) * int(msg.height) > len(msg.data):
                     raise InputError(path, f"frame {k} on {topic}: {len(msg.data)} bytes of image data for "
                                            f"{msg.width}x{msg.height} {msg.encoding}: a damaged message")
                 rank.append(0 if not times or times[-1] != t else rank[-1] + 1)   # equal bag times
