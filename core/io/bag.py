@@ -58,13 +58,13 @@ def _ros1_index_pos(path: Path) -> int | None:
 
 def _reader(path: Path):
     try:
-        from rosbags.highlevel import AnyReader, AnyReaderError
+        from rosbags.highlevel import AnyReader
     except ImportError:
         raise InputError(path, _INSTALL) from None
     reader = AnyReader([path])
     try:
         reader.open()
-    except (AnyReaderError, Exception) as e:    # rosbags' reader errors, and what a damaged file raises
+    except Exception as e:          # AnyReaderError, and whatever else a damaged file makes rosbags raise
         raise InputError(path, f"not a readable ROS bag: {e} (truncated, or not indexed: 'rosbag reindex' "
                                f"repairs a bag whose recording was cut off)") from e
     return reader

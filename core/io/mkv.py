@@ -139,7 +139,7 @@ def read_mkv(path: Path, camera: Camera | None = None) -> Recording:
     schema = ebmlite.loadSchema("matroska.xml")
     doc = schema.load(str(path))
     try:
-        segment = next((el for el in doc if el.name == "Segment"), None)
+        segment = _first(_children(doc, path, "file"), "Segment")
         if segment is None:
             raise InputError(path, "Matroska file without a Segment (no tracks, no frames)")
         if segment.payloadOffset + segment.size > size:
@@ -153,10 +153,7 @@ def read_mkv(path: Path, camera: Camera | None = None) -> Recording:
 
         tracks = _first(top, "Tracks")
         entries = [] if tracks is None else [c for c in _children(tracks, path, "track list") if c.name == "TrackEntry"]
-        found = []
-        for entry in entries:
-            fields = {c.name: c for c in _children(entry, path, "track entry")}
-            found.append(fields)
+        found = [{c.name: c for c in _children(entry, path, "track entry")} for entry in entries]
         names = [(str(t["Name"].value) if "Name" in t else "?", str(t["CodecID"].value) if "CodecID" in t else "?")
                  for t in found]
         depth = [t for t in found if "Name" in t and str(t["Name"].value) == DEPTH_TRACK]
@@ -231,6 +228,10 @@ def read_mkv(path: Path, camera: Camera | None = None) -> Recording:
                                            f"{W * H * 2} ({W}x{H} 16-bit)")
                 offsets.append(data_offset)
                 times.append((base + rel) * timecode_scale * 1e-9)
+    except InputError:
+        raise
+    except Exception as e:          # an element value ebmlite cannot decode (bad UTF-8, a cut header)
+        raise InputError(path, f"corrupt Matroska file ({type(e).__name__}: {e})") from e
     finally:
         doc.close()
     if not offsets:
