@@ -408,3 +408,27 @@ def test_track_command_on_a_bag_tracks_as_on_the_png_folder(tmp_path):
         poses[name] = np.array([f["pose"] for f in doc["frames"]])
     assert poses["bag"].shape[0] == n
     np.testing.assert_array_equal(poses["bag"], poses["png"])
+
+
+@pytest.mark.filterwarnings("ignore::UnicodeWarning")       # ebmlite warns on the bad strings it meets
+def test_randomly_damaged_recordings_give_input_errors_only(tmp_path):
+    """Cut short or with bytes overwritten (a fixed seed), an .mkv and a .bag either read or fail
+    with an InputError naming the file: never another exception."""
+    rng = np.random.default_rng(3)
+    files = {"x.mkv": write_mkv(tmp_path / "g.mkv", _depth_frames(2, 320, 288), np.arange(2) / 30,
+                                calibration=_calibration()).read_bytes(),
+             "x.bag": write_realsense_bag(tmp_path / "g.bag", _depth_frames(2, 64, 48), np.arange(2) / 30,
+                                          Camera(64, 48, 40.0, 40.0, 31.5, 23.5)).read_bytes()}
+    for name, data in files.items():
+        path = tmp_path / name
+        for trial in range(100):
+            b = bytearray(data[: int(rng.integers(1, len(data)))] if trial < 15 else data)
+            for _ in range(0 if trial < 15 else int(rng.integers(1, 8))):
+                b[int(rng.integers(0, min(512 if trial % 2 else len(b), len(b))))] = int(rng.integers(0, 256))
+            path.write_bytes(bytes(b))
+            try:
+                seq = read_sequence(path)
+                for i in range(len(seq)):
+                    seq.frame(i)
+            except InputError as e:
+                assert e.path == str(path)
