@@ -340,8 +340,8 @@ class SCAN_TO_RIG_OT_track(ScanToRigOperator, JobProgressUI, bpy.types.Operator)
     bl_options = {"REGISTER", "UNDO"}
 
     # Unset properties come from the panel's settings (Scene.scan_to_rig.track_*).
-    sequence: StringProperty(name="Sequence", description="Folder of 16-bit depth PNGs (with intrinsics.json, "
-                             "optional timestamps.txt) or an .npz stack", subtype="FILE_PATH", options={"SKIP_SAVE"})
+    sequence: StringProperty(name="Sequence", description="Depth sequence: a folder of 16-bit depth PNGs (with "
+                             "intrinsics.json), an .npz stack, an Azure Kinect .mkv, a RealSense .bag or a TUM folder", subtype="FILE_PATH", options={"SKIP_SAVE"})
     posedb: StringProperty(name="Pose Database", description="Pose database file (.npz); empty: the shipped one",
                            subtype="FILE_PATH", options={"SKIP_SAVE"})
     use_posedb: BoolProperty(name="Use Pose Database", default=True, options={"SKIP_SAVE"})

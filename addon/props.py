@@ -71,8 +71,9 @@ class ScanToRigSettings(bpy.types.PropertyGroup):
     add_points: BoolProperty(name="Add Points", default=True,
                              description="Also add the person's depth points, to compare with the fit")
     # Track Sequence (operator scan_to_rig.track)
-    track_sequence: StringProperty(name="Sequence", description="Folder of 16-bit depth PNGs (with "
-                                   "intrinsics.json, optional timestamps.txt) or an .npz stack",
+    track_sequence: StringProperty(name="Sequence", description="Depth sequence: a folder of 16-bit depth PNGs "
+                                   "(with intrinsics.json), an .npz stack, an Azure Kinect .mkv, a RealSense .bag "
+                                   "or a TUM folder",
                                    subtype="FILE_PATH")
     track_use_posedb: BoolProperty(name="Use Pose Database", default=True,
                                    description="Recover lost limbs from the pose database")

@@ -340,13 +340,15 @@ def build_parser() -> argparse.ArgumentParser:
     ss.set_defaults(func=cmd_synth_sequence)
 
     tr = sub.add_parser("track", help="track a personalized person through a depth sequence",
-                        description="Track the personalized person through a depth sequence (folder of 16-bit PNG "
-                                    "frames with intrinsics.json, or an .npz stack): a forward pass frame by "
+                        description="Track the personalized person through a depth sequence (a folder of 16-bit PNG "
+                                    "frames with intrinsics.json, an .npz stack, an Azure Kinect / Orbbec .mkv, "
+                                    "a RealSense or ROS .bag, a ROS 2 bag folder or a TUM RGB-D folder): a forward pass frame by "
                                     "frame, then a backward pass over the recorded frames and temporal smoothing; "
                                     "writes DIR/track.json and DIR/track.bvh.")
     tr.add_argument("--sequence", required=True, metavar="DIR",
                     help="the depth sequence: a folder of 16-bit depth PNGs (with intrinsics.json, optional "
-                         "timestamps.txt) or an .npz stack")
+                         "timestamps.txt), an .npz stack, an Azure Kinect / Orbbec .mkv, a RealSense or ROS "
+                         ".bag, a ROS 2 bag folder or a TUM RGB-D folder (depth.txt)")
     tr.add_argument("--person", required=True, metavar="person.json", help="the person, as personalize wrote it")
     tr.add_argument("--posedb", metavar="FILE.npz", help="pose database (default: the shipped one)")
     tr.add_argument("--no-posedb", action="store_true",
