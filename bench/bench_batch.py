@@ -5,7 +5,7 @@ memory of each worker.
 Issue 8: "Benchmark: throughput (people per minute) with 1 and 2 workers, and memory per worker."
 
 The inputs are N held-out MakeHuman bodies (keys --first-key ..) written by
-``core.synth.render.synth_command`` (pose "scan", both views, Kinect v1 intrinsics and noise, 2.8 m) into
+``core.synth.pair.synth_command`` (pose "scan", both views, Kinect v1 intrinsics and noise, 2.8 m) into
 one folder; each configuration runs ``core.app.batch.run_batch`` on that folder into a fresh output
 folder, so nothing is skipped. Throughput = people done / wall time of the whole batch, which
 includes starting the workers (a spawned interpreter each, importing numpy/scipy and loading the
@@ -44,7 +44,7 @@ def make_inputs(root: Path, people: int, first_key: int) -> float:
     """N synthetic pairs under root/person_KK/; returns the seconds it took."""
     from core.body.makehuman import BodySampler
     from core.body.model import load_model
-    from core.synth.render import synth_command
+    from core.synth.pair import synth_command
 
     t0 = time.perf_counter()
     model, sampler = load_model(), BodySampler()

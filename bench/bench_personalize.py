@@ -12,7 +12,7 @@ the overlay picture. No ground truth exists: say so."
 Three parts; each prints Markdown tables (nothing is asserted, timings included):
 
 1. Depth path. Held-out MakeHuman bodies (``BodySampler.heldout(key)``, keys --first-key ..),
-   each written by ``core.synth.render.synth_command`` (pose "scan", front view and a turned-around,
+   each written by ``core.synth.pair.synth_command`` (pose "scan", front view and a turned-around,
    slightly re-posed back view, Kinect v1 intrinsics 640x480 and Kinect v1 noise, the distance
    drawn uniformly in [--min-distance, --max-distance] per body from --seed) into a temporary
    folder, then ``personalize_depth(model, front.png, back.png, camera)``. Only that call is
@@ -74,7 +74,7 @@ from core.fit.personalize import (
 from core.body.poses import turned_pose
 from core.body.skinning import vertex_normals
 from core.body.poses import named_pose
-from core.synth.render import synth_command
+from core.synth.pair import synth_command
 
 DEFAULT_PCD = REPO.parent / "shared" / "data" / "real" / "five_people.pcd"
 DEFAULT_OUT = REPO / "out" / "bench_personalize"

@@ -6,7 +6,7 @@ synthetic front/back pair (not from the true shape)."
 
 For every held-out body (``--bodies``, MakeHuman ``BodySampler.heldout(key)``):
 
-1. Personalization. ``core.synth.render.synth_command`` writes the body's front/back pair (pose "scan",
+1. Personalization. ``core.synth.pair.synth_command`` writes the body's front/back pair (pose "scan",
    Kinect v1 640x480, Kinect v1 noise, at the body's distance) and ``personalize_depth`` fits the
    shape. The tracker gets that fitted shape, never the true one.
 2. For every clip (``--clips``) and image size (``--sizes``; the 640x480 size only for the clips
@@ -103,7 +103,7 @@ from core.fit.personalize import personalize_depth
 from core.track.posedb import load_posedb
 from core.synth.sequence import _retarget_bvh, parse_size, place_motion, synth_sequence_command
 from core.io.sequence import read_sequence, read_truth
-from core.synth.render import synth_command
+from core.synth.pair import synth_command
 from core.track.tracker import track_sequence
 
 DEFAULT_CMU = REPO.parent / "shared" / "data" / "cmu"

@@ -65,7 +65,7 @@ def make_scan(out: Path, model, sampler) -> dict:
     import trimesh
 
     from core.body.poses import named_pose
-    from core.synth.render import posed_heads
+    from core.synth.pair import posed_heads
 
     out.mkdir(parents=True, exist_ok=True)
     params, verts = sampler.heldout(SCAN_KEY)

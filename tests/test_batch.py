@@ -28,7 +28,7 @@ from core.app.batch import (
 from core.io.camera import load_intrinsics
 from core.io.depth import read_depth, write_depth_png
 from core.errors import InputError, ScanToRigError
-from core.synth.render import synth_command
+from core.synth.pair import synth_command
 from support import REPO
 
 SAMPLE_SCAN = REPO / "sample_scans" / "scan"

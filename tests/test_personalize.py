@@ -16,7 +16,7 @@ from core.io.mesh import read_mesh
 from core.body.person import load_person, sha256
 from core.fit.personalize import personalize_depth, personalize_scan
 from core.body.poses import named_pose
-from core.synth.render import synth_command
+from core.synth.pair import synth_command
 from support import REPO
 
 

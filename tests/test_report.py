@@ -54,7 +54,7 @@ def case(model, sampler, tmp_path_factory):
     from core.body.person import write_person
     from core.synth.sequence import render_sequence
     from core.io.sequence import read_truth
-    from core.synth.render import synth_command
+    from core.synth.pair import synth_command
 
     d = tmp_path_factory.mktemp("report")
     synth_command(KEY, "both", "scan", "kinect1", 2.8, "kinect1", d / "pair", seed=0, model=model, sampler=sampler)

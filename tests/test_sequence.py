@@ -77,7 +77,7 @@ def test_first_frame_stands_on_the_floor_and_jumps_are_kept(model, tmp_path):
 
 
 def test_joints_reproject_onto_the_body(rendered, model):
-    from core.synth.render import render_depth
+    from core.synth.raster import render_depth
 
     out, _, _ = rendered
     truth = read_truth(out)
@@ -99,7 +99,8 @@ def test_joints_reproject_onto_the_body(rendered, model):
 
 
 def test_read_sequence_reads_the_render_back(rendered, model):
-    from core.synth.render import render_depth, scene_meshes
+    from core.synth.raster import render_depth
+    from core.synth.pair import scene_meshes
 
     out, _, _ = rendered
     seq = read_sequence(out)

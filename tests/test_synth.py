@@ -10,20 +10,9 @@ import pytest
 
 from core.io.camera import Camera, camera_from_model, load_intrinsics, transform
 from core.errors import InputError
-from core.synth.render import (
-    NOISE_MODELS,
-    add_kinect_noise,
-    disparity_step,
-    face_normals,
-    grid_mesh,
-    incidence_angles,
-    noise_sigma,
-    render_depth,
-    synth_command,
-    synthesize,
-    write_synth,
-    ray_directions,
-)
+from core.synth.noise import NOISE_MODELS, add_kinect_noise, disparity_step, noise_sigma
+from core.synth.raster import face_normals, incidence_angles, render_depth, ray_directions
+from core.synth.pair import grid_mesh, synth_command, synthesize, write_synth
 from core.body.poses import POSE_NAMES, named_pose, perturb, rest_arm_abduction, turn_around
 
 CAM = Camera.preset("kinect1")

@@ -21,7 +21,7 @@ from core.track.posedb import (
 )
 from core.fit.segment import segment_person
 from core.body.poses import named_pose
-from core.synth.render import synthesize
+from core.synth.pair import synthesize
 from core.track import search
 from core.track.kernels import select_kernels
 from core.track.tracker import (

@@ -131,7 +131,7 @@ def cmd_motion(args) -> int:
 
 
 def cmd_synth(args) -> int:
-    from ..synth.render import synth_command
+    from ..synth.pair import synth_command
 
     summary = synth_command(args.shape_seed, args.view, args.pose, args.camera, args.distance,
                             args.noise, args.out, seed=args.seed)

@@ -68,9 +68,9 @@ def _save(fig, path: Path) -> Path:
 
 
 def _shaded(vertices_cam: np.ndarray, triangles: np.ndarray, camera: Camera):
-    """Render a mesh (camera frame) with `synth.render_depth`: (depth (H, W) m, 0 = none; shade
+    """Render a mesh (camera frame) with `core.synth.raster.render_depth`: (depth (H, W) m, 0 = none; shade
     (H, W) in (0, 1], the cosine between the viewing ray and the visible face's normal, 0 = none)."""
-    from ..synth.render import face_normals, ray_directions, render_depth
+    from ..synth.raster import face_normals, ray_directions, render_depth
 
     depth, face = render_depth(vertices_cam, triangles, camera)
     hit = face >= 0

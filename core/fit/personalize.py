@@ -198,7 +198,7 @@ def visible_vertices(model: BodyModel, vertices: np.ndarray, normals: np.ndarray
     to_cam = view.camera_centre - vertices
     facing = np.einsum("ij,ij->i", normals, to_cam) > 0
     try:
-        from ..synth.render import render_depth
+        from ..synth.raster import render_depth
     except ImportError:                                       # pragma: no cover - renderer optional
         return np.flatnonzero(facing)
     cam = view.camera.resized(resolution, None)

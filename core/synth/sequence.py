@@ -57,18 +57,9 @@ def render_sequence(model, rest_vertices: np.ndarray, poses: np.ndarray, camera:
     timings (render_fps: frames per second of the whole per-frame loop).
     """
     from ..io.depth import write_depth_png
-    from .render import (
-        LABELS,
-        NOISE_MODELS,
-        _check_distance,
-        _noise_params,
-        add_kinect_noise,
-        face_normals,
-        incidence_angles,
-        posed_heads,
-        render_depth,
-        scene_meshes,
-    )
+    from .pair import LABELS, check_distance, posed_heads, scene_meshes
+    from .noise import NOISE_MODELS, noise_params, add_kinect_noise
+    from .raster import face_normals, incidence_angles, render_depth
 
     rest = np.asarray(rest_vertices, dtype=np.float64)
     if rest.shape != (model.n_vertices, 3):
@@ -83,10 +74,10 @@ def render_sequence(model, rest_vertices: np.ndarray, poses: np.ndarray, camera:
     fps = float(fps)
     if not (math.isfinite(fps) and MIN_FPS <= fps <= MAX_FPS):
         raise InputError(None, f"frame rate {fps} is outside {MIN_FPS:g} - {MAX_FPS:g} fps")
-    distance = _check_distance(distance)
+    distance = check_distance(distance)
     if not 0.2 <= float(camera_height) <= 3.0:
         raise InputError(None, f"camera height {camera_height} m is outside 0.2 - 3 m")
-    _noise_params(noise)
+    noise_params(noise)
     out_dir = Path(out_dir)
     try:
         out_dir.mkdir(parents=True, exist_ok=True)
@@ -363,10 +354,11 @@ def synth_sequence_command(bvh=None, poses=None, shape_seed=None, person=None, f
             cam = cam.resized(width, height)
         except (ValueError, TypeError, ZeroDivisionError) as e:
             raise InputError(None, f"cannot resample the camera to {width}x{height}: {e}") from e
-    from .render import _check_distance, _noise_params
+    from .pair import check_distance
+    from .noise import noise_params
 
-    _noise_params(noise)
-    _check_distance(distance)
+    noise_params(noise)
+    check_distance(distance)
     t0 = time.perf_counter()
     if model is None:
         from ..body.model import DEFAULT_MODEL, load_model

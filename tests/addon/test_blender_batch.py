@@ -157,7 +157,7 @@ def test_backward_iterations_below_one_are_refused(tmp_path):
 def test_personalize_command_fits_tracks_and_exports(computed, model, sampler, tmp_path):
     """The whole chain through the operators: a synthetic front/back pair, the fit, the sequence
     tracked onto the new rig, an FBX export and the .blend."""
-    from core.synth.render import synth_command
+    from core.synth.pair import synth_command
 
     pair = tmp_path / "pair"
     synth_command(11, "both", "scan", "kinect1", 2.7, "kinect1", pair, seed=2, model=model, sampler=sampler)

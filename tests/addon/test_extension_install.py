@@ -256,7 +256,7 @@ def check_round_trip(out: dict) -> None:
 @pytest.fixture(scope="module")
 def pair(model, sampler, tmp_path_factory) -> Path:
     """A synthetic front/back depth pair of held-out body 11, made with the repository's core."""
-    from core.synth.render import synth_command
+    from core.synth.pair import synth_command
 
     d = tmp_path_factory.mktemp("pair")
     synth_command(11, "both", "scan", "kinect1", 2.7, "kinect1", d, seed=2, model=model, sampler=sampler)

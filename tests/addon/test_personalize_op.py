@@ -13,7 +13,7 @@ bpy = pytest.importorskip("bpy")
 from core.io.camera import load_intrinsics
 from core.io.depth import read_depth, write_depth_png
 from core.body.person import load_person
-from core.synth.render import synth_command
+from core.synth.pair import synth_command
 from repo_package import repo_module  # noqa: E402
 from ui_standins import ESC, TIMER, StandIns, evaluated_vertices  # noqa: E402
 
