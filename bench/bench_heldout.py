@@ -1,0 +1,331 @@
+"""Held-out tracking evaluation: the tracker on depth sequences that its own model did not make.
+
+For every clip (``--clips``, default: the held-out clips of bench/heldout/README.md):
+
+1. ``bench.heldout.render.render_clip`` renders it with Blender (the full MakeHuman mesh, Blender's
+   BVH import and armature deformation, ray-cast depth, a seeded scene and body, see
+   bench/heldout/render.py) into ``--cache`` (reused when its settings match), one sequence per
+   sensor model (``--sensors``: kinect1, tof) and a Kinect v1 front/back pair of the same body.
+2. The person is personalized from that pair with ``core.fit.personalize.personalize_depth`` (what
+   ``python -m core personalize`` runs); the tracker never sees the true shape.
+3. Each sequence is tracked with today's defaults, ``track_sequence(model, shape, seq,
+   posedb=load_posedb())``, and by the local-only baseline (``posedb=None``: frame-to-frame
+   refinement from the previous pose, no pose database), in the same run. The first frame's
+   person pixel is given (the depth pixel nearest the projected true Spine1 joint), as in
+   bench_track.py.
+4. Beside it, the project's own renderer on the same clip: ``synth_sequence_command`` (the
+   ``synth-sequence`` command: its defaults, facing the camera at 2.5 m, Kinect v1 noise; 09_01
+   turned 90 deg to cross the view as bench_track.py does, since running at the camera leaves the
+   view) on held-out MakeHuman body ``--project-body``, personalized from its own ``synth`` pair,
+   tracked over the longest run of frames with 90 % of the true joints in view.
+
+Scores, over the 21 body joints (``BODY21``: the 31 ``cmu_mb`` joints without the fingers, thumbs,
+toes and the pelvis's hip-joint helpers LHipJoint / RHipJoint): mean joint error (mm, over all
+frames and joints), the share of frames with all 21 within 100 mm, the share of joint instances
+within 100 mm, the worst joint (highest mean error), and per-joint means. A frame the tracker
+skipped counts as a frame not within 100 mm (and is left out of the means; the table says how
+many).
+
+Usage (from the repository root)::
+
+    PYTHONPATH=. .venv/bin/python bench/bench_heldout.py [--clips 23_15 09_01] [--sensors kinect1 tof]
+        [--frames 150] [--cache /tmp/heldout-cache] [--seed 0] [--no-project] [--json FILE]
+"""
+from __future__ import annotations
+
+from common import REPO, f1, pin_one_cpu, table  # first: pins BLAS threads before numpy loads
+
+import argparse  # noqa: E402
+import json  # noqa: E402
+import re  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+import traceback  # noqa: E402
+from dataclasses import replace  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+from bench.heldout.joints import BODY21, HELDOUT, TRAINING  # noqa: E402
+from core.body.model import load_model  # noqa: E402
+from core.fit.personalize import personalize_depth  # noqa: E402
+from core.io.camera import Camera, load_intrinsics  # noqa: E402
+from core.io.sequence import read_sequence, read_truth  # noqa: E402
+from core.track.posedb import load_posedb  # noqa: E402
+from core.track.tracker import track_sequence  # noqa: E402
+
+CLIP_LABEL = {"131_01": "walk", "09_01": "run", "75_17": "sit", "131_03": "hop", "23_15": "jumping jacks",
+              "74_06": "kick", "115_06": "pick-up"}
+PROJECT_TURN = {"09_01": 90.0}
+WITHIN_MM = 100.0
+IN_VIEW = 0.9
+DEFAULT_CACHE = Path("/tmp/heldout-cache")
+
+
+def _log(msg: str) -> None:
+    print(msg, file=sys.stderr, flush=True)
+
+
+def start_pixel(seq, joint_cam: np.ndarray) -> tuple[int, int]:
+    """The first frame's depth pixel nearest the projected joint (3,) whose depth is within 0.3 m
+    of the joint's: a pixel on the person."""
+    depth = seq.frame(0)
+    u, v = seq.camera.project(joint_cam[None])[0]
+    vv, uu = np.nonzero(np.abs(depth - joint_cam[2]) < 0.3)
+    if not len(uu):
+        return int(round(u)), int(round(v))
+    k = int(np.argmin((uu - u) ** 2 + (vv - v) ** 2))
+    return int(uu[k]), int(vv[k])
+
+
+def in_view(true_joints: np.ndarray, camera, share: float) -> tuple[int, int]:
+    """The longest run a..b-1 of frames in which at least `share` of the (F, B, 3) true joints
+    project inside the image."""
+    F, B, _ = true_joints.shape
+    P = true_joints.reshape(-1, 3)
+    z = np.maximum(P[:, 2], 1e-6)
+    u = camera.fx * P[:, 0] / z + camera.cx
+    v = camera.fy * P[:, 1] / z + camera.cy
+    ok = ((P[:, 2] > 0) & (u >= 0) & (u <= camera.width - 1) & (v >= 0) & (v <= camera.height - 1))
+    good = ok.reshape(F, B).mean(axis=1) >= share
+    best, start = (0, 0), None
+    for i, g in enumerate(list(good) + [False]):
+        if g and start is None:
+            start = i
+        elif not g and start is not None:
+            if i - start > best[1] - best[0]:
+                best = (start, i)
+            start = None
+    return best
+
+
+def subsequence(seq, a: int, b: int):
+    return replace(seq, frames=seq.frames[a:b], timestamps=seq.timestamps[a:b],
+                   numbers=None if seq.numbers is None else seq.numbers[a:b])
+
+
+def score(model, frames, true_joints: np.ndarray, n_frames: int) -> dict:
+    """Scores over BODY21 of tracked frames against (F, B, 3) true joints in the model's bone order."""
+    body = [model.bone_index(n) for n in BODY21]
+    idx = [f.index for f in frames]
+    tracked = np.array([f.joints for f in frames])[:, body]
+    err = 1000 * np.linalg.norm(tracked - true_joints[idx][:, body], axis=2)          # (F', 21) mm
+    per_joint = err.mean(axis=0)
+    worst = int(np.argmax(per_joint))
+    return {"frames": n_frames, "tracked": len(frames), "mean_mm": float(err.mean()),
+            "frames_within": float(np.sum(err.max(axis=1) <= WITHIN_MM) / n_frames),
+            "instances_within": float(np.sum(err <= WITHIN_MM) / (n_frames * len(body))),
+            "worst_joint": BODY21[worst], "worst_mm": float(per_joint[worst]),
+            "per_joint_mm": {n: float(e) for n, e in zip(BODY21, per_joint)}}
+
+
+def track_and_score(model, shape, seq, true_joints, posedb, pixel, label: str) -> dict:
+    """Track with today's defaults (posedb given or None), score; a run that raises at frame N is
+    scored on frames 0..N-1 tracked again (the row says where it broke)."""
+    def progress(frac, msg):
+        print(f"\r    {label}: {msg}   ", end="", file=sys.stderr, flush=True)
+        return False
+
+    run, broke = seq, None
+    t = time.perf_counter()
+    while True:
+        try:
+            frames, tracker = track_sequence(model, shape, run, posedb=posedb, pixel=pixel, progress=progress)
+            break
+        except Exception as e:
+            print(file=sys.stderr)
+            m = re.search(r"\(frame (\d+)\)", str(e))
+            n = int(m.group(1)) if m else 0
+            if n <= 0 or broke is not None:
+                return {"error": f"{type(e).__name__}: {e}"}
+            broke = {"frame": n, "error": f"{type(e).__name__}: {e}"}
+            run = subsequence(seq, 0, n)
+    print(file=sys.stderr)
+    if not frames:
+        return {"error": "no frame tracked"}
+    res = score(model, frames, true_joints, len(seq))
+    res["seconds"] = time.perf_counter() - t
+    res["broke"] = broke
+    return res
+
+
+def personalize(model, folder: Path, camera: Camera) -> tuple[np.ndarray, float]:
+    """(shape, seconds) from folder/front.png and back.png."""
+    t = time.perf_counter()
+    fit = personalize_depth(model, folder / "front.png", folder / "back.png", camera)
+    return fit.shape, time.perf_counter() - t
+
+
+def run_heldout(model, posedb, clip: str, args, sampler) -> dict:
+    from bench.heldout.render import render_clip
+
+    w, h = (int(x) for x in args.size.lower().split("x"))
+    doc = render_clip(clip, args.cache, args.seed, (w, h), args.sensors, args.frames, sampler=sampler,
+                      cmu=args.cmu)
+    out = Path(args.cache) / clip
+    row = {"clip": clip, "render": doc}
+    shape, secs = personalize(model, out / "pair", load_intrinsics(out / "pair" / "intrinsics.json"))
+    row["person"] = {"seconds": secs, "height_m": float(model.height(shape)),
+                     "true_height_m": doc["body"]["height_m"]}
+    for sensor in args.sensors:
+        folder = out / sensor
+        seq = read_sequence(folder)
+        truth = read_truth(folder)
+        order = [truth["bone_names"].index(n) for n in model.bone_names]
+        tj = truth["joints"][:, order]
+        pixel = start_pixel(seq, tj[0, model.bone_index("Spine1")])
+        row[sensor] = {label: track_and_score(model, shape, seq, tj, db, pixel, f"{clip} {sensor} {label}")
+                       for label, db in (("tracker", posedb), ("local", None))}
+    return row
+
+
+def run_project(model, posedb, clip: str, args, sampler) -> dict:
+    """The project's own renderer on the same clip (step 4 of the module docstring)."""
+    from core.synth.render import synth_command
+    from core.synth.sequence import synth_sequence_command
+
+    w, h = (int(x) for x in args.size.lower().split("x"))
+    base = Path(args.cache) / "project" / clip
+    key = int(args.project_body)
+    synth_command(key, "both", "scan", "kinect1", 2.5, "kinect1", base / "pair", args.seed, model=model,
+                  sampler=sampler)
+    shape, secs = personalize(model, base / "pair", Camera.preset("kinect1"))
+    seq_dir = base / "sequence"
+    synth_sequence_command(bvh=Path(args.cmu) / f"{clip}.bvh", shape_seed=key, fps=30, noise="kinect1",
+                           camera="kinect1", width=w, height=h, frames=args.frames, out_dir=seq_dir,
+                           seed=args.seed, model=model, sampler=sampler, turn=PROJECT_TURN.get(clip, 0.0))
+    seq = read_sequence(seq_dir)
+    truth = read_truth(seq_dir)
+    tj = truth["joints"]
+    a, b = in_view(tj, seq.camera, IN_VIEW)
+    seq, tj = subsequence(seq, a, b), tj[a:b]
+    pixel = start_pixel(seq, tj[0, model.bone_index("Spine1")])
+    row = {"body": key, "window": [a, b], "person_seconds": secs, "turn_deg": PROJECT_TURN.get(clip, 0.0)}
+    for label, db in (("tracker", posedb), ("local", None)):
+        row[label] = track_and_score(model, shape, seq, tj, db, pixel, f"{clip} project {label}")
+    return row
+
+
+# --- report ------------------------------------------------------------------------------------
+
+def _cells(r: dict | None) -> list[str]:
+    if not r or "error" in r:
+        return ["error"] * 4
+    skipped = r["frames"] - r["tracked"]
+    note = f" ({skipped} skipped)" if skipped else ""
+    if r.get("broke"):
+        note += f" (broke at {r['broke']['frame']})"
+    return [f1(r["mean_mm"]) + note, f1(100 * r["frames_within"], 0) + " %",
+            f1(100 * r["instances_within"], 0) + " %", f"{r['worst_joint']} {r['worst_mm']:.0f}"]
+
+
+def report(rows: list[dict], args) -> None:
+    print("## Held-out evaluation (Blender renders) and the project's renderer\n")
+    print(f"Scores over the 21 body joints ({', '.join(BODY21)}); within = 100 mm. tracker = today's "
+          f"defaults with the shipped pose database; local = `posedb=None`. Size {args.size}, at most "
+          f"{args.frames} frames at 30 fps, render seed {args.seed}.\n")
+    head = ["clip", "data", "frames", "mean mm: tracker", "local", "all 21 within: tracker", "local",
+            "instances within: tracker", "local", "worst joint (mean mm): tracker", "local"]
+    body = []
+    for row in rows:
+        clip = row["clip"]
+        name = f"{clip} {CLIP_LABEL.get(clip, '')}".strip()
+        if "error" in row:
+            body.append([name, "error: " + row["error"]] + [""] * (len(head) - 2))
+            continue
+        for sensor in args.sensors:
+            r = row[sensor]
+            t, b = _cells(r["tracker"]), _cells(r["local"])
+            n = r["tracker"].get("frames", r["local"].get("frames", "-"))
+            body.append([name, f"Blender, {sensor}", n, t[0], b[0], t[1], b[1], t[2], b[2], t[3], b[3]])
+        p = row.get("project")
+        if p is not None:
+            if "error" in p:
+                body.append([name, "core synth-sequence, kinect1", "error: " + p["error"]] + [""] * (len(head) - 3))
+            else:
+                t, b = _cells(p["tracker"]), _cells(p["local"])
+                n = p["tracker"].get("frames", "-")
+                body.append([name, "core synth-sequence, kinect1", n, t[0], b[0], t[1], b[1], t[2], b[2], t[3], b[3]])
+    print(table(head, body))
+    print()
+    print("### Bodies, scenes and personalization\n")
+    srows = []
+    for row in rows:
+        if "error" in row:
+            continue
+        d = row["render"]
+        s = d["scene"]
+        srows.append([row["clip"], f"{d['body']['sex']} {d['body']['height_m']:.2f} m",
+                      f"{row['person']['height_m']:.2f} m", f"{s['distance']:.2f}", f"{s['height']:.2f}",
+                      f"{s['pitch']:+.0f}", f"{s['yaw']:+.0f}", "yes" if s["box"] else "no", s["draws"],
+                      d["frames"], f"{d['seconds']['render'] / max(d['frames'], 1) * 1000:.0f}"])
+    print(table(["clip", "body (true)", "personalized height", "camera distance m", "camera height m",
+                 "pitch deg", "yaw deg", "box", "scene draws", "frames", "render ms/frame"], srows))
+    print()
+    print("### Per joint (mean mm)\n")
+    for row in rows:
+        if "error" in row:
+            continue
+        cols, data = [], []
+        for sensor in args.sensors:
+            for label in ("tracker", "local"):
+                cols.append(f"{sensor} {label}")
+                data.append(row[sensor][label])
+        p = row.get("project")
+        if p is not None and "error" not in p:
+            for label in ("tracker", "local"):
+                cols.append(f"core synth {label}")
+                data.append(p[label])
+        print(f"{row['clip']} {CLIP_LABEL.get(row['clip'], '')}\n")
+        jr = [[j] + [f1(d["per_joint_mm"][j]) if "per_joint_mm" in d else "-" for d in data] for j in BODY21]
+        print(table(["joint"] + cols, jr))
+        print()
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--clips", nargs="+", default=list(HELDOUT))
+    ap.add_argument("--sensors", nargs="+", default=["kinect1", "tof"])
+    ap.add_argument("--frames", type=int, default=150, help="at most this many frames per clip (30 fps)")
+    ap.add_argument("--size", default="320x240")
+    ap.add_argument("--cache", default=str(DEFAULT_CACHE), help="rendered sequences (kept and reused)")
+    ap.add_argument("--seed", type=int, default=0, help="seed of the bodies, scenes and noise")
+    ap.add_argument("--cmu", default=str(REPO.parent / "shared" / "data" / "cmu"))
+    ap.add_argument("--project-body", type=int, default=300, help="held-out body of the project's renderer")
+    ap.add_argument("--no-project", action="store_true", help="skip the project's renderer")
+    ap.add_argument("--json", help="write every number to this file")
+    ap.add_argument("--verbose", action="store_true")
+    args = ap.parse_args(argv)
+    training = [c for c in args.clips if c in TRAINING]
+    if training:
+        _log(f"note: {', '.join(training)} are training clips (bench/heldout/README.md): not for reported numbers")
+    print(f"# bench_heldout: {' '.join(sys.argv)}\n\n{pin_one_cpu()}\n")
+    from core.body.makehuman import BodySampler
+
+    model = load_model()
+    posedb = load_posedb()
+    sampler = BodySampler()
+    rows = []
+    for clip in args.clips:
+        try:
+            row = run_heldout(model, posedb, clip, args, sampler)
+            if not args.no_project:
+                try:
+                    row["project"] = run_project(model, posedb, clip, args, sampler)
+                except Exception as e:
+                    row["project"] = {"error": f"{type(e).__name__}: {e}"}
+                    if args.verbose:
+                        traceback.print_exc()
+        except Exception as e:
+            row = {"clip": clip, "error": f"{type(e).__name__}: {e}"}
+            if args.verbose:
+                traceback.print_exc()
+        rows.append(row)
+    report(rows, args)
+    if args.json:
+        Path(args.json).write_text(json.dumps(rows, indent=1, default=float) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
