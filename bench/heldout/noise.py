@@ -30,6 +30,8 @@ K1_RANGE = (0.4, 8.0)         # m
 K1_EDGE_JUMP = 0.04           # m between neighbours counts as an edge
 K1_EDGE_DROP = 0.5            # share of edge pixels without a reading
 
+EDGE_RATIO = 3.0              # a jump this many times the step on the other side is an edge
+
 TOF_SD = (0.0015, 0.0005)     # m: sd = a + b * z
 TOF_RANGE = (0.5, 6.0)        # m
 TOF_EDGE_JUMP = 0.05          # m
@@ -38,15 +40,20 @@ TOF_FLYING = 0.7              # share of edge pixels that read a mixed depth
 
 def _edges(depth: np.ndarray, jump: float) -> tuple[np.ndarray, np.ndarray]:
     """(edge mask (H, W), the depth of the neighbour across the largest jump (H, W)): a pixel is
-    on an edge when one of its 4 neighbours differs by more than `jump` (a missing neighbour
-    counts as a jump to nothing: the edge of a surface against empty space)."""
+    on an edge when the depth to one of its 4 neighbours jumps by more than `jump` and by more
+    than EDGE_RATIO times the step to the neighbour on the other side (a floor seen at a grazing
+    angle steps by many cm from row to row, but steadily: a slope, not a discontinuity). A
+    missing neighbour counts as a jump to nothing: the edge of a surface against empty space."""
     H, W = depth.shape
     pad = np.pad(depth, 1, mode="edge")
     best = np.zeros_like(depth)
     other = depth.copy()
     for dy, dx in ((0, 1), (0, -1), (1, 0), (-1, 0)):
         nb = pad[1 + dy:1 + dy + H, 1 + dx:1 + dx + W]
-        d = np.abs(nb - depth)
+        op = pad[1 - dy:1 - dy + H, 1 - dx:1 - dx + W]
+        d = np.where(nb > 0, np.abs(nb - depth), np.inf)
+        slope = np.where(op > 0, np.abs(depth - op), 0.0)
+        d = np.where(d > EDGE_RATIO * slope, d, 0.0)
         take = d > best
         best = np.where(take, d, best)
         other = np.where(take, nb, other)

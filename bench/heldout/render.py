@@ -39,6 +39,7 @@ Run as a script (from the repository root)::
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import sys
@@ -63,7 +64,7 @@ PAIR_ARM_DEG = 35.0          # arms from the body in the personalization pose
 PAIR_DISTANCE = 2.8          # m
 PAIR_CAMERA_HEIGHT = 1.0     # m
 HEIGHTS = (1.45, 2.00)       # m, top of head to sole
-RENDER_VERSION = 1
+RENDER_VERSION = 2
 
 # 3ds Max-friendly conversion (bvh11 131_*) -> cmu_mb bone names; the MotionBuilder conversion
 # uses cmu_mb's names but for the index finger.
@@ -193,9 +194,10 @@ def import_bvh(path: Path):
     importer, in metres (CMU_UNIT), Y up in the file -> Z up."""
     bpy = _bpy()
     before = set(bpy.data.objects)
-    bpy.ops.import_anim.bvh(filepath=str(path), global_scale=CMU_UNIT, frame_start=1, use_fps_scale=False,
-                            update_scene_fps=False, update_scene_duration=False, rotate_mode="NATIVE",
-                            axis_forward="-Z", axis_up="Y")
+    with contextlib.redirect_stdout(sys.stderr):        # the importer's log is not a result
+        bpy.ops.import_anim.bvh(filepath=str(path), global_scale=CMU_UNIT, frame_start=1, use_fps_scale=False,
+                                update_scene_fps=False, update_scene_duration=False, rotate_mode="NATIVE",
+                                axis_forward="-Z", axis_up="Y")
     src = next(o for o in bpy.data.objects if o not in before and o.type == "ARMATURE")
     names = {b.name for b in src.data.bones}
     return src, ("mb" if "LeftUpLeg" in names else "max")
