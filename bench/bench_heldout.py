@@ -12,7 +12,9 @@ For every clip (``--clips``, default: the held-out clips of bench/heldout/README
    posedb=load_posedb())``, and by the local-only baseline (``posedb=None``: frame-to-frame
    refinement from the previous pose, no pose database), in the same run. The first frame's
    person pixel is given (the depth pixel nearest the projected true Spine1 joint), as in
-   bench_track.py.
+   bench_track.py. Only the longest run of frames with 90 % of the true joints in view is
+   tracked: every frame, unless the clip's path is too long for any camera of the scene
+   distribution (bench/heldout/scene.py).
 4. Beside it, the project's own renderer on the same clip: ``synth_sequence_command`` (the
    ``synth-sequence`` command: its defaults, facing the camera at 2.5 m, Kinect v1 noise; 09_01
    turned 90 deg to cross the view as bench_track.py does, since running at the camera leaves the
@@ -173,9 +175,12 @@ def run_heldout(model, posedb, clip: str, args, sampler) -> dict:
         truth = read_truth(folder)
         order = [truth["bone_names"].index(n) for n in model.bone_names]
         tj = truth["joints"][:, order]
+        a, b = in_view(tj, seq.camera, IN_VIEW)
+        seq, tj = subsequence(seq, a, b), tj[a:b]
         pixel = start_pixel(seq, tj[0, model.bone_index("Spine1")])
         row[sensor] = {label: track_and_score(model, shape, seq, tj, db, pixel, f"{clip} {sensor} {label}")
                        for label, db in (("tracker", posedb), ("local", None))}
+        row[sensor]["window"] = [a, b]
     return row
 
 

@@ -64,7 +64,7 @@ PAIR_ARM_DEG = 35.0          # arms from the body in the personalization pose
 PAIR_DISTANCE = 2.8          # m
 PAIR_CAMERA_HEIGHT = 1.0     # m
 HEIGHTS = (1.45, 2.00)       # m, top of head to sole
-RENDER_VERSION = 2
+RENDER_VERSION = 3
 
 # 3ds Max-friendly conversion (bvh11 131_*) -> cmu_mb bone names; the MotionBuilder conversion
 # uses cmu_mb's names but for the index finger.

@@ -12,7 +12,8 @@ path centre by -20..+20 deg from the clip's own front (the person keeps the head
 capture recorded; `yaw` is only a small jitter of the camera's side); wall 0.8-2.0 m behind the
 path, box in half of the scenes. A draw is kept only if every true joint of every frame (and the
 top of the head) projects inside the image with a margin (`fits`): a camera that cuts the person
-off measures the framing, not the tracker. The rejected draws are counted in the scene record.
+off measures the framing, not the tracker. The rejected draws are counted in the scene record;
+a path too long for every draw (a run towards the camera) is seen from up to FALLBACK_DISTANCE.
 """
 from __future__ import annotations
 
@@ -29,6 +30,7 @@ WALL_BEHIND = (0.8, 2.0)     # m behind the farthest point of the path
 BOX_SHARE = 0.5
 MARGIN = 0.04                # share of the image width kept free at every border
 MAX_DRAWS = 400
+FALLBACK_DISTANCE = 5.0      # m: no farther back than this when no draw fits
 
 LABEL_NONE, LABEL_BODY, LABEL_FLOOR, LABEL_WALL, LABEL_BOX = 0, 1, 2, 3, 4
 
@@ -92,8 +94,10 @@ def fits(T: np.ndarray, camera, points: np.ndarray, margin: float = MARGIN) -> b
 
 def sample_scene(rng: np.random.Generator, camera, points: np.ndarray) -> Scene:
     """A scene whose camera sees every (N, 3) world point (the true joints of all frames and the
-    head tops); draws until one fits, at most MAX_DRAWS (then the last draw is moved back until
-    it fits: the distance may then exceed DISTANCE, which the record shows)."""
+    head tops); draws until one fits, at most MAX_DRAWS. When none fits (a long run towards the
+    camera), the last draw is moved back until it fits, but no farther than FALLBACK_DISTANCE:
+    then some frames are partly out of view (the record's `draws` is MAX_DRAWS and its distance
+    shows it; bench_heldout.py tracks the longest run of frames in view)."""
     centre = points[:, :2].mean(axis=0)
     for k in range(1, MAX_DRAWS + 1):
         s = Scene(distance=float(rng.uniform(*DISTANCE)), height=float(rng.uniform(*HEIGHT)),
@@ -102,8 +106,8 @@ def sample_scene(rng: np.random.Generator, camera, points: np.ndarray) -> Scene:
         if fits(camera_pose(s), camera, points):
             break
     else:
-        while not fits(camera_pose(s), camera, points) and s.distance < 12.0:
-            s.distance += 0.1
+        while not fits(camera_pose(s), camera, points) and s.distance < FALLBACK_DISTANCE:
+            s.distance = min(s.distance + 0.1, FALLBACK_DISTANCE)
     # the path's far end along the view, in the camera's ground frame
     origin, _, fwd = ground_frame(s)
     along = (points[:, :2] - origin) @ fwd
