@@ -64,7 +64,7 @@ PAIR_ARM_DEG = 35.0          # arms from the body in the personalization pose
 PAIR_DISTANCE = 2.8          # m
 PAIR_CAMERA_HEIGHT = 1.0     # m
 HEIGHTS = (1.45, 2.00)       # m, top of head to sole
-RENDER_VERSION = 3
+RENDER_VERSION = 4
 
 # 3ds Max-friendly conversion (bvh11 131_*) -> cmu_mb bone names; the MotionBuilder conversion
 # uses cmu_mb's names but for the index finger.
@@ -430,7 +430,7 @@ def _write_sequence(folder: Path, depths: list, camera, T: np.ndarray, joints: n
         "units": "metres, seconds; joints in the camera frame (OpenCV: x right, y down, z forward)",
         "fps": fps, "n_frames": F, "camera": json.loads(camera.to_json()),
         "camera_from_model": T.tolist(),
-        "floor_plane_camera": [*map(float, n_cam), float(T[:3, 3] @ n_cam)],
+        "floor_plane_camera": [*map(float, n_cam), float(-(T[:3, 3] @ n_cam))],
         "bone_names": list(bone_names),
         "joints_note": "posed bone heads of Blender's pose bones (the cmu_mb rig on the MakeHuman mesh)",
         "pose_note": "empty: the motion is Blender's retargeted BVH, not in the model's DOFs",

@@ -100,6 +100,17 @@ def test_true_joints_lie_on_the_person(rendered):
         assert off[:, BODY21.index(name)].min() <= EXTREMITY, name
 
 
+def test_feet_stand_on_the_floor_plane(rendered):
+    """truth.json's floor plane (camera frame): the first frame's lowest skin vertex is on the
+    floor, so its ankles are a few cm above it (8.7 and 9.7 cm measured here; 3-12 cm allowed).
+    A plane with the wrong sign or the wrong frame is metres off."""
+    truth = read_truth(rendered[0] / "kinect1")
+    plane = np.asarray(truth["floor_plane_camera"])
+    names = truth["bone_names"]
+    heights = [plane[:3] @ truth["joints"][0, names.index(n)] + plane[3] for n in ("LeftFoot", "RightFoot")]
+    assert 0.03 <= min(heights) <= 0.12
+
+
 def test_hip_joints_stay_rigid_in_the_pelvis(rendered):
     """The pelvis's hip-joint bones keep their rest place: the hips' distance from the root is the
     same in every frame (to float precision)."""
