@@ -36,6 +36,7 @@ Usage (from the repository root)::
 from __future__ import annotations
 
 from common import REPO, f1, pin_one_cpu, table  # first: pins BLAS threads before numpy loads
+from bench_track import in_view_window, subsequence  # noqa: E402  the own bench's windowing
 
 import argparse  # noqa: E402
 import json  # noqa: E402
@@ -43,7 +44,6 @@ import re  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
 import traceback  # noqa: E402
-from dataclasses import replace  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
@@ -78,32 +78,6 @@ def start_pixel(seq, joint_cam: np.ndarray) -> tuple[int, int]:
         return int(round(u)), int(round(v))
     k = int(np.argmin((uu - u) ** 2 + (vv - v) ** 2))
     return int(uu[k]), int(vv[k])
-
-
-def in_view(true_joints: np.ndarray, camera, share: float) -> tuple[int, int]:
-    """The longest run a..b-1 of frames in which at least `share` of the (F, B, 3) true joints
-    project inside the image."""
-    F, B, _ = true_joints.shape
-    P = true_joints.reshape(-1, 3)
-    z = np.maximum(P[:, 2], 1e-6)
-    u = camera.fx * P[:, 0] / z + camera.cx
-    v = camera.fy * P[:, 1] / z + camera.cy
-    ok = ((P[:, 2] > 0) & (u >= 0) & (u <= camera.width - 1) & (v >= 0) & (v <= camera.height - 1))
-    good = ok.reshape(F, B).mean(axis=1) >= share
-    best, start = (0, 0), None
-    for i, g in enumerate(list(good) + [False]):
-        if g and start is None:
-            start = i
-        elif not g and start is not None:
-            if i - start > best[1] - best[0]:
-                best = (start, i)
-            start = None
-    return best
-
-
-def subsequence(seq, a: int, b: int):
-    return replace(seq, frames=seq.frames[a:b], timestamps=seq.timestamps[a:b],
-                   numbers=None if seq.numbers is None else seq.numbers[a:b])
 
 
 def score(model, frames, true_joints: np.ndarray, n_frames: int) -> dict:
@@ -175,7 +149,7 @@ def run_heldout(model, posedb, clip: str, args, sampler) -> dict:
         truth = read_truth(folder)
         order = [truth["bone_names"].index(n) for n in model.bone_names]
         tj = truth["joints"][:, order]
-        a, b = in_view(tj, seq.camera, IN_VIEW)
+        a, b = in_view_window(tj, seq.camera, IN_VIEW)
         seq, tj = subsequence(seq, a, b), tj[a:b]
         pixel = start_pixel(seq, tj[0, model.bone_index("Spine1")])
         row[sensor] = {label: track_and_score(model, shape, seq, tj, db, pixel, f"{clip} {sensor} {label}")
@@ -202,7 +176,7 @@ def run_project(model, posedb, clip: str, args, sampler) -> dict:
     seq = read_sequence(seq_dir)
     truth = read_truth(seq_dir)
     tj = truth["joints"]
-    a, b = in_view(tj, seq.camera, IN_VIEW)
+    a, b = in_view_window(tj, seq.camera, IN_VIEW)
     seq, tj = subsequence(seq, a, b), tj[a:b]
     pixel = start_pixel(seq, tj[0, model.bone_index("Spine1")])
     row = {"body": key, "window": [a, b], "person_seconds": secs, "turn_deg": PROJECT_TURN.get(clip, 0.0)}
