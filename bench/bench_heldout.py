@@ -160,7 +160,7 @@ def run_heldout(model, posedb, clip: str, args, sampler) -> dict:
 
 def run_project(model, posedb, clip: str, args, sampler) -> dict:
     """The project's own renderer on the same clip (step 4 of the module docstring)."""
-    from core.synth.render import synth_command
+    from core.synth.pair import synth_command
     from core.synth.sequence import synth_sequence_command
 
     w, h = (int(x) for x in args.size.lower().split("x"))
