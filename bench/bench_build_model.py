@@ -238,10 +238,13 @@ def bench_stages(sizes: list[int], runs: int, svd_runs: int) -> dict[int, dict]:
     root = makehuman.asset_root()
     out: dict[int, dict] = {}
 
-    def timed(fn):
+    def timed(fn, *args):
+        # fn and its arguments are passed, not closed over: the loop below `del`s what it is done
+        # with (the peak memory of the next stage must not count it), and a closure over a
+        # deleted name is an undefined name
         _reset_peak()
         t0 = time.perf_counter()
-        val = fn()
+        val = fn(*args)
         dt = time.perf_counter() - t0
         hwm = _status_kb("VmHWM") if can_reset else None
         return val, dt, (hwm * 1024 / GB if hwm is not None else None)
@@ -251,19 +254,19 @@ def bench_stages(sizes: list[int], runs: int, svd_runs: int) -> dict[int, dict]:
         mem = {k: [] for k in rec}
         comparison = None
         for r in range(max(runs, svd_runs)):
-            sampler, dt, m = timed(lambda: makehuman.BodySampler(root))
+            sampler, dt, m = timed(makehuman.BodySampler, root)
             if r < runs:
                 rec["load"].append(dt); mem["load"].append(m)
-            corpus, dt, m = timed(lambda: sampler.corpus(S, 0))
+            corpus, dt, m = timed(sampler.corpus, S, 0)
             if r < runs:
                 rec["sample"].append(dt); mem["sample"].append(m)
             body = corpus.body
             del corpus, sampler
-            space, dt, m = timed(lambda: build_shape_space(body, COMPONENTS))
+            space, dt, m = timed(build_shape_space, body, COMPONENTS)
             if r < runs:
                 rec["gram"].append(dt); mem["gram"].append(m)
             if r < svd_runs:
-                (lam_svd, vt), dt, m = timed(lambda: _svd_pca(body))
+                (lam_svd, vt), dt, m = timed(_svd_pca, body)
                 rec["svd"].append(dt); mem["svd"].append(m)
                 comparison = _compare(space, lam_svd, vt)
                 del lam_svd, vt
