@@ -3,7 +3,6 @@ on the real Kinect frame in ../shared/data/real (skipped when absent)."""
 from __future__ import annotations
 
 import math
-import time
 
 import numpy as np
 import pytest
@@ -466,15 +465,15 @@ def test_real_frame_as_an_unorganized_cloud(real_frame):
     assert len(got & want) / len(got | want) > 0.9
 
 
-def test_segmentation_of_a_vga_frame_is_quick():
+def test_segmentation_of_a_vga_frame_finds_the_person():
+    """The full Kinect v1 resolution (640x480; the rules' point counts scale with the pixels).
+    Its time per frame is a row of bench/bench_segment.py, not a bound here."""
     cam = Camera.preset("kinect1")
-    depth, _ = render([person_cyl(0.0, 2.5)], cam=cam, noise=0.002)
+    depth, obj = render([person_cyl(0.0, 2.5)], cam=cam, noise=0.002)
     P, valid = grid(depth, cam)
-    segment_person(P, valid)
-    t = time.perf_counter()
-    segment_person(P, valid)
-    elapsed = time.perf_counter() - t
-    assert elapsed < 5.0           # generous: a smoke check, not a benchmark (see the report)
+    seg = segment_person(P, valid)
+    assert iou(seg.mask, obj == 0) > 0.95
+    assert 1.55 < seg.height_m < 1.75 and len(seg.candidates) == 1
 
 
 # --- a person cut in two, and following a person from frame to frame -------------------------
