@@ -17,3 +17,53 @@ def random_pose(model, rng, scale=0.6):
     # strictly inside the limits, so a joint-limit penalty is not evaluated on its kink
     angles = np.clip(centre + scale * span * (rng.random(len(lo)) - 0.5) * 2, lo + 1e-3, hi - 1e-3)
     return np.concatenate([rng.normal(0, 0.5, 3), angles])
+
+
+class ProgressGate:
+    """Holds a job's worker thread at a known progress report until the test lets it go on, so a
+    test of cancelling or of progress display knows where the job is without sleeping or polling.
+
+    `wrap(fn)` is fn with its `progress` callback passed through the gate: the first report for
+    which `at(fraction, message)` is true is handed on (the job shows it), then the worker waits
+    until `release()`, then the report is handed on again and that answer (stop or go on) is
+    returned, so it counts whatever the test did while the worker was held (an Esc, a cancel)."""
+
+    def __init__(self, at, timeout: float = 120.0):
+        import threading
+
+        self._at, self.timeout = at, timeout
+        self._reached, self._go = threading.Event(), threading.Event()
+        self.held = None              # the (fraction, message) the worker was held at
+        self.missed = False           # fn ended without making that report
+
+    def wrap(self, fn):
+        def gated(*args, progress, **kw):
+            def report(fraction, message):
+                answer = progress(fraction, message)
+                if not self._reached.is_set() and self._at(fraction, message):
+                    self.held = (fraction, message)
+                    self._reached.set()
+                    if not self._go.wait(self.timeout):
+                        raise TimeoutError(f"the test did not release the job held at {self.held}")
+                    answer = progress(fraction, message)
+                return answer
+
+            try:
+                return fn(*args, progress=report, **kw)
+            finally:
+                if not self._reached.is_set():     # wake a waiting test: the report never came
+                    self.missed = True
+                    self._reached.set()
+
+        return gated
+
+    def wait(self) -> tuple:
+        """Wait until the worker is held at the gate; returns that report (fraction, message)."""
+        if not self._reached.wait(self.timeout):
+            raise AssertionError(f"the job did not reach its gate within {self.timeout} s")
+        if self.missed:
+            raise AssertionError("the job ended without making the report its gate waits for")
+        return self.held
+
+    def release(self) -> None:
+        self._go.set()

@@ -15,6 +15,7 @@ from core.io.depth import read_depth, write_depth_png
 from core.body.person import load_person
 from core.synth.render import synth_command
 from repo_package import repo_module  # noqa: E402
+from support import ProgressGate  # noqa: E402
 from ui_standins import ESC, TIMER, StandIns, evaluated_vertices  # noqa: E402
 
 rig = repo_module("addon.rig")
@@ -140,16 +141,21 @@ def test_background_job_reports_progress_and_cancels():
             steps.append(i)
             if progress((i + 1) / n, f"step {i + 1}"):
                 raise KeyboardInterrupt("cancelled")
-            time.sleep(0.01)
         return "done"
 
     job = jobs.BackgroundJob(work, 5).start()
     assert job.wait(5) and job.result == "done" and job.error is None and not job.cancelled
-    assert job.fraction == 1.0 and job.message == "step 5"
-    job = jobs.BackgroundJob(work, 10_000).start()
-    time.sleep(0.05)
+    assert job.fraction == 1.0 and job.message == "step 5" and steps == [0, 1, 2, 3, 4]
+    # cancelled while the worker is held at its third report: it stops there, at that step
+    steps.clear()
+    gate = ProgressGate(at=lambda fraction, message: message == "step 3")
+    job = jobs.BackgroundJob(gate.wrap(work), 10).start()
+    assert gate.wait() == (0.3, "step 3") and not job.done and not job.cancel_requested
+    assert (job.fraction, job.message) == (0.3, "step 3")
     job.cancel()
-    assert job.wait(5) and job.cancelled and job.result is None and len(steps) < 5 + 10_000
+    gate.release()
+    assert job.wait(5) and job.cancelled and job.result is None and steps == [0, 1, 2]
+    assert isinstance(job.error, jobs.Cancelled) and job.message == "step 3"
     failing = jobs.BackgroundJob(lambda progress=None: 1 / 0).start()
     assert failing.wait(5) and isinstance(failing.error, ZeroDivisionError) and not failing.cancelled
 
@@ -219,24 +225,30 @@ def test_interactive_run_progress_esc_and_errors(registered, pair):
     s.front, s.back, s.intrinsics, s.name = (str(pair / "front.png"), str(pair / "back.png"),
                                              str(pair / "intrinsics.json"), "Live")
     inputs = jobs.PersonalizeInputs(front=s.front, back=s.back, intrinsics=s.intrinsics)
+    # the timer's view of a running fit: the worker is held at its first iteration's report
+    gate = ProgressGate(at=lambda fraction, message: "iteration" in message)
     ui = _StandIns()
-    op = ui.operator(jobs.BackgroundJob(jobs.run_personalize, inputs).start())
-    t0 = time.perf_counter()
-    while (result := op.modal(ui.context, TIMER)) == {"RUNNING_MODAL"}:
-        assert scene_state()["objects"] == []              # nothing is built while the fit runs
-        assert time.perf_counter() - t0 < 120
-        time.sleep(0.1)
-    assert result == {"FINISHED"} and "Live rig" in bpy.data.objects
+    op = ui.operator(jobs.BackgroundJob(gate.wrap(jobs.run_personalize), inputs).start())
+    gate.wait()
+    assert op.modal(ui.context, TIMER) == {"RUNNING_MODAL"}
+    assert scene_state()["objects"] == []                  # nothing is built while the fit runs
     statuses = [e[1] for e in ui.log if e[0] == "status" and e[1]]
-    assert any("iteration" in t and "Esc" in t for t in statuses)
+    assert len(statuses) == 1 and "iteration" in statuses[0] and "Esc to cancel" in statuses[0]
+    gate.release()
+    assert op._job.wait(120)
+    assert op.modal(ui.context, TIMER) == {"FINISHED"} and "Live rig" in bpy.data.objects
     assert ("progress", 100) in ui.log and ("progress_end",) in ui.log and ("status", None) in ui.log
     assert ui.log[-1][0] == "INFO"
     # Esc: cancelled at once, the worker stops at its next progress report, nothing is built
     before = scene_state()
+    gate = ProgressGate(at=lambda fraction, message: "iteration" in message)
     ui = _StandIns()
-    op = ui.operator(jobs.BackgroundJob(jobs.run_personalize, inputs).start())
+    op = ui.operator(jobs.BackgroundJob(gate.wrap(jobs.run_personalize), inputs).start())
+    fraction, _ = gate.wait()
     assert op.modal(ui.context, ESC) == {"CANCELLED"} and ui.log[-1] == ("WARNING", "Personalize: cancelled")
-    assert op._job.wait(120) and op._job.cancelled
+    gate.release()
+    assert op._job.wait(120) and op._job.cancelled and isinstance(op._job.error, jobs.Cancelled)
+    assert op._job.fraction == fraction < 1.0              # no report after the one that saw the Esc
     assert scene_state() == before
     # a fit that fails in the worker is reported when the timer sees it end
     bad = jobs.PersonalizeInputs(front=str(pair / "front.png"), camera="kinect2")

@@ -19,6 +19,7 @@ from core.body.person import write_person
 from core.synth.sequence import synth_sequence_command
 from core.body.poses import named_pose
 from repo_package import repo_module  # noqa: E402
+from support import ProgressGate  # noqa: E402
 from ui_standins import ESC, TIMER, StandIns, evaluated_vertices  # noqa: E402
 
 rig = repo_module("addon.rig")
@@ -222,23 +223,26 @@ def test_esc_keeps_a_consistent_action_of_the_frames_done(tracked, registered, m
     s = bpy.context.scene.scan_to_rig
     s.track_sequence = str(sequence)
     prepared = jobs.prepare_track(jobs.TrackInputs(sequence=str(sequence)), model, shape)
+    # the worker is held at its report of the second frame: Esc arrives while it is there
+    gate = ProgressGate(at=lambda fraction, message: f"frame 2/{N_FRAMES}" in message)
     ui = _StandIns()
-    op = ui.operator(jobs.BackgroundJob(jobs.run_track, prepared).start(), arm.name, model)
-    t0 = time.perf_counter()
-    while op._job.fraction < 2 / N_FRAMES:                  # two frames done: stop now
-        assert not op._job.done and time.perf_counter() - t0 < 120
-        time.sleep(0.005)
+    op = ui.operator(jobs.BackgroundJob(gate.wrap(jobs.run_track), prepared).start(), arm.name, model)
+    gate.wait()
+    assert op.modal(ui.context, TIMER) == {"RUNNING_MODAL"} and not op._job.done
     assert op.modal(ui.context, ESC) == {"RUNNING_MODAL"}   # the worker finishes its frame first
     assert bpy.data.actions.keys() == []
-    while (result := op.modal(ui.context, TIMER)) == {"RUNNING_MODAL"}:
-        assert time.perf_counter() - t0 < 120
-        time.sleep(0.02)
+    gate.release()
+    assert op._job.wait(120)
+    result = op.modal(ui.context, TIMER)
     assert result == {"FINISHED"} and ui.log[-1][0] == "WARNING" and "cancelled" in ui.log[-1][1]
-    assert any("stopping" in (e[1] or "") for e in ui.log if e[0] == "status")
+    assert f"2 of {N_FRAMES} frames" in ui.log[-1][1]
+    statuses = [e[1] for e in ui.log if e[0] == "status" and e[1]]
+    assert f"frame 2/{N_FRAMES}" in statuses[0] and "Esc to stop" in statuses[0]
+    assert any("stopping" in t for t in statuses)
     assert ("progress_end",) in ui.log and ("status", None) in ui.log
     info = rig.rig_info(arm)["motion"]
     n = info["frames"]
-    assert 2 <= n < N_FRAMES and info["cancelled"] and info["frame_indices"] == list(range(n))
+    assert n == 2 and info["cancelled"] and info["frame_indices"] == [0, 1]
     action = arm.animation_data.action
     assert len(bpy.data.actions) == 1
     for fc in animation.action_fcurves(action, arm):
