@@ -5,7 +5,18 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from support import REPO, SHARED_DATA  # noqa: F401
+from support import SHARED_DATA
+
+
+def pytest_collection_modifyitems(config, items):
+    """Tests marked `shared_data` skip, with the folder in the reason, when ../shared/data is
+    absent (before any of their fixtures runs)."""
+    if SHARED_DATA.is_dir():
+        return
+    skip = pytest.mark.skip(reason=f"the shared data folder {SHARED_DATA} is absent (CMU clips, real frames)")
+    for item in items:
+        if item.get_closest_marker("shared_data") is not None:
+            item.add_marker(skip)
 
 
 @pytest.fixture(scope="session")

@@ -1,12 +1,15 @@
 """Helpers shared by the tests (not fixtures)."""
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
-SHARED_DATA = REPO.parent / "shared" / "data"
+# The project's shared data (CMU clips, a real Kinect frame) beside the repository; the variable
+# points the tests elsewhere, e.g. at an empty folder to check that the tests needing it skip.
+SHARED_DATA = Path(os.environ.get("SCAN_TO_RIG_SHARED_DATA") or REPO.parent / "shared" / "data")
 
 
 def random_pose(model, rng, scale=0.6):

@@ -213,6 +213,7 @@ def test_cli_bad_inputs_give_one_clear_line_and_write_nothing(pairs, tmp_path):
     assert r.returncode == 2 and "nope.json" in r.stderr
 
 
+@pytest.mark.shared_data
 def test_real_kinect_frame_one_view_fit(model):
     """The real Kinect v1 frame (five_people.pcd): the nearest person, seen from the back, fits
     with small residuals both ways (no ground truth exists for this frame)."""

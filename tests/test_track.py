@@ -238,6 +238,7 @@ def test_tracker_follows_a_slow_motion(model, body):
     assert max(errors) < 40.0
 
 
+@pytest.mark.shared_data
 def test_track_command_writes_track_json_and_bvh(model, sampler, tmp_path):
     """synth-sequence (a CMU walk, 12 frames, 320x240) -> track -> track.json and track.bvh that
     other tools can read; the joints settle near the truth after the first frames."""
@@ -490,6 +491,7 @@ def _errors(frames, true_joints) -> np.ndarray:
     return np.array([1000 * np.linalg.norm(f.joints - true_joints[f.index], axis=1).mean() for f in frames])
 
 
+@pytest.mark.shared_data
 def test_tracker_follows_a_cmu_walk(model, walk):
     """With the shipped database, the walk is followed: after the first few frames (the first
     frame starts from scratch) the mean joint error stays low, every frame is tracked, and the
@@ -535,6 +537,7 @@ def test_compiled_icp_iteration_matches_the_numpy_one(model, body):
     assert np.abs(pose_a - start).max() > 0.01               # the fit moved
 
 
+@pytest.mark.shared_data
 def test_compiled_kernels_track_as_the_numpy_ones(model, walk):
     """With and without numba the tracker (look-ups and searches included) follows the walk
     to the same joints: the compiled kernels change the speed, not the result."""
@@ -550,6 +553,7 @@ def test_compiled_kernels_track_as_the_numpy_ones(model, walk):
     assert gap < 1e-4, f"joints {gap * 1000:.3f} mm apart"
 
 
+@pytest.mark.shared_data
 def test_database_only_baseline_tracks_each_frame_on_its_own(model, walk):
     """The benchmark's database-only baseline: every frame from database poses alone (no
     previous pose), so every winner is a database entry; it finds the person's rough pose but is
@@ -594,6 +598,7 @@ def side_step(model, sampler, tmp_path_factory):
     return read_sequence(out), read_truth(out), shape
 
 
+@pytest.mark.shared_data
 def test_a_sideways_jump_is_followed_at_once(model, side_step):
     """Frames 10..24 dropped: the person jumps 0.45 m sideways between two frames. The root's
     prediction follows the person's points (`Tracker.follow_centroid`), so both the full tracker
@@ -680,6 +685,7 @@ def test_the_backward_pass_mends_the_frames_after_a_jump_from_the_later_ones(mod
     assert (whole[:, 1] < whole[:, 0]).all()
 
 
+@pytest.mark.shared_data
 def test_a_stop_in_the_backward_pass_keeps_the_forward_poses_it_had_not_reached(model, walk):
     """progress() returning True in the backward pass ends the run: every frame is returned, the
     frames the pass had not reached with their forward poses, and the smoothing (which needs the
@@ -762,6 +768,7 @@ def sit_jump(model, sampler, tmp_path_factory):
 NEAR_MM = 110.0        # a tracker this near the sitter (mean joint error) has found it
 
 
+@pytest.mark.shared_data
 def test_a_person_who_sat_down_during_dropped_frames_is_found_by_the_search(model, sit_jump):
     """After the jump the person is sitting down: far from the standing pose the local fit
     starts from, out of reach of its gated correspondences, and of every standing hypothesis.
@@ -800,6 +807,7 @@ def test_a_person_who_sat_down_during_dropped_frames_is_found_by_the_search(mode
     assert np.median(near) < NEAR_MM
 
 
+@pytest.mark.shared_data
 def test_tracked_bvh_rereads_to_the_tracked_joints(model, walk, tmp_path):
     """track.bvh, read back and posed by a standard BVH player (our reader's world positions),
     puts every joint where track.json says it is (camera coordinates)."""
@@ -823,6 +831,7 @@ def test_tracked_bvh_rereads_to_the_tracked_joints(model, walk, tmp_path):
     assert np.abs(cam - written).max() < 1e-3                    # BVH decimals and JSON rounding
 
 
+@pytest.mark.shared_data
 def test_bad_frames_are_skipped_with_a_warning(model, walk, tmp_path):
     """A folder sequence with an empty frame, a frame of only a far wall (nobody in it) and a
     frame whose file vanished after the sequence was read: those three are skipped with a
