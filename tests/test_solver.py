@@ -66,7 +66,7 @@ def test_two_views_share_one_shape(model):
 
 
 def test_noisy_targets_give_a_stated_accuracy(model):
-    """5 mm Gaussian noise on 1500 targets: joints within 10 mm, vertices within 3 mm (mean)."""
+    """5 mm Gaussian noise on 1500 targets: joints within 2.5 mm, vertices within 1.8 mm (mean)."""
     rng, shape, pose, idx, target, normals = _truth(model, 4)
     noisy = target + rng.normal(scale=0.005, size=target.shape)
     corr = Correspondences(vertex=idx, target=noisy, normal=normals)
@@ -76,7 +76,7 @@ def test_noisy_targets_give_a_stated_accuracy(model):
     verts = 1000 * np.linalg.norm(model.pose(x_shape, x_pose).vertices - model.pose(shape, pose).vertices, axis=1)
     print(f"noise 5 mm: joint error mean {err.mean():.2f} mm max {err.max():.2f} mm; "
           f"vertex error mean {verts.mean():.2f} mm; {res.iterations} iterations, {res.reason}")
-    assert err.mean() < 10 and verts.mean() < 3
+    assert err.mean() < 2.5 and verts.mean() < 1.8        # measured 1.44 mm and 1.01 mm
 
 
 def test_robust_kernel_survives_twenty_percent_outliers(model):
@@ -93,7 +93,7 @@ def test_robust_kernel_survives_twenty_percent_outliers(model):
                            options=SolverOptions(robust=kernel, robust_scale=0.02, max_iterations=80))
         errors[kernel] = _joint_error_mm(model, shape, pose, s, p).mean()
     print("mean joint error with 20% outliers (mm):", {k: round(v, 2) for k, v in errors.items()})
-    assert errors["geman-mcclure"] < 5.0
+    assert errors["geman-mcclure"] < 0.5                 # measured 0.26 mm (no kernel: 22.3 mm)
     assert errors["geman-mcclure"] < 0.25 * errors["none"]
     assert errors["huber"] < errors["none"]
 
