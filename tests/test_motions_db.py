@@ -176,7 +176,24 @@ def test_jumping_jacks_kick_pick_up_and_reach(model, joints):
     assert (reach[:, i("LeftHand"), 1] - reach[:, i("LeftArm"), 1]).min() < -0.45      # arm's length forward
 
 
-def test_default_poses_are_deterministic_and_hold_the_motions(model):
+@pytest.fixture(scope="module")
+def motion_pool(model):
+    """`default_motion_poses(model)`, made once: every frame of the default motions (seconds)."""
+    return default_motion_poses(model)
+
+
+@pytest.fixture
+def pooled(monkeypatch, motion_pool):
+    """`default_poses` draws its motion frames from the pool made once. The pool is a pure function
+    of the model (core.body.motions has no randomness), so each call making it again would only
+    repeat work: the randomness under test is default_poses' own."""
+    from core.track import posedb
+
+    monkeypatch.setattr(posedb, "default_motion_poses", lambda model: motion_pool)
+    return motion_pool
+
+
+def test_default_poses_are_deterministic_and_hold_the_motions(model, pooled):
     a = default_poses(model, 400, seed=3, motion_share=MOTION_SHARE)
     assert a.shape == (400, model.dofs.size)
     assert np.all(a[:, 3:] >= model.dofs.lower) and np.all(a[:, 3:] <= model.dofs.upper)
@@ -187,7 +204,7 @@ def test_default_poses_are_deterministic_and_hold_the_motions(model):
     assert not np.array_equal(other, a)
     # the motion frames come first, drawn evenly from the pool while it is larger than their
     # share (no randomness there): seeds differ only in the named-pose variations
-    pool = default_motion_poses(model)
+    pool = pooled
     rows = {r.tobytes() for r in pool}
     n_motion = int(round(MOTION_SHARE * len(a)))
     assert all(r.tobytes() in rows for r in a[:n_motion]) and np.array_equal(a[:n_motion], other[:n_motion])
@@ -208,7 +225,7 @@ def test_default_poses_are_deterministic_and_hold_the_motions(model):
         default_poses(model, 5, motion_share=1.5)
 
 
-def test_a_motion_database_holds_poses_near_running_and_sitting(model, motions):
+def test_a_motion_database_holds_poses_near_running_and_sitting(model, motions, pooled):
     """`build-posedb --motion-share 1` (here 2500 poses: every motion frame and some varied ones)
     covers running and sitting, which the shipped database of named-pose variations does not."""
     db = build_posedb(model, default_poses(model, 2500, seed=0, motion_share=1.0),
