@@ -153,13 +153,9 @@ def test_backward_iterations_below_one_are_refused(tmp_path):
     assert list(tmp_path.iterdir()) == []
 
 
-def test_personalize_command_fits_tracks_and_exports(computed, model, sampler, tmp_path):
+def test_personalize_command_fits_tracks_and_exports(computed, model, pair, tmp_path):
     """The whole chain through the operators: a synthetic front/back pair, the fit, the sequence
     tracked onto the new rig, an FBX export and the .blend."""
-    from core.synth.render import synth_command
-
-    pair = tmp_path / "pair"
-    synth_command(11, "both", "scan", "kinect1", 2.7, "kinect1", pair, seed=2, model=model, sampler=sampler)
     out = tmp_path / "out"
     r = run_batch("personalize", "--front", pair / "front.png", "--back", pair / "back.png", "--intrinsics",
                   pair / "intrinsics.json", "--person-out", out / "person", "--track", computed / "seq",

@@ -253,16 +253,6 @@ def check_round_trip(out: dict) -> None:
     assert not out["package_left"]
 
 
-@pytest.fixture(scope="module")
-def pair(model, sampler, tmp_path_factory) -> Path:
-    """A synthetic front/back depth pair of held-out body 11, made with the repository's core."""
-    from core.synth.render import synth_command
-
-    d = tmp_path_factory.mktemp("pair")
-    synth_command(11, "both", "scan", "kinect1", 2.7, "kinect1", d, seed=2, model=model, sampler=sampler)
-    return d
-
-
 def test_extension_installs_enables_runs_and_uninstalls(tmp_path, pair):
     zip_path = build(tmp_path, "--no-wheels")
     with zipfile.ZipFile(zip_path) as zf:

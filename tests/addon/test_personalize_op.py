@@ -13,7 +13,6 @@ bpy = pytest.importorskip("bpy")
 from core.io.camera import load_intrinsics
 from core.io.depth import read_depth, write_depth_png
 from core.body.person import load_person
-from core.synth.render import synth_command
 from repo_package import repo_module  # noqa: E402
 from support import ProgressGate  # noqa: E402
 from ui_standins import ESC, TIMER, StandIns, evaluated_vertices  # noqa: E402
@@ -26,13 +25,6 @@ KINDS = ("objects", "meshes", "armatures", "collections", "actions", "materials"
 
 def scene_state() -> dict:
     return {k: sorted(getattr(bpy.data, k).keys()) for k in KINDS}
-
-
-@pytest.fixture(scope="module")
-def pair(model, sampler, tmp_path_factory):
-    d = tmp_path_factory.mktemp("pair")
-    synth_command(11, "both", "scan", "kinect1", 2.7, "kinect1", d, seed=2, model=model, sampler=sampler)
-    return d
 
 
 @pytest.fixture(scope="module")
