@@ -239,7 +239,7 @@ def test_tracker_follows_a_slow_motion(model, body):
 
 
 @pytest.mark.shared_data
-def test_track_command_writes_track_json_and_bvh(model, sampler, tmp_path):
+def test_track_command_writes_track_json_and_bvh(model, sampler, tmp_path, capsys):
     """synth-sequence (a CMU walk, 12 frames, 320x240) -> track -> track.json and track.bvh that
     other tools can read; the joints settle near the truth after the first frames."""
     import json
@@ -281,10 +281,13 @@ def test_track_command_writes_track_json_and_bvh(model, sampler, tmp_path):
     done = json.loads(r.stdout)
     assert track["backward_pass"]["frames_revised"] == done["frames_revised"]
     assert sum(f["hypothesis"] in ("backward", "refined") for f in track["frames"]) == done["frames_revised"]
-    r = subprocess.run([sys.executable, "-m", "core", "track", "--sequence", str(seq), "--person",
-                        str(tmp_path / "person" / "person.json"), "--no-backward", "--out", str(tmp_path / "fwd")],
-                       cwd=REPO, capture_output=True, text=True)
-    assert r.returncode == 0, r.stderr
+    # the further options through the same entry point in this process: a subprocess each would
+    # repeat the start-up (imports, model, pose database) that the run above has covered
+    from core.app.cli import main
+
+    person = str(tmp_path / "person" / "person.json")
+    assert main(["track", "--sequence", str(seq), "--person", person, "--no-backward",
+                 "--out", str(tmp_path / "fwd")]) == 0
     forward = json.loads((tmp_path / "fwd" / "track.json").read_text())
     assert forward["backward_pass"] == {"frames_revised": 0, "seconds": 0.0, "iterations": 0,
                                         "smoothing_sigma_frames": 0.0}
@@ -292,15 +295,14 @@ def test_track_command_writes_track_json_and_bvh(model, sampler, tmp_path):
     assert track["backward_pass"]["iterations"] == Tracker.revisit_iterations == 12
     assert all(f["hypothesis"] not in ("backward", "refined") for f in forward["frames"])
     # a quicker backward pass on request; a count below 1 is refused before anything runs
-    r = subprocess.run([sys.executable, "-m", "core", "track", "--sequence", str(seq), "--person",
-                        str(tmp_path / "person" / "person.json"), "--backward-iterations", "3", "--out",
-                        str(tmp_path / "quick")], cwd=REPO, capture_output=True, text=True)
-    assert r.returncode == 0, r.stderr
+    assert main(["track", "--sequence", str(seq), "--person", person, "--backward-iterations", "3",
+                 "--out", str(tmp_path / "quick")]) == 0
     assert json.loads((tmp_path / "quick" / "track.json").read_text())["backward_pass"]["iterations"] == 3
-    r = subprocess.run([sys.executable, "-m", "core", "track", "--sequence", str(seq), "--person",
-                        str(tmp_path / "person" / "person.json"), "--backward-iterations", "0", "--out",
-                        str(tmp_path / "zero")], cwd=REPO, capture_output=True, text=True)
-    assert r.returncode == 2 and "--backward-iterations: must be at least 1, got 0" in r.stderr
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as stop:
+        main(["track", "--sequence", str(seq), "--person", person, "--backward-iterations", "0",
+              "--out", str(tmp_path / "zero")])
+    assert stop.value.code == 2 and "--backward-iterations: must be at least 1, got 0" in capsys.readouterr().err
     assert not (tmp_path / "zero").exists()
 
 
