@@ -146,6 +146,16 @@ def _cli(*args):
     return subprocess.run([sys.executable, "-m", "core", *args], cwd=REPO, capture_output=True, text=True)
 
 
+def _main(capsys, *args) -> tuple[int, str]:
+    """`python -m core ARGS` in this process (core.app.cli.main): (exit status, stderr). The
+    entry point itself is run as a subprocess by the test above."""
+    from core.app.cli import main
+
+    capsys.readouterr()
+    code = main([str(a) for a in args])
+    return code, capsys.readouterr().err
+
+
 def test_cli_writes_person_json_and_rest_obj(model, pairs, tmp_path):
     d, truth, _ = pairs["clean"]
     out = tmp_path / "out"
@@ -178,7 +188,7 @@ def _two_people(depth):
     return out
 
 
-def test_cli_bad_inputs_give_one_clear_line_and_write_nothing(pairs, tmp_path):
+def test_cli_bad_inputs_give_one_clear_line_and_write_nothing(pairs, tmp_path, capsys):
     d, _, _ = pairs["noisy"]
     intr = str(d / "intrinsics.json")
     depth = read_depth(d / "front.png", load_intrinsics(intr))
@@ -198,19 +208,19 @@ def test_cli_bad_inputs_give_one_clear_line_and_write_nothing(pairs, tmp_path):
     }
     for name, words in cases.items():
         out = tmp_path / f"out_{name}"
-        r = _cli("personalize", "--front", str(tmp_path / name), "--intrinsics", intr, "--out", str(out))
-        assert r.returncode == 2, (name, r.stderr)
-        last = r.stderr.strip().splitlines()[-1]
-        assert last.startswith("error:") and name in last and "Traceback" not in r.stderr, (name, r.stderr)
-        assert words.lower() in r.stderr.lower(), (name, r.stderr)
+        code, err = _main(capsys, "personalize", "--front", tmp_path / name, "--intrinsics", intr, "--out", out)
+        assert code == 2, (name, err)
+        last = err.strip().splitlines()[-1]
+        assert last.startswith("error:") and name in last and "Traceback" not in err, (name, err)
+        assert words.lower() in err.lower(), (name, err)
         assert not (out / "person.json").exists()
     # a pixel on one of the two people makes the same image work
-    r = _cli("personalize", "--front", str(tmp_path / "two.png"), "--intrinsics", intr, "--front-pixel",
-             "150", "240", "--out", str(tmp_path / "out_two_pixel"))
-    assert r.returncode == 0, r.stderr
-    r = _cli("personalize", "--front", str(d / "front.png"), "--intrinsics", str(tmp_path / "nope.json"),
-             "--out", str(tmp_path / "o"))
-    assert r.returncode == 2 and "nope.json" in r.stderr
+    code, err = _main(capsys, "personalize", "--front", tmp_path / "two.png", "--intrinsics", intr,
+                      "--front-pixel", "150", "240", "--out", tmp_path / "out_two_pixel")
+    assert code == 0, err
+    code, err = _main(capsys, "personalize", "--front", d / "front.png", "--intrinsics", tmp_path / "nope.json",
+                      "--out", tmp_path / "o")
+    assert code == 2 and "nope.json" in err
 
 
 @pytest.mark.shared_data
