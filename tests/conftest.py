@@ -5,7 +5,21 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from support import SHARED_DATA
+from support import REPO, SHARED_DATA
+
+
+def pytest_configure(config):
+    """Under pytest-xdist, this process only collects the workers' reports. A warning a worker
+    reports is rebuilt here from its category's module, and the add-on's tests import the
+    repository as the package `scan_to_rig` (tests/repo_package.py): make that name importable
+    here too, without running the extension's __init__ (which needs bpy)."""
+    if getattr(config, "workerinput", None) is None and config.getoption("numprocesses", None):
+        import sys
+        import types
+
+        package = types.ModuleType("scan_to_rig")
+        package.__path__ = [str(REPO)]
+        sys.modules.setdefault("scan_to_rig", package)
 
 
 def pytest_collection_modifyitems(config, items):

@@ -324,7 +324,8 @@ def test_a_corrupt_frame_is_skipped_and_left_as_a_gap(registered, model, shape, 
     motion has a gap there, and the rig's info says which frame and why."""
     bpy.ops.wm.read_factory_settings(use_empty=True)
     arm = new_rig(model, shape, "Gappy").armature
-    assert bpy.ops.scan_to_rig.track(sequence=str(bad_sequences / "garbled"), use_posedb=False) == {"FINISHED"}
+    with pytest.warns(track.TrackWarning, match="frame 5 skipped: .*frame_00005.png"):
+        assert bpy.ops.scan_to_rig.track(sequence=str(bad_sequences / "garbled"), use_posedb=False) == {"FINISHED"}
     info = rig.rig_info(arm)["motion"]
     assert info["frame_indices"] == [i for i in range(N_FRAMES) if i != 5]
     assert [s["index"] for s in info["skipped"]] == [5] and "frame_00005.png" in info["skipped"][0]["reason"]
