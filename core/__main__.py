@@ -1,4 +1,4 @@
-"""`python -m core ...`: the command line of Scan to Rig (see core/cli.py)."""
+"""`python -m core ...`: the command line of Scan to Rig (see core/app/cli.py)."""
 import sys
 
 from .app.cli import main

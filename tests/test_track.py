@@ -263,7 +263,8 @@ def test_tracker_follows_a_slow_motion(model, body, backend):
     assert max(errors) < 40.0
 
 
-def test_track_command_writes_track_json_and_bvh(model, sampler, tmp_path):
+@pytest.mark.shared_data
+def test_track_command_writes_track_json_and_bvh(model, sampler, tmp_path, capsys):
     """synth-sequence (a CMU walk, 12 frames, 320x240) -> track -> track.json and track.bvh that
     other tools can read; the joints settle near the truth after the first frames."""
     import json
@@ -305,10 +306,13 @@ def test_track_command_writes_track_json_and_bvh(model, sampler, tmp_path):
     done = json.loads(r.stdout)
     assert track["backward_pass"]["frames_revised"] == done["frames_revised"]
     assert sum(f["hypothesis"] in ("backward", "refined") for f in track["frames"]) == done["frames_revised"]
-    r = subprocess.run([sys.executable, "-m", "core", "track", "--sequence", str(seq), "--person",
-                        str(tmp_path / "person" / "person.json"), "--no-backward", "--out", str(tmp_path / "fwd")],
-                       cwd=REPO, capture_output=True, text=True)
-    assert r.returncode == 0, r.stderr
+    # the further options through the same entry point in this process: a subprocess each would
+    # repeat the start-up (imports, model, pose database) that the run above has covered
+    from core.app.cli import main
+
+    person = str(tmp_path / "person" / "person.json")
+    assert main(["track", "--sequence", str(seq), "--person", person, "--no-backward",
+                 "--out", str(tmp_path / "fwd")]) == 0
     forward = json.loads((tmp_path / "fwd" / "track.json").read_text())
     assert forward["backward_pass"] == {"frames_revised": 0, "seconds": 0.0, "iterations": 0,
                                         "smoothing_sigma_frames": 0.0}
@@ -316,15 +320,14 @@ def test_track_command_writes_track_json_and_bvh(model, sampler, tmp_path):
     assert track["backward_pass"]["iterations"] == TrackerSettings.revisit_iterations == 12
     assert all(f["hypothesis"] not in ("backward", "refined") for f in forward["frames"])
     # a quicker backward pass on request; a count below 1 is refused before anything runs
-    r = subprocess.run([sys.executable, "-m", "core", "track", "--sequence", str(seq), "--person",
-                        str(tmp_path / "person" / "person.json"), "--backward-iterations", "3", "--out",
-                        str(tmp_path / "quick")], cwd=REPO, capture_output=True, text=True)
-    assert r.returncode == 0, r.stderr
+    assert main(["track", "--sequence", str(seq), "--person", person, "--backward-iterations", "3",
+                 "--out", str(tmp_path / "quick")]) == 0
     assert json.loads((tmp_path / "quick" / "track.json").read_text())["backward_pass"]["iterations"] == 3
-    r = subprocess.run([sys.executable, "-m", "core", "track", "--sequence", str(seq), "--person",
-                        str(tmp_path / "person" / "person.json"), "--backward-iterations", "0", "--out",
-                        str(tmp_path / "zero")], cwd=REPO, capture_output=True, text=True)
-    assert r.returncode == 2 and "--backward-iterations: must be at least 1, got 0" in r.stderr
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as stop:
+        main(["track", "--sequence", str(seq), "--person", person, "--backward-iterations", "0",
+              "--out", str(tmp_path / "zero")])
+    assert stop.value.code == 2 and "--backward-iterations: must be at least 1, got 0" in capsys.readouterr().err
     assert not (tmp_path / "zero").exists()
 
 
@@ -573,6 +576,7 @@ def _errors(frames, true_joints) -> np.ndarray:
     return np.array([1000 * np.linalg.norm(f.joints - true_joints[f.index], axis=1).mean() for f in frames])
 
 
+@pytest.mark.shared_data
 def test_tracker_follows_a_cmu_walk(model, walk, backend):
     """With the shipped database, the walk is followed: after the first few frames (the first
     frame starts from scratch) the mean joint error stays low, every frame is tracked, and the
@@ -619,6 +623,7 @@ def test_compiled_icp_iteration_matches_the_numpy_one(model, body):
     assert np.abs(pose_a - start).max() > 0.01               # the fit moved
 
 
+@pytest.mark.shared_data
 def test_compiled_kernels_track_as_the_numpy_ones(model, walk):
     """With and without numba the tracker (look-ups and searches included) follows the walk
     to the same joints: the compiled kernels change the speed, not the result."""
@@ -634,6 +639,7 @@ def test_compiled_kernels_track_as_the_numpy_ones(model, walk):
     assert gap < 1e-4, f"joints {gap * 1000:.3f} mm apart"
 
 
+@pytest.mark.shared_data
 def test_database_only_baseline_tracks_each_frame_on_its_own(model, walk):
     """The benchmark's database-only baseline: every frame from database poses alone (no
     previous pose), so every winner is a database entry; it finds the person's rough pose but is
@@ -673,6 +679,7 @@ def side_step(model, sampler, tmp_path_factory):
     return read_sequence(out), read_truth(out), shape
 
 
+@pytest.mark.shared_data
 def test_a_sideways_jump_is_followed_at_once(model, side_step):
     """Frames 10..24 dropped: the person jumps 0.45 m sideways between two frames. The root's
     prediction follows the person's points (`Tracker.follow_centroid`), so both the full tracker
@@ -760,6 +767,7 @@ def test_the_backward_pass_mends_the_frames_after_a_jump_from_the_later_ones(mod
     assert (whole[:, 1] < whole[:, 0]).all()
 
 
+@pytest.mark.shared_data
 def test_a_stop_in_the_backward_pass_keeps_the_forward_poses_it_had_not_reached(model, walk):
     """progress() returning True in the backward pass ends the run: every frame is returned, the
     frames the pass had not reached with their forward poses, and the smoothing (which needs the
@@ -843,6 +851,7 @@ def sit_jump(model, sampler, tmp_path_factory):
 NEAR_MM = 110.0        # a tracker this near the sitter (mean joint error) has found it
 
 
+@pytest.mark.shared_data
 def test_a_person_who_sat_down_during_dropped_frames_is_found_by_the_search(model, sit_jump):
     """After the jump the person is sitting down: far from the standing pose the local fit
     starts from, out of reach of its gated correspondences, and of every standing hypothesis.
@@ -881,6 +890,7 @@ def test_a_person_who_sat_down_during_dropped_frames_is_found_by_the_search(mode
     assert np.median(near) < NEAR_MM
 
 
+@pytest.mark.shared_data
 def test_tracked_bvh_rereads_to_the_tracked_joints(model, walk, tmp_path):
     """track.bvh, read back and posed by a standard BVH player (our reader's world positions),
     puts every joint where track.json says it is (camera coordinates)."""
@@ -904,6 +914,7 @@ def test_tracked_bvh_rereads_to_the_tracked_joints(model, walk, tmp_path):
     assert np.abs(cam - written).max() < 1e-3                    # BVH decimals and JSON rounding
 
 
+@pytest.mark.shared_data
 def test_bad_frames_are_skipped_with_a_warning(model, walk, tmp_path):
     """A folder sequence with an empty frame, a frame of only a far wall (nobody in it) and a
     frame whose file vanished after the sequence was read: those three are skipped with a

@@ -832,7 +832,7 @@ def cmd_batch(args) -> int:
 
 
 def add_batch_parser(sub) -> argparse.ArgumentParser:
-    """Add the `batch` subcommand to an argparse subparsers object (core/cli.py build_parser)."""
+    """Add the `batch` subcommand to an argparse subparsers object (core/app/cli.py build_parser)."""
     ba = sub.add_parser(
         "batch", help="personalize (or track) every input under a folder, in parallel processes or on Dask",
         description="Find every front/back pair folder (front.png [back.png] intrinsics.json) and full scan "

@@ -47,7 +47,7 @@ def cmd_info(args) -> int:
 
 def cmd_main(args) -> int:
     """The main job: personalize the pair, track the sequence, build the Blender scene and its
-    exports, write the report (core/mainjob.py). Defaults: the inputs in sample_scans/."""
+    exports, write the report (core/app/mainjob.py). Defaults: the inputs in sample_scans/."""
     from .mainjob import MainInputs, run_main, sample_inputs
     from ..body.model import DEFAULT_MODEL, save_model
 
