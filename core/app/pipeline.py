@@ -160,7 +160,8 @@ class PersonalizeRequest:
     units (the add-on's mesh object), recorded in person.json as `scan_label`. intrinsics: JSON
     of the depth camera (None: the `camera` preset, see core.io.camera.PRESETS); front_pixel /
     back_pixel: (u, v) on the person when several are in view; model: body model file (None: the
-    shipped one); out: folder for person.json and rest.obj (None: not written)."""
+    shipped one); out: folder for person.json, rest.obj and measurements.json / .csv (None: not
+    written)."""
 
     front: str | Path | None = None
     back: str | Path | None = None
@@ -200,7 +201,8 @@ class PersonalizeRequest:
 @dataclass
 class PersonalizeResult:
     """A finished personalization. person: the Person (shape, views, fit statistics, inputs);
-    person_json / rest_obj: the files written (None when request.out was None); height_m;
+    person_json / rest_obj / measurements_json / measurements_csv: the files written (None when
+    request.out was None); height_m;
     residual_median_mm; seconds (the fit's); truncated: the views whose person the image border
     cuts; view / pose (3 + D,) / points (N, 3, model frame, m): the first view, its pose and its
     points; model / model_path: the body model used."""
@@ -217,6 +219,8 @@ class PersonalizeResult:
     view: str
     pose: np.ndarray
     points: np.ndarray
+    measurements_json: Path | None = None
+    measurements_csv: Path | None = None
 
     @property
     def stats(self) -> dict:
@@ -228,11 +232,13 @@ class PersonalizeResult:
 
     @property
     def written(self) -> tuple:
-        return (self.person_json, self.rest_obj) if self.person_json is not None else ()
+        return (self.person_json, self.rest_obj, self.measurements_json, self.measurements_csv) \
+            if self.person_json is not None else ()
 
 
 def personalize_job(request: PersonalizeRequest, progress=None, cancel=None) -> PersonalizeResult:
-    """Fit the person of `request` and write person.json / rest.obj into request.out."""
+    """Fit the person of `request` and write person.json / rest.obj and measurements.json / .csv
+    (core.fit.measure_files) into request.out."""
     from ..body.model import DEFAULT_MODEL
     from ..body.person import fit_document, person_from_document, write_document
     from ..fit import personalize as fitting
@@ -272,16 +278,33 @@ def personalize_job(request: PersonalizeRequest, progress=None, cancel=None) -> 
         truncated = [name for name, seg in fit.stats.get("segmentation", {}).items()
                      if isinstance(seg, dict) and seg.get("truncated")]
         doc = fit_document(model, model_path, fit, inputs)
-        person_json = rest_obj = None
+        person_json = rest_obj = measurements_json = measurements_csv = None
         if out is not None:
-            person_json, rest_obj = write_document(out, model, doc)
+            measurements_json, measurements_csv = _write_measurements(out, model, fit.shape)
+            try:
+                person_json, rest_obj = write_document(out, model, doc)
+            except BaseException:
+                # person.json is written last and marks a complete output: none, no measurements
+                for p in (measurements_json, measurements_csv):
+                    with contextlib.suppress(OSError):
+                        p.unlink()
+                raise
     person = person_from_document(doc)
     view = fit.views[0]
     return PersonalizeResult(person=person, model=model, model_path=model_path, person_json=person_json,
                              rest_obj=rest_obj, height_m=round(model.height(fit.shape), 4),
                              residual_median_mm=fit.stats["residual_median_mm"], seconds=fit.stats["seconds"],
                              truncated=truncated, view=view.name, pose=np.asarray(fit.poses[0], float),
-                             points=np.asarray(view.points))
+                             points=np.asarray(view.points), measurements_json=measurements_json,
+                             measurements_csv=measurements_csv)
+
+
+def _write_measurements(out: Path, model, shape) -> tuple[Path, Path]:
+    """out/measurements.json and .csv (core.fit.measure_files) of the fitted rest body."""
+    from ..fit.measure import measure_body
+    from ..fit.measure_files import write_measurements
+
+    return write_measurements(out, measure_body(model, model.rest_vertices(shape)))
 
 
 # --- track ------------------------------------------------------------------------------------

@@ -43,6 +43,19 @@ MEASUREMENTS = {
     "arm_length": "arm length (shoulder to wrist)",
 }
 
+# name -> one line saying how it is taken (the module docstring has the details); written with
+# the values into measurements.json / .csv
+DEFINITIONS = {
+    "height": "top of the head minus the soles (the lowest point) of the rest mesh",
+    "chest": "largest tape girth (convex hull of the trunk's horizontal section, arms left out) "
+             "between mid-spine and the armpits",
+    "waist": "smallest tape girth of the trunk between the LowerBack and Spine1 joints",
+    "hip": "largest tape girth between the crotch and 2 cm above the Hips joint (around both legs)",
+    "inseam": "crotch (lowest mid-plane vertex below the Hips joint) to the floor",
+    "shoulder_width": "distance between the two shoulder joints (LeftArm and RightArm heads)",
+    "arm_length": "shoulder joint to elbow to wrist (LeftArm, LeftForeArm, LeftHand heads), mean of both sides",
+}
+
 
 def section_points(vertices: np.ndarray, edges: np.ndarray, z: float) -> np.ndarray:
     """Points (N, 2) (x, y) where the mesh edges (E, 2) (vertex index pairs into vertices (V, 3))
