@@ -1,5 +1,6 @@
 """UI: the 3D viewport sidebar tab "Personalize": the inputs and the Personalize button, the
-shape sliders of the active rig, tracking a depth sequence onto the rig, and exporting it."""
+active rig's measurements (cm) and shape sliders, tracking a depth sequence onto the rig, and
+exporting it."""
 from __future__ import annotations
 
 import bpy
@@ -59,6 +60,13 @@ class VIEW3D_PT_scan_to_rig_shape(_Sidebar, bpy.types.Panel):
         fit = info.get("fit", {})
         if "residual_median_mm" in fit:
             layout.label(text=f"Fit residual median {fit['residual_median_mm']:.1f} mm")
+        measurements = rig.rig_measurements(arm)
+        if measurements:
+            box = layout.box()
+            box.label(text="Measurements")
+            col = box.column(align=True)
+            for name, metres in measurements.items():
+                col.label(text=f"{name.replace('_', ' ').capitalize()}: {100 * metres:.1f} cm")
         col = layout.column(align=True)
         for item in arm.scan_to_rig_shape:
             col.prop(item, "value", text=item.name, slider=True)

@@ -8,6 +8,10 @@
   one vertex group per bone holding the model's skin weights;
 - optionally the depth points (role "points"): a mesh of vertices only, in the model frame.
 
+The armature object also carries the fitted body's measurements (core.fit.measure), metres, one
+custom property each: `scan_to_rig_height_m`, `scan_to_rig_chest_m`, ... (see set_measurements);
+they are those of the shape the rig was built with (the shape sliders do not change them).
+
 The model frame is Blender's world frame (metres, Z up, the person faces -Y); every object has the
 identity transform unless `matrix_world` places the model frame elsewhere (a scan object's frame).
 Bone data, pose channels and mesh vertices are always in the model frame (armature space).
@@ -22,11 +26,13 @@ from dataclasses import dataclass
 import bpy
 import numpy as np
 
+from ..core.fit.measure import MEASUREMENTS, measure_body
 from . import posing
 
 INFO_KEY = "scan_to_rig"           # custom property: dict of the person's data
 ROLE_KEY = "scan_to_rig_role"      # custom property on each object: "armature", "body", "points"
 INFO_VERSION = 1
+MEASUREMENT_KEY = "scan_to_rig_{}_m"   # custom property on the armature: one measurement, metres
 
 
 @dataclass
@@ -255,6 +261,7 @@ def build_person_rig(model, shape, pose=None, *, name: str = "Person", points=No
                 "pose": [float(x) for x in (model.zero_pose() if pose is None else pose)]}
         data.update(idprop_safe(info or {}))
         arm_obj[INFO_KEY] = data
+        set_measurements(arm_obj, model, shape)
         # the collection points to its armature and holds what never changes (no shape: the
         # sliders change the armature's copy)
         coll[INFO_KEY] = {"armature": arm_obj,
@@ -277,6 +284,24 @@ def build_person_rig(model, shape, pose=None, *, name: str = "Person", points=No
         remove_ids(created)
         raise
     return PersonRig(collection=coll, armature=arm_obj, mesh=body, points=pts)
+
+
+def set_measurements(arm_obj, model, shape) -> dict:
+    """The body measurements of the rest body of `shape` (R,) (core.fit.measure.measure_body,
+    metres) as custom properties of the armature object, one per measurement:
+    `scan_to_rig_<name>_m` (e.g. scan_to_rig_height_m), in MEASUREMENTS' order; returns them."""
+    values = measure_body(model, model.rest_vertices(shape))
+    out = {}
+    for name in MEASUREMENTS:
+        out[name] = arm_obj[MEASUREMENT_KEY.format(name)] = float(values[name])
+    return out
+
+
+def rig_measurements(arm_obj) -> dict:
+    """{name: metres} of the measurements stored on the armature (set_measurements); the names
+    not stored are left out."""
+    return {name: float(arm_obj[MEASUREMENT_KEY.format(name)]) for name in MEASUREMENTS
+            if MEASUREMENT_KEY.format(name) in arm_obj}
 
 
 def idprop_safe(value):
