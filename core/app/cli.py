@@ -178,7 +178,7 @@ def cmd_personalize(args) -> int:
     from .pipeline import PersonalizeRequest, personalize_job
 
     if not args.scan and not args.front:
-        raise ScanToRigError("give --front (and --back) depth images, or --scan FILE")
+        raise ScanToRigError("give --front (and --back) depth images or point clouds, or --scan FILE")
     request = request_from_args(PersonalizeRequest, args)
     bar, progress = _progress_bar("personalize")
     try:
@@ -308,14 +308,21 @@ def build_parser() -> argparse.ArgumentParser:
     pe = sub.add_parser("personalize", help="fit a personal body to two depth images or a full scan",
                         description="Estimate the person's shape (and a pose per view) from a front and a back "
                                     "depth image, one view, or a full scan; writes DIR/person.json and DIR/rest.obj.")
-    pe.add_argument("--front", metavar="F", help="front depth image (16-bit PNG in mm, .npy or .npz)")
-    pe.add_argument("--back", metavar="B", help="back depth image (the person turned around)")
+    pe.add_argument("--front", metavar="F",
+                    help="front view: a depth image (16-bit PNG in mm, .npy or .npz) or a point cloud in the "
+                         "camera's frame (.ply, .pcd organized or not, .xyz; an unorganized one is rendered with "
+                         "--intrinsics or a camera chosen from the cloud)")
+    pe.add_argument("--back", metavar="B", help="back view, as --front (the person turned around)")
     pe.add_argument("--scan", metavar="FILE", help="full scan instead: mesh (OBJ/PLY/glTF) or point cloud (PLY/PCD/OBJ)")
     pe.add_argument("--intrinsics", metavar="J", help="intrinsics JSON (default: the --camera preset)")
     pe.add_argument("--camera", default="kinect1",
                     help=f"camera preset when there is no --intrinsics: {presets} (default kinect1)")
     pe.add_argument("--front-pixel", type=int, nargs=2, metavar=("U", "V"), help="a pixel on the person in the front image")
     pe.add_argument("--back-pixel", type=int, nargs=2, metavar=("U", "V"), help="a pixel on the person in the back image")
+    pe.add_argument("--front-point", type=float, nargs=3, metavar=("X", "Y", "Z"),
+                    help="instead of --front-pixel: a point on the person (camera frame, m), e.g. picked in a viewer")
+    pe.add_argument("--back-point", type=float, nargs=3, metavar=("X", "Y", "Z"),
+                    help="instead of --back-pixel: a point on the person in the back view")
     pe.add_argument("--model", metavar="M", help="body model file (default: the shipped model)")
     pe.add_argument("--out", required=True, metavar="DIR", help="folder for person.json and rest.obj (created)")
     pe.set_defaults(func=cmd_personalize)

@@ -155,11 +155,13 @@ class PersonalizeRequest:
     """What to personalize from and where to write it (paths may be str or Path; '' counts as
     not given).
 
-    front / back: depth images (16-bit PNG in mm, .npy, .npz); or scan: a mesh or point cloud
-    file; or scan_points (N, 3) with optional scan_faces (F, 3): a scan given as arrays in its own
+    front / back: depth images (16-bit PNG in mm, .npy, .npz) or point clouds (.ply, .pcd, .xyz:
+    see core.io.views); or scan: a mesh or point cloud file of a whole body; or scan_points (N, 3) with optional scan_faces (F, 3): a scan given as arrays in its own
     units (the add-on's mesh object), recorded in person.json as `scan_label`. intrinsics: JSON
-    of the depth camera (None: the `camera` preset, see core.io.camera.PRESETS); front_pixel /
-    back_pixel: (u, v) on the person when several are in view; model: body model file (None: the
+    of the depth camera (None: the `camera` preset, see core.io.camera.PRESETS; an unorganized
+    cloud is rendered with it when given, else with a camera chosen from the cloud); front_pixel /
+    back_pixel: (u, v) on the person when several are in view; front_point / back_point: (x, y, z)
+    (camera frame, m) instead; model: body model file (None: the
     shipped one); out: folder for person.json and rest.obj (None: not written)."""
 
     front: str | Path | None = None
@@ -169,6 +171,8 @@ class PersonalizeRequest:
     camera: str = "kinect1"
     front_pixel: tuple | None = None
     back_pixel: tuple | None = None
+    front_point: tuple | None = None
+    back_point: tuple | None = None
     model: str | Path | None = None
     out: str | Path | None = None
     scan_points: np.ndarray | None = field(default=None, repr=False)
@@ -247,8 +251,10 @@ def personalize_job(request: PersonalizeRequest, progress=None, cancel=None) -> 
             if request.source == "depth":
                 camera = load_intrinsics(request.intrinsics) if request.intrinsics else Camera.preset(request.camera)
                 pixels = tuple(tuple(p) if p is not None else None for p in (request.front_pixel, request.back_pixel))
+                points = tuple(tuple(p) if p is not None else None for p in (request.front_point, request.back_point))
                 fit = fitting.personalize_depth(model, request.front, _path(request.back), camera, pixels,
-                                                progress=stop)
+                                                progress=stop, points=points,
+                                                cloud_camera=camera if request.intrinsics else None)
                 inputs = {"front": str(request.front), "back": str(request.back) if request.back else None,
                           "intrinsics": str(request.intrinsics) if request.intrinsics else f"preset:{request.camera}"}
             elif request.source == "scan":

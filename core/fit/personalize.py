@@ -456,17 +456,37 @@ def fit_statistics(model: BodyModel, shape, poses, views, max_points: int = 1000
 # --- from files ----------------------------------------------------------------------------
 
 def view_from_depth(model: BodyModel, path, camera: Camera, name: str, initial_pose: np.ndarray,
-                    pixel=None, far: float = 6.0, frame: np.ndarray | None = None, shape=None):
-    """Read a depth image, segment the person, align it: (ViewData, Segmentation, own alignment).
+                    pixel=None, far: float = 6.0, frame: np.ndarray | None = None, shape=None,
+                    point=None, cloud_camera: Camera | None = None):
+    """Read a view (a depth image, or a point cloud: see `core.io.views.read_view`), segment the
+    person, align it: (ViewData, Segmentation, own alignment).
 
-    frame: a cam_from_model to express the points in (the first view's, so that all views share
-    one frame); by default the view's own alignment."""
-    from ..io.depth import read_depth
+    pixel (u, v) or point (x, y, z) (camera frame, m; used when pixel is None): on the person when
+    several are in view. cloud_camera: the camera to render an unorganized cloud with (None: one
+    chosen from the cloud). frame: a cam_from_model to express the points in (the first view's,
+    so that all views share one frame); by default the view's own alignment."""
+    from ..io.views import read_view
 
-    depth = read_depth(path, camera)
-    points = camera.unproject(depth)
-    return view_from_points(model, points, depth > 0, camera, name, initial_pose, pixel, far, frame,
+    grid = read_view(path, camera, cloud_camera)
+    if pixel is None and point is not None:
+        pixel = _pixel_of_point(grid, point, path)
+    return view_from_points(model, grid.points, grid.valid, grid.camera, name, initial_pose, pixel, far, frame,
                             source=path, shape=shape)
+
+
+def _pixel_of_point(grid, point, path) -> tuple[int, int]:
+    """The pixel (u, v) of the grid's valid point nearest to `point` (x, y, z)."""
+    from ..errors import InputError
+
+    point = np.asarray(point, dtype=np.float64)
+    P = grid.points[grid.valid]
+    d = np.linalg.norm(P - point, axis=1)
+    i = int(np.argmin(d))
+    if d[i] > 0.1:
+        raise InputError(path, f"point ({', '.join(f'{c:g}' for c in point)}) is {d[i]:.2f} m from the "
+                               f"nearest point of the view: give a point on the person (camera frame, m)")
+    v, u = np.argwhere(grid.valid)[i]
+    return int(u), int(v)
 
 
 def view_from_points(model: BodyModel, points: np.ndarray, valid: np.ndarray, camera: Camera, name: str,
@@ -498,26 +518,29 @@ def view_from_segmentation(model: BodyModel, seg, camera: Camera, name: str, ini
 
 
 def personalize_depth(model: BodyModel, front, back, camera: Camera, pixels=(None, None),
-                      progress=None, **kw) -> PersonFit:
-    """Personalize from a front depth image and (optionally, None) a back one.
+                      progress=None, points=(None, None), cloud_camera: Camera | None = None,
+                      **kw) -> PersonFit:
+    """Personalize from a front view and (optionally, None) a back one: depth images or point
+    clouds (see `view_from_depth`); pixels / points: (u, v) / (x, y, z) on the person per view.
 
     The camera stays put between the two images, so both views share the front view's frame;
     the back view starts turned around and placed by its own alignment."""
     views, poses0, segs = [], [], []
     frame = None
     shape0 = None
-    for name, path, turn, pixel in (("front", front, 0.0, pixels[0]), ("back", back, np.pi, pixels[1])):
+    for name, path, turn, pixel, point in (("front", front, 0.0, pixels[0], points[0]),
+                                           ("back", back, np.pi, pixels[1], points[1])):
         if path is None:
             continue
         pose0 = turned_pose(model, turn)
         view, seg, own = view_from_depth(model, path, camera, name, pose0, pixel, frame=frame,
-                                         shape=shape0)
+                                         shape=shape0, point=point, cloud_camera=cloud_camera)
         stature = seg.top_above_floor_m
         if shape0 is None and stature is not None and "top" not in seg.cut_sides and 1.2 < stature < 2.3:
             # the first view that shows the head and the floor gives the height: start there
             shape0 = shape_for_height(model, stature + STATURE_BIAS)
             # align again to the body of that stature (the segmentation stays)
-            view, own = view_from_segmentation(model, seg, camera, name, pose0, frame=frame, shape=shape0)
+            view, own = view_from_segmentation(model, seg, view.camera, name, pose0, frame=frame, shape=shape0)
         if frame is None:
             frame = own
         else:   # start where this view's own alignment puts the body, in the shared frame

@@ -1,0 +1,168 @@
+"""Point clouds as personalize views (core/io/views.py): an unorganized cloud is rendered into a
+grid with a camera chosen from it (or the given --intrinsics), an organized one is used as it is."""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from core.app.pipeline import PersonalizeRequest, personalize_job
+from core.errors import InputError
+from core.io.camera import load_intrinsics
+from core.io.depth import read_depth
+from core.io.views import camera_for_cloud, read_view
+from support import REPO, SHARED_DATA
+
+PAIR = REPO / "sample_scans" / "pair"
+INTR = PAIR / "intrinsics.json"
+REAL = SHARED_DATA / "real" / "five_people.pcd"
+
+needs_pair = pytest.mark.skipif(not (PAIR / "front.png").exists(), reason="sample_scans/ is missing")
+
+
+def _pair_points(name: str) -> np.ndarray:
+    """The sample pair's depth image `name`, back-projected: (N, 3) camera frame, metres."""
+    cam = load_intrinsics(INTR)
+    depth = read_depth(PAIR / f"{name}.png", cam)
+    return cam.unproject(depth)[depth > 0]
+
+
+def _write_ply(path, points: np.ndarray):
+    import trimesh
+
+    trimesh.PointCloud(points).export(path)
+    return path
+
+
+@pytest.fixture(scope="module")
+def cloud_pair(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("cloud_pair")
+    return {name: _write_ply(folder / f"{name}.ply", _pair_points(name)) for name in ("front", "back")}
+
+
+@pytest.fixture(scope="module")
+def depth_fit():
+    return personalize_job(PersonalizeRequest(front=PAIR / "front.png", back=PAIR / "back.png", intrinsics=INTR))
+
+
+def _vertex_error_mm(a, b) -> np.ndarray:
+    """Per-vertex distance (mm) between the rest bodies of two results."""
+    return 1000 * np.linalg.norm(a.model.rest_vertices(a.person.shape) - b.model.rest_vertices(b.person.shape), axis=1)
+
+
+@needs_pair
+def test_cloud_rendered_with_the_depth_camera_gives_the_depth_image_back(cloud_pair):
+    cam = load_intrinsics(INTR)
+    grid = read_view(cloud_pair["front"], cam, cloud_camera=cam)
+    depth = read_depth(PAIR / "front.png", cam)
+    assert grid.kind == "cloud"
+    assert np.array_equal(grid.valid, depth > 0)
+    assert np.allclose(grid.points, cam.unproject(depth), atol=1e-6)
+
+
+@needs_pair
+def test_camera_chosen_from_a_back_projected_cloud_has_its_focal_length(cloud_pair):
+    grid = read_view(cloud_pair["front"], load_intrinsics(INTR))
+    assert grid.camera.fx == pytest.approx(585.0, rel=1e-3)
+    # every point lands in a pixel of its own, none touches the border
+    assert grid.valid.sum() == len(_pair_points("front"))
+    assert not grid.valid[0].any() and not grid.valid[-1].any()
+    assert not grid.valid[:, 0].any() and not grid.valid[:, -1].any()
+
+
+@needs_pair
+def test_unorganized_ply_pair_fits_like_the_depth_images(cloud_pair, depth_fit):
+    # with the depth camera given, the cloud is the depth image again: the same fit
+    same = personalize_job(PersonalizeRequest(front=cloud_pair["front"], back=cloud_pair["back"], intrinsics=INTR))
+    assert _vertex_error_mm(same, depth_fit).max() < 0.5
+    # with a camera chosen from the cloud (a larger canvas): measured mean 8.2 mm, max 17.6 mm,
+    # height +2.2 mm, residual median 6.22 vs 6.20 mm
+    chosen = personalize_job(PersonalizeRequest(front=cloud_pair["front"], back=cloud_pair["back"]))
+    err = _vertex_error_mm(chosen, depth_fit)
+    assert err.mean() < 12.0 and err.max() < 25.0
+    assert abs(chosen.height_m - depth_fit.height_m) < 0.006
+    assert abs(chosen.residual_median_mm - depth_fit.residual_median_mm) < 0.5
+    assert chosen.truncated == []
+
+
+@needs_pair
+def test_xyz_and_unorganized_pcd_read_as_the_ply(cloud_pair, tmp_path):
+    cam = load_intrinsics(INTR)
+    points = _pair_points("front")
+    np.savetxt(tmp_path / "front.xyz", points, fmt="%.6f")
+    ply = read_view(cloud_pair["front"], cam)
+    xyz = read_view(tmp_path / "front.xyz", cam)
+    assert np.array_equal(ply.valid, xyz.valid) and np.allclose(ply.points, xyz.points, atol=2e-6)
+    pypcd4 = pytest.importorskip("pypcd4")
+    pypcd4.PointCloud.from_xyz_points(points.astype(np.float32)).save(tmp_path / "front.pcd")
+    pcd = read_view(tmp_path / "front.pcd", cam)
+    assert pcd.kind == "cloud" and np.array_equal(ply.valid, pcd.valid)
+
+
+def _cli(*args):
+    return subprocess.run([sys.executable, "-m", "core", *map(str, args)], cwd=REPO, capture_output=True, text=True)
+
+
+@pytest.mark.shared_data
+def test_real_organized_pcd_personalizes_from_the_command_line(tmp_path):
+    pytest.importorskip("pypcd4")
+    by_pixel = _cli("personalize", "--front", REAL, "--front-pixel", 528, 278, "--out", tmp_path / "pixel")
+    assert by_pixel.returncode == 0, by_pixel.stderr[-2000:]
+    assert "cut by the image border" in by_pixel.stderr          # the nearest person's feet
+    doc = json.loads(by_pixel.stdout)
+    # measured 1.824 m, residual median 13.6 mm (the person is seen from the back, fitted as front)
+    assert 1.6 < doc["height_m"] < 1.95 and doc["fit"]["residual_median_mm"] < 16.0
+    person = json.loads((tmp_path / "pixel" / "person.json").read_text())
+    assert person["inputs"]["front"] == str(REAL)
+    # the same person chosen by a point of the cloud
+    from core.io.depth import read_point_cloud
+
+    x, y, z = read_point_cloud(REAL).points[278 * 640 + 528]
+    by_point = _cli("personalize", "--front", REAL, "--front-point", x, y, z, "--out", tmp_path / "point")
+    assert by_point.returncode == 0, by_point.stderr[-2000:]
+    assert json.loads(by_point.stdout)["height_m"] == pytest.approx(doc["height_m"], abs=0.01)
+
+
+def _wall(n_u=300, n_v=200, z=3.0) -> np.ndarray:
+    u, v = np.meshgrid(np.linspace(-1.5, 1.5, n_u), np.linspace(-1.0, 1.0, n_v))
+    return np.stack([u.ravel(), v.ravel(), np.full(u.size, z)], axis=1)
+
+
+BAD_CLOUDS = {
+    "empty": (lambda p: p.write_text("# no points\n"), "empty point cloud"),
+    "too-few-points": (lambda p: np.savetxt(p, _wall()[:500]), "500 points: too few for a view of a person"),
+    "behind-the-camera": (lambda p: np.savetxt(p, _wall() * [1, 1, -1]), "in the depth camera's frame"),
+    "no-person": (lambda p: np.savetxt(p, _wall()), "nobody in view"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(BAD_CLOUDS))
+def test_bad_cloud_gives_one_clear_error_naming_the_file(case, tmp_path):
+    write, message = BAD_CLOUDS[case]
+    path = tmp_path / f"{case}.xyz"
+    write(path)
+    out = tmp_path / "out"
+    with pytest.raises(InputError, match=message) as e:
+        personalize_job(PersonalizeRequest(front=path, out=out))
+    assert str(e.value).startswith(f"{path}: ")
+    assert not out.exists()
+
+
+def test_bad_cloud_from_the_command_line(tmp_path):
+    path = tmp_path / "few.xyz"
+    np.savetxt(path, _wall()[:500])
+    run = _cli("personalize", "--front", path, "--out", tmp_path / "out")
+    assert run.returncode == 2
+    assert run.stderr.strip().splitlines()[-1].startswith(f"error: {path}: 500 points: too few")
+    assert not (tmp_path / "out").exists()
+
+
+def test_chosen_camera_sees_every_point_with_a_margin():
+    points = _wall(60, 40)
+    cam = camera_for_cloud(points)
+    uv = cam.project(points)
+    assert (uv[:, 0] > 0.1 * cam.width).all() and (uv[:, 0] < 0.9 * cam.width).all()
+    assert (uv[:, 1] > 0.1 * cam.height).all() and (uv[:, 1] < 0.9 * cam.height).all()
