@@ -344,10 +344,10 @@ def _progress_to(log: Callable[[str], None], step: float = 0.1):
 
 
 # Request fields each input fills in (from what discovery found, and OUT/<id>/), and those a batch
-# cannot set: one pixel on the person means nothing across many inputs.
+# cannot set: one pixel (or point) on the person means nothing across many inputs.
 PER_INPUT_FIELDS = {"personalize": ("front", "back", "scan", "intrinsics", "out"),
                     "track": ("sequence", "person", "intrinsics", "out")}
-NOT_IN_BATCH = ("front_pixel", "back_pixel", "pixel")
+NOT_IN_BATCH = ("front_pixel", "back_pixel", "front_point", "back_point", "pixel")
 
 
 def personalize_request(inp: BatchInput, settings: BatchSettings):
