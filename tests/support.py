@@ -70,3 +70,35 @@ class ProgressGate:
 
     def release(self) -> None:
         self._go.set()
+
+
+class PanelLayout:
+    """A stand-in for a Blender panel's `layout` that records what `draw` puts in it: ("prop",
+    name), ("operator", idname), ("label", text), and with `containers` also ("box",) etc. for
+    each column / row / box / split. `prop` checks that the property exists (a typo fails)."""
+
+    def __init__(self, log: list, containers: bool = False):
+        object.__setattr__(self, "log", log)
+        object.__setattr__(self, "containers", containers)
+
+    def __getattr__(self, name):
+        if name in ("column", "row", "box", "split"):
+            def make(*a, **k):
+                if self.containers:
+                    self.log.append((name,))
+                return PanelLayout(self.log, self.containers)
+            return make
+        raise AttributeError(name)
+
+    def __setattr__(self, name, value):      # panels set layout.use_property_split and the like
+        object.__setattr__(self, name, value)
+
+    def prop(self, data, name, **kw):
+        assert hasattr(data, name), name
+        self.log.append(("prop", name))
+
+    def operator(self, idname, **kw):
+        self.log.append(("operator", idname))
+
+    def label(self, text="", **kw):
+        self.log.append(("label", text))

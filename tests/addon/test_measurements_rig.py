@@ -14,6 +14,7 @@ from core.body.person import load_person
 from core.fit.measure import MEASUREMENTS, measure_body
 from core.fit.measure_files import read_measurements, read_measurements_csv
 from repo_package import repo_module  # noqa: E402
+from support import PanelLayout  # noqa: E402
 
 rig = repo_module("addon.rig")
 
@@ -71,34 +72,6 @@ def test_a_rig_built_without_a_fit_carries_them_too(registered, model):
     assert got["height"] != pytest.approx(measure_body(model, model.rest_vertices(None))["height"], abs=1e-3)
 
 
-class _Layout:
-    """Records what a panel draws (labels, props, operators, boxes)."""
-
-    def __init__(self, log):
-        self.log = log
-
-    def __getattr__(self, name):
-        if name in ("column", "row", "box", "split"):
-            def make(*a, **k):
-                self.log.append((name,))
-                return _Layout(self.log)
-            return make
-        raise AttributeError(name)
-
-    def __setattr__(self, name, value):
-        object.__setattr__(self, name, value)
-
-    def prop(self, data, name, **kw):
-        assert hasattr(data, name), name
-        self.log.append(("prop", name))
-
-    def operator(self, idname, **kw):
-        self.log.append(("operator", idname))
-
-    def label(self, text="", **kw):
-        self.log.append(("label", text))
-
-
 def test_the_shape_panel_shows_a_measurements_box(registered, model):
     panel = repo_module("addon.panel")
     bpy.ops.wm.read_factory_settings(use_empty=True)
@@ -106,7 +79,7 @@ def test_the_shape_panel_shows_a_measurements_box(registered, model):
     built = rig.build_person_rig(model, shape, name="Shown")
     bpy.context.view_layer.objects.active = built.mesh          # any of the rig's objects
     log = []
-    panel.VIEW3D_PT_scan_to_rig_shape.draw(types.SimpleNamespace(layout=_Layout(log)), bpy.context)
+    panel.VIEW3D_PT_scan_to_rig_shape.draw(types.SimpleNamespace(layout=PanelLayout(log, containers=True)), bpy.context)
     box = log.index(("box",))
     assert log[box + 1] == ("label", "Measurements")
     labels = [e[1] for e in log[box + 2:] if e[0] == "label"][: len(MEASUREMENTS)]

@@ -19,7 +19,7 @@ from core.body.person import write_person
 from core.synth.sequence import synth_sequence_command
 from core.body.poses import named_pose
 from repo_package import repo_module  # noqa: E402
-from support import ProgressGate  # noqa: E402
+from support import PanelLayout, ProgressGate  # noqa: E402
 from ui_standins import ESC, TIMER, StandIns, evaluated_vertices  # noqa: E402
 
 rig = repo_module("addon.rig")
@@ -334,31 +334,6 @@ def test_a_corrupt_frame_is_skipped_and_left_as_a_gap(registered, model, shape, 
     assert (bpy.context.scene.frame_start, bpy.context.scene.frame_end) == (1, N_FRAMES)
 
 
-class _Layout:
-    """Records what a panel draws; `prop` checks the property exists (a typo fails the test)."""
-
-    def __init__(self, log):
-        self.log = log
-
-    def __getattr__(self, name):
-        if name in ("column", "row", "box", "split"):
-            return lambda *a, **k: _Layout(self.log)
-        raise AttributeError(name)
-
-    def __setattr__(self, name, value):
-        object.__setattr__(self, name, value)
-
-    def prop(self, data, name, **kw):
-        assert hasattr(data, name), name
-        self.log.append(("prop", name))
-
-    def operator(self, idname, **kw):
-        self.log.append(("operator", idname))
-
-    def label(self, text="", **kw):
-        self.log.append(("label", text))
-
-
 def test_track_and_export_panels_draw(registered, model, shape):
     panel = repo_module("addon.panel")
     bpy.ops.wm.read_factory_settings(use_empty=True)
@@ -368,7 +343,7 @@ def test_track_and_export_panels_draw(registered, model, shape):
     drawn = {}
     for cls in (panel.VIEW3D_PT_scan_to_rig_track, panel.VIEW3D_PT_scan_to_rig_export):
         log = []
-        cls.draw(types.SimpleNamespace(layout=_Layout(log)), bpy.context)
+        cls.draw(types.SimpleNamespace(layout=PanelLayout(log)), bpy.context)
         drawn[cls.bl_label] = log
     assert ("operator", "scan_to_rig.track") in drawn["Track"]
     assert ("prop", "track_sequence") in drawn["Track"] and ("prop", "track_posedb") in drawn["Track"]
