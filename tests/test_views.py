@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -166,3 +167,19 @@ def test_chosen_camera_sees_every_point_with_a_margin():
     uv = cam.project(points)
     assert (uv[:, 0] > 0.1 * cam.width).all() and (uv[:, 0] < 0.9 * cam.width).all()
     assert (uv[:, 1] > 0.1 * cam.height).all() and (uv[:, 1] < 0.9 * cam.height).all()
+
+
+@needs_pair
+def test_report_of_a_person_fitted_from_clouds_reads_the_clouds(cloud_pair, tmp_path):
+    """The report segments each view again: a cloud view is read as personalize read it (with the
+    camera chosen from the cloud), not refused as an unknown depth image format."""
+    from core.app.report import write_report
+
+    fit = personalize_job(PersonalizeRequest(front=cloud_pair["front"], back=cloud_pair["back"], out=tmp_path / "p"))
+    out = write_report(tmp_path / "report", tmp_path / "p" / "person.json")
+    numbers = json.loads(Path(out["json"]).read_text())
+    for name in ("front", "back"):
+        view = numbers["views"][name]
+        assert view["points"] > 5000
+        # the report's residuals are the fit's: measured 5.80 / 6.54 mm against 5.87 / 6.56
+        assert abs(view["residual_mm"]["median"] - fit.person.views[name]["residual_median_mm"]) < 0.2

@@ -139,24 +139,27 @@ def _stats(a) -> dict:
 # personalization: depth points over the fitted mesh, residuals
 
 
-def fit_view(model, shape, pose, cam_from_model, camera: Camera, depth_path) -> dict:
+def fit_view(model, shape, pose, cam_from_model, camera: Camera, depth_path,
+             cloud_camera: Camera | None = None) -> dict:
     """One depth view against the fitted body: the person's points (segmented as personalize does,
     at the pixel where the fitted pelvis projects), their residuals and the rendered fitted mesh.
 
     Returns {"points" (N, 3) camera frame m, "pixels" (N, 2) int (u, v), "residual_mm" (N,),
     "depth" (H, W) m of the rendered fitted mesh, "shade" (H, W), "joints" (B, 3) camera frame,
-    "image" (H, W) m the depth image}."""
+    "image" (H, W) m the depth image, "camera" the view's camera (a point cloud's own)}."""
     import igl
 
-    from ..io.depth import normals_from_depth, read_depth
+    from ..io.depth import normals_from_depth
+    from ..io.views import read_view
     from ..fit.segment import segment_person
 
-    depth = read_depth(depth_path, camera)
+    # the view as personalize read it: a depth image, or a point cloud with its own camera
+    view = read_view(depth_path, camera, cloud_camera)
+    camera, points, valid = view.camera, view.points, view.valid
+    depth = np.where(valid, points[..., 2], 0.0)
     posed = model.pose(shape, pose)
     verts = transform(cam_from_model, posed.vertices)
     joints = transform(cam_from_model, model.posed_joints(shape, pose))
-    points = camera.unproject(depth)
-    valid = depth > 0
     u, v = camera.project(joints[:1])[0]
     pixel = (int(round(u)), int(round(v)))
     normals = normals_from_depth(points, valid)
@@ -167,7 +170,7 @@ def fit_view(model, shape, pose, cam_from_model, camera: Camera, depth_path) -> 
     d2, _, _ = igl.point_mesh_squared_distance(seg.points, verts, np.asarray(model.triangles, np.int64))
     mdepth, shade = _shaded(verts, model.triangles, camera)
     return {"points": seg.points, "pixels": seg.pixels, "residual_mm": 1000 * np.sqrt(d2),
-            "depth": mdepth, "shade": shade, "joints": joints, "image": depth}
+            "depth": mdepth, "shade": shade, "joints": joints, "image": depth, "camera": camera}
 
 
 def plot_fit_view(view_name: str, fv: dict, camera: Camera, path: Path) -> Path:
@@ -469,14 +472,18 @@ def write_report(out_dir, person, *, model=None, depth: dict | None = None, came
     base = [person_path.parent, Path.cwd()]
     tr = _read_truth(truth) if truth is not None else None
     cam = camera
+    intr = inputs.get("intrinsics")
     if cam is None:
-        intr = inputs.get("intrinsics")
         if isinstance(intr, str) and intr.startswith("preset:"):
             cam = Camera.preset(intr.split(":", 1)[1])
         else:
             cam = _resolve(intr, *base)
     if isinstance(cam, (str, Path)):
         cam = load_intrinsics(cam)
+    # an unorganized cloud was drawn with the intrinsics given to personalize, else with a camera
+    # chosen from the cloud (as personalize did)
+    given = camera is not None or not (isinstance(intr, str) and intr.startswith("preset:"))
+    cloud_camera = cam if given else None
     if depth is None:
         depth = {name: _resolve(inputs.get(name), *base) for name in ("front", "back")}
         depth = {k: v for k, v in depth.items() if v is not None}
@@ -523,8 +530,8 @@ def write_report(out_dir, person, *, model=None, depth: dict | None = None, came
     fit_numbers = {}
     for name, path in depth.items():
         v = p.views[name]
-        fv = fit_view(model, p.shape, v["pose"], v["camera_from_model"], cam, path)
-        pictures[f"fit_{name}"] = plot_fit_view(name, fv, cam, out_dir / f"fit_{name}.png")
+        fv = fit_view(model, p.shape, v["pose"], v["camera_from_model"], cam, path, cloud_camera)
+        pictures[f"fit_{name}"] = plot_fit_view(name, fv, fv["camera"], out_dir / f"fit_{name}.png")
         fit_numbers[name] = {"points": int(len(fv["residual_mm"])), "residual_mm": _stats(fv["residual_mm"]),
                              "file": str(path)}
         if tr is not None and tr["joints"].get(name):
