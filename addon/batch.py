@@ -201,12 +201,12 @@ def cmd_personalize(args) -> dict:
 
 
 def _view_points(person, person_path: Path, view: str, model_from_cam) -> "np.ndarray":
-    """The person's depth points of `view` (N, 3) in the model frame: the depth image named in
-    person.json, segmented again (no fit)."""
+    """The person's depth points of `view` (N, 3) in the model frame: the depth image or point
+    cloud named in person.json, segmented again (no fit)."""
     from ..core.io.camera import Camera, load_intrinsics, transform
-    from ..core.io.depth import read_depth
     from ..core.errors import InputError
     from ..core.fit.segment import segment_person
+    from ..core.io.views import read_view
 
     inputs = person.extra.get("inputs", {}) or {}
     if not inputs.get(view):
@@ -221,9 +221,12 @@ def _view_points(person, person_path: Path, view: str, model_from_cam) -> "np.nd
 
     image = find(inputs[view])
     intr = str(inputs.get("intrinsics") or "preset:kinect1")
-    camera = Camera.preset(intr[len("preset:"):]) if intr.startswith("preset:") else load_intrinsics(find(intr))
-    depth = read_depth(image, camera)
-    seg = segment_person(camera.unproject(depth), depth > 0, camera, source=image)
+    preset = intr.startswith("preset:")
+    camera = Camera.preset(intr[len("preset:"):]) if preset else load_intrinsics(find(intr))
+    # as personalize read it: a depth image, or a point cloud (drawn with the given intrinsics,
+    # or with the camera chosen from the cloud)
+    view = read_view(image, camera, None if preset else camera)
+    seg = segment_person(view.points, view.valid, view.camera, source=image)
     return transform(model_from_cam, seg.points)
 
 

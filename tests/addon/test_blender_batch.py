@@ -176,3 +176,32 @@ def test_personalize_command_fits_tracks_and_exports(computed, model, pair, tmp_
     assert info["motion"]["track_json"] == str(out / "track" / "track.json")
     assert len(arm.animation_data.action.layers[0].strips[0].channelbags[0].fcurves[0].keyframe_points) == N_FRAMES
     bpy.ops.wm.read_factory_settings(use_empty=True)
+
+
+def test_points_view_of_a_person_fitted_from_point_clouds(tmp_path):
+    """--points-view reads a view the way personalize read it: a .ply cloud, drawn with the
+    camera chosen from the cloud, gives the depth points on the fitted body."""
+    import trimesh
+    from scipy.spatial import cKDTree
+
+    from core.app.pipeline import PersonalizeRequest, personalize_job
+    from core.io.camera import load_intrinsics
+    from core.io.depth import read_depth
+
+    pair = REPO / "sample_scans" / "pair"
+    cam = load_intrinsics(pair / "intrinsics.json")
+    for name in ("front", "back"):
+        depth = read_depth(pair / f"{name}.png", cam)
+        trimesh.PointCloud(cam.unproject(depth)[depth > 0]).export(tmp_path / f"{name}.ply")
+    personalize_job(PersonalizeRequest(front=tmp_path / "front.ply", back=tmp_path / "back.ply", out=tmp_path / "p"))
+    r = run_batch("build", "--person", tmp_path / "p" / "person.json", "--view", "front", "--points-view", "front",
+                  "--out", tmp_path / "cloud.blend", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    bpy.ops.wm.open_mainfile(filepath=str(tmp_path / "cloud.blend"))
+    body, points = bpy.data.objects["Person"], bpy.data.objects["Person points"]
+    co = evaluated_vertices(body, world=False)
+    pts = np.empty(3 * len(points.data.vertices), np.float32)
+    points.data.vertices.foreach_get("co", pts)
+    d = cKDTree(co).query(pts.reshape(-1, 3))[0]
+    assert len(d) > 300 and np.median(d) < 0.02
+    bpy.ops.wm.read_factory_settings(use_empty=True)
