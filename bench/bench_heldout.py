@@ -36,7 +36,7 @@ Usage (from the repository root)::
 from __future__ import annotations
 
 from common import REPO, f1, pin_one_cpu, table  # first: pins BLAS threads before numpy loads
-from bench_track import in_view_window, subsequence  # noqa: E402  the own bench's windowing
+from bench_track import in_view_window, start_pixel, subsequence  # noqa: E402  as the own bench
 
 import argparse  # noqa: E402
 import json  # noqa: E402
@@ -66,18 +66,6 @@ DEFAULT_CACHE = Path("/tmp/heldout-cache")
 
 def _log(msg: str) -> None:
     print(msg, file=sys.stderr, flush=True)
-
-
-def start_pixel(seq, joint_cam: np.ndarray) -> tuple[int, int]:
-    """The first frame's depth pixel nearest the projected joint (3,) whose depth is within 0.3 m
-    of the joint's: a pixel on the person."""
-    depth = seq.frame(0)
-    u, v = seq.camera.project(joint_cam[None])[0]
-    vv, uu = np.nonzero(np.abs(depth - joint_cam[2]) < 0.3)
-    if not len(uu):
-        return int(round(u)), int(round(v))
-    k = int(np.argmin((uu - u) ** 2 + (vv - v) ** 2))
-    return int(uu[k]), int(vv[k])
 
 
 def score(model, frames, true_joints: np.ndarray, n_frames: int) -> dict:

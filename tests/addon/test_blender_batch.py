@@ -63,9 +63,18 @@ def computed(model, tmp_path_factory):
     return d
 
 
-def test_build_makes_a_blend_with_the_rig_and_its_action(computed, model, tmp_path):
+def _assert_points_on_body(body, points):
+    """The depth points object lies on the body mesh as evaluated now: median distance < 2 cm."""
     from scipy.spatial import cKDTree
 
+    co = evaluated_vertices(body, world=False)
+    pts = np.empty(3 * len(points.data.vertices), np.float32)
+    points.data.vertices.foreach_get("co", pts)
+    d = cKDTree(co).query(pts.reshape(-1, 3))[0]
+    assert len(d) > 300 and np.median(d) < 0.02
+
+
+def test_build_makes_a_blend_with_the_rig_and_its_action(computed, model, tmp_path):
     out = tmp_path / "out"
     r = run_batch("build", "--person", computed / "person" / "person.json", "--track-json",
                   computed / "track" / "track.json", "--points-view", "front", "--out", out / "scene.blend",
@@ -95,11 +104,7 @@ def test_build_makes_a_blend_with_the_rig_and_its_action(computed, model, tmp_pa
     # the front view's depth points (segmented again, no fit) lie on the body at frame 1
     sc.frame_set(1)
     body, points = bpy.data.objects["Walker"], bpy.data.objects["Walker points"]
-    co = evaluated_vertices(body, world=False)
-    pts = np.empty(3 * len(points.data.vertices), np.float32)
-    points.data.vertices.foreach_get("co", pts)
-    d = cKDTree(co).query(pts.reshape(-1, 3))[0]
-    assert len(d) > 300 and np.median(d) < 0.02
+    _assert_points_on_body(body, points)
     bpy.ops.wm.read_factory_settings(use_empty=True)
 
 
@@ -182,7 +187,6 @@ def test_points_view_of_a_person_fitted_from_point_clouds(tmp_path):
     """--points-view reads a view the way personalize read it: a .ply cloud, drawn with the
     camera chosen from the cloud, gives the depth points on the fitted body."""
     import trimesh
-    from scipy.spatial import cKDTree
 
     from core.app.pipeline import PersonalizeRequest, personalize_job
     from core.io.camera import load_intrinsics
@@ -199,9 +203,5 @@ def test_points_view_of_a_person_fitted_from_point_clouds(tmp_path):
     assert r.returncode == 0, r.stderr
     bpy.ops.wm.open_mainfile(filepath=str(tmp_path / "cloud.blend"))
     body, points = bpy.data.objects["Person"], bpy.data.objects["Person points"]
-    co = evaluated_vertices(body, world=False)
-    pts = np.empty(3 * len(points.data.vertices), np.float32)
-    points.data.vertices.foreach_get("co", pts)
-    d = cKDTree(co).query(pts.reshape(-1, 3))[0]
-    assert len(d) > 300 and np.median(d) < 0.02
+    _assert_points_on_body(body, points)
     bpy.ops.wm.read_factory_settings(use_empty=True)
