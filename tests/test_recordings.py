@@ -432,3 +432,26 @@ def test_randomly_damaged_recordings_give_input_errors_only(tmp_path):
                     seq.frame(i)
             except InputError as e:
                 assert e.path == str(path)
+
+
+def test_a_camera_preset_does_not_replace_a_recordings_own_calibration(tmp_path):
+    """`track --camera PRESET` is for sequences without intrinsics of their own: a bag's
+    camera_info, an .mkv's calibration and a TUM folder named for the benchmark keep theirs,
+    while a folder of PNGs without intrinsics.json (or a plain TUM folder) takes the preset."""
+    from core.app.pipeline import TrackRequest, prepare_track
+    from core.io.sequence import has_own_intrinsics
+
+    W, H = 64, 48
+    cam = Camera(W, H, 38.4, 38.5, 31.7, 23.2, 0.001)
+    depth = _depth_frames(2, W, H)
+    bag = write_realsense_bag(tmp_path / "rec.bag", depth, np.array([1.0, 1.1]), cam)
+    mkv = write_mkv(tmp_path / "rec.mkv", _depth_frames(2, 320, 288), np.array([0.0, 0.1]), calibration=_calibration())
+    bench = _tum_folder(tmp_path / "rgbd_dataset_freiburg2_desk", depth * 5, np.array([1.0, 1.1]))
+    plain = _tum_folder(tmp_path / "my_tum_capture", _depth_frames(2, 640, 480) * 5, np.array([1.0, 1.1]))
+    assert has_own_intrinsics(bag) and has_own_intrinsics(mkv) and has_own_intrinsics(bench)
+    assert not has_own_intrinsics(plain) and not has_own_intrinsics(REPO / "sample_scans" / "motion")
+    prepared = prepare_track(TrackRequest(sequence=bag, camera="d435-640x480", shape=np.zeros(1), use_posedb=False))
+    assert prepared.sequence.camera == cam and prepared.intrinsics is None
+    prepared = prepare_track(TrackRequest(sequence=plain, camera="kinect1", shape=np.zeros(1), use_posedb=False))
+    assert prepared.intrinsics == "preset:kinect1"
+    assert (prepared.sequence.camera.fx, prepared.sequence.camera.depth_scale) == (PRESETS["kinect1"]["fx"], 0.0002)

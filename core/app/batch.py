@@ -84,7 +84,7 @@ from typing import Callable
 from ..errors import InputError, ScanToRigError
 from ..io.files import check_writable_folder, write_text_atomic
 from .argtypes import camera_presets, non_negative, positive_int
-from .pipeline import npz_has
+from ..io.sequence import npz_has
 
 KINDS = ("personalize", "track")
 DEPTH_SUFFIXES = (".png", ".npy", ".npz")

@@ -28,7 +28,6 @@ from __future__ import annotations
 import contextlib
 import tempfile
 import threading
-import zipfile
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 
@@ -318,11 +317,11 @@ def _write_measurements(out: Path, model, shape) -> tuple[Path, Path]:
 class TrackRequest:
     """What to track and where to write it (paths may be str or Path; '' counts as not given).
 
-    sequence: a folder of 16-bit depth PNGs (with intrinsics.json, optional timestamps.txt) or an
-    .npz stack; person: the person.json to track (or shape (R,): the coefficients themselves, as
+    sequence: any depth sequence `core.io.sequence.read_sequence` reads (a folder of 16-bit depth
+    PNGs, an .npz stack, a TUM folder, an .mkv or .bag recording, a ROS 2 bag folder); person: the person.json to track (or shape (R,): the coefficients themselves, as
     the add-on's rig holds them); intrinsics: a JSON overriding the sequence's own; camera: a
-    preset (core.io.camera.PRESETS) for a sequence without intrinsics of its own (None: it must
-    have them); pixel (u, v) on the person in the first frame; posedb: pose database file (None:
+    preset (core.io.camera.PRESETS) for a sequence without intrinsics of its own
+    (`core.io.sequence.has_own_intrinsics`; None: it must have them); pixel (u, v) on the person in the first frame; posedb: pose database file (None:
     the shipped one), not read when use_posedb is False; backward: the backward pass over the
     recorded frames after the forward pass (False: the forward pass alone, as in real time);
     backward_iterations: ICP iterations per frame of that pass (None: the tracker's default);
@@ -347,7 +346,7 @@ class TrackRequest:
     def check(self) -> None:
         """Cheap checks before anything is read."""
         if not self.sequence:
-            raise InputError(None, "no depth sequence given (a folder of depth PNGs or an .npz stack)")
+            raise InputError(None, "no depth sequence given (a folder of depth PNGs, an .npz stack or a recording)")
         if self.person in (None, "") and self.shape is None:
             raise InputError(None, "no person given (a person.json)")
         if self.backward_iterations is not None and self.backward_iterations < 1:
@@ -359,25 +358,6 @@ class TrackRequest:
 
 # Flags of the command line that switch a request's field off (`--no-posedb` -> use_posedb=False).
 NEGATED_FLAGS = {"no_posedb": "use_posedb", "no_backward": "backward"}
-
-
-def npz_has(path, array: str) -> bool:
-    """Whether the .npz at `path` holds an array named `array`, judged from its member names (an
-    unreadable file holds none): `depth` marks a depth sequence stack, `fx` one with intrinsics."""
-    try:
-        with zipfile.ZipFile(path) as zf:
-            return f"{array}.npy" in zf.namelist()
-    except (OSError, zipfile.BadZipFile):
-        return False
-
-
-def has_own_intrinsics(sequence) -> bool:
-    """Whether a sequence (folder or .npz stack) carries its own camera intrinsics."""
-    p = Path(sequence)
-    if p.is_dir():
-        return (p / "intrinsics.json").is_file()
-    # a stack holds fx, fy, cx, cy, or the intrinsics.json beside it serves
-    return (p.parent / "intrinsics.json").is_file() or (p.suffix.lower() == ".npz" and npz_has(p, "fx"))
 
 
 @dataclass
@@ -445,7 +425,7 @@ def prepare_track(request: TrackRequest, model=None) -> PreparedTrack:
     from ..body.model import DEFAULT_MODEL
     from ..body.person import load_person
     from ..io.camera import Camera, load_intrinsics
-    from ..io.sequence import read_sequence
+    from ..io.sequence import has_own_intrinsics, read_sequence
 
     request.check()
     model_path = _path(request.model) or DEFAULT_MODEL

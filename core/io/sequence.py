@@ -176,6 +176,33 @@ def read_sequence(path: str | Path, camera: Camera | None = None) -> Sequence:
     raise InputError(path, f"not a depth sequence: expected {_KINDS}, got a {path.suffix or 'suffix-less'} file")
 
 
+def npz_has(path, array: str) -> bool:
+    """Whether the .npz at `path` holds an array named `array`, judged from its member names (an
+    unreadable file holds none): `depth` marks a depth sequence stack, `fx` one with intrinsics."""
+    try:
+        with zipfile.ZipFile(path) as zf:
+            return f"{array}.npy" in zf.namelist()
+    except (OSError, zipfile.BadZipFile):
+        return False
+
+
+def has_own_intrinsics(path) -> bool:
+    """Whether the sequence at `path` carries its own camera, which a preset must not replace: a
+    folder's intrinsics.json; a TUM folder's, or the benchmark camera its name gives; a stack's
+    fx, fy, cx, cy or the intrinsics.json beside it; an .mkv's calibration attachment or a bag's
+    camera_info (a recording without them is refused by its reader, which asks for intrinsics)."""
+    p = Path(path)
+    if p.is_dir():
+        from .tum import benchmark_preset, is_tum_folder
+
+        return ((p / "intrinsics.json").is_file() or (p / "metadata.yaml").is_file()
+                or (is_tum_folder(p) and benchmark_preset(p) is not None))
+    suffix = p.suffix.lower()
+    if suffix in (".mkv", ".bag"):
+        return True
+    return (p.parent / "intrinsics.json").is_file() or (suffix == ".npz" and npz_has(p, "fx"))
+
+
 def _from_recording(path: Path, rec: Recording) -> Sequence:
     """A Sequence over a recording reader's result, its times checked like a folder's."""
     notes = list(rec.notes)

@@ -59,6 +59,13 @@ def read_depth_list(path: Path) -> tuple[np.ndarray, list[Path]]:
     return np.array(times), files
 
 
+def benchmark_preset(folder: Path) -> str | None:
+    """The preset of the benchmark's camera that the folder's name gives ('tum-fr1' for
+    rgbd_dataset_freiburg1_...), or None."""
+    m = _FREIBURG.search(Path(folder).resolve().name)
+    return None if m is None else f"tum-fr{m.group(1)}"
+
+
 def tum_camera(folder: Path, camera: Camera | None, notes: list[str]) -> Camera:
     """The folder's camera (see the module docstring), at 1/5000 m per depth unit."""
     if camera is not None:
@@ -67,12 +74,11 @@ def tum_camera(folder: Path, camera: Camera | None, notes: list[str]) -> Camera:
         camera = load_intrinsics(folder / "intrinsics.json")
         notes.append("intrinsics.json used, with the TUM depth scale (1/5000 m)")
     else:
-        m = _FREIBURG.search(folder.resolve().name)
-        if m is None:
+        name = benchmark_preset(folder)
+        if name is None:
             raise InputError(folder, "TUM RGB-D folder without intrinsics: add intrinsics.json, pass a camera, or "
                                      "keep the benchmark's folder name (rgbd_dataset_freiburg1_..., 2 or 3) so "
                                      "its calibration is used")
-        name = f"tum-fr{m.group(1)}"
         notes.append(f"intrinsics: the {name} preset (the benchmark's published calibration)")
         return Camera(**PRESETS[name])
     return Camera(camera.width, camera.height, camera.fx, camera.fy, camera.cx, camera.cy, TUM_DEPTH_SCALE)
