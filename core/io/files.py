@@ -6,6 +6,7 @@ Everything is written to a temporary file in the destination folder and renamed 
 from __future__ import annotations
 
 import contextlib
+import math
 import os
 import struct
 import tempfile
@@ -121,6 +122,30 @@ def write_atomic(path: str | Path, write: Callable[[Path], None]) -> Path:
     with atomic_path(path) as tmp:
         write(tmp)
     return Path(path)
+
+
+def data_lines(path: Path, what: str) -> list[tuple[int, str]]:
+    """The lines of a text file that hold data: (line number from 1, stripped text), leaving out
+    blank lines and comments (lines starting with '#'). An unreadable file is an InputError:
+    "cannot read the `what`"."""
+    try:
+        text = Path(path).read_text(encoding="utf-8-sig")
+    except (OSError, UnicodeDecodeError) as e:
+        raise InputError(path, f"cannot read the {what}: {e}") from e
+    return [(k, s) for k, s in ((k, line.strip()) for k, line in enumerate(text.splitlines(), start=1))
+            if s and not s.startswith("#")]
+
+
+def parse_time(path: Path, k: int, text: str, hint: str = "") -> float:
+    """`text` on line `k` of `path` as a finite time in seconds; else an InputError (`hint`
+    appended to the message that it is not a time)."""
+    try:
+        t = float(text)
+    except ValueError:
+        raise InputError(path, f"line {k}: {text[:40]!r} is not a time in seconds{hint}") from None
+    if not math.isfinite(t):
+        raise InputError(path, f"line {k}: time {text!r} is not finite")
+    return t
 
 
 def read_json(path: str | Path, what: str):

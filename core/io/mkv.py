@@ -168,7 +168,7 @@ def read_mkv(path: Path, camera: Camera | None = None) -> Recording:
         if codec != "V_MS/VFW/FOURCC" or fourcc != DEPTH_FOURCC:
             raise InputError(path, f"the depth track's codec is {codec}" +
                              (f" (fourcc {fourcc.decode('latin-1')!r})" if fourcc else "") +
-                             f"; expected 16-bit raw depth (V_MS/VFW/FOURCC, fourcc 'b16g')")
+                             "; expected 16-bit raw depth (V_MS/VFW/FOURCC, fourcc 'b16g')")
         if "ContentEncodings" in track:
             raise InputError(path, "the depth track is compressed (ContentEncodings); expected raw b16g frames")
         video = {c.name: c for c in _children(track["Video"], path, "depth track's video settings")} \

@@ -30,7 +30,6 @@ those (start-up, nothing in range) and a tracker should skip them.
 """
 from __future__ import annotations
 
-import math
 import re
 import struct
 import zipfile
@@ -42,7 +41,7 @@ import numpy as np
 from .camera import Camera, load_intrinsics
 from .frames import FrameReader, Recording
 from ..errors import InputError
-from .files import NUMPY_FILE_ERRORS
+from .files import NUMPY_FILE_ERRORS, data_lines, parse_time
 
 DEFAULT_FPS = 30.0
 MIN_FPS, MAX_FPS = 0.5, 2000.0       # plausible frame rates: outside them the time units are wrong
@@ -307,23 +306,9 @@ def _check_numbering(numbers: np.ndarray, names: list[str], folder: Path, notes:
 
 def read_timestamps(path: Path, n_frames: int) -> np.ndarray:
     """Times (F,) in seconds from a text file with one number per frame (see the module docstring)."""
-    try:
-        text = path.read_text(encoding="utf-8-sig")
-    except (OSError, UnicodeDecodeError) as e:
-        raise InputError(path, f"cannot read the timestamps: {e}") from e
-    times, lines = [], []
-    for k, line in enumerate(text.splitlines(), start=1):
-        s = line.strip()
-        if not s or s.startswith("#"):
-            continue
-        try:
-            t = float(s)
-        except ValueError:
-            raise InputError(path, f"line {k}: {s[:40]!r} is not a time in seconds (one number per line)") from None
-        if not math.isfinite(t):
-            raise InputError(path, f"line {k}: time {s!r} is not finite")
-        times.append(t)
-        lines.append(k)
+    rows = data_lines(path, "timestamps")
+    times = [parse_time(path, k, s, " (one number per line)") for k, s in rows]
+    lines = [k for k, _ in rows]
     if len(times) != n_frames:
         raise InputError(path, f"has {len(times)} times but the sequence has {n_frames} frames "
                                f"(one time per frame, in frame order)")

@@ -10,7 +10,6 @@ calibration (presets tum-fr1, tum-fr2, tum-fr3) chosen by the folder name
 """
 from __future__ import annotations
 
-import math
 import re
 from pathlib import Path
 
@@ -18,6 +17,7 @@ import numpy as np
 
 from ..errors import InputError
 from .camera import Camera, PRESETS, load_intrinsics
+from .files import data_lines, parse_time
 from .frames import Recording
 
 DEPTH_LIST = "depth.txt"
@@ -31,24 +31,12 @@ def is_tum_folder(folder: Path) -> bool:
 
 def read_depth_list(path: Path) -> tuple[np.ndarray, list[Path]]:
     """Times (F,) s and frame files of a TUM depth.txt; errors name the file and line."""
-    try:
-        text = path.read_text(encoding="utf-8-sig")
-    except (OSError, UnicodeDecodeError) as e:
-        raise InputError(path, f"cannot read the frame list: {e}") from e
     times, files = [], []
-    for k, line in enumerate(text.splitlines(), start=1):
-        s = line.strip()
-        if not s or s.startswith("#"):
-            continue
+    for k, s in data_lines(path, "frame list"):
         parts = s.split()
         if len(parts) != 2:
             raise InputError(path, f"line {k}: {s[:60]!r} is not 'timestamp filename'")
-        try:
-            t = float(parts[0])
-        except ValueError:
-            raise InputError(path, f"line {k}: {parts[0][:40]!r} is not a time in seconds") from None
-        if not math.isfinite(t):
-            raise InputError(path, f"line {k}: time {parts[0]!r} is not finite")
+        t = parse_time(path, k, parts[0])
         file = path.parent / parts[1]
         if not file.is_file():
             raise InputError(file, f"depth frame listed in {path.name} line {k} not found")
