@@ -41,12 +41,10 @@ PRESETS = {
     # 640x480 as listed; 1280x720 is its 640x360 mode (fx 320.17, pp 319.57, 177.02) scaled by 2;
     # 848x480 takes fx from its 848x100 mode (424.23, ppx 423.43) with the principal point row at
     # the image centre. Units differ by several pixels; a .bag's own camera_info is always used instead.
-    "d435-1280x720": dict(width=1280, height=720, fx=640.35, fy=640.35, cx=639.63, cy=354.53),
-    "d435-848x480": dict(width=848, height=480, fx=424.23, fy=424.23, cx=423.43, cy=239.5),
-    "d435-640x480": dict(width=640, height=480, fx=384.21, fy=384.21, cx=319.48, cy=236.35),
-    "d455-1280x720": dict(width=1280, height=720, fx=640.35, fy=640.35, cx=639.63, cy=354.53),
-    "d455-848x480": dict(width=848, height=480, fx=424.23, fy=424.23, cx=423.43, cy=239.5),
-    "d455-640x480": dict(width=640, height=480, fx=384.21, fy=384.21, cx=319.48, cy=236.35),
+    **{f"{model}-{mode}": dict(intrinsics) for model in ("d435", "d455") for mode, intrinsics in (
+        ("1280x720", dict(width=1280, height=720, fx=640.35, fy=640.35, cx=639.63, cy=354.53)),
+        ("848x480", dict(width=848, height=480, fx=424.23, fy=424.23, cx=423.43, cy=239.5)),
+        ("640x480", dict(width=640, height=480, fx=384.21, fy=384.21, cx=319.48, cy=236.35)))},
     # Intel RealSense D415 depth: nominal, from the datasheet's 65 x 40 deg (+-2 deg) depth FOV:
     # fx = fy = 640 / tan(32.5 deg) at 1280x720, principal point at the image centre; 848x480
     # scaled by 848/1280; 640x480 by 0.6 (the ratio of the 640x480 to the 1280x720 focal length on
