@@ -324,7 +324,8 @@ def build_parser() -> argparse.ArgumentParser:
     pe.add_argument("--back-point", type=float, nargs=3, metavar=("X", "Y", "Z"),
                     help="instead of --back-pixel: a point on the person in the back view")
     pe.add_argument("--model", metavar="M", help="body model file (default: the shipped model)")
-    pe.add_argument("--out", required=True, metavar="DIR", help="folder for person.json and rest.obj (created)")
+    pe.add_argument("--out", required=True, metavar="DIR",
+                    help="folder for person.json, rest.obj and measurements.json / .csv (created)")
     pe.set_defaults(func=cmd_personalize)
 
     ss = sub.add_parser("synth-sequence", help="render a depth sequence of a person moving as a BVH clip, with truth",

@@ -155,8 +155,9 @@ class PersonalizeRequest:
     not given).
 
     front / back: depth images (16-bit PNG in mm, .npy, .npz) or point clouds (.ply, .pcd, .xyz:
-    see core.io.views); or scan: a mesh or point cloud file of a whole body; or scan_points (N, 3) with optional scan_faces (F, 3): a scan given as arrays in its own
-    units (the add-on's mesh object), recorded in person.json as `scan_label`. intrinsics: JSON
+    see core.io.views); or scan: a mesh or point cloud file of a whole body; or scan_points (N, 3)
+    with optional scan_faces (F, 3): a scan given as arrays in its own units (the add-on's mesh
+    object), recorded in person.json as `scan_label`. intrinsics: JSON
     of the depth camera (None: the `camera` preset, see core.io.camera.PRESETS; an unorganized
     cloud is rendered with it when given, else with a camera chosen from the cloud); front_pixel /
     back_pixel: (u, v) on the person when several are in view; front_point / back_point: (x, y, z)
