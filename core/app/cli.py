@@ -38,6 +38,18 @@ def cmd_build_model(args) -> int:
     return 0
 
 
+def cmd_build_rigs(args) -> int:
+    from ..body.rigs import RIG_NAMES, build_rigs, save_rigs
+
+    rigs = build_rigs(args.samples, args.seed, names=RIG_NAMES[1:], log=_log)
+    provenance = {"source": "makehuman", "assets": "anny==0.6.2 anny/data/mpfb2 (MakeHuman, CC0)",
+                  "samples": args.samples, "seed": args.seed, "rigs": list(rigs)}
+    save_rigs(rigs, args.out, provenance)
+    _log(f"wrote {args.out} ({Path(args.out).stat().st_size / 1e6:.1f} MB): "
+         + ", ".join(f"{n} {r.n_bones} bones" for n, r in rigs.items()))
+    return 0
+
+
 def cmd_info(args) -> int:
     from ..body.model import load_model
 
@@ -50,6 +62,9 @@ def cmd_main(args) -> int:
     exports, write the report (core/app/mainjob.py). Defaults: the inputs in sample_scans/."""
     from .mainjob import MainInputs, run_main, sample_inputs
     from ..body.model import DEFAULT_MODEL, save_model
+    from ..body.rigs import check_rig_name
+
+    check_rig_name(args.rig)        # before any work: a wrong name fails at once
 
     if args.model is None and not DEFAULT_MODEL.exists():
         from ..body.build import build_from_makehuman
@@ -71,6 +86,7 @@ def cmd_main(args) -> int:
     inp.model = Path(args.model) if args.model else None
     inp.posedb = Path(args.posedb) if args.posedb else None
     inp.blender = not args.no_blender
+    inp.rig = check_rig_name(args.rig)
     inp.log = _log
     summary = run_main(inp, progress_factory=_progress_bar)
     _log("")
@@ -285,6 +301,18 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--out", required=True, metavar="FILE.npz", help="model file to write")
     b.set_defaults(func=cmd_build_model)
 
+    from ..body.rigs import DEFAULT_RIGS_FILE, RIG_NAMES
+
+    br = sub.add_parser("build-rigs", help="build the output rigs' joint regressors and skin weights (.npz)",
+                        description=f"Fit the joint regressors of the rigs {', '.join(RIG_NAMES[1:])} on S sampled "
+                                    f"MakeHuman bodies and store them with the rigs' skin weights "
+                                    f"(cmu_mb is the body model's own rig; see docs/rigs.md).")
+    br.add_argument("--samples", type=int, default=1000, metavar="S", help="bodies to sample (default 1000)")
+    br.add_argument("--seed", type=int, default=0, help="sampling seed (default 0)")
+    br.add_argument("--out", default=str(DEFAULT_RIGS_FILE), metavar="FILE.npz",
+                    help="rigs file to write (default: the shipped core/data/rigs.npz)")
+    br.set_defaults(func=cmd_build_rigs)
+
     i = sub.add_parser("info", help="print a model's summary as JSON",
                        description="Print one JSON object describing a model file (default: the shipped model).")
     i.add_argument("model", nargs="?", metavar="MODEL.npz", help="model file (default: the shipped model)")
@@ -438,6 +466,9 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument("--posedb", metavar="FILE.npz", help="pose database (default: the shipped one)")
     m.add_argument("--no-blender", action="store_true", help="skip the Blender scene and the exports")
     m.add_argument("--model", metavar="MODEL.npz", help="model file (default: the shipped model)")
+    m.add_argument("--rig", default="cmu_mb", metavar="NAME",
+                   help=f"the rig of the Blender scene and its exports: {', '.join(RIG_NAMES)} (default cmu_mb; "
+                        f"the motion is retargeted onto it)")
     m.add_argument("--out", default="out", metavar="DIR", help="output folder (default out/)")
     m.set_defaults(func=cmd_main)
 

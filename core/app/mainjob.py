@@ -44,6 +44,7 @@ class MainInputs:
     model: Path | None = None
     posedb: Path | None = None
     blender: bool = True
+    rig: str = "cmu_mb"       # core/body/rigs.py RIG_NAMES: the rig of the Blender scene
     log: object = field(default=None, repr=False)
 
 
@@ -114,7 +115,7 @@ def run_main(inp: MainInputs, progress_factory=None) -> dict:
 
     # 3. Blender scene and exports
     if inp.blender:
-        summary["blender"] = build_blender_scene(out, person_json, track_json, log)
+        summary["blender"] = build_blender_scene(out, person_json, track_json, log, rig=inp.rig)
     else:
         summary["blender"] = {"skipped": "not asked for (--no-blender)"}
 
@@ -139,17 +140,18 @@ def run_main(inp: MainInputs, progress_factory=None) -> dict:
     return summary
 
 
-def build_blender_scene(out: Path, person_json: Path, track_json: Path | None, log) -> dict:
+def build_blender_scene(out: Path, person_json: Path, track_json: Path | None, log,
+                        rig: str = "cmu_mb") -> dict:
     """Run the add-on's headless `build` (`python -m addon.batch`) in a child Python that has the
-    bpy module: person.blend with the rig, skinned mesh, depth points and keyframes, plus
-    person.glb and person.fbx."""
+    bpy module: person.blend with the rig `rig` (core/body/rigs.py), skinned mesh, depth points and
+    keyframes, plus person.glb and person.fbx."""
     if not blender_available():
         raise ScanToRigError("the bpy module (Blender as a Python module) is not installed in this Python; "
                              "run the main job with the project's environment (python3 dev.py main), "
                              "or pass --no-blender")
     blend, glb, fbx = out / "person.blend", out / "person.glb", out / "person.fbx"
     cmd = [sys.executable, "-m", BATCH_MODULE, "build", "--person", str(person_json), "--out", str(blend),
-           "--export", str(glb), "--export", str(fbx), "--points-view", "front"]
+           "--export", str(glb), "--export", str(fbx), "--points-view", "front", "--rig", rig]
     if track_json is not None:
         cmd += ["--track-json", str(track_json)]
     t0 = time.perf_counter()

@@ -65,6 +65,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.sparse as sp
 
 from ..io.bvh import Motion, euler_from_matrix
 from ..errors import InputError
@@ -608,3 +609,202 @@ def pose_to_bvh_motion(model, shape, poses, fps: float, units_per_metre: float =
     return Motion(names=tuple(model.bone_names), parents=skel.parents.astype(np.int64), offsets=offsets,
                   channels=channels, end_sites=end_sites, frame_time=1.0 / float(fps),
                   motion=np.concatenate(cols, axis=1).reshape(F, -1), source=None)
+
+
+# --- the tracked motion onto another output rig (core/body/rigs.py) ----------------------------
+
+JOINT_MATCH = 0.01     # m: a rig bone starting this close to a model bone's head starts at its joint
+SEGMENT_MATCH = 0.03   # m: a rig bone whose midpoint is this close to a model bone lies along it
+MIN_ARM = 0.01         # m: points nearer a bone's head than this give it no direction
+TWIST_WEIGHT = 0.1     # weight of the model bone's own axes beside each direction (weight 1)
+ALIGN_MATCH = 0.06     # m: head and tail this close to model bones are carried by them (Mixamo's
+                       # spine runs 2-4 cm in front of the model's)
+
+
+@dataclass(frozen=True)
+class RigMotion:
+    """A motion of the body model (pose vectors on cmu_mb) carried onto an output rig.
+
+    source (B,) the cmu_mb bone each rig bone turns with; location (F, B, 3) and quaternion
+    (F, B, 4) (w, x, y, z) Blender's pose channels of every bone (local, in the bone's rest frame:
+    zero location except on the roots); heads (F, B, 3) posed bone heads, metres, model frame;
+    rest_heads (B, 3) and frames (B, 3, 3) the rig's rest heads and rest frames.
+    """
+
+    source: np.ndarray
+    location: np.ndarray
+    quaternion: np.ndarray
+    heads: np.ndarray
+    rest_heads: np.ndarray
+    frames: np.ndarray
+
+
+def _segment_distance(x: np.ndarray, heads: np.ndarray, tails: np.ndarray) -> np.ndarray:
+    """Distances (N, B) of points x (N, 3) to the segments head -> tail (B, 3) each."""
+    d = tails - heads
+    t = np.einsum("nbk,bk->nb", x[:, None] - heads[None], d) / np.maximum(np.einsum("bk,bk->b", d, d), 1e-12)
+    closest = heads[None] + np.clip(t, 0.0, 1.0)[..., None] * d[None]
+    return np.linalg.norm(x[:, None] - closest, axis=2)
+
+
+def _ancestors(parents, j: int) -> list[int]:
+    out = []
+    while j >= 0:
+        out.append(j)
+        j = int(parents[j])
+    return out
+
+
+def rig_correspondence(model, rig, shape=None) -> np.ndarray:
+    """(B_rig,) index of the cmu_mb bone each bone of `rig` turns with, -1 = follows its parent.
+
+    Both rigs are placed by the same joint helpers on the same mesh, so:
+    1. a rig bone that starts at a model bone's joint (heads within JOINT_MATCH) is that bone; of
+       several model bones starting there (Hips, LHipJoint and RHipJoint share the pelvis) the one
+       pointing most the same way;
+    2. any other bone (the extra spine, arm and neck segments) turns with the model bone whose
+       segment is nearest its midpoint, when that is within SEGMENT_MATCH;
+    3. the rest (face, breasts, Rigify's helpers) with the model bone that skins the same
+       vertices most, the largest entry of rig.weights^T @ model.weights; bones without weights
+       follow their parent;
+    4. the rig's pelvis, the lowest common ancestor of the first bones of both legs and the chest
+       (the model's LeftUpLeg, RightUpLeg, Spine1), turns with the model's root.
+    """
+    heads, tails = rig.joints(model, shape)
+    m_heads, m_tails = model.joints(shape)
+    overlap = (sp.csr_matrix(rig.weights).T @ sp.csr_matrix(model.weights)).toarray()
+    src = overlap.argmax(axis=1).astype(np.int64)
+    src[overlap.max(axis=1) <= 0] = -1
+    seg = _segment_distance(0.5 * (heads + tails), m_heads, m_tails)       # (B_rig, B_model)
+    near_seg = seg.min(axis=1) < SEGMENT_MATCH
+    src[near_seg] = seg.argmin(axis=1)[near_seg]
+    d = _unit(tails - heads)
+    md = _unit(m_tails - m_heads)
+    near = np.linalg.norm(heads[:, None] - m_heads[None], axis=2) < JOINT_MATCH   # (B_rig, B_model)
+    for j in np.flatnonzero(near.any(axis=1)):
+        cand = np.flatnonzero(near[j])
+        src[j] = cand[np.argmax(md[cand] @ d[j])]
+    firsts = []
+    for name in ("LeftUpLeg", "RightUpLeg", "Spine1"):
+        hit = np.flatnonzero(src == model.bone_index(name))
+        if len(hit):
+            firsts.append(_ancestors(rig.parents, int(hit[0])))
+    if len(firsts) == 3:
+        common = [j for j in firsts[0] if all(j in f for f in firsts[1:])]
+        if common:
+            src[common[0]] = int(np.flatnonzero(np.asarray(model.parents) < 0)[0])
+    return src
+
+
+def _fit_rotations(head, targets, R_src, carried, carry_head) -> np.ndarray:
+    """World rotations (F, 3, 3) of a bone that best point it at `targets` [(model bone, rest
+    point)] as the model carries them (Wahba's problem, SVD per frame): unit directions from the
+    carried head to each carried point, weight 1, plus the model bone's rotated axes R_src e_k at
+    TWIST_WEIGHT, which fix the turn about a single direction."""
+    h = carried(carry_head, head)                                                   # (F, 3)
+    H = np.zeros(R_src.shape)
+    for b, x in targets:
+        a = _unit(x - head)
+        v = _unit(carried(b, x) - h)
+        H += v[:, :, None] * a[None, None, :]
+    H += TWIST_WEIGHT * R_src
+    U, _, Vt = np.linalg.svd(H)
+    d = np.sign(np.linalg.det(U @ Vt))
+    U[:, :, 2] *= d[:, None]
+    return U @ Vt
+
+
+def _quat(R: np.ndarray) -> np.ndarray:
+    """Unit quaternions (F, B, 4) (w, x, y, z) of rotations (F, B, 3, 3), the first frame's with
+    w >= 0 and each next frame's sign nearest the previous one (keys interpolate the short way)."""
+    from scipy.spatial.transform import Rotation
+
+    F, B = R.shape[:2]
+    q = Rotation.from_matrix(R.reshape(-1, 3, 3)).as_quat()[:, [3, 0, 1, 2]].reshape(F, B, 4)
+    q[0] *= np.where(q[0, :, :1] < 0, -1.0, 1.0)
+    flip = np.sign(np.einsum("fbk,fbk->fb", q[1:], q[:-1]))
+    flip[flip == 0] = 1.0
+    q[1:] *= np.cumprod(flip, axis=0)[..., None]
+    return q
+
+
+def motion_to_rig(model, shape, poses, rig) -> RigMotion:
+    """Carry pose vectors `poses` (F, 3 + D) of the model's body of `shape` (R,) onto `rig`.
+
+    World-rotation retargeting by bone correspondence (`rig_correspondence`): each rig bone takes
+    the posed world rotation (rest -> posed) of its model bone, D_j = R_s(j), turned by the
+    smallest rotation that points it from where the model carries its head to where the model
+    carries its tail (when head and tail lie on different model bones, e.g. Mixamo's spine,
+    whose joints are not the model's: the chain then follows the model's body, not just its
+    bones' rotations); a bone without one keeps its parent's (a root without one stays put). A root's head, and the head of a bone right
+    below a root that stays put (Unreal's pelvis under Root), moves as its model bone carries it,
+    P_j = R_s h_j + t_s; every other head is where its parent puts it (only rotations are keyed
+    there, as engines expect). Blender's pose channels follow from
+    posed_j = posed_parent @ rest_parent^-1 @ rest_j @ L_j: L_j's rotation is F_j^T D_p^T D_j F_j
+    (F the rest frame, D_p the parent's world rotation), its location F_j^T D_p^T (P_j - P0_j), with
+    P0_j where the parent alone puts the head.
+    """
+    poses = np.atleast_2d(np.asarray(poses, dtype=np.float64))
+    F, B = len(poses), rig.n_bones
+    heads, tails = rig.joints(model, shape)
+    frames = rig.frames(heads, tails)
+    src = rig_correspondence(model, rig, shape)
+    m_heads, _ = model.joints(shape)
+    from .kinematics import forward_kinematics
+
+    kin = [forward_kinematics(model.parents, m_heads, model.dofs, p) for p in poses]
+    mR = np.stack([k.R for k in kin])                     # (F, Bm, 3, 3)
+    mt = np.stack([k.t for k in kin])                     # (F, Bm, 3)
+    D = np.empty((F, B, 3, 3))
+    P = np.empty((F, B, 3))
+    loc = np.zeros((F, B, 3))
+    Q = np.empty((F, B, 3, 3))
+    static = np.zeros(B, bool)   # bones that never move: weightless roots and their like children
+    # the model bone that carries each head and tail: the one whose segment is nearest
+    _, m_tails = model.joints(shape)
+    dist = _segment_distance(np.concatenate([heads, tails]), m_heads, m_tails)
+    carry = dist.argmin(axis=1)
+    close = dist.min(axis=1) < ALIGN_MATCH
+    carry_h = carry[:B]
+    # the points each bone should point at: its tail and its children's heads, when the model
+    # carries them and the bone's head by different bones (else the model bone's rotation is exact)
+    targets: list[list[tuple[int, np.ndarray]]] = [[] for _ in range(B)]
+    for j in range(B):
+        c = int(rig.parents[j])
+        if close[j] and c >= 0 and close[c] and np.linalg.norm(heads[j] - heads[c]) > MIN_ARM:
+            targets[c].append((int(carry[j]), heads[j]))
+        if close[j] and close[B + j] and np.linalg.norm(tails[j] - heads[j]) > MIN_ARM:
+            targets[j].append((int(carry[B + j]), tails[j]))
+    targets = [t if close[j] and any(b != carry_h[j] for b, _ in t) else [] for j, t in enumerate(targets)]
+
+    def carried(b: int, x: np.ndarray) -> np.ndarray:
+        return np.einsum("fik,k->fi", mR[:, b], x) + mt[:, b]
+
+    for j in range(B):          # parents first; every step is vectorised over the frames
+        p = int(rig.parents[j])
+        s = int(src[j])
+        static[j] = s < 0 and (p < 0 or static[p])
+        if s >= 0:
+            D[:, j] = mR[:, s]
+            if len(targets[j]):
+                D[:, j] = _fit_rotations(heads[j], targets[j], mR[:, s], carried, carry_h[j])
+        elif p >= 0:
+            D[:, j] = D[:, p]
+        else:
+            D[:, j] = np.eye(3)
+        Fj = frames[j]
+        if p < 0:
+            Dp, P0 = np.broadcast_to(np.eye(3), (F, 3, 3)), np.broadcast_to(heads[j], (F, 3))
+        else:
+            Dp = D[:, p]
+            P0 = P[:, p] + np.einsum("fik,k->fi", Dp, heads[j] - heads[p])
+        if s >= 0 and (p < 0 or static[p]):
+            # a root, or a top bone under a root that stays on the floor (Unreal's pelvis under
+            # Root): its head goes where its model bone carries it
+            P[:, j] = np.einsum("fik,k->fi", mR[:, s], heads[j]) + mt[:, s]
+            loc[:, j] = np.einsum("fki,fk->fi", Dp @ Fj, P[:, j] - P0)
+        else:
+            P[:, j] = P0
+        Q[:, j] = Fj.T @ np.swapaxes(Dp, 1, 2) @ D[:, j] @ Fj
+    return RigMotion(source=src, location=loc, quaternion=_quat(Q), heads=P, rest_heads=heads,
+                     frames=frames)

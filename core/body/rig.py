@@ -1,14 +1,17 @@
-"""The `cmu_mb` rig of MakeHuman: bone tree, joint definitions, skin weights, bone rest frames.
+"""MakeHuman rig files: bone tree, joint definitions, skin weights, bone rest frames.
 
-The rig file (`rigs/standard/rig.cmu_mb.json`) places each bone's head and tail either at the centre
-of a joint helper cube ("CUBE": mean of the 8 vertices of group `joint-*`) or at the mean of listed
-mesh vertices ("MEAN"). The weights file maps bone -> [[vertex, weight], ...] over all 19158
-vertices of the base mesh; the body keeps vertices 0..P-1 and rows are renormalised to sum to 1.
+The default is the `cmu_mb` rig (`rigs/standard/rig.cmu_mb.json`), the tracker's skeleton; the
+other rigs of the same asset folder (core/body/rigs.py lists them) are read by the same functions.
+A rig file places each bone's head and tail at the centre of a joint helper cube ("CUBE": mean of
+the 8 vertices of group `joint-*`), at the mean of listed mesh vertices ("MEAN"), at one vertex
+("VERTEX"), or at x, y, z taken from three vertices ("XYZ", model frame). The weights file maps
+bone -> [[vertex, weight], ...] over all 19158 vertices of the base mesh; the body keeps vertices
+0..P-1 and rows are renormalised to sum to 1.
 """
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -22,10 +25,14 @@ WEIGHTS_FILE = "rigs/standard/weights.cmu_mb.json"
 
 @dataclass(frozen=True)
 class PointDef:
-    """Where a head or tail sits: the centre of helper cube `cube`, or the mean of `vertices`."""
+    """Where a head or tail sits: the centre of helper cube `cube`, or the mean of `vertices`, or
+    (xyz True) x of vertices[0], y of vertices[1] and z of vertices[2]; plus `offset` (3,) metres
+    in the model frame (the rig file's "offset", e.g. a tail 8 cm above the head's cube)."""
 
     cube: str | None
     vertices: tuple[int, ...] = ()
+    xyz: bool = False
+    offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
 
 @dataclass(frozen=True)
@@ -44,19 +51,35 @@ class RigDefinition:
 
 
 def _point(d: dict, where: str) -> PointDef:
+    if "offset" in d:
+        try:
+            offset = tuple(float(x) for x in d["offset"])
+        except (TypeError, ValueError):
+            offset = ()
+        if len(offset) != 3:
+            raise InputError(where, f"offset must be three numbers, got {d['offset']!r}")
+        return replace(_point({k: v for k, v in d.items() if k != "offset"}, where), offset=offset)
     if d.get("strategy") == "CUBE":
         return PointDef(cube=d["cube_name"])
     if d.get("strategy") == "MEAN":
         return PointDef(cube=None, vertices=tuple(int(i) for i in d["vertex_indices"]))
+    if d.get("strategy") == "VERTEX":
+        return PointDef(cube=None, vertices=(int(d["vertex_index"]),))
+    if d.get("strategy") == "XYZ" and len(d.get("vertex_indices", ())) == 3:
+        return PointDef(cube=None, vertices=tuple(int(i) for i in d["vertex_indices"]), xyz=True)
     raise InputError(where, f"unsupported joint strategy {d.get('strategy')!r}")
 
 
-def load_rig(root: Path) -> RigDefinition:
-    """Read the `cmu_mb` rig from the MakeHuman asset folder `root`."""
-    path = Path(root) / RIG_FILE
+def load_rig(root: Path, rig_file: str = RIG_FILE, single_root: bool = True) -> RigDefinition:
+    """Read a rig (default `cmu_mb`) from the MakeHuman asset folder `root`; `rig_file` is relative
+    to it. Newer files wrap the bones in {"bones": {...}}. With single_root False several roots are
+    allowed (the Rigify meta-rig's helper bones), each followed by its subtree, in file order."""
+    path = Path(root) / rig_file
     try:
         raw = json.loads(path.read_text())
-    except (OSError, ValueError) as e:
+        if isinstance(raw.get("bones"), dict) and "head" not in raw["bones"]:
+            raw = raw["bones"]
+    except (OSError, ValueError, AttributeError) as e:
         raise InputError(path, f"cannot read the rig: {e}") from e
     children: dict[str, list[str]] = {}
     roots = []
@@ -66,10 +89,10 @@ def load_rig(root: Path) -> RigDefinition:
             children.setdefault(parent, []).append(name)
         else:
             roots.append(name)
-    if len(roots) != 1:
+    if not roots or (single_root and len(roots) != 1):
         raise InputError(path, f"expected one root bone, found {roots}")
     order: list[str] = []
-    stack = [roots[0]]
+    stack = list(reversed(roots))
     while stack:  # depth first, children in file order: parents always precede children
         name = stack.pop()
         order.append(name)
@@ -88,16 +111,26 @@ def load_rig(root: Path) -> RigDefinition:
     )
 
 
-def load_skin_weights(root: Path, bone_names: tuple[str, ...], n_vertices: int) -> sp.csr_matrix:
-    """Skin weights (n_vertices, B) as CSR, rows summing to 1 (vertices beyond n_vertices dropped)."""
-    path = Path(root) / WEIGHTS_FILE
+def load_skin_weights(root: Path, bone_names: tuple[str, ...], n_vertices: int,
+                      weights_file: str = WEIGHTS_FILE,
+                      merge: dict[str, str] | None = None) -> sp.csr_matrix:
+    """Skin weights (n_vertices, B) as CSR, rows summing to 1 (vertices beyond n_vertices dropped).
+
+    merge: {group in the file: bone} adds a group's weights to a bone (the Rigify meta-rig's file
+    holds groups of bones that only Rigify's generated rig has); other groups without a bone are
+    ignored."""
+    path = Path(root) / weights_file
     try:
         table = json.loads(path.read_text())["weights"]
     except (OSError, ValueError, KeyError) as e:
         raise InputError(path, f"cannot read the skin weights: {e}") from e
+    sources: dict[str, list[str]] = {name: [name] for name in bone_names}
+    for group, bone in (merge or {}).items():
+        sources[bone].append(group)
     rows, cols, vals = [], [], []
     for b, name in enumerate(bone_names):
-        pairs = np.asarray(table.get(name, []), dtype=np.float64).reshape(-1, 2)
+        pairs = np.concatenate([np.asarray(table.get(g, []), dtype=np.float64).reshape(-1, 2)
+                                for g in sources[name]])
         keep = pairs[:, 0] < n_vertices
         rows.append(pairs[keep, 0].astype(np.int64))
         cols.append(np.full(int(keep.sum()), b))
@@ -107,6 +140,7 @@ def load_skin_weights(root: Path, bone_names: tuple[str, ...], n_vertices: int) 
     total = np.asarray(w.sum(axis=1)).ravel()
     if np.any(total <= 0):
         raise InputError(path, f"{int((total <= 0).sum())} body vertices have no skin weight")
+    w.sum_duplicates()
     return sp.csr_matrix(sp.diags(1.0 / total) @ w)
 
 
