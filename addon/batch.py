@@ -7,7 +7,7 @@
 Commands:
   personalize --front F [--back B] [--intrinsics J | --camera PRESET] [--front-pixel U V]
               [--back-pixel U V] | --scan FILE
-              [--model M] [--name NAME] [--no-points] [--person-out DIR]
+              [--model M] [--rig NAME] [--name NAME] [--no-points] [--person-out DIR]
               [--track SEQ [--posedb FILE | --no-posedb] [--no-backward] [--backward-iterations N]
                [--smooth FRAMES] [--track-out DIR]
                [--frame-start N]]
@@ -16,12 +16,16 @@ Commands:
       --person-out when given), then Track Sequence on the new rig (track.json and track.bvh
       into --track-out), then Export for each --export.
   build --person person.json [--model M] [--view NAME] [--points-view NAME]
-        [--track-json track.json [--frame-start N]] [--name NAME]
+        [--track-json track.json [--frame-start N]] [--rig NAME] [--name NAME]
         --out OUT.blend [--export OUT.glb|OUT.fbx ...]
       builds the scene from results the core already computed (no second fit): the rig of the
       person's shape, posed as in --view (default: the first view, 'front'; 'rest' for the rest
       pose), that view's depth points with --points-view (read again from the depth image named
       in person.json and segmented, no fit), the tracked motion of track.json as keyframes.
+
+--rig NAME picks the armature (core/body/rigs.py: cmu_mb, game_engine, mixamo, default, rigify;
+default cmu_mb, the tracker's skeleton): the tracked motion is retargeted onto any other, and
+--export writes that rig. An unknown name is an error listing the choices.
 
 Outputs are written atomically (a temporary file in the same folder, then os.replace): a failed
 run leaves no .blend (or export) behind, or the previous one. A bad input prints one line
@@ -45,6 +49,8 @@ PACKAGE = "scan_to_rig"
 
 
 def _parser() -> argparse.ArgumentParser:
+    from ..core.body.rigs import RIG_NAMES
+
     from ..core.app.argtypes import camera_presets, non_negative, positive_int
 
     ap = argparse.ArgumentParser(prog="batch.py", description="Scan to Rig headless runs (see the module docstring)")
@@ -56,6 +62,9 @@ def _parser() -> argparse.ArgumentParser:
                        help="also export the rig to FILE (.glb or .fbx); may be repeated")
         p.add_argument("--name", default="Person", help="name of the rig's collection and objects")
         p.add_argument("--model", default="", help="body model file (default: the shipped one)")
+        p.add_argument("--rig", default="cmu_mb", metavar="NAME",
+                       help=f"the rig to build: {', '.join(RIG_NAMES)} (default cmu_mb, the tracker's skeleton; "
+                            f"the motion is retargeted onto any other)")
 
     p = sub.add_parser("personalize", help="fit a person and build the rig (optionally track and export)")
     p.add_argument("--front", default="", help="front depth image (16-bit PNG in mm, .npy, .npz)")
@@ -166,7 +175,8 @@ def _summary(arm) -> dict:
 
     info = rig_info(arm)
     motion = info.get("motion", {})
-    return {"rig": arm.name, "collection": arm.users_collection[0].name, "bones": len(arm.data.bones),
+    return {"rig": arm.name, "rig_type": info.get("rig", "cmu_mb"),
+            "collection": arm.users_collection[0].name, "bones": len(arm.data.bones),
             "motion_frames": int(motion.get("frames", 0)), "action": motion.get("action", "")}
 
 
@@ -175,6 +185,9 @@ def cmd_personalize(args) -> dict:
 
     from ..core.errors import InputError
 
+    from ..core.body.rigs import check_rig_name
+
+    check_rig_name(args.rig)
     exports = _check_outputs(args)
     if bool(args.scan) == bool(args.front):
         raise InputError(None, "give --front (and --back) depth images, or --scan FILE")
@@ -185,6 +198,7 @@ def cmd_personalize(args) -> dict:
     else:
         kw.update(source="DEPTH", front=args.front, back=args.back, intrinsics=args.intrinsics,
                   camera=args.camera, front_pixel=tuple(args.front_pixel), back_pixel=tuple(args.back_pixel))
+    bpy.context.scene.scan_to_rig.rig = args.rig           # the Rig the operator builds
     _run_op(bpy.ops.scan_to_rig.personalize, **{k: v for k, v in kw.items()})
     from .rig import find_rigs
 
@@ -242,6 +256,10 @@ def cmd_build(args) -> dict:
     from ..core.body.model import DEFAULT_MODEL
     from ..core.body.person import load_person, sha256
 
+    from ..core.body.rigs import check_rig_name
+    from .rig import apply_rig_track
+
+    check_rig_name(args.rig)
     exports = _check_outputs(args)
     person_path = Path(args.person).resolve()
     if not person_path.is_file():
@@ -276,10 +294,10 @@ def cmd_build(args) -> dict:
             "view": view, "inputs": person.extra.get("inputs", {}) or {}, "person_json": str(person_path),
             "fit": {k: v for k, v in fit.items() if isinstance(v, (int, float, str))}}
     built = build_person_rig(model, person.shape, None if pose is None else np.asarray(pose), name=args.name,
-                             points=points, info=info)
+                             points=points, info=info, rig_name=args.rig)
     if track is not None:
-        animation.apply_track(built.armature, model, track, bpy.context.scene, start=args.frame_start,
-                              add_points=False)
+        apply = animation.apply_track if args.rig == "cmu_mb" else apply_rig_track
+        apply(built.armature, model, track, bpy.context.scene, start=args.frame_start, add_points=False)
     written = _exports(built.armature.name, exports)
     blend = save_blend(args.out)
     return {"blend": str(blend), "exports": written, **_summary(built.armature)}

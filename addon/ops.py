@@ -391,8 +391,10 @@ class SCAN_TO_RIG_OT_track(ScanToRigOperator, JobProgressUI, bpy.types.Operator)
         arm = bpy.data.objects.get(arm_name)
         if arm is None or rig.rig_armature(arm) is not arm:
             raise InputError(None, f"the rig {arm_name!r} is gone: the tracked motion has nowhere to go")
-        animation.apply_track(arm, model, outcome, context.scene, start=int(self._value(context, "frame_start")),
-                              add_points=bool(self._value(context, "add_points")))
+        # a rig other than the tracker's cmu_mb gets the motion retargeted (addon/rig.py)
+        apply = animation.apply_track if rig.rig_of(arm) == "cmu_mb" else rig.apply_rig_track
+        apply(arm, model, outcome, context.scene, start=int(self._value(context, "frame_start")),
+              add_points=bool(self._value(context, "add_points")))
         n, total = len(outcome.frames), outcome.n_frames
         secs = sum(f.seconds for f in outcome.frames)
         where = f"; wrote {outcome.written[0]}" if outcome.written else ""

@@ -41,6 +41,7 @@ class VIEW3D_PT_scan_to_rig_personalize(_Sidebar, bpy.types.Panel):
         layout.prop(s, "model", placeholder="shipped model")
         layout.prop(s, "output_dir")
         layout.prop(s, "name")
+        layout.prop(s, "rig")
         layout.prop(s, "add_points")
         layout.operator("scan_to_rig.personalize", icon="ARMATURE_DATA")
 
@@ -70,7 +71,10 @@ class VIEW3D_PT_scan_to_rig_shape(_Sidebar, bpy.types.Panel):
         col = layout.column(align=True)
         for item in arm.scan_to_rig_shape:
             col.prop(item, "value", text=item.name, slider=True)
-        layout.operator("scan_to_rig.reset_shape", icon="LOOP_BACK")
+        if len(arm.scan_to_rig_shape):
+            layout.operator("scan_to_rig.reset_shape", icon="LOOP_BACK")
+        else:
+            layout.label(text=f"Rig {rig.rig_of(arm)}: shape sliders are on cmu_mb rigs only")
 
 
 class VIEW3D_PT_scan_to_rig_track(_Sidebar, bpy.types.Panel):

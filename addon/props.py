@@ -8,6 +8,7 @@ import bpy
 from bpy.props import (BoolProperty, CollectionProperty, EnumProperty, FloatProperty, IntProperty, IntVectorProperty,
                        PointerProperty, StringProperty)
 
+from ..core.body.rigs import RIG_DESCRIPTIONS, RIG_NAMES
 from ..core.io.camera import PRESETS
 
 SOURCE_ITEMS = [
@@ -19,6 +20,7 @@ EXPORT_ITEMS = [
     ("GLB", "glTF Binary (.glb)", "glTF 2.0 binary: Y up, metres, skin and animation"),
     ("FBX", "FBX (.fbx)", "FBX 7.4: Y up, -Z forward, no leaf bones, baked animation"),
 ]
+RIG_ITEMS = [(name, name, RIG_DESCRIPTIONS[name]) for name in RIG_NAMES]
 CAMERA_ITEMS = [(name, name, f"{p['width']}x{p['height']}, fx {p['fx']:g} px") for name, p in PRESETS.items()]
 
 
@@ -68,6 +70,8 @@ class ScanToRigSettings(bpy.types.PropertyGroup):
     output_dir: StringProperty(name="Output Folder", description="Where person.json and rest.obj are "
                                "written (empty: not written)", subtype="DIR_PATH")
     name: StringProperty(name="Name", default="Person", description="Name of the new collection and objects")
+    rig: EnumProperty(name="Rig", items=RIG_ITEMS, default="cmu_mb",
+                      description="The armature Personalize builds; tracked motion is retargeted onto it")
     add_points: BoolProperty(name="Add Points", default=True,
                              description="Also add the person's depth points, to compare with the fit")
     # Track Sequence (operator scan_to_rig.track)

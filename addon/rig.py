@@ -12,6 +12,14 @@ The armature object also carries the fitted body's measurements (core.fit.measur
 custom property each: `scan_to_rig_height_m`, `scan_to_rig_chest_m`, ... (see set_measurements);
 they are those of the shape the rig was built with (the shape sliders do not change them).
 
+Rig choice (core/body/rigs.py): `rig_name` "cmu_mb" (the default, the tracker's skeleton) builds
+the model's bones as above; any other rig (game_engine, mixamo, default, rigify) gets that rig's
+bones at the person's joints by its own regressor, with the rig file's rolls (its rest frames are
+core.body.rigs.OutputRig.frames), all deforming, every pose bone in QUATERNION mode, and that rig's
+skin weights. Its name is in the rig's `scan_to_rig` property ("rig"). The model's motion goes onto
+such a rig by core.body.retarget.motion_to_rig (`write_rig_motion`, `apply_rig_track`); the shape
+sliders are made only for cmu_mb rigs (addon/shape.py moves the model's bones).
+
 The model frame is Blender's world frame (metres, Z up, the person faces -Y); every object has the
 identity transform unless `matrix_world` places the model frame elsewhere (a scan object's frame).
 Bone data, pose channels and mesh vertices are always in the model frame (armature space).
@@ -26,6 +34,8 @@ from dataclasses import dataclass
 import bpy
 import numpy as np
 
+from ..core.body.retarget import motion_to_rig
+from ..core.body.rigs import DEFAULT_RIG, get_rig
 from ..core.fit.measure import MEASUREMENTS, measure_body
 from . import posing
 
@@ -144,8 +154,121 @@ def _add_bones(obj: bpy.types.Object, model, shape, context) -> None:
         pb.rotation_mode = posing.ROOT_ROTATION_MODE if b == root else posing.BONE_ROTATION_MODE
 
 
+def _add_rig_bones(obj: bpy.types.Object, out_rig, model, shape, context) -> None:
+    """The bones of an output rig (core.body.rigs.OutputRig) in the empty armature of `obj`: at
+    the joints of the body of `shape` (R,), the rig file's rolls, parented as the rig's tree, not
+    connected, deforming; every pose bone in QUATERNION mode (write_rig_motion keys quaternions)."""
+    heads, tails = out_rig.joints(model, shape)
+    rest = posing.RestBones(heads=heads, tails=tails, rolls=np.asarray(out_rig.roll),
+                            frames=out_rig.frames(heads, tails))
+    with edit_bones_of(obj, context) as ebs:
+        bones = [ebs.new(n) for n in out_rig.bone_names]   # one call per bone, not per vertex
+        write_rest_bones(ebs, rest)
+        for b, eb in enumerate(bones):
+            p = int(out_rig.parents[b])
+            eb.parent = bones[p] if p >= 0 else None
+            eb.use_connect = False
+            eb.use_deform = True
+    for pb in obj.pose.bones:
+        pb.rotation_mode = "QUATERNION"
+
+
+def rig_of(arm_obj) -> str:
+    """The output rig an armature was built as ("cmu_mb" for rigs built before rig choice)."""
+    return str(arm_obj[INFO_KEY].get("rig", DEFAULT_RIG)) if INFO_KEY in arm_obj else DEFAULT_RIG
+
+
+def scene_rig_name(context) -> str:
+    """The panel's Rig choice (Scene.scan_to_rig.rig), or cmu_mb when the add-on's properties
+    are not registered."""
+    settings = getattr(context.scene, "scan_to_rig", None)
+    return str(getattr(settings, "rig", DEFAULT_RIG) or DEFAULT_RIG)
+
+
+def write_rig_pose(arm_obj, location: np.ndarray, quaternion: np.ndarray) -> None:
+    """Pose channels of every bone: location (B, 3), quaternion (B, 4) (w, x, y, z), in bulk."""
+    bones = arm_obj.pose.bones
+    B = len(bones)
+    bones.foreach_set("location", np.asarray(location, np.float32).ravel())
+    bones.foreach_set("rotation_quaternion", np.asarray(quaternion, np.float32).ravel())
+    bones.foreach_set("scale", np.ones(3 * B, np.float32))
+    arm_obj.update_tag()
+
+
+def write_rig_motion(arm_obj, model, shape, poses, frames, name: str | None = None):
+    """One new Action, assigned to `arm_obj` (an output rig built by build_person_rig): the model's
+    pose vectors `poses` (F, 3 + D) carried onto the rig (core.body.retarget.motion_to_rig), keyed
+    at frame numbers `frames` (F,): every bone's location (3 curves) and rotation_quaternion (4),
+    written in bulk (animation.write_keys). Returns the action and the RigMotion."""
+    from . import animation
+
+    out_rig = get_rig(rig_of(arm_obj), model)
+    if [b.name for b in arm_obj.pose.bones] != list(out_rig.bone_names):
+        raise ValueError(f"{arm_obj.name!r} does not have the bones of the rig {out_rig.name!r}")
+    frames = np.asarray(frames, dtype=np.float64).ravel()
+    poses = np.atleast_2d(np.asarray(poses, dtype=np.float64))
+    if len(poses) != len(frames) or not len(poses):
+        raise ValueError(f"{len(poses)} poses for {len(frames)} frame numbers (need at least one of each)")
+    motion = motion_to_rig(model, shape, poses, out_rig)
+    action = bpy.data.actions.new(name or f"{arm_obj.name} motion")
+    try:
+        new_fcurve, slot = animation._fcurve_maker(action, arm_obj)
+        for b, bone in enumerate(out_rig.bone_names):
+            for i in range(3):
+                animation.write_keys(new_fcurve(animation._path(bone, "location"), i, bone),
+                                     frames, motion.location[:, b, i])
+            for i in range(4):
+                animation.write_keys(new_fcurve(animation._path(bone, "rotation_quaternion"), i, bone),
+                                     frames, motion.quaternion[:, b, i])
+        action.use_frame_range = True
+        action.frame_start, action.frame_end = float(frames[0]), float(frames[-1])
+        for pb in arm_obj.pose.bones:
+            pb.rotation_mode = "QUATERNION"
+        write_rig_pose(arm_obj, motion.location[0], motion.quaternion[0])
+        animation.assign_action(arm_obj, action, slot)
+    except BaseException:
+        bpy.data.actions.remove(action)
+        raise
+    return action, motion
+
+
+def apply_rig_track(arm_obj, model, outcome, scene=None, start: int = 1, add_points: bool = True,
+                    name: str | None = None):
+    """A tracking run (core.app.pipeline.TrackResult or the track.json reader's outcome) onto an
+    output rig that is not cmu_mb: the frames as one Action (write_rig_motion) at frames
+    start + (t - t0) * fps, the scene's range and rate following, the track's data in the rig's
+    `scan_to_rig` property as "motion", and with add_points the first tracked frame's depth points
+    (role "track_points") as animation.apply_track does for cmu_mb rigs."""
+    from . import animation
+
+    scene = scene or bpy.context.scene
+    frames = animation.frame_numbers(outcome.times, outcome.fps, start)
+    shape = np.asarray(arm_obj[INFO_KEY]["shape"], dtype=np.float64)
+    name = name or f"{arm_obj.name} track"
+    old = arm_obj.animation_data.action if arm_obj.animation_data is not None else None
+    action, _ = write_rig_motion(arm_obj, model, shape, outcome.poses, frames, name)
+    data = idprop_safe({"kind": "track", "rig": rig_of(arm_obj), "inputs": getattr(outcome, "inputs", {}),
+                        "frame_indices": [int(f.index) for f in outcome.frames], "action": action.name,
+                        "frames": len(frames), "fps": float(outcome.fps),
+                        "frame_start": float(frames[0]), "frame_end": float(frames[-1])})
+    action[INFO_KEY] = data
+    arm_obj[INFO_KEY]["motion"] = data
+    animation.set_scene_range(scene, frames, outcome.fps)
+    if old is not None and old != action and INFO_KEY in old and old.users == 0:
+        bpy.data.actions.remove(old)
+    if add_points and len(getattr(outcome, "points", ())):
+        coll = arm_obj.users_collection[0] if arm_obj.users_collection else scene.collection
+        old_points = [o for o in coll.objects if o.get(ROLE_KEY) == "track_points"]
+        pts = points_object(outcome.points, f"{arm_obj.name} track points", coll)
+        pts[ROLE_KEY] = "track_points"
+        pts.matrix_world = arm_obj.matrix_world
+        remove_ids([d for o in old_points for d in (o, o.data)])
+    return action
+
+
 def skin_vertex_groups(obj: bpy.types.Object, model) -> None:
-    """One vertex group per bone (model.bone_names) holding the sparse skin weights (P, B).
+    """One vertex group per bone (model.bone_names) holding the sparse skin weights (P, B); `model`
+    is the body model or an output rig (core.body.rigs.OutputRig: the same two fields).
 
     VertexGroup.add takes one weight for a list of vertices; the weights here are almost all
     distinct (13286 distinct values among 23905 entries), so one call per entry takes about 2/3
@@ -214,7 +337,8 @@ def set_pose(arm_obj: bpy.types.Object, model, pose) -> None:
 
 
 def build_person_rig(model, shape, pose=None, *, name: str = "Person", points=None, parent=None,
-                     info: dict | None = None, matrix_world=None, context=None) -> PersonRig:
+                     info: dict | None = None, matrix_world=None, context=None,
+                     rig_name: str | None = None) -> PersonRig:
     """Build the rig of one person (see the module docstring) and return its datablocks.
 
     model: core.body.model.BodyModel; shape (R,) its coefficients; pose (3 + D,) or None (rest pose);
@@ -222,10 +346,13 @@ def build_person_rig(model, shape, pose=None, *, name: str = "Person", points=No
     the new collection in (default: the scene's); info: extra JSON-able data for the `scan_to_rig`
     custom property (e.g. model_path, model_sha256, inputs, person_json); matrix_world (4, 4):
     where the model frame goes in the scene, set on the armature and the points objects (default
-    identity: the model frame is the world frame). The new armature is made the active, selected
-    object. On failure nothing is left behind."""
+    identity: the model frame is the world frame); rig_name: the output rig (core.body.rigs
+    RIG_NAMES; None = the panel's Rig choice, scene_rig_name). The new armature is made the active,
+    selected object. On failure nothing is left behind."""
     context = context or bpy.context
     shape = posing.coefficients(model, shape)
+    rig_name = rig_name or scene_rig_name(context)
+    out_rig = None if rig_name == DEFAULT_RIG else get_rig(rig_name, model)   # InputError if unknown
     if pose is not None and np.shape(pose) != (model.dofs.size,):
         raise ValueError(f"pose has shape {np.shape(pose)}, the model has {model.dofs.size} parameters")
     created = []
@@ -241,7 +368,10 @@ def build_person_rig(model, shape, pose=None, *, name: str = "Person", points=No
         arm_obj.show_in_front = True
         arm_obj[ROLE_KEY] = "armature"
         coll.objects.link(arm_obj)
-        _add_bones(arm_obj, model, shape, context)
+        if out_rig is None:
+            _add_bones(arm_obj, model, shape, context)
+        else:
+            _add_rig_bones(arm_obj, out_rig, model, shape, context)
         me = body_mesh(model, shape, name)
         created.append(me)
         body = bpy.data.objects.new(name, me)
@@ -251,12 +381,13 @@ def build_person_rig(model, shape, pose=None, *, name: str = "Person", points=No
         body.parent = arm_obj
         mod = body.modifiers.new("Armature", "ARMATURE")
         mod.object = arm_obj
-        skin_vertex_groups(body, model)
+        skin_vertex_groups(body, model if out_rig is None else out_rig)
         pts = None
         if points is not None and len(points):
             pts = points_object(points, f"{name} points", coll)
             created += [pts, pts.data]
-        data = {"version": INFO_VERSION, "bone_names": list(model.bone_names),
+        data = {"version": INFO_VERSION, "rig": rig_name,
+                "bone_names": list(model.bone_names if out_rig is None else out_rig.bone_names),
                 "shape": [float(x) for x in shape], "fitted_shape": [float(x) for x in shape],
                 "pose": [float(x) for x in (model.zero_pose() if pose is None else pose)]}
         data.update(idprop_safe(info or {}))
@@ -266,7 +397,8 @@ def build_person_rig(model, shape, pose=None, *, name: str = "Person", points=No
         # sliders change the armature's copy)
         coll[INFO_KEY] = {"armature": arm_obj,
                           **{k: v for k, v in data.items() if k not in ("bone_names", "shape", "fitted_shape", "pose")}}
-        init_sliders(arm_obj, model, shape)
+        if out_rig is None:
+            init_sliders(arm_obj, model, shape)
         if matrix_world is not None:
             import mathutils
 
@@ -274,8 +406,11 @@ def build_person_rig(model, shape, pose=None, *, name: str = "Person", points=No
             arm_obj.matrix_world = M
             if pts is not None:
                 pts.matrix_world = M
-        if pose is not None:
+        if pose is not None and out_rig is None:
             set_pose(arm_obj, model, pose)
+        elif pose is not None:
+            m = motion_to_rig(model, shape, np.asarray(pose)[None], out_rig)
+            write_rig_pose(arm_obj, m.location[0], m.quaternion[0])
         for o in context.view_layer.objects:
             o.select_set(False)
         arm_obj.select_set(True)

@@ -628,6 +628,8 @@ class RigMotion:
     source (B,) the cmu_mb bone each rig bone turns with; location (F, B, 3) and quaternion
     (F, B, 4) (w, x, y, z) Blender's pose channels of every bone (local, in the bone's rest frame:
     zero location except on the roots); heads (F, B, 3) posed bone heads, metres, model frame;
+    rotations (F, B, 3, 3) each bone's world rotation (rest -> posed), so that bone j moves a rest
+    point x to rotations[:, j] @ (x - rest_heads[j]) + heads[:, j] (what its skin follows);
     rest_heads (B, 3) and frames (B, 3, 3) the rig's rest heads and rest frames.
     """
 
@@ -635,6 +637,7 @@ class RigMotion:
     location: np.ndarray
     quaternion: np.ndarray
     heads: np.ndarray
+    rotations: np.ndarray
     rest_heads: np.ndarray
     frames: np.ndarray
 
@@ -806,5 +809,5 @@ def motion_to_rig(model, shape, poses, rig) -> RigMotion:
         else:
             P[:, j] = P0
         Q[:, j] = Fj.T @ np.swapaxes(Dp, 1, 2) @ D[:, j] @ Fj
-    return RigMotion(source=src, location=loc, quaternion=_quat(Q), heads=P, rest_heads=heads,
-                     frames=frames)
+    return RigMotion(source=src, location=loc, quaternion=_quat(Q), heads=P, rotations=D,
+                     rest_heads=heads, frames=frames)

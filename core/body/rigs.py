@@ -88,7 +88,9 @@ class OutputRig:
     weights CSR (P, B) skin weights, rows summing to 1; offsets (2B, 3) metres added to the
     points (the rig file's constant offsets). A bone whose head and tail still coincide (the
     Rigify meta-rig's `face` and `nose_master` on some bodies) gets its tail MIN_LENGTH above the
-    head: Blender drops zero-length bones.
+    head: Blender drops zero-length bones. mean_frames (B, 3, 3), set for cmu_mb only: the model's
+    mean-body rest frames, which its rig keeps on every body (addon/posing.py: the DOF axes are
+    the bone axes), so each tail lies along them at the person's bone length.
     """
 
     name: str
@@ -100,6 +102,7 @@ class OutputRig:
     xyz_point: np.ndarray
     xyz_vertices: np.ndarray
     offsets: np.ndarray
+    mean_frames: np.ndarray | None = None
 
     @property
     def n_bones(self) -> int:
@@ -120,10 +123,15 @@ class OutputRig:
     def joints(self, model, shape=None) -> tuple[np.ndarray, np.ndarray]:
         """Rest bone heads (B, 3) and tails (B, 3), metres, of the model's body of `shape` (R,)."""
         p = self.points(model.rest_vertices(shape))
-        return p[:self.n_bones], p[self.n_bones:]
+        heads, tails = p[:self.n_bones], p[self.n_bones:]
+        if self.mean_frames is not None:
+            tails = heads + np.linalg.norm(tails - heads, axis=1)[:, None] * self.mean_frames[:, :, 1]
+        return heads, tails
 
     def frames(self, heads: np.ndarray, tails: np.ndarray) -> np.ndarray:
         """Rest frames (B, 3, 3) as Blender builds the bones (columns: the bone's x, y, z)."""
+        if self.mean_frames is not None:
+            return self.mean_frames.copy()
         return np.stack([bone_frame(h, t, r) for h, t, r in zip(heads, tails, self.roll)])
 
 
@@ -133,7 +141,8 @@ def rig_from_model(model) -> OutputRig:
                      parents=np.asarray(model.parents), roll=np.asarray(model.roll, np.float64),
                      regressor=sp.csr_matrix(model.regressor), weights=sp.csr_matrix(model.weights),
                      xyz_point=np.zeros(0, np.int32), xyz_vertices=np.zeros((0, 3), np.int32),
-                     offsets=np.zeros((2 * model.n_bones, 3)))
+                     offsets=np.zeros((2 * model.n_bones, 3)),
+                     mean_frames=np.asarray(model.frames, np.float64))
 
 
 # --- building from the MakeHuman corpus ---------------------------------------------------------

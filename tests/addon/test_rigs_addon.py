@@ -1,0 +1,100 @@
+"""Rig choice in Blender (addon/rig.py): each output rig built headless at the person's joints with
+its own skin weights, and a tracked motion played on it (keyframes written in bulk) against the
+core's retargeted motion (core.body.retarget.motion_to_rig)."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+bpy = pytest.importorskip("bpy")
+
+from repo_package import repo_module  # noqa: E402
+from ui_standins import evaluated_vertices  # noqa: E402
+
+from core.body import rigs  # noqa: E402
+from core.body.motions import project_motion  # noqa: E402
+from core.body.skinning import blend_transforms, skin_points  # noqa: E402
+rig = repo_module("addon.rig")
+InputError = repo_module("core.errors").InputError      # the add-on's own copy of the class
+
+# Blender's evaluated mesh and bones against the core's: float32 bone data and matrices. Measured
+# max over the five rigs and the two frames: bones 0.012 mm, mesh 0.013 mm (default rig).
+BLENDER_BOUND_MM = 0.1
+
+
+@pytest.fixture(scope="module")
+def person(model):
+    rng = np.random.default_rng(8)
+    return rng.normal(0, 1.2, model.n_components) * np.sqrt(model.variances)
+
+
+@pytest.fixture(scope="module")
+def scene(registered):
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+
+
+def _posed_core(out_rig, model, person, motion, f):
+    """The core's skinned mesh (P, 3) of motion frame f with the rig's own weights."""
+    R = motion.rotations[f]
+    t = motion.heads[f] - np.einsum("bij,bj->bi", R, motion.rest_heads)
+    A, a = blend_transforms(out_rig.weights, R, t)
+    return skin_points(A, a, model.rest_vertices(person))
+
+
+@pytest.mark.parametrize("name", rigs.RIG_NAMES)
+def test_each_rig_builds_and_plays_a_motion(scene, model, person, name):
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    out_rig = rigs.get_rig(name, model)
+    built = rig.build_person_rig(model, person, name=f"P_{name}", rig_name=name)
+    arm, body = built.armature, built.mesh
+    assert rig.rig_of(arm) == name
+    bones = arm.data.bones
+    assert [b.name for b in bones] == list(out_rig.bone_names)
+    for b, bone in enumerate(bones):
+        p = int(out_rig.parents[b])
+        assert (bone.parent.name if bone.parent else None) == (out_rig.bone_names[p] if p >= 0 else None)
+    heads, tails = out_rig.joints(model, person)
+    got = np.array([b.head_local for b in bones])
+    assert 1000 * np.abs(got - heads).max() < BLENDER_BOUND_MM
+    # Blender's rest frames are the ones the core retargets with
+    frames = np.array([np.array(b.matrix_local)[:3, :3] for b in bones])
+    assert np.abs(frames - out_rig.frames(heads, tails)).max() < 1e-4
+    assert [g.name for g in body.vertex_groups] == list(out_rig.bone_names)
+    W = out_rig.weights.toarray()
+    for i in (0, 4321, model.n_vertices - 1):
+        w = np.zeros(out_rig.n_bones)
+        for g in body.data.vertices[i].groups:
+            w[g.group] = g.weight
+        np.testing.assert_allclose(w, W[i], atol=1e-6)
+    assert (len(arm.scan_to_rig_shape) > 0) == (name == "cmu_mb")   # sliders move cmu_mb bones only
+
+    poses = project_motion(model)[::20]                                 # 7 frames of wave, march, squat
+    frame_numbers = np.arange(1, len(poses) + 1, dtype=float)
+    action, motion = rig.write_rig_motion(arm, model, person, poses, frame_numbers)
+    assert arm.animation_data.action == action
+    sc = bpy.context.scene
+    for f in (2, 5):
+        sc.frame_set(int(frame_numbers[f]))
+        posed = np.array([pb.head for pb in arm.pose.bones])
+        bone_err = 1000 * np.abs(posed - motion.heads[f]).max()
+        mesh_err = 1000 * np.abs(evaluated_vertices(body) - _posed_core(out_rig, model, person, motion, f)).max()
+        print(f"{name} frame {f}: Blender vs core bones {bone_err:.4f} mm, mesh {mesh_err:.4f} mm")
+        assert bone_err < BLENDER_BOUND_MM and mesh_err < BLENDER_BOUND_MM, name
+    # the motion moves the body: frame 5 is far from frame 2
+    assert np.abs(motion.heads[5] - motion.heads[2]).max() > 0.1
+
+
+def test_unknown_rig_is_an_error_and_leaves_nothing(scene, model, person):
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    before = (len(bpy.data.objects), len(bpy.data.armatures), len(bpy.data.collections))
+    with pytest.raises(InputError, match="choose one of: cmu_mb, game_engine, mixamo, default, rigify"):
+        rig.build_person_rig(model, person, rig_name="unreal")
+    assert (len(bpy.data.objects), len(bpy.data.armatures), len(bpy.data.collections)) == before
+
+
+def test_panel_rig_choice_is_used(scene, model, person):
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    bpy.context.scene.scan_to_rig.rig = "mixamo"
+    built = rig.build_person_rig(model, person)
+    assert rig.rig_of(built.armature) == "mixamo"
+    assert built.armature.data.bones[0].name == "mixamorig:Hips"
