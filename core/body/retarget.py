@@ -672,7 +672,10 @@ def rig_correspondence(model, rig, shape=None) -> np.ndarray:
        follow their parent;
     4. the rig's pelvis, the lowest common ancestor of the first bones of both legs and the chest
        (the model's LeftUpLeg, RightUpLeg, Spine1), turns with the model's root.
+    The model's own rig (cmu_mb) maps bone to bone.
     """
+    if tuple(rig.bone_names) == tuple(model.bone_names):
+        return np.arange(rig.n_bones)            # the model's own rig (cmu_mb)
     heads, tails = rig.joints(model, shape)
     m_heads, m_tails = model.joints(shape)
     overlap = (sp.csr_matrix(rig.weights).T @ sp.csr_matrix(model.weights)).toarray()
@@ -778,7 +781,9 @@ def motion_to_rig(model, shape, poses, rig) -> RigMotion:
             targets[c].append((int(carry[j]), heads[j]))
         if close[j] and close[B + j] and np.linalg.norm(tails[j] - heads[j]) > MIN_ARM:
             targets[j].append((int(carry[B + j]), tails[j]))
-    targets = [t if close[j] and any(b != carry_h[j] for b, _ in t) else [] for j, t in enumerate(targets)]
+    own = tuple(rig.bone_names) == tuple(model.bone_names)       # cmu_mb: the model's bones exactly
+    targets = [t if close[j] and not own and any(b != carry_h[j] for b, _ in t) else []
+               for j, t in enumerate(targets)]
 
     def carried(b: int, x: np.ndarray) -> np.ndarray:
         return np.einsum("fik,k->fi", mR[:, b], x) + mt[:, b]
