@@ -98,3 +98,58 @@ def test_panel_rig_choice_is_used(scene, model, person):
     built = rig.build_person_rig(model, person)
     assert rig.rig_of(built.armature) == "mixamo"
     assert built.armature.data.bones[0].name == "mixamorig:Hips"
+
+
+def test_a_track_goes_onto_a_chosen_rig(scene, model, person):
+    """apply_rig_track (the Track operator's and batch.py build's path for rigs other than cmu_mb):
+    one action with a key per tracked frame, the scene's rate and range following the track."""
+    from types import SimpleNamespace
+
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    built = rig.build_person_rig(model, person, name="Tracked", rig_name="game_engine")
+    poses = project_motion(model)[:12]
+    fps = 25.0
+    outcome = SimpleNamespace(poses=poses, times=np.arange(12) / fps, fps=fps, inputs={"sequence": "seq"},
+                              frames=[SimpleNamespace(index=i) for i in range(12)],
+                              points=np.random.default_rng(1).normal(size=(50, 3)))
+    action = rig.apply_rig_track(built.armature, model, outcome, bpy.context.scene, start=10)
+    sc = bpy.context.scene
+    assert (sc.frame_start, sc.frame_end, sc.render.fps) == (10, 21, 25)
+    assert tuple(action.frame_range) == (10.0, 21.0)
+    info = rig.rig_info(built.armature)["motion"]
+    assert info["frames"] == 12 and info["rig"] == "game_engine"
+    pts = [o for o in built.collection.objects if o.get(rig.ROLE_KEY) == "track_points"]
+    assert len(pts) == 1 and len(pts[0].data.vertices) == 50
+    # the pelvis carries the root motion; the Root bone stays on the floor
+    sc.frame_set(21)
+    bones = built.armature.pose.bones
+    assert np.allclose(bones["Root"].head, built.armature.data.bones["Root"].head_local, atol=1e-6)
+
+
+def _run_batch(*args, cwd):
+    import os
+    import subprocess
+    import sys
+
+    from support import REPO
+
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"}
+    env.pop("PYTHONPATH", None)
+    return subprocess.run([sys.executable, str(REPO / "addon" / "batch.py"), *map(str, args)], cwd=cwd,
+                          env=env, capture_output=True, text=True, timeout=600)
+
+
+def test_batch_build_with_a_rig_and_a_bad_rig_name(model, person, tmp_path):
+    from core.body.model import DEFAULT_MODEL
+    from core.body.person import write_person
+
+    write_person(tmp_path / "p", model, DEFAULT_MODEL, person, {}, {}, {})
+    pj = tmp_path / "p" / "person.json"
+    bad = _run_batch("build", "--person", pj, "--rig", "unreal", "--out", tmp_path / "bad.blend", cwd=tmp_path)
+    assert bad.returncode == 2 and "choose one of: cmu_mb, game_engine, mixamo, default, rigify" in bad.stderr
+    assert not (tmp_path / "bad.blend").exists()
+    ok = _run_batch("build", "--person", pj, "--rig", "rigify", "--view", "rest", "--out", tmp_path / "r.blend",
+                    cwd=tmp_path)
+    assert ok.returncode == 0, ok.stderr
+    assert '"rig_type": "rigify"' in ok.stdout and '"bones": 213' in ok.stdout
+    assert (tmp_path / "r.blend").is_file()
