@@ -16,7 +16,7 @@ Commands:
       --person-out when given), then Track Sequence on the new rig (track.json and track.bvh
       into --track-out), then Export for each --export.
   build --person person.json [--model M] [--view NAME] [--points-view NAME]
-        [--track-json track.json [--frame-start N]] [--rig NAME] [--name NAME]
+        [--track-json track.json [--frame-start N]] [--rig NAME [--follow-joints]] [--name NAME]
         --out OUT.blend [--export OUT.glb|OUT.fbx ...]
       builds the scene from results the core already computed (no second fit): the rig of the
       person's shape, posed as in --view (default: the first view, 'front'; 'rest' for the rest
@@ -100,6 +100,9 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--points-view", default="", help="add this view's depth points (e.g. front)")
     b.add_argument("--track-json", default="", help="track.json whose motion becomes keyframes")
     b.add_argument("--frame-start", type=int, default=1, help="frame number of the track's first frame")
+    b.add_argument("--follow-joints", action="store_true",
+                   help="with --rig other than cmu_mb: key bone locations too, so every joint follows the "
+                        "tracked skeleton exactly (default: rotations only, as engines retarget)")
     outputs(b)
     return ap
 
@@ -296,8 +299,12 @@ def cmd_build(args) -> dict:
     built = build_person_rig(model, person.shape, None if pose is None else np.asarray(pose), name=args.name,
                              points=points, info=info, rig_name=args.rig)
     if track is not None:
-        apply = animation.apply_track if args.rig == "cmu_mb" else apply_rig_track
-        apply(built.armature, model, track, bpy.context.scene, start=args.frame_start, add_points=False)
+        if args.rig == "cmu_mb":
+            animation.apply_track(built.armature, model, track, bpy.context.scene, start=args.frame_start,
+                                  add_points=False)
+        else:
+            apply_rig_track(built.armature, model, track, bpy.context.scene, start=args.frame_start,
+                            add_points=False, follow_joints=args.follow_joints)
     written = _exports(built.armature.name, exports)
     blend = save_blend(args.out)
     return {"blend": str(blend), "exports": written, **_summary(built.armature)}

@@ -42,6 +42,8 @@ class VIEW3D_PT_scan_to_rig_personalize(_Sidebar, bpy.types.Panel):
         layout.prop(s, "output_dir")
         layout.prop(s, "name")
         layout.prop(s, "rig")
+        if s.rig != "cmu_mb":
+            layout.prop(s, "rig_follow_joints")
         layout.prop(s, "add_points")
         layout.operator("scan_to_rig.personalize", icon="ARMATURE_DATA")
 

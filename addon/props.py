@@ -72,6 +72,10 @@ class ScanToRigSettings(bpy.types.PropertyGroup):
     name: StringProperty(name="Name", default="Person", description="Name of the new collection and objects")
     rig: EnumProperty(name="Rig", items=RIG_ITEMS, default="cmu_mb",
                       description="The armature Personalize builds; tracked motion is retargeted onto it")
+    rig_follow_joints: BoolProperty(name="Follow Joints", default=False,
+                                    description="Retargeting onto a rig other than cmu_mb: also key bone "
+                                                "locations so every joint follows the tracked skeleton exactly "
+                                                "(off: rotations only, as engines retarget)")
     add_points: BoolProperty(name="Add Points", default=True,
                              description="Also add the person's depth points, to compare with the fit")
     # Track Sequence (operator scan_to_rig.track)

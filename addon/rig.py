@@ -195,11 +195,14 @@ def write_rig_pose(arm_obj, location: np.ndarray, quaternion: np.ndarray) -> Non
     arm_obj.update_tag()
 
 
-def write_rig_motion(arm_obj, model, shape, poses, frames, name: str | None = None):
+def write_rig_motion(arm_obj, model, shape, poses, frames, name: str | None = None,
+                     follow_joints: bool | None = None):
     """One new Action, assigned to `arm_obj` (an output rig built by build_person_rig): the model's
     pose vectors `poses` (F, 3 + D) carried onto the rig (core.body.retarget.motion_to_rig), keyed
     at frame numbers `frames` (F,): every bone's location (3 curves) and rotation_quaternion (4),
-    written in bulk (animation.write_keys). Returns the action and the RigMotion."""
+    written in bulk (animation.write_keys). follow_joints (None: the panel's Follow Joints) keys
+    every head where the model carries it, not rotations alone. Returns the action and the
+    RigMotion."""
     from . import animation
 
     out_rig = get_rig(rig_of(arm_obj), model)
@@ -209,7 +212,10 @@ def write_rig_motion(arm_obj, model, shape, poses, frames, name: str | None = No
     poses = np.atleast_2d(np.asarray(poses, dtype=np.float64))
     if len(poses) != len(frames) or not len(poses):
         raise ValueError(f"{len(poses)} poses for {len(frames)} frame numbers (need at least one of each)")
-    motion = motion_to_rig(model, shape, poses, out_rig)
+    if follow_joints is None:
+        settings = getattr(bpy.context.scene, "scan_to_rig", None)
+        follow_joints = bool(getattr(settings, "rig_follow_joints", False))
+    motion = motion_to_rig(model, shape, poses, out_rig, follow_joints=follow_joints)
     action = bpy.data.actions.new(name or f"{arm_obj.name} motion")
     try:
         new_fcurve, slot = animation._fcurve_maker(action, arm_obj)
@@ -233,7 +239,7 @@ def write_rig_motion(arm_obj, model, shape, poses, frames, name: str | None = No
 
 
 def apply_rig_track(arm_obj, model, outcome, scene=None, start: int = 1, add_points: bool = True,
-                    name: str | None = None):
+                    name: str | None = None, follow_joints: bool | None = None):
     """A tracking run (core.app.pipeline.TrackResult or the track.json reader's outcome) onto an
     output rig that is not cmu_mb: the frames as one Action (write_rig_motion) at frames
     start + (t - t0) * fps, the scene's range and rate following, the track's data in the rig's
@@ -246,7 +252,7 @@ def apply_rig_track(arm_obj, model, outcome, scene=None, start: int = 1, add_poi
     shape = np.asarray(arm_obj[INFO_KEY]["shape"], dtype=np.float64)
     name = name or f"{arm_obj.name} track"
     old = arm_obj.animation_data.action if arm_obj.animation_data is not None else None
-    action, _ = write_rig_motion(arm_obj, model, shape, outcome.poses, frames, name)
+    action, _ = write_rig_motion(arm_obj, model, shape, outcome.poses, frames, name, follow_joints)
     data = idprop_safe({"kind": "track", "rig": rig_of(arm_obj), "inputs": getattr(outcome, "inputs", {}),
                         "frame_indices": [int(f.index) for f in outcome.frames], "action": action.name,
                         "frames": len(frames), "fps": float(outcome.fps),

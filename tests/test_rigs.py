@@ -8,7 +8,7 @@ import pytest
 from core.body import rigs
 from core.body.kinematics import forward_kinematics
 from core.body.motions import project_motion
-from core.body.retarget import motion_to_rig, rig_correspondence
+from core.body.retarget import _segment_distance, motion_to_rig, rig_correspondence
 from core.body.rig import load_rig
 from core.errors import InputError
 
@@ -18,10 +18,13 @@ from core.errors import InputError
 CUBE_BOUND_MM = 12.0
 EXACT_BOUND_M = 1e-9
 # End effectors (hands, feet, head) of the project's wave-march-squat motion carried onto each rig,
-# against where the tracker's skeleton carries the same rest point. Measured max over the motion:
-# cmu_mb 0, game_engine/default/rigify 0.3 mm, mixamo 36.5 mm (its spine joints sit 2-4 cm in
-# front of and between cmu_mb's, so no rigid chain of its bones follows cmu_mb's spine exactly).
-EFFECTOR_BOUND_MM = {"cmu_mb": 1e-6, "game_engine": 1.0, "default": 1.0, "rigify": 1.0, "mixamo": 45.0}
+# against where the tracker's skeleton carries the same rest point (by the model bone whose segment
+# is nearest it). Measured max over the 41 frames, this body: cmu_mb 0, game_engine 0.35 mm,
+# default 0.40 mm, rigify 0.35 mm, mixamo 23.3 mm (its spine joints sit 2-4 cm in front of and
+# between cmu_mb's, so no rigid chain of its bones follows cmu_mb's bending spine exactly); with
+# follow_joints (heads keyed where the model carries them) every rig 0.000000 mm.
+EFFECTOR_BOUND_MM = {"cmu_mb": 1e-6, "game_engine": 1.0, "default": 1.0, "rigify": 1.0, "mixamo": 30.0}
+FOLLOW_BOUND_MM = 1e-3
 EFFECTORS = ("LeftHand", "RightHand", "LeftFoot", "RightFoot", "Head")
 
 
@@ -164,21 +167,33 @@ def test_correspondence_of_the_main_bones(all_rigs, model):
 
 def test_motion_keeps_end_effector_paths_on_every_rig(all_rigs, model, person):
     poses = project_motion(model)[::3]                 # 41 of the 121 frames: wave, march, squat
-    m_heads, _ = model.joints(person)
+    m_heads, m_tails = model.joints(person)
     kin = [forward_kinematics(model.parents, m_heads, model.dofs, p) for p in poses]
+
+    def carrier(x):      # the model bone that carries rest point x: the one whose segment is nearest
+        return int(_segment_distance(x[None], m_heads, m_tails)[0].argmin())
+
+    def effector_error(motion) -> float:
+        """Max distance (mm) over frames and effectors from where the model carries each point."""
+        worst = 0.0
+        for e in EFFECTORS:
+            b = model.bone_index(e)
+            j = int(np.argmin(np.linalg.norm(motion.rest_heads - m_heads[b], axis=1)))
+            c = carrier(motion.rest_heads[j])
+            truth = np.array([k.R[c] @ motion.rest_heads[j] + k.t[c] for k in kin])
+            worst = max(worst, 1000 * np.linalg.norm(motion.heads[:, j] - truth, axis=1).max())
+        return worst
+
     for name, rig in all_rigs.items():
         motion = motion_to_rig(model, person, poses, rig)
         assert motion.quaternion.shape == (len(poses), rig.n_bones, 4)
         np.testing.assert_allclose(np.linalg.norm(motion.quaternion, axis=2), 1.0, atol=1e-9)
         # keys interpolate the short way: consecutive quaternions on the same side
         assert np.all(np.einsum("fbk,fbk->fb", motion.quaternion[1:], motion.quaternion[:-1]) >= 0)
-        worst = 0.0
-        for e in EFFECTORS:
-            b = model.bone_index(e)
-            j = int(np.argmin(np.linalg.norm(motion.rest_heads - m_heads[b], axis=1)))
-            truth = np.array([k.R[b] @ motion.rest_heads[j] + k.t[b] for k in kin])
-            worst = max(worst, 1000 * np.linalg.norm(motion.heads[:, j] - truth, axis=1).max())
+        worst = effector_error(motion)
         assert worst < EFFECTOR_BOUND_MM[name], (name, worst)
+        followed = motion_to_rig(model, person, poses, rig, follow_joints=True)
+        assert effector_error(followed) < FOLLOW_BOUND_MM, name
         # the motion is really there: the hands travel
         assert np.ptp(motion.heads[:, rig.bone_names.index(_hand(name))], axis=0).max() > 0.2
 

@@ -734,7 +734,7 @@ def _quat(R: np.ndarray) -> np.ndarray:
     return q
 
 
-def motion_to_rig(model, shape, poses, rig) -> RigMotion:
+def motion_to_rig(model, shape, poses, rig, follow_joints: bool = False) -> RigMotion:
     """Carry pose vectors `poses` (F, 3 + D) of the model's body of `shape` (R,) onto `rig`.
 
     World-rotation retargeting by bone correspondence (`rig_correspondence`): each rig bone takes
@@ -748,7 +748,10 @@ def motion_to_rig(model, shape, poses, rig) -> RigMotion:
     there, as engines expect). Blender's pose channels follow from
     posed_j = posed_parent @ rest_parent^-1 @ rest_j @ L_j: L_j's rotation is F_j^T D_p^T D_j F_j
     (F the rest frame, D_p the parent's world rotation), its location F_j^T D_p^T (P_j - P0_j), with
-    P0_j where the parent alone puts the head.
+    P0_j where the parent alone puts the head. With follow_joints every head near the model's
+    skeleton is also keyed where the model carries it (location keys on every such bone: exact
+    joint paths, but engines' humanoid retargeting ignores or dislikes them, so it is off by
+    default).
     """
     poses = np.atleast_2d(np.asarray(poses, dtype=np.float64))
     F, B = len(poses), rig.n_bones
@@ -810,6 +813,9 @@ def motion_to_rig(model, shape, poses, rig) -> RigMotion:
             # a root, or a top bone under a root that stays on the floor (Unreal's pelvis under
             # Root): its head goes where its model bone carries it
             P[:, j] = np.einsum("fik,k->fi", mR[:, s], heads[j]) + mt[:, s]
+            loc[:, j] = np.einsum("fki,fk->fi", Dp @ Fj, P[:, j] - P0)
+        elif follow_joints and s >= 0 and close[j]:
+            P[:, j] = carried(int(carry_h[j]), heads[j])
             loc[:, j] = np.einsum("fki,fk->fi", Dp @ Fj, P[:, j] - P0)
         else:
             P[:, j] = P0

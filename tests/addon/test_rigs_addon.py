@@ -13,6 +13,7 @@ from ui_standins import evaluated_vertices  # noqa: E402
 
 from core.body import rigs  # noqa: E402
 from core.body.motions import project_motion  # noqa: E402
+from core.body.retarget import motion_to_rig  # noqa: E402
 from core.body.skinning import blend_transforms, skin_points  # noqa: E402
 rig = repo_module("addon.rig")
 InputError = repo_module("core.errors").InputError      # the add-on's own copy of the class
@@ -107,7 +108,7 @@ def test_a_track_goes_onto_a_chosen_rig(scene, model, person):
 
     bpy.ops.wm.read_factory_settings(use_empty=True)
     built = rig.build_person_rig(model, person, name="Tracked", rig_name="game_engine")
-    poses = project_motion(model)[:12]
+    poses = project_motion(model)[::10][:12]                  # 12 frames over wave, march, squat
     fps = 25.0
     outcome = SimpleNamespace(poses=poses, times=np.arange(12) / fps, fps=fps, inputs={"sequence": "seq"},
                               frames=[SimpleNamespace(index=i) for i in range(12)],
@@ -124,6 +125,14 @@ def test_a_track_goes_onto_a_chosen_rig(scene, model, person):
     sc.frame_set(21)
     bones = built.armature.pose.bones
     assert np.allclose(bones["Root"].head, built.armature.data.bones["Root"].head_local, atol=1e-6)
+    # Follow Joints keys bone locations too: Blender's bones land where the core puts them
+    rig.apply_rig_track(built.armature, model, outcome, sc, start=10, add_points=False, follow_joints=True)
+    want = motion_to_rig(model, person, poses, rigs.get_rig("game_engine", model), follow_joints=True)
+    sc.frame_set(21)
+    got = np.array([pb.head for pb in built.armature.pose.bones])
+    assert 1000 * np.abs(got - want.heads[11]).max() < BLENDER_BOUND_MM
+    # locations below the pelvis are keyed (measured max 0.21 mm here: game_engine nearly follows)
+    assert np.abs(want.location[:, 2:]).max() > 1e-4
 
 
 def _run_batch(*args, cwd):
