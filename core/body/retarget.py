@@ -69,7 +69,7 @@ import scipy.sparse as sp
 
 from ..io.bvh import Motion, euler_from_matrix
 from ..errors import InputError
-from .kinematics import rodrigues
+from .kinematics import forward_kinematics, rodrigues
 
 # 3ds Max-friendly CMU conversion (bvh11 131_*.bvh) -> our cmu_mb bone names.
 MAX_TO_MODEL = {
@@ -738,12 +738,12 @@ def motion_to_rig(model, shape, poses, rig, follow_joints: bool = False) -> RigM
     """Carry pose vectors `poses` (F, 3 + D) of the model's body of `shape` (R,) onto `rig`.
 
     World-rotation retargeting by bone correspondence (`rig_correspondence`): each rig bone takes
-    the posed world rotation (rest -> posed) of its model bone, D_j = R_s(j), turned by the
-    smallest rotation that points it from where the model carries its head to where the model
-    carries its tail (when head and tail lie on different model bones, e.g. Mixamo's spine,
-    whose joints are not the model's: the chain then follows the model's body, not just its
-    bones' rotations); a bone without one keeps its parent's (a root without one stays put). A root's head, and the head of a bone right
-    below a root that stays put (Unreal's pelvis under Root), moves as its model bone carries it,
+    the posed world rotation (rest -> posed) of its model bone, D_j = R_s(j), re-aimed
+    (`_fit_rotations`) at its tail and children's heads as the model carries them when those lie
+    on other model bones than its head (e.g. Mixamo's spine, whose joints are not the model's);
+    a bone without a model bone keeps its parent's (a root without one stays put). A root's head,
+    and the head of a bone right below a root that stays put (Unreal's pelvis under Root), moves
+    as its model bone carries it,
     P_j = R_s h_j + t_s; every other head is where its parent puts it (only rotations are keyed
     there, as engines expect). Blender's pose channels follow from
     posed_j = posed_parent @ rest_parent^-1 @ rest_j @ L_j: L_j's rotation is F_j^T D_p^T D_j F_j
@@ -758,9 +758,7 @@ def motion_to_rig(model, shape, poses, rig, follow_joints: bool = False) -> RigM
     heads, tails = rig.joints(model, shape)
     frames = rig.frames(heads, tails)
     src = rig_correspondence(model, rig, shape)
-    m_heads, _ = model.joints(shape)
-    from .kinematics import forward_kinematics
-
+    m_heads, m_tails = model.joints(shape)
     kin = [forward_kinematics(model.parents, m_heads, model.dofs, p) for p in poses]
     mR = np.stack([k.R for k in kin])                     # (F, Bm, 3, 3)
     mt = np.stack([k.t for k in kin])                     # (F, Bm, 3)
@@ -770,7 +768,6 @@ def motion_to_rig(model, shape, poses, rig, follow_joints: bool = False) -> RigM
     Q = np.empty((F, B, 3, 3))
     static = np.zeros(B, bool)   # bones that never move: weightless roots and their like children
     # the model bone that carries each head and tail: the one whose segment is nearest
-    _, m_tails = model.joints(shape)
     dist = _segment_distance(np.concatenate([heads, tails]), m_heads, m_tails)
     carry = dist.argmin(axis=1)
     close = dist.min(axis=1) < ALIGN_MATCH
