@@ -119,8 +119,8 @@ def motion_table(model, shape, named: dict, repeats: int) -> str:
                 truth = np.array([k.R[c] @ m.rest_heads[j] + k.t[c] for k in kin])
                 errs.append(1000 * np.linalg.norm(m.heads[:, j] - truth, axis=1))
             errs = np.concatenate(errs)
-            rows.append([label, name + (" follow_joints" if follow else ""), f1(np.median(errs), 2), f1(np.percentile(errs, 95), 2), f1(errs.max(), 2),
-                         f1(1000 * per, 2), f1(per / fk, 1)])
+            rows.append([label, name + (" follow_joints" if follow else ""), f1(np.median(errs), 2),
+                         f1(np.percentile(errs, 95), 2), f1(errs.max(), 2), f1(1000 * per, 2), f1(per / fk, 1)])
     return table(["motion", "rig", "effector median mm", "p95 mm", "max mm", "ms/frame", "x model FK"], rows)
 
 

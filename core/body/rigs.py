@@ -177,7 +177,8 @@ def build_rig(name: str, root, body: np.ndarray, targets: np.ndarray, defs, rigd
     P = body.shape[1]
     exact = [_is_exact(d, P) for d in defs]
     # exact points get their row; XYZ points are kept aside (their row here is a placeholder mean)
-    fit_defs = [PointDef(cube=None, vertices=d.vertices) if e else PointDef(cube="fit") for d, e in zip(defs, exact)]
+    fit_defs = [PointDef(cube=None, vertices=d.vertices) if e else PointDef(cube="fit")
+                for d, e in zip(defs, exact)]
     regressor = fit_regressor(body, targets, fit_defs, k=NEIGHBOURS)
     xyz = [i for i, (d, e) in enumerate(zip(defs, exact)) if d.xyz and e]
     rig_file, weights_file = RIG_FILES[name]
