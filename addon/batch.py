@@ -16,12 +16,14 @@ Commands:
       --person-out when given), then Track Sequence on the new rig (track.json and track.bvh
       into --track-out), then Export for each --export.
   build --person person.json [--model M] [--view NAME] [--points-view NAME]
-        [--track-json track.json [--frame-start N]] [--rig NAME [--follow-joints]] [--name NAME]
+        [--track-json track.json | --bvh FILE] [--frame-start N] [--rig NAME [--follow-joints]]
+        [--name NAME]
         --out OUT.blend [--export OUT.glb|OUT.fbx ...]
       builds the scene from results the core already computed (no second fit): the rig of the
       person's shape, posed as in --view (default: the first view, 'front'; 'rest' for the rest
       pose), that view's depth points with --points-view (read again from the depth image named
-      in person.json and segmented, no fit), the tracked motion of track.json as keyframes.
+      in person.json and segmented, no fit), the tracked motion of track.json (or a BVH file's
+      motion, retargeted onto the person) as keyframes.
 
 --rig NAME picks the armature (core/body/rigs.py: cmu_mb, game_engine, mixamo, default, rigify;
 default cmu_mb, the tracker's skeleton): the tracked motion is retargeted onto any other, and
@@ -100,6 +102,8 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--points-view", default="", help="add this view's depth points (e.g. front)")
     b.add_argument("--track-json", default="", help="track.json whose motion becomes keyframes")
     b.add_argument("--frame-start", type=int, default=1, help="frame number of the track's first frame")
+    b.add_argument("--bvh", default="", metavar="FILE",
+                   help="a BVH motion (e.g. CMU motion capture) retargeted onto the rig instead of --track-json")
     b.add_argument("--follow-joints", action="store_true",
                    help="with --rig other than cmu_mb: key bone locations too, so every joint follows the "
                         "tracked skeleton exactly (default: rotations only, as engines retarget)")
@@ -260,7 +264,7 @@ def cmd_build(args) -> dict:
     from ..core.body.person import load_person, sha256
 
     from ..core.body.rigs import check_rig_name
-    from .rig import apply_rig_track
+    from .rig import apply_rig_motion, apply_rig_track
 
     check_rig_name(args.rig)
     exports = _check_outputs(args)
@@ -291,6 +295,15 @@ def cmd_build(args) -> dict:
         model_from_cam = invert(views[args.points_view]["camera_from_model"])
         points = _view_points(person, person_path, args.points_view, model_from_cam)
     track = read_track_json(Path(args.track_json).resolve(), model) if args.track_json else None
+    if args.bvh and args.track_json:
+        raise InputError(None, "give --track-json or --bvh, not both")
+    bvh = None
+    if args.bvh:
+        from ..core.body.retarget import retarget
+        from ..core.io.bvh import read_bvh
+
+        bvh_path = Path(args.bvh).resolve()
+        bvh = retarget(read_bvh(bvh_path), model, person.shape)      # onto the model (cmu_mb) first
     shipped = model_path.resolve() == DEFAULT_MODEL.resolve()
     fit = person.extra.get("fit", {}) or {}
     info = {"model_path": "" if shipped else str(model_path.resolve()), "model_sha256": sha256(model_path),
@@ -305,6 +318,10 @@ def cmd_build(args) -> dict:
         else:
             apply_rig_track(built.armature, model, track, bpy.context.scene, start=args.frame_start,
                             add_points=False, follow_joints=args.follow_joints)
+    if bvh is not None:
+        apply_rig_motion(built.armature, model, bvh.poses, bvh.frame_index / bvh.fps, bvh.fps,
+                         {"kind": "bvh", "bvh": str(bvh_path)}, bpy.context.scene, start=args.frame_start,
+                         follow_joints=args.follow_joints)
     written = _exports(built.armature.name, exports)
     blend = save_blend(args.out)
     return {"blend": str(blend), "exports": written, **_summary(built.armature)}

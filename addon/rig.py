@@ -17,7 +17,8 @@ the model's bones as above; any other rig (game_engine, mixamo, default, rigify)
 bones at the person's joints by its own regressor, with the rig file's rolls (its rest frames are
 core.body.rigs.OutputRig.frames), all deforming, every pose bone in QUATERNION mode, and that rig's
 skin weights. Its name is in the rig's `scan_to_rig` property ("rig"). The model's motion goes onto
-such a rig by core.body.retarget.motion_to_rig (`write_rig_motion`, `apply_rig_track`); the shape
+such a rig by core.body.retarget.motion_to_rig (`write_rig_motion`, `apply_rig_motion`,
+`apply_rig_track`); the shape
 sliders are made only for cmu_mb rigs (addon/shape.py moves the model's bones).
 
 The model frame is Blender's world frame (metres, Z up, the person faces -Y); every object has the
@@ -238,30 +239,47 @@ def write_rig_motion(arm_obj, model, shape, poses, frames, name: str | None = No
     return action, motion
 
 
-def apply_rig_track(arm_obj, model, outcome, scene=None, start: int = 1, add_points: bool = True,
-                    name: str | None = None, follow_joints: bool | None = None):
-    """A tracking run (core.app.pipeline.TrackResult or the track.json reader's outcome) onto an
-    output rig that is not cmu_mb: the frames as one Action (write_rig_motion) at frames
-    start + (t - t0) * fps, the scene's range and rate following, the track's data in the rig's
-    `scan_to_rig` property as "motion", and with add_points the first tracked frame's depth points
-    (role "track_points") as animation.apply_track does for cmu_mb rigs."""
+def apply_rig_motion(arm_obj, model, poses, times, fps: float, info: dict | None = None, scene=None,
+                     start: int = 1, name: str | None = None, follow_joints: bool | None = None):
+    """A whole motion of the model, `poses` (F, 3 + D) at `times` (F,) seconds and `fps` frames/s,
+    onto a rig of any kind: cmu_mb rigs through animation.apply_motion, the others as one Action
+    of write_rig_motion (the rig's current shape) at frames start + (t - t0) * fps. The scene's
+    range and rate follow; `info` (JSON-able) goes into the rig's `scan_to_rig` property as
+    "motion" and onto the action, with the frame numbers; a previous motion action of ours that
+    nothing else uses is removed."""
     from . import animation
 
+    if rig_of(arm_obj) == DEFAULT_RIG:
+        return animation.apply_motion(arm_obj, model, poses, times, fps, info, scene, start, name)
     scene = scene or bpy.context.scene
-    frames = animation.frame_numbers(outcome.times, outcome.fps, start)
+    frames = animation.frame_numbers(times, fps, start)
     shape = np.asarray(arm_obj[INFO_KEY]["shape"], dtype=np.float64)
-    name = name or f"{arm_obj.name} track"
+    name = name or f"{arm_obj.name} motion"
     old = arm_obj.animation_data.action if arm_obj.animation_data is not None else None
-    action, _ = write_rig_motion(arm_obj, model, shape, outcome.poses, frames, name, follow_joints)
-    data = idprop_safe({"kind": "track", "rig": rig_of(arm_obj), "inputs": getattr(outcome, "inputs", {}),
-                        "frame_indices": [int(f.index) for f in outcome.frames], "action": action.name,
-                        "frames": len(frames), "fps": float(outcome.fps),
+    action, _ = write_rig_motion(arm_obj, model, shape, poses, frames, name, follow_joints)
+    data = idprop_safe({**(info or {}), "rig": rig_of(arm_obj), "action": action.name,
+                        "frames": len(frames), "fps": float(fps),
                         "frame_start": float(frames[0]), "frame_end": float(frames[-1])})
     action[INFO_KEY] = data
     arm_obj[INFO_KEY]["motion"] = data
-    animation.set_scene_range(scene, frames, outcome.fps)
+    animation.set_scene_range(scene, frames, fps)
     if old is not None and old != action and INFO_KEY in old and old.users == 0:
         bpy.data.actions.remove(old)
+    return action
+
+
+def apply_rig_track(arm_obj, model, outcome, scene=None, start: int = 1, add_points: bool = True,
+                    name: str | None = None, follow_joints: bool | None = None):
+    """A tracking run (core.app.pipeline.TrackResult or the track.json reader's outcome) onto an
+    output rig that is not cmu_mb: the frames as one Action (apply_rig_motion), the track's data
+    in the rig's `scan_to_rig` property as "motion" (kind "track"), and with add_points the first
+    tracked frame's depth points (role "track_points") as animation.apply_track does for cmu_mb
+    rigs."""
+    scene = scene or bpy.context.scene
+    info = {"kind": "track", "inputs": getattr(outcome, "inputs", {}),
+            "frame_indices": [int(f.index) for f in outcome.frames]}
+    action = apply_rig_motion(arm_obj, model, outcome.poses, outcome.times, outcome.fps, info, scene, start,
+                              name or f"{arm_obj.name} track", follow_joints)
     if add_points and len(getattr(outcome, "points", ())):
         coll = arm_obj.users_collection[0] if arm_obj.users_collection else scene.collection
         old_points = [o for o in coll.objects if o.get(ROLE_KEY) == "track_points"]

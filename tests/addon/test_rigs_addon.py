@@ -162,3 +162,11 @@ def test_batch_build_with_a_rig_and_a_bad_rig_name(model, person, tmp_path):
     assert ok.returncode == 0, ok.stderr
     assert '"rig_type": "rigify"' in ok.stdout and '"bones": 213' in ok.stdout
     assert (tmp_path / "r.blend").is_file()
+    # any BVH: retargeted onto the person, then onto the chosen rig, keyed in bulk
+    from core.body.motions import write_motion_bvh
+
+    write_motion_bvh(tmp_path / "m.bvh", model, project_motion(model)[:30])
+    ok = _run_batch("build", "--person", pj, "--rig", "mixamo", "--bvh", tmp_path / "m.bvh", "--view", "rest",
+                    "--out", tmp_path / "m.blend", cwd=tmp_path)
+    assert ok.returncode == 0, ok.stderr
+    assert '"rig_type": "mixamo"' in ok.stdout and '"motion_frames": 30' in ok.stdout
