@@ -11,13 +11,13 @@ Commands:
               [--track SEQ [--posedb FILE | --no-posedb] [--no-backward] [--backward-iterations N]
                [--smooth FRAMES] [--track-out DIR]
                [--frame-start N]]
-              --out OUT.blend [--export OUT.glb|OUT.fbx ...]
+              --out OUT.blend [--export OUT.glb|OUT.fbx ...] [--engine UNITY|UNREAL|GLTF_WEB [--tpose]]
       runs the add-on's operators synchronously: Personalize (person.json and rest.obj into
       --person-out when given), then Track Sequence on the new rig (track.json and track.bvh
       into --track-out), then Export for each --export.
   build --person person.json [--model M] [--view NAME] [--points-view NAME]
         [--track-json track.json [--frame-start N]] [--name NAME]
-        --out OUT.blend [--export OUT.glb|OUT.fbx ...]
+        --out OUT.blend [--export OUT.glb|OUT.fbx ...] [--engine PRESET [--tpose]]
       builds the scene from results the core already computed (no second fit): the rig of the
       person's shape, posed as in --view (default: the first view, 'front'; 'rest' for the rest
       pose), that view's depth points with --points-view (read again from the depth image named
@@ -50,10 +50,19 @@ def _parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="batch.py", description="Scan to Rig headless runs (see the module docstring)")
     sub = ap.add_subparsers(dest="command", required=True)
 
+    def engine_options(p):
+        from .engines import PRESETS
+
+        p.add_argument("--engine", default="NONE", type=str.upper, choices=["NONE", *PRESETS],
+                       help="engine preset of the exports: " + "; ".join(f"{k}: {v.description}"
+                                                                        for k, v in PRESETS.items()))
+        p.add_argument("--tpose", action="store_true", help="with --engine UNITY: the T-pose as the rest pose")
+
     def outputs(p):
         p.add_argument("--out", required=True, help="the .blend file to write")
         p.add_argument("--export", action="append", default=[], metavar="FILE",
                        help="also export the rig to FILE (.glb or .fbx); may be repeated")
+        engine_options(p)
         p.add_argument("--name", default="Person", help="name of the rig's collection and objects")
         p.add_argument("--model", default="", help="body model file (default: the shipped one)")
 
@@ -92,6 +101,13 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--track-json", default="", help="track.json whose motion becomes keyframes")
     b.add_argument("--frame-start", type=int, default=1, help="frame number of the track's first frame")
     outputs(b)
+
+    e = sub.add_parser("export", help="export the rig of a saved .blend (e.g. for an engine)")
+    e.add_argument("--blend", required=True, help="the .blend file holding the rig")
+    e.add_argument("--rig", default="", help="the rig's armature (default: the file's only rig)")
+    e.add_argument("--export", action="append", required=True, metavar="FILE",
+                   help="the file to write (.glb or .fbx); may be repeated")
+    engine_options(e)
     return ap
 
 
@@ -102,14 +118,25 @@ def _op_error(e: RuntimeError) -> str:
 
 
 def _check_outputs(args) -> list:
-    from .export import export_format
     from ..core.errors import InputError
 
     if Path(args.out).suffix.lower() != ".blend":
         raise InputError(args.out, "the output file must end in .blend")
     if Path(args.out).is_dir():
         raise InputError(args.out, "is a folder, not a file name")
-    return [(path, export_format(path)) for path in args.export]
+    return _check_exports(args)
+
+
+def _check_exports(args) -> list:
+    """[(path, format)] of the --export files, checked against the file names and --engine."""
+    from .engines import PRESETS
+    from .export import export_format
+    from ..core.errors import InputError
+
+    engine = PRESETS.get(args.engine)
+    if args.tpose and (engine is None or not engine.tpose):
+        raise InputError(None, "--tpose is an option of --engine UNITY")
+    return [(path, export_format(path, engine.fmt if engine else None)) for path in args.export]
 
 
 def _fresh_scene():
@@ -153,11 +180,12 @@ def save_blend(path) -> Path:
     return path
 
 
-def _exports(arm_name: str, exports: list) -> list:
+def _exports(arm_name: str, exports: list, args=None) -> list:
     import bpy
 
+    engine = dict(preset=args.engine, tpose=args.tpose) if args is not None else {}
     for path, fmt in exports:
-        _run_op(bpy.ops.scan_to_rig.export, filepath=str(Path(path).resolve()), format=fmt, rig=arm_name)
+        _run_op(bpy.ops.scan_to_rig.export, filepath=str(Path(path).resolve()), format=fmt, rig=arm_name, **engine)
     return [str(Path(p).resolve()) for p, _ in exports]
 
 
@@ -195,7 +223,7 @@ def cmd_personalize(args) -> dict:
                 rig=arm.name, **({} if args.backward_iterations is None
                                  else {"backward_iterations": args.backward_iterations}),
                 **({} if args.smooth is None else {"smooth": args.smooth}))
-    written = _exports(arm.name, exports)
+    written = _exports(arm.name, exports, args)
     blend = save_blend(args.out)
     return {"blend": str(blend), "exports": written, **_summary(arm)}
 
@@ -280,9 +308,32 @@ def cmd_build(args) -> dict:
     if track is not None:
         animation.apply_track(built.armature, model, track, bpy.context.scene, start=args.frame_start,
                               add_points=False)
-    written = _exports(built.armature.name, exports)
+    written = _exports(built.armature.name, exports, args)
     blend = save_blend(args.out)
     return {"blend": str(blend), "exports": written, **_summary(built.armature)}
+
+
+def cmd_export(args) -> dict:
+    import bpy
+
+    from .rig import find_rigs
+    from ..core.errors import InputError
+
+    exports = _check_exports(args)
+    blend = Path(args.blend).resolve()
+    if not blend.is_file():
+        raise InputError(blend, "file not found")
+    try:
+        bpy.ops.wm.open_mainfile(filepath=str(blend), load_ui=False)
+    except RuntimeError as e:
+        raise InputError(blend, f"cannot be opened: {_op_error(e)}") from e
+    if not args.rig:
+        rigs = find_rigs(bpy.context.scene)
+        if len(rigs) != 1:
+            raise InputError(blend, f"holds {len(rigs)} personalized rigs: name one with --rig")
+    name = args.rig or rigs[0].name
+    written = _exports(name, exports, args)
+    return {"blend": str(blend), "exports": written, **_summary(bpy.data.objects[name])}
 
 
 def main(argv=None) -> int:
@@ -292,7 +343,7 @@ def main(argv=None) -> int:
     registered = False
     try:
         registered = _fresh_scene()
-        out = (cmd_personalize if args.command == "personalize" else cmd_build)(args)
+        out = {"personalize": cmd_personalize, "build": cmd_build, "export": cmd_export}[args.command](args)
     except ScanToRigError as e:
         print(f"error: {e}", file=sys.stderr, flush=True)
         return 2

@@ -11,7 +11,7 @@ import bpy
 import numpy as np
 from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, IntVectorProperty, StringProperty
 
-from . import animation, export, rig, shape
+from . import animation, engines, export, rig, shape
 from .jobs import (BackgroundJob, Cancelled, PersonalizeRequest, TrackRequest, prepare_track, run_personalize,
                    run_track)
 from .props import CAMERA_ITEMS, EXPORT_ITEMS, SOURCE_ITEMS
@@ -450,6 +450,10 @@ class SCAN_TO_RIG_OT_export(ScanToRigOperator, bpy.types.Operator):
     filepath: StringProperty(name="File", subtype="FILE_PATH", options={"SKIP_SAVE"})
     rig: StringProperty(name="Rig", description="Name of the rig's armature (empty: the active rig)",
                         options={"SKIP_SAVE"})
+    preset: EnumProperty(name="Engine", items=engines.PRESET_ITEMS, options={"SKIP_SAVE"},
+                         description="Engine preset (unset: the panel's; NONE: generic settings)")
+    tpose: BoolProperty(name="T-Pose Rest", default=False, options={"SKIP_SAVE"},
+                        description="Unity preset: the T-pose as the rest pose (unset: the panel's)")
 
     @classmethod
     def poll(cls, context):
@@ -470,9 +474,15 @@ class SCAN_TO_RIG_OT_export(ScanToRigOperator, bpy.types.Operator):
             fmt = None                                  # the file name says
         else:
             fmt = settings.export_format if settings is not None else self.format
+        preset = self.preset if self.properties.is_property_set("preset") or settings is None \
+            else settings.export_preset
+        tpose = self.tpose if self.properties.is_property_set("tpose") or settings is None \
+            else settings.export_tpose and preset in engines.PRESETS and engines.PRESETS[preset].tpose
+        if preset != "NONE" and not self.properties.is_property_set("format"):
+            fmt = None                                  # the preset says
         arm = active_rig(context, self.rig)
         t0 = time.perf_counter()
-        out = export.export_rig(arm, path, fmt, context)
+        out = export.export_rig(arm, path, fmt, context, preset=preset, tpose=bool(tpose))
         self.report({"INFO"}, f"Exported {arm.name!r} to {out} ({out.stat().st_size / 1e6:.1f} MB, "
                               f"{time.perf_counter() - t0:.1f} s)")
         return {"FINISHED"}

@@ -122,7 +122,12 @@ class VIEW3D_PT_scan_to_rig_export(_Sidebar, bpy.types.Panel):
         layout = self.layout
         layout.use_property_split = True
         layout.use_property_decorate = False
-        layout.prop(s, "export_format")
+        layout.prop(s, "export_preset")
+        sub = layout.column()
+        sub.enabled = s.export_preset == "NONE"
+        sub.prop(s, "export_format")
+        if s.export_preset == "UNITY":
+            layout.prop(s, "export_tpose")
         layout.prop(s, "export_path")
         layout.operator("scan_to_rig.export", icon="EXPORT")
 

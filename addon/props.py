@@ -9,6 +9,7 @@ from bpy.props import (BoolProperty, CollectionProperty, EnumProperty, FloatProp
                        PointerProperty, StringProperty)
 
 from ..core.io.camera import PRESETS
+from .engines import PRESET_ITEMS
 
 SOURCE_ITEMS = [
     ("DEPTH", "Depth Images", "Front and (optionally) back depth image of the person"),
@@ -19,6 +20,7 @@ EXPORT_ITEMS = [
     ("GLB", "glTF Binary (.glb)", "glTF 2.0 binary: Y up, metres, skin and animation"),
     ("FBX", "FBX (.fbx)", "FBX 7.4: Y up, -Z forward, no leaf bones, baked animation"),
 ]
+ENGINE_ITEMS = PRESET_ITEMS
 CAMERA_ITEMS = [(name, name, f"{p['width']}x{p['height']}, fx {p['fx']:g} px") for name, p in PRESETS.items()]
 
 
@@ -102,6 +104,10 @@ class ScanToRigSettings(bpy.types.PropertyGroup):
     # Export (operator scan_to_rig.export)
     export_format: EnumProperty(name="Format", items=EXPORT_ITEMS, default="GLB")
     export_path: StringProperty(name="File", description="The .glb or .fbx file to write", subtype="FILE_PATH")
+    export_preset: EnumProperty(name="Engine", items=ENGINE_ITEMS, default="NONE",
+                                description="Engine preset: the format and settings that engine expects")
+    export_tpose: BoolProperty(name="T-Pose Rest", default=False,
+                               description="Unity: export with the T-pose as the rest pose (same motion)")
 
 
 CLASSES = (ScanToRigShapeItem, ScanToRigSettings)
