@@ -6,7 +6,8 @@ Layout (after MPFB2): services are stateless functions over bpy data -
   rig.py     building the personalized rig, posing it, finding it again
   shape.py   shape coefficients of a rig: sliders, moving the mesh and the bones
   animation.py  a motion (tracked poses) as one Action on a rig, written in bulk
-  export.py  the rig as GLB / FBX with game-engine settings
+  export.py  the rig as GLB / FBX with game-engine settings; engines.py the engine presets
+  retarget_user.py  the rig's motion onto another armature by a bone map; the T-pose rest
 and the UI sits on top of them - props.py (properties), ops.py (operators), panel.py (sidebar).
 batch.py runs it all headless (`blender -b --python addon/batch.py -- ...` or `python addon/batch.py`).
 
@@ -17,9 +18,9 @@ from __future__ import annotations
 
 
 def _classes():
-    from . import ops, panel, props
+    from . import ops, panel, props, retarget_user
 
-    return props.CLASSES + ops.CLASSES + panel.CLASSES
+    return props.CLASSES + ops.CLASSES + retarget_user.CLASSES + panel.CLASSES
 
 
 def register():

@@ -109,6 +109,33 @@ class VIEW3D_PT_scan_to_rig_track(_Sidebar, bpy.types.Panel):
                               + (" (cancelled)" if m.get("cancelled") else ""))
 
 
+class VIEW3D_PT_scan_to_rig_retarget(_Sidebar, bpy.types.Panel):
+    bl_idname = "VIEW3D_PT_scan_to_rig_retarget"
+    bl_label = "Retarget"
+    bl_options = {"DEFAULT_CLOSED"}
+
+    @classmethod
+    def poll(cls, context):
+        return bool(rig.find_rigs(context.scene))
+
+    def draw(self, context):
+        s = context.scene.scan_to_rig
+        layout = self.layout
+        layout.prop(s, "retarget_target")
+        layout.operator("scan_to_rig.detect_bone_map", icon="BONE_DATA")
+        if s.retarget_pairs:
+            box = layout.box()
+            box.label(text=f"{s.retarget_convention} names, {100 * s.retarget_score:.0f} % found")
+            col = box.column(align=True)
+            target = s.retarget_target
+            for item in s.retarget_pairs:
+                if target is not None and target.type == "ARMATURE":
+                    col.prop_search(item, "theirs", target.data, "bones", text=item.name)
+                else:
+                    col.prop(item, "theirs", text=item.name)
+        layout.operator("scan_to_rig.retarget", icon="ANIM")
+
+
 class VIEW3D_PT_scan_to_rig_export(_Sidebar, bpy.types.Panel):
     bl_idname = "VIEW3D_PT_scan_to_rig_export"
     bl_label = "Export"
@@ -133,4 +160,4 @@ class VIEW3D_PT_scan_to_rig_export(_Sidebar, bpy.types.Panel):
 
 
 CLASSES = (VIEW3D_PT_scan_to_rig_personalize, VIEW3D_PT_scan_to_rig_shape, VIEW3D_PT_scan_to_rig_track,
-           VIEW3D_PT_scan_to_rig_export)
+           VIEW3D_PT_scan_to_rig_retarget, VIEW3D_PT_scan_to_rig_export)

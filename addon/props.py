@@ -45,6 +45,18 @@ def _is_mesh(self, obj):
     return obj.type == "MESH"
 
 
+def _is_armature(self, obj):
+    return obj.type == "ARMATURE"
+
+
+class ScanToRigBonePair(bpy.types.PropertyGroup):
+    """One row of the retarget bone map: `name` is our rig's bone, `theirs` the target's bone
+    ('' = not mapped)."""
+
+    theirs: StringProperty(name="Target Bone", description="The target armature's bone that follows this bone "
+                           "of the rig (empty: none)")
+
+
 class ScanToRigSettings(bpy.types.PropertyGroup):
     """Inputs of the Personalize panel (the operator uses them unless given its own values)."""
 
@@ -101,6 +113,13 @@ class ScanToRigSettings(bpy.types.PropertyGroup):
                                    description="Also add the first tracked frame's depth points")
     track_frame_start: IntProperty(name="Start Frame", default=1,
                                    description="Frame number of the sequence's first frame")
+    # Retarget onto another armature (operators scan_to_rig.detect_bone_map, scan_to_rig.retarget)
+    retarget_target: PointerProperty(name="Target", type=bpy.types.Object, poll=_is_armature,
+                                     description="The armature the rig's motion goes onto")
+    retarget_pairs: CollectionProperty(type=ScanToRigBonePair)
+    retarget_convention: StringProperty(name="Convention", description="The bone names the map was detected from")
+    retarget_score: FloatProperty(name="Match", subtype="FACTOR", min=0.0, max=1.0,
+                                  description="Share of the convention's bones found on the target")
     # Export (operator scan_to_rig.export)
     export_format: EnumProperty(name="Format", items=EXPORT_ITEMS, default="GLB")
     export_path: StringProperty(name="File", description="The .glb or .fbx file to write", subtype="FILE_PATH")
@@ -110,7 +129,7 @@ class ScanToRigSettings(bpy.types.PropertyGroup):
                                description="Unity: export with the T-pose as the rest pose (same motion)")
 
 
-CLASSES = (ScanToRigShapeItem, ScanToRigSettings)
+CLASSES = (ScanToRigShapeItem, ScanToRigBonePair, ScanToRigSettings)
 
 
 def register_properties():
