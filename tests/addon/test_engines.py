@@ -283,3 +283,22 @@ def test_preset_and_format_must_agree(registered, model, motion, tmp_path):
             bpy.ops.scan_to_rig.export(**kw)
         assert scene_state() == before
     assert list(tmp_path.iterdir()) == []
+
+
+def test_batch_export_command_writes_a_preset_and_refuses_bad_options(registered, model, motion, tmp_path, capsys):
+    batch = repo_module("addon.batch")
+    animated_scene(model, motion)
+    blend = tmp_path / "runner.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(blend), copy=True)
+    out = tmp_path / "ue" / "runner.fbx"
+    out.parent.mkdir()
+    assert batch.main(["export", "--blend", str(blend), "--export", str(out), "--engine", "unreal"]) == 0
+    printed = capsys.readouterr().out
+    assert json.loads(printed[printed.rindex("\n{") + 1:])["exports"] == [str(out)]
+    arm, _ = reimport(out)
+    assert arm.data.bones[0].name == "root" and len(arm.data.bones) == model.n_bones + 1
+    for argv, words in [(["--engine", "UNREAL", "--tpose"], "--tpose is an option of --engine UNITY"),
+                        (["--engine", "GLTF_WEB"], "ends in '.fbx' but the format is GLB")]:
+        bad = tmp_path / "bad" / "runner.fbx"
+        assert batch.main(["export", "--blend", str(blend), "--export", str(bad), *argv]) == 2
+        assert words in capsys.readouterr().err and not bad.parent.exists()

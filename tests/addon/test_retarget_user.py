@@ -206,8 +206,19 @@ def test_tpose_rest_levels_the_arms_and_keeps_the_motion(scene, model, tmp_path)
 
     bpy.context.view_layer.objects.active = scene
     path = tmp_path / "unity_t.fbx"
-    assert bpy.ops.scan_to_rig.export(preset="UNITY", tpose=True, filepath=str(path), rig=scene.name) == {"FINISHED"}
     body = rig.rig_body(scene)
+
+    def state():
+        rest = np.empty(16 * len(scene.data.bones), np.float32)
+        scene.data.bones.foreach_get("matrix_local", rest)
+        co = np.empty(3 * len(body.data.vertices), np.float32)
+        body.data.vertices.foreach_get("co", co)
+        return (sorted(bpy.data.objects.keys()), sorted(bpy.data.actions.keys()), sorted(bpy.data.meshes.keys()),
+                scene.animation_data.action.name, rest.tobytes(), co.tobytes())
+
+    before = state()
+    assert bpy.ops.scan_to_rig.export(preset="UNITY", tpose=True, filepath=str(path), rig=scene.name) == {"FINISHED"}
+    assert state() == before                      # the rig itself keeps its rest, mesh and motion
     frames = np.arange(1, N + 1)
     names = list(model.bone_names)
     ours = paths(scene, names, frames)
