@@ -9,9 +9,10 @@ Unreal's FBX importers turn into their forward axis:
 - FBX: axis_forward '-Z', axis_up 'Y' (Blender's +Y becomes FBX -Z, +Z becomes +Y); no leaf bones;
   the animation baked (bake_anim, every bone, no simplification, only the active action, no NLA);
   armature node type NULL (a plain transform node, as game engines expect); apply_unit_scale with
-  'FBX_SCALE_UNITS': the unit scale goes into the data, the file says 1 unit = 1 cm with the
-  objects at scale 1 and the geometry in centimetres, so engines (Unity, Unreal) import metres
-  at scale 1 and Blender's importer gives back metres. Mesh modifiers are not applied (the
+  'FBX_SCALE_UNITS': the file's unit is the metre (UnitScaleFactor 100, read back with Blender's
+  FBX parser) with the geometry and keys in metres and every node at scale 1, so engines import
+  metres at scale 1 and Blender's importer gives back metres (the Unreal preset writes
+  centimetres instead, see engines.py). Mesh modifiers are not applied (the
   Armature modifier is the skin, exported as FBX skin clusters); smoothing by face.
 
 Engine presets (addon/engines.py: Unity, Unreal, glTF for the web) change these settings and
