@@ -4,8 +4,9 @@ expect of a skinned, animated character, as exporter settings on top of addon/ex
 facing +Z, the active action baked at every frame, no leaf bones).
 
 - UNITY: FBX for a Humanoid avatar. Units and axes applied to the data (`FBX_SCALE_ALL`, "Apply
-  Transform"): the file's unit is the metre and no node carries a rotation or a scale, so Unity
-  imports the character at scale 1 with Y up and no -90 deg correction on the root. Optional
+  Transform"): the file's unit is the metre, every node is at scale 1 and the mesh node carries
+  no rotation, so Unity imports the character at scale 1 with Y up (Blender's exporter leaves
+  the -90 deg axis change on the armature node: it does not bake armatures). Optional
   T-pose rest (arms level and straight, legs straight down): the armature's rest and the body's
   rest mesh become that pose and the motion is re-expressed against it, so the animation is
   the same while Unity's Humanoid mapping finds its T-pose without "Enforce T-Pose".

@@ -142,14 +142,15 @@ def _rotation(M: np.ndarray) -> np.ndarray:
 
 def retarget_poses(src_rest, src_parents, src_pose, src_world, dst_rest, dst_parents, dst_world, pairs,
                    scale: float | None = None, legs=()):
-    """Their bases (F, Bd, 4, 4) for our poses (see the module docstring).
+    """Their pose-bone bases for our poses (see the module docstring).
 
     src_rest (Bs, 4, 4), src_pose (F, Bs, 4, 4): our rest and posed bone matrices (armature
     space); dst_rest (Bd, 4, 4): theirs; *_parents (B,) parent indices (parents first);
-    *_world (4, 4): the armatures' object matrices; pairs {our index: their index}; scale: their
-    lengths over ours (None: from the legs, see leg_ratio, `legs` our shin and foot indices). Returns (basis, keyed, moved, scale):
-    the bases of all their bones (unmapped: identity), their mapped bone indices (sorted) and
-    the topmost of them (whose location is keyed)."""
+    *_world (4, 4): the armatures' object matrices (rotation, uniform scale, translation); pairs
+    {our index: their index}; scale: their lengths over ours (None: leg_ratio over `legs`, our
+    shin and foot indices). Returns (basis (F, Bd, 4, 4), keyed, moved, scale): the bases of all
+    their bones (unmapped: identity), their mapped bone indices (sorted), the topmost of those
+    (whose location is keyed) and the scale used."""
     Ms, Md = np.asarray(src_world, float), np.asarray(dst_world, float)
     Rs, Rd = _rotation(Ms), _rotation(Md)
     sd = float(np.linalg.norm(Md[:3, 0]))
@@ -157,7 +158,7 @@ def retarget_poses(src_rest, src_parents, src_pose, src_world, dst_rest, dst_par
     heads_d = dst_rest[:, :3, 3] @ Md[:3, :3].T + Md[:3, 3]
     rot_s = Rs @ src_rest[:, :3, :3]                                       # world rest rotations
     rot_d = Rd @ dst_rest[:, :3, :3]
-    ours = {a: b for a, b in pairs.items()}
+    ours = dict(pairs)
     src_children = [[] for _ in src_parents]
     for b, p in enumerate(src_parents):
         if p >= 0:
