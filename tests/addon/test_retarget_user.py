@@ -249,3 +249,36 @@ def test_tpose_rest_levels_the_arms_and_keeps_the_motion(scene, model, tmp_path)
     # bones that the T-pose turns apart (shoulders, hips) are bound again at the T-pose, as
     # Blender's Apply Pose as Rest does, and linear blending does not undo that exactly
     assert err < 1.0 and max(mesh_err) < 10.0
+
+
+def test_retarget_and_export_panels_draw_the_map_and_the_tpose_option(registered, model):
+    import types
+
+    from support import PanelLayout
+
+    class Layout(PanelLayout):
+        def __getattr__(self, name):                   # boxes and columns are Layouts too
+            if name in ("column", "row", "box", "split"):
+                return lambda *a, **k: Layout(self.log, self.containers)
+            raise AttributeError(name)
+
+        def prop_search(self, data, name, search_data, search_name, text="", **kw):
+            assert hasattr(data, name) and hasattr(search_data, search_name), name
+            self.log.append(("prop_search", text, getattr(data, name)))
+
+    panel = repo_module("addon.panel")
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    built = rig.build_person_rig(model, np.zeros(model.n_components), name="Drawn")
+    target, theirs = their_armature(built.armature, "unreal", "drawn target", np.eye(4))
+    s = bpy.context.scene.scan_to_rig
+    s.retarget_target = target
+    assert bpy.ops.scan_to_rig.detect_bone_map(rig=built.armature.name) == {"FINISHED"}
+    log = []
+    panel.VIEW3D_PT_scan_to_rig_retarget.draw(types.SimpleNamespace(layout=Layout(log)), bpy.context)
+    assert log[0] == ("prop", "retarget_target") and log[-1] == ("operator", "scan_to_rig.retarget")
+    rows = {e[1]: e[2] for e in log if e[0] == "prop_search"}
+    assert list(rows) == list(model.bone_names) and rows["LeftArm"] == "upperarm_l" and rows["Neck1"] == "neck_02"
+    s.export_preset = "UNITY"
+    log = []
+    panel.VIEW3D_PT_scan_to_rig_export.draw(types.SimpleNamespace(layout=Layout(log)), bpy.context)
+    assert ("prop", "export_tpose") in log

@@ -349,5 +349,6 @@ def test_track_and_export_panels_draw(registered, model, shape):
     assert ("prop", "track_sequence") in drawn["Track"] and ("prop", "track_posedb") in drawn["Track"]
     assert ("prop", "track_backward") in drawn["Track"] and ("prop", "track_backward_iterations") in drawn["Track"]
     assert any(e[0] == "label" and e[1].startswith("Motion: ") for e in drawn["Track"])
-    assert drawn["Export"] == [("prop", "export_format"), ("prop", "export_path"), ("operator", "scan_to_rig.export")]
+    assert drawn["Export"] == [("prop", "export_preset"), ("prop", "export_format"), ("prop", "export_path"),
+                               ("operator", "scan_to_rig.export")]
     assert panel.VIEW3D_PT_scan_to_rig_export.poll(bpy.context)
