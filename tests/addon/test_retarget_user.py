@@ -1,8 +1,9 @@
 """Retargeting the rig's motion onto the user's own armature (addon/retarget_user.py): a Mixamo-named
 armature imported the way Mixamo FBX files come in (centimetres, Y up, object rotated 90 deg and
-at scale 0.01) in a T-pose, and an Unreal-named one (root and twist bones, 15 % taller, turned to
-face the other way, elsewhere in the scene) with other bone rolls, follow the rig's motion: their
-end effectors (evaluated by Blender) trace our paths, scaled by their size. The detected map shows
+at scale 0.01) in a T-pose, an Unreal-named one (root and twist bones, 15 % taller, turned to
+face the other way, elsewhere in the scene), a Rigify one (10 % smaller) and a CMU-named one,
+all with other bone rolls, follow the rig's motion: their end effectors (evaluated by Blender)
+trace our paths, scaled by their size. The detected map shows
 in the panel's collection and an edited one is used; the T-pose rest of an export copy keeps the
 motion."""
 from __future__ import annotations
@@ -61,6 +62,7 @@ def their_armature(src, convention, name, world, scale=1.0, tpose=True, extra=()
         if right:
             t = theirs[0]
             ours_to_theirs[right] = (t.replace("Left", "Right") if "Left" in t else
+                                     "R" + t[1:] if t[0] == "L" and t[1].isupper() else
                                      t[:-2] + "_r" if t.endswith("_l") else t[:-2] + ".R")
     heads = {b.name: np.array(b.head_local) for b in src.data.bones}
     hips = heads["Hips"].copy()
@@ -138,13 +140,14 @@ def unreal_world():
 
 
 @pytest.mark.parametrize("convention, world, scale", [("mixamo", mixamo_world(), 1.0),
-                                                      ("unreal", unreal_world(), 1.15)])
+                                                      ("unreal", unreal_world(), 1.15),
+                                                      ("rigify", np.eye(4), 0.9), ("cmu", unreal_world(), 1.0)])
 def test_motion_follows_on_an_armature_with_other_names_rest_and_axes(scene, model, convention, world, scale):
-    extra = [] if convention == "mixamo" else [("root", None, np.zeros(3)),
+    extra = [] if convention != "unreal" else [("root", None, np.zeros(3)),
                                                ("upperarm_twist_01_l", "upperarm_l", np.array([0.05, 0, 0])),
                                                ("calf_twist_01_r", "calf_r", np.array([0, 0, -0.1]))]
     target, theirs = their_armature(scene, convention, f"{convention} target", world, scale, extra=extra,
-                                    in_place=convention == "mixamo")
+                                    in_place=convention != "unreal")
     bpy.context.scene.scan_to_rig.retarget_target = target
     assert bpy.ops.scan_to_rig.detect_bone_map(rig=scene.name) == {"FINISHED"}
     s = bpy.context.scene.scan_to_rig
@@ -168,11 +171,11 @@ def test_motion_follows_on_an_armature_with_other_names_rest_and_axes(scene, mod
     limbs = np.delete(err, head, axis=1)
     print(f"{convention}: hands, feet, toes, finger max {limbs.max():.4f} mm, head {err[:, head].max():.2f} mm from "
           f"our paths x {scale} (they move up to {moved:.0f} mm)")
-    # measured: limbs 0.0022 mm (Mixamo) and 0.0036 mm (Unreal): float32 keys
+    # measured: limbs 0.0022 mm (Mixamo), 0.0036 (Unreal), 0.0008 (Rigify), 0.0010 (CMU): float32 keys
     assert limbs.max() < 0.1 and moved > 300
     # Mixamo has one neck bone for our Neck and Neck1: bending Neck1 shortens the neck's chord,
-    # which one bone cannot (measured 11.6 mm); Unreal's neck_01 + neck_02 follow exactly (0.0036)
-    assert err[:, head].max() < (0.1 if convention == "unreal" else 20.0)
+    # which one bone cannot (measured 11.6 mm); the others have two neck bones (0.0036 mm)
+    assert err[:, head].max() < (20.0 if convention == "mixamo" else 0.1)
     # the unmapped bones stay at rest (the twist bones follow their parents)
     assert all(pb.matrix_basis == pb.matrix_basis.Identity(4) for pb in target.pose.bones if pb.name in
                {"root", "upperarm_twist_01_l", "calf_twist_01_r"})
