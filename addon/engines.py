@@ -3,10 +3,11 @@ expect of a skinned, animated character, as exporter settings on top of addon/ex
 (which hold for every preset: selection only, the rig's armature and body, Y up with the person
 facing +Z, the active action baked at every frame, no leaf bones).
 
-- UNITY: FBX for a Humanoid avatar. Units and axes applied to the data (`FBX_SCALE_ALL`, "Apply
-  Transform"): the file's unit is the metre, every node is at scale 1 and the mesh node carries
-  no rotation, so Unity imports the character at scale 1 with Y up (Blender's exporter leaves
-  the -90 deg axis change on the armature node: it does not bake armatures). Optional
+- UNITY: FBX for a Humanoid avatar, units and axes in the data: the file's unit is the metre
+  (`FBX_SCALE_ALL`), every node is at scale 1, and the export copies' data is turned Y up inside
+  Blender with their objects turned back, so the exporter's axis change cancels and no node
+  carries a rotation: Unity imports the character at scale 1, Y up, with no -90 deg on the root
+  (Blender's "Apply Transform", bake_space_transform, does that for meshes but not armatures). Optional
   T-pose rest (arms level and straight, legs straight down): the armature's rest and the body's
   rest mesh become that pose and the motion is re-expressed against it, so the animation is
   the same while Unity's Humanoid mapping finds its T-pose without "Enforce T-Pose".
@@ -35,7 +36,8 @@ class EnginePreset:
     keywords overriding export.GLTF_SETTINGS / FBX_SETTINGS; metres_per_unit: the length of one
     file unit as the engine reads the file (m); root_bone: a bone of that name added at the floor
     as the skeleton's root (None: none added); armature_name: the armature node's name in the
-    file (None: the rig's name); tpose: whether the T-pose rest option applies."""
+    file (None: the rig's name); tpose: whether the T-pose rest option applies; yup_data: the
+    copies' data turned Y up inside Blender so that no node of the file carries a rotation."""
 
     key: str
     label: str
@@ -46,14 +48,14 @@ class EnginePreset:
     root_bone: str | None = None
     armature_name: str | None = None
     tpose: bool = False
+    yup_data: bool = False
 
 
 PRESETS = {
     "UNITY": EnginePreset(
         "UNITY", "Unity (FBX)", "FBX for a Unity Humanoid: metres, Y up, scale 1, no root correction; "
         "optional T-pose rest", "FBX",
-        settings=dict(apply_scale_options="FBX_SCALE_ALL", bake_space_transform=True),
-        metres_per_unit=1.0, tpose=True),
+        settings=dict(apply_scale_options="FBX_SCALE_ALL"), metres_per_unit=1.0, tpose=True, yup_data=True),
     "UNREAL": EnginePreset(
         "UNREAL", "Unreal (FBX)", "FBX for Unreal Engine: centimetres, a root bone at the floor, "
         "the armature node dropped on import", "FBX",

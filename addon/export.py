@@ -179,6 +179,8 @@ class _export_copies:
             from .retarget_user import tpose_rest
 
             self.created += tpose_rest(arm_copy, out[1] if len(out) > 1 else None, self.context)
+        if self.preset is not None and self.preset.yup_data:
+            self.created += yup_data(out, self.context)
         self.context.view_layer.update()
         return out
 
@@ -192,6 +194,34 @@ class _export_copies:
         for obj, name in reversed(self.renamed):
             obj.name = name
         return False
+
+
+def yup_data(objects, context=None) -> list:
+    """Export copies [armature, body] with their data turned Y up (-90 deg about x: bones with
+    their rolls, the mesh) and their objects turned back (+90 deg), so the world is unchanged
+    and the FBX exporter's Z-up-to-Y-up turn cancels on the nodes: no node carries a rotation.
+    The bones' pose channels are in their own rest frames, which turn with them, so the motion
+    needs no change. The body gets a turned copy of its mesh; returns it (for removal)."""
+    import math
+
+    import mathutils
+
+    turn = mathutils.Matrix.Rotation(math.pi / 2, 4, "X")
+    back = turn.inverted()
+    arm, body = objects[0], (objects[1] if len(objects) > 1 else None)
+    body_world = body.matrix_world.copy() if body is not None else None
+    with edit_bones_of(arm, context) as ebs:
+        for eb in ebs:                               # a loop over bones
+            eb.transform(back)
+    arm.matrix_world = arm.matrix_world @ turn
+    created = []
+    if body is not None:
+        me = body.data.copy()
+        created.append(me)
+        me.transform(back)
+        body.data = me
+        body.matrix_world = body_world @ turn
+    return created
 
 
 def scale_copies(objects, factor: float, context=None) -> list:

@@ -104,7 +104,8 @@ def test_preset_reimports_with_the_rig_and_its_motion(exported, model, motion, k
         core = model.pose(shape, poses[f - 1]).vertices
         mesh_err.append(1000 * np.percentile(cKDTree(evaluated_vertices(body)).query(core)[0], 99))
     print(f"{key}: joints max {max(joint_err):.4f} mm; posed mesh 99th percentile {max(mesh_err):.2f} mm")
-    # measured: joints 0.0011-0.0020 mm (float32 keys), FBX meshes 0.00 mm
+    # measured: joints 0.0113 mm (Unity: data turned Y up in float32), 0.0020 (Unreal), 0.0013
+    # (glTF); FBX meshes 0.01 mm
     assert max(joint_err) < 1.0
     # glTF keeps the 4 largest weights per vertex (measured 3.4 mm at the 99th percentile)
     assert max(mesh_err) < (1.0 if key != "GLTF_WEB" else 5.0)
@@ -140,9 +141,10 @@ def test_unity_fbx_is_in_metres_y_up_at_scale_1(exported):
     assert settings["CustomFrameRate"] == pytest.approx([FPS])
     for name, (kind, rot, scale, _) in models.items():
         assert scale is None or scale == pytest.approx([1, 1, 1], abs=1e-6), name
-    # "Apply Transform" bakes the axis change into the mesh; Blender leaves the armature node's
-    # -90 deg about X (it does not bake armatures), which Unity's Humanoid import handles
-    assert models["Runner"][1] is None
+    # no -90 deg on the armature and mesh nodes (the generic FBX has it on both)
+    for name in ("Runner rig", "Runner"):
+        rot = models[name][1]
+        assert rot is None or rot == pytest.approx([0, 0, 0], abs=1e-4), (name, rot)
 
 
 def test_unreal_fbx_is_in_centimetres_with_a_root_bone(exported, model, motion):
