@@ -19,8 +19,9 @@ Engine presets (addon/engines.py: Unity, Unreal, glTF for the web) change these 
 may change what is written: the export then works on temporary copies of the armature and body
 (`_export_copies`), under the rig's own names (the originals are renamed for the moment), with
 the body unparented for glTF (a skinned mesh must be a root node: the validator's
-NODE_SKINNED_MESH_NON_ROOT), a root bone added for Unreal, or the T-pose rest for Unity; the
-copies are removed afterwards and the originals get their names back. Plain GLB exports take
+NODE_SKINNED_MESH_NON_ROOT), a root bone added and the data in centimetres for Unreal, the data
+turned Y up (no rotated node) and optionally the T-pose rest for Unity; the copies are removed
+afterwards and the originals get their names back. Plain GLB exports take
 the same unparented copy, so every GLB passes the validator without warnings.
 
 `export_rig` selects only the rig's armature and body (not the depth points), exports with
@@ -113,9 +114,10 @@ class _export_copies:
     temporary collection of the scene, yielding [armature copy, body copy]. The copies carry the
     originals' names (the originals are renamed while they exist) or the preset's armature name;
     the body copy is unparented when `unparent` (its world matrix kept, the Armature modifier
-    pointing to the armature copy); the preset's root bone is added; with `tpose` the armature
-    copy's rest becomes the T-pose (addon/retarget_user.py). Everything is removed on exit and
-    the names come back, also when the export fails."""
+    pointing to the armature copy); then, as the preset says, its root bone is added, the data is
+    scaled to its file unit (the scene's unit set to match while the copies exist), the T-pose
+    becomes the rest (`tpose`, addon/retarget_user.py) and the data is turned Y up. Everything is
+    removed on exit and the names and units come back, also when the export fails."""
 
     def __init__(self, context, arm_obj, body, preset, unparent: bool, tpose: bool):
         self.context, self.arm, self.body, self.preset = context, arm_obj, body, preset
