@@ -82,12 +82,7 @@ def main(argv=None) -> int:
     # --- retargeting -------------------------------------------------------------------------------
     def mixamo_copy(arm):
         """A copy of our armature with its bones renamed as Mixamo's (the unmatched ones keep ours)."""
-        names = {}
-        for ours, theirs in bonemap._TABLES["mixamo"].items():
-            names[ours] = "mixamorig:" + theirs[0]
-            right = bonemap._mirror(ours)
-            if right:
-                names[right] = "mixamorig:" + theirs[0].replace("Left", "Right")
+        names = {o: f"mixamorig:{t}" for o, t in bonemap.native_names("mixamo").items()}
         obj = bpy.data.objects.new("Mixamo", arm.data.copy())
         bpy.context.scene.collection.objects.link(obj)
         for b in obj.data.bones:

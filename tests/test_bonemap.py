@@ -8,7 +8,7 @@ import json
 
 import pytest
 
-from core.body.bonemap import (CONVENTIONS, check_bone_map, detect_bone_map, match_convention,
+from core.body.bonemap import (CONVENTIONS, check_bone_map, detect_bone_map, match_convention, native_names,
                                normalize_bone_name)
 from core.errors import InputError
 
@@ -120,3 +120,10 @@ def test_duplicate_names_and_bad_maps_are_refused():
         check_bone_map({"Tail": "pelvis"}, ours, theirs)
     with pytest.raises(InputError, match="both LeftArm and RightArm to upperarm_l"):
         check_bone_map({"LeftArm": "upperarm_l", "RightArm": "upperarm_l"}, ours, theirs)
+
+
+@pytest.mark.parametrize("convention", CONVENTIONS)
+def test_native_names_are_detected_as_their_convention(convention):
+    names = native_names(convention)
+    m = detect_bone_map(list(names.values()))
+    assert m.convention == convention and m.score == 1.0 and m.pairs == names

@@ -122,6 +122,32 @@ def _mirror(ours: str) -> str | None:
     return None
 
 
+def _mirror_name(name: str) -> str:
+    """A left-side bone name spelled for the right side the way it spells the left."""
+    if "Left" in name:
+        return name.replace("Left", "Right")
+    if len(name) > 1 and name[0] == "L" and name[1].isupper():
+        return "R" + name[1:]
+    for left, right in (("_l", "_r"), (".L", ".R"), ("_L", "_R")):
+        if name.endswith(left):
+            return name[:-len(left)] + right
+    raise ValueError(f"no side in {name!r}")
+
+
+def native_names(convention: str) -> dict[str, str]:
+    """{our bone: the convention's own name of it} (its first spelling), both sides: what an
+    armature of that convention calls our bones (e.g. mixamo: LowerBack -> 'Spine')."""
+    if convention not in _TABLES:
+        raise InputError(None, f"unknown bone-name convention {convention!r} ({', '.join(CONVENTIONS)})")
+    out = {}
+    for ours, theirs in _TABLES[convention].items():
+        out[ours] = theirs[0]
+        right = _mirror(ours)
+        if right is not None:
+            out[right] = _mirror_name(theirs[0])
+    return out
+
+
 def convention_table(convention: str) -> dict[str, tuple[tuple[str, str], ...]]:
     """{our bone: its candidate (side, key) pairs, in order} of a convention, both sides."""
     if convention not in _TABLES:

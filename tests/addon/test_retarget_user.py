@@ -54,16 +54,7 @@ def their_armature(src, convention, name, world, scale=1.0, tpose=True, extra=()
     its object matrix `world` (4, 4). in_place: the bone data undo `world`, so the skeleton
     stands where ours does (an imported file's axes and units); else the data is in our frame and
     `world` moves and turns it."""
-    table = bonemap._TABLES[convention]
-    ours_to_theirs = {}
-    for ours, theirs in table.items():
-        ours_to_theirs[ours] = theirs[0]
-        right = bonemap._mirror(ours)
-        if right:
-            t = theirs[0]
-            ours_to_theirs[right] = (t.replace("Left", "Right") if "Left" in t else
-                                     "R" + t[1:] if t[0] == "L" and t[1].isupper() else
-                                     t[:-2] + "_r" if t.endswith("_l") else t[:-2] + ".R")
+    ours_to_theirs = bonemap.native_names(convention)
     heads = {b.name: np.array(b.head_local) for b in src.data.bones}
     hips = heads["Hips"].copy()
     joints = {b: hips + scale * (h - hips) for b, h in heads.items()}
