@@ -16,8 +16,11 @@ Method: world-space rotation transfer with rest-pose correction.
    parent's A.
 3. Their bone's world rotation at frame f is D @ A @ their rest rotation, D = our bone's world
    rotation at f times its rest rotation's inverse: their bones turn as ours do from where ours
-   rest. The topmost mapped bones (the hips) also move: their rest head plus our head's
-   displacement from its rest, times their leg length over ours.
+   rest. Where we have bones between two mapped ones that they lack (Mixamo has one neck bone
+   for our two), D is corrected at each frame so that the directions to the mapped descendants
+   are where ours are (smallest rotation for one, Kabsch for several). The topmost mapped bones
+   (the hips) also move: their rest head plus our head's displacement from its rest, times
+   their leg length over ours.
 4. Their pose channels follow from Blender's bone formula, parents first (unmapped bones at rest):
    a rotation_quaternion per mapped bone (their rotation mode becomes QUATERNION) and a location
    for the topmost ones, one key per frame, written with keyframe_points.add and foreach_set.
