@@ -367,8 +367,9 @@ def write_bases(arm_obj, names, frames, basis, keyed, moved, name: str):
 
 def retarget_onto(src_arm, dst_arm, pairs: dict, name: str | None = None, scale: float | None = None):
     """Retarget the active Action of our rig `src_arm` onto the armature `dst_arm` with `pairs`
-    {our bone: their bone}; returns the new Action (assigned to dst_arm), with the map, the
-    convention and the length ratio in its `scan_to_rig` property."""
+    {our bone: their bone}; returns the new Action (assigned to dst_arm), with the map and the
+    length ratio in its `scan_to_rig` property. The target's previous Action is removed when it
+    was an earlier retarget of ours that nothing else uses."""
     if dst_arm is None or dst_arm.type != "ARMATURE":
         raise InputError(None, "pick an armature to retarget onto")
     if dst_arm == src_arm:
@@ -383,10 +384,15 @@ def retarget_onto(src_arm, dst_arm, pairs: dict, name: str | None = None, scale:
     legs = {si[n] for n in ("LeftLeg", "LeftFoot", "RightLeg", "RightFoot") if n in si}
     basis, keyed, moved, ratio = retarget_poses(s_rest, s_parents, pose_s, np.array(src_arm.matrix_world),
                                                 d_rest, d_parents, np.array(dst_arm.matrix_world), idx, scale, legs)
+    old = dst_arm.animation_data.action if dst_arm.animation_data is not None else None
     action = write_bases(dst_arm, d_names, frames, basis, keyed, moved, name or f"{dst_arm.name} retarget")
     src_action = src_arm.animation_data.action
     action[INFO_KEY] = idprop_safe({"kind": "retarget", "source_rig": src_arm.name, "source_action": src_action.name,
                                     "pairs": pairs, "scale": float(ratio)})
+    # an earlier retarget of ours that nothing else uses goes (the user's own actions stay)
+    if old is not None and old != action and old.get(INFO_KEY, {}).get("kind") == "retarget" and old.users == 0:
+        bpy.data.actions.remove(old)
+        action.name = name or f"{dst_arm.name} retarget"
     return action
 
 

@@ -184,6 +184,16 @@ def test_an_edited_map_is_used_and_a_bad_one_is_refused(scene):
     keyed = {fc.data_path.split('"')[1] for fc in animation.action_fcurves(target.animation_data.action, target)}
     assert theirs["LeftForeArm"] not in keyed and theirs["LeftHand"] not in keyed and theirs["LeftArm"] in keyed
     assert theirs["RightForeArm"] in keyed
+    # retargeting again replaces our earlier action; an action of the user's own is kept
+    assert bpy.ops.scan_to_rig.retarget(rig=scene.name) == {"FINISHED"}
+    ours = [a.name for a in bpy.data.actions if a.get("scan_to_rig", {}).get("kind") == "retarget"
+            and a.users and target.animation_data.action == a]
+    assert ours == ["edited target retarget"] and "edited target retarget.001" not in bpy.data.actions
+    mine = bpy.data.actions.new("walk cycle")
+    mine.use_fake_user = False
+    target.animation_data.action = mine
+    assert bpy.ops.scan_to_rig.retarget(rig=scene.name) == {"FINISHED"}
+    assert "walk cycle" in bpy.data.actions
     before = sorted(bpy.data.actions.keys())
     s.retarget_pairs[0].theirs = "no such bone"
     with pytest.raises(RuntimeError, match="target armature does not have: no such bone"):
