@@ -304,3 +304,31 @@ def test_batch_export_command_writes_a_preset_and_refuses_bad_options(registered
         bad = tmp_path / "bad" / "runner.fbx"
         assert batch.main(["export", "--blend", str(blend), "--export", str(bad), *argv]) == 2
         assert words in capsys.readouterr().err and not bad.parent.exists()
+
+
+def test_presets_take_a_rig_with_other_bone_names(registered, model, motion, tmp_path):
+    """A rig whose bones have the Unreal mannequin's names (as MakeHuman's game_engine rig):
+    Unreal gets its root bone, Unity's T-pose finds the arms and legs through the bone map."""
+    bonemap = repo_module("core.body.bonemap")
+    shape, poses = motion
+    built = animated_scene(model, motion)
+    unreal = bonemap.native_names("unreal")
+    for b in built.armature.data.bones:            # Blender renames the vertex groups and curves too
+        b.name = unreal.get(b.name, b.name)
+    names = [unreal.get(n, n) for n in model.bone_names]
+    for key, tpose in (("UNREAL", False), ("UNITY", True)):
+        path = tmp_path / f"{key}.fbx"
+        assert bpy.ops.scan_to_rig.export(preset=key, tpose=tpose, filepath=str(path)) == {"FINISHED"}
+    arm, _ = reimport(tmp_path / "UNREAL.fbx")
+    assert [b.name for b in arm.data.bones][:2] == ["root", "pelvis"]
+    arm, _ = reimport(tmp_path / "UNITY.fbx")
+    M = np.array(arm.matrix_world)
+    rest = {b.name: M[:3, :3] @ np.array(b.head_local) + M[:3, 3] for b in arm.data.bones}
+    d = rest["hand_l"] - rest["upperarm_l"]
+    assert d @ [1, 0, 0] / np.linalg.norm(d) > 0.9999                      # the T-pose found the arm
+    err = 0.0
+    for f in SAMPLED:
+        bpy.context.scene.frame_set(f)
+        heads = np.array([arm.pose.bones[n].head for n in names]) @ M[:3, :3].T + M[:3, 3]
+        err = max(err, 1000 * np.abs(heads - model.posed_joints(shape, poses[f - 1])).max())
+    assert err < 1.0
