@@ -396,6 +396,13 @@ def retarget_onto(src_arm, dst_arm, pairs: dict, name: str | None = None, scale:
     return action
 
 
+def constrained(dst_arm, pairs: dict) -> list[str]:
+    """The target's mapped bones (names) that carry an active constraint: those follow the
+    constraint, not the keys (a generated Rigify rig's DEF bones copy its ORG bones)."""
+    bones = dst_arm.pose.bones
+    return sorted(b for b in set(pairs.values()) if b in bones and any(not c.mute for c in bones[b].constraints))
+
+
 def detect_map(src_arm, dst_arm):
     """core.body.bonemap.detect_bone_map of the target's bone names, limited to our rig's bones."""
     m = detect_bone_map([b.name for b in dst_arm.data.bones])
@@ -565,6 +572,11 @@ class SCAN_TO_RIG_OT_retarget(ScanToRigOperator, bpy.types.Operator):
         action = retarget_onto(src, dst, pairs)
         self.report({"INFO"}, f"Retargeted {src.name!r} onto {dst.name!r}: {len(action[INFO_KEY]['pairs'])} "
                               f"bones, {action.frame_range[1] - action.frame_range[0] + 1:.0f} frames")
+        held = constrained(dst, action[INFO_KEY]["pairs"].to_dict())
+        if held:
+            self.report({"WARNING"}, f"{len(held)} mapped bones of {dst.name!r} have constraints, which win over "
+                                     f"the keys ({', '.join(held[:4])}{', ...' if len(held) > 4 else ''}): map "
+                                     "the bones they follow (on a Rigify rig, its FK controls) or mute them")
         return {"FINISHED"}
 
 

@@ -194,6 +194,12 @@ def test_an_edited_map_is_used_and_a_bad_one_is_refused(scene):
     target.animation_data.action = mine
     assert bpy.ops.scan_to_rig.retarget(rig=scene.name) == {"FINISHED"}
     assert "walk cycle" in bpy.data.actions
+    # a constrained target bone is named (it would not follow the keys)
+    c = target.pose.bones[theirs["LeftArm"]].constraints.new("COPY_ROTATION")
+    assert retarget_user.constrained(target, theirs) == [theirs["LeftArm"]]
+    assert bpy.ops.scan_to_rig.retarget(rig=scene.name) == {"FINISHED"}          # with a warning
+    c.mute = True
+    assert retarget_user.constrained(target, theirs) == []
     before = sorted(bpy.data.actions.keys())
     s.retarget_pairs[0].theirs = "no such bone"
     with pytest.raises(RuntimeError, match="target armature does not have: no such bone"):
