@@ -10,6 +10,7 @@ from bpy.props import (BoolProperty, CollectionProperty, EnumProperty, FloatProp
 
 from ..core.body.rigs import RIG_DESCRIPTIONS, RIG_NAMES
 from ..core.io.camera import PRESETS
+from .engines import PRESET_ITEMS
 
 SOURCE_ITEMS = [
     ("DEPTH", "Depth Images", "Front and (optionally) back depth image of the person"),
@@ -21,6 +22,7 @@ EXPORT_ITEMS = [
     ("FBX", "FBX (.fbx)", "FBX 7.4: Y up, -Z forward, no leaf bones, baked animation"),
 ]
 RIG_ITEMS = [(name, name, RIG_DESCRIPTIONS[name]) for name in RIG_NAMES]
+ENGINE_ITEMS = PRESET_ITEMS
 CAMERA_ITEMS = [(name, name, f"{p['width']}x{p['height']}, fx {p['fx']:g} px") for name, p in PRESETS.items()]
 
 
@@ -43,6 +45,18 @@ class ScanToRigShapeItem(bpy.types.PropertyGroup):
 
 def _is_mesh(self, obj):
     return obj.type == "MESH"
+
+
+def _is_armature(self, obj):
+    return obj.type == "ARMATURE"
+
+
+class ScanToRigBonePair(bpy.types.PropertyGroup):
+    """One row of the retarget bone map: `name` is our rig's bone, `theirs` the target's bone
+    ('' = not mapped)."""
+
+    theirs: StringProperty(name="Target Bone", description="The target armature's bone that follows this bone "
+                           "of the rig (empty: none)")
 
 
 class ScanToRigSettings(bpy.types.PropertyGroup):
@@ -107,12 +121,23 @@ class ScanToRigSettings(bpy.types.PropertyGroup):
                                    description="Also add the first tracked frame's depth points")
     track_frame_start: IntProperty(name="Start Frame", default=1,
                                    description="Frame number of the sequence's first frame")
+    # Retarget onto another armature (operators scan_to_rig.detect_bone_map, scan_to_rig.retarget)
+    retarget_target: PointerProperty(name="Target", type=bpy.types.Object, poll=_is_armature,
+                                     description="The armature the rig's motion goes onto")
+    retarget_pairs: CollectionProperty(type=ScanToRigBonePair)
+    retarget_convention: StringProperty(name="Convention", description="The bone names the map was detected from")
+    retarget_score: FloatProperty(name="Match", subtype="FACTOR", min=0.0, max=1.0,
+                                  description="Share of the convention's bones found on the target")
     # Export (operator scan_to_rig.export)
     export_format: EnumProperty(name="Format", items=EXPORT_ITEMS, default="GLB")
     export_path: StringProperty(name="File", description="The .glb or .fbx file to write", subtype="FILE_PATH")
+    export_preset: EnumProperty(name="Engine", items=ENGINE_ITEMS, default="NONE",
+                                description="Engine preset: the format and settings that engine expects")
+    export_tpose: BoolProperty(name="T-Pose Rest", default=False,
+                               description="Unity: export with the T-pose as the rest pose (same motion)")
 
 
-CLASSES = (ScanToRigShapeItem, ScanToRigSettings)
+CLASSES = (ScanToRigShapeItem, ScanToRigBonePair, ScanToRigSettings)
 
 
 def register_properties():
