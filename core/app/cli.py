@@ -187,6 +187,8 @@ def cmd_personalize(args) -> int:
         bar.close()
     for name in result.truncated:
         _log(f"warning: {result.inputs.get(name)}: the person is cut by the image border; fitted from the visible part")
+    for message in (result.person.quality or {}).get("warnings", []):
+        _log(f"warning: {message}")
     _log(f"wrote {result.person_json} and {result.rest_obj}: height {result.height_m:.3f} m, residual median "
          f"{result.residual_median_mm:.1f} mm, {result.seconds:.1f} s")
     print(json.dumps({"person": str(result.person_json), "rest_mesh": str(result.rest_obj),

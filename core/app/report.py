@@ -514,6 +514,8 @@ def write_report(out_dir, person, *, model=None, depth: dict | None = None, came
 
     numbers: dict = {"person": str(person_path), "height_m": round(model.height(p.shape), 4),
                      "fit": {k: v for k, v in (p.extra.get("fit") or {}).items() if not isinstance(v, (dict, list))}}
+    if p.quality:                      # the fit's verdict, as personalize wrote it (core.fit.quality)
+        numbers["quality"] = p.quality
     pictures: dict[str, Path] = {}
 
     # --- body and measurements
@@ -572,6 +574,28 @@ def write_report(out_dir, person, *, model=None, depth: dict | None = None, came
             "seconds": time.perf_counter() - t_start}
 
 
+def _quality_html(q: dict | None, e, table) -> list[str]:
+    """The fit's quality verdict (core.fit.quality) as HTML: the warnings, then per view and body
+    part the share of points off the model and the residual median / 90th percentile."""
+    if not q:
+        return []
+    out = [f"<h2>Fit quality: {e(q.get('verdict', '?'))}</h2>"]
+    if q.get("warnings"):
+        out.append("<ul>" + "".join(f"<li>{e(w)}</li>" for w in q["warnings"]) + "</ul>")
+    off = q.get("off_model_mm")
+    rows = []
+    for name, v in (q.get("views") or {}).items():
+        for part, r in [("all", v)] + list((v.get("parts") or {}).items()):
+            if not r.get("points"):
+                continue
+            rows.append([name, part, r["points"], f"{100 * r['off_model_share']:.1f} %",
+                         f"{_fmt(r['residual_median_mm'])} / {_fmt(r['residual_p90_mm'])} mm",
+                         f"{100 * r['model_off_share']:.1f} %" if "model_off_share" in r else "-"])
+    out.append(table(["view", "body part", "points", f"points off the model (> {_fmt(off, 0)} mm)",
+                      "residual median / 90th percentile", "visible model surface over no data"], rows))
+    return out
+
+
 def _html(title, numbers, meas, mean_meas, true_meas, pictures, out_dir: Path, has_truth: bool) -> str:
     from ..fit.measure import MEASUREMENTS
 
@@ -620,6 +644,7 @@ def _html(title, numbers, meas, mean_meas, true_meas, pictures, out_dir: Path, h
         rows.append(["tracking: fit score (two-way mean distance), median", f"{_fmt(t['fit_score_mm']['median'])} mm"])
     rows.append(["report written in", f"{numbers['report_seconds']:.1f} s"])
     parts += ["<h2>The numbers</h2>", table(["quantity", "value"], rows)]
+    parts += _quality_html(numbers.get("quality"), e, table)
 
     parts.append("<h2>The body</h2>")
     head = ["measurement", "personalized", "mean body"] + (["truth"] if true_meas is not None else [])

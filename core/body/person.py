@@ -7,7 +7,8 @@ person.json holds: format name and version; the model file and its sha256 (a per
 meaningful with the model it was fitted with); `shape` (R coefficients); `height_m`;
 `joints_rest` {bone: [x, y, z]} (bone heads of the rest pose, model frame, metres); per view the
 pose vector and the 4x4 camera_from_model transform with its point count and residuals; the fit
-statistics (iterations, seconds, residual mean/median in mm) and the inputs.
+statistics (iterations, seconds, residual mean/median in mm), the inputs, and the fit's quality
+verdict (`quality`: see core.fit.quality; absent from files written before it, read as {}).
 """
 from __future__ import annotations
 
@@ -39,13 +40,15 @@ def sha256(path: str | Path) -> str:
 class Person:
     """shape (R,); views: name -> {"pose": (3 + D,), "camera_from_model": (4, 4), ...};
     model_path / model_sha256: the model it belongs to; extra: everything else in the file
-    (height_m, joints_rest, fit, inputs, ...)."""
+    (height_m, joints_rest, fit, inputs, ...); quality: the fit's verdict {"verdict": "good" |
+    "poor", "warnings": [...], "off_model_mm", "views": {...}} (core.fit.quality), {} if none."""
 
     shape: np.ndarray
     views: dict
     model_path: str
     model_sha256: str
     extra: dict = field(default_factory=dict)
+    quality: dict = field(default_factory=dict)
 
     @property
     def stats(self) -> dict:
@@ -58,8 +61,10 @@ class Person:
         return self.extra.get("inputs") or {}
 
 
-def person_document(model: BodyModel, model_path: Path, shape, views: dict, stats: dict, inputs: dict) -> dict:
-    """The JSON document of a fitted person. views: name -> dict(pose, camera_from_model, ...)."""
+def person_document(model: BodyModel, model_path: Path, shape, views: dict, stats: dict, inputs: dict,
+                    quality: dict | None = None) -> dict:
+    """The JSON document of a fitted person. views: name -> dict(pose, camera_from_model, ...);
+    quality: the fit's verdict (core.fit.quality; None: {})."""
     heads, _ = model.joints(shape)
     return {
         "format": FORMAT_NAME,
@@ -73,6 +78,7 @@ def person_document(model: BodyModel, model_path: Path, shape, views: dict, stat
                   for name, d in views.items()},
         "fit": stats,
         "inputs": inputs,
+        "quality": dict(quality or {}),
     }
 
 
@@ -81,7 +87,7 @@ def fit_document(model: BodyModel, model_path: Path, fit, inputs: dict) -> dict:
     and that view's fit statistics."""
     views = {view.name: {"pose": pose, "camera_from_model": view.cam_from_model, **fit.stats.get(view.name, {})}
              for view, pose in zip(fit.views, fit.poses)}
-    return person_document(model, model_path, fit.shape, views, fit.stats, inputs)
+    return person_document(model, model_path, fit.shape, views, fit.stats, inputs, getattr(fit, "quality", None))
 
 
 def write_document(out_dir: str | Path, model: BodyModel, doc: dict) -> tuple[Path, Path]:
@@ -137,6 +143,10 @@ def person_from_document(doc: dict, path: str | Path | None = None) -> Person:
         raise InputError(path, f"incomplete person file ({e})") from e
     if shape.ndim != 1 or not np.all(np.isfinite(shape)):
         raise InputError(path, "'shape' must be a list of finite numbers")
+    quality = doc.get("quality") or {}
+    if not isinstance(quality, dict):
+        raise InputError(path, "'quality' must be an object (the fit's verdict)")
     return Person(shape=shape, views=views, model_path=str(m.get("path")),
                   model_sha256=str(m.get("sha256")) if m.get("sha256") else "",
-                  extra={k: v for k, v in doc.items() if k not in ("shape", "views", "model")})
+                  extra={k: v for k, v in doc.items() if k not in ("shape", "views", "model", "quality")},
+                  quality=quality)

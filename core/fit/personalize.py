@@ -109,12 +109,14 @@ SCAN_STAGES = (
 
 @dataclass
 class PersonFit:
-    """The result: shape (R,), poses (one (3 + D,) per view), views, statistics."""
+    """The result: shape (R,), poses (one (3 + D,) per view), views, statistics, and the quality
+    verdict (`core.fit.quality.verdict`; empty until `fit_quality` fills it)."""
 
     shape: np.ndarray
     poses: list
     views: list
     stats: dict
+    quality: dict = field(default_factory=dict)
 
 
 # --- initial alignment ---------------------------------------------------------------------
@@ -453,6 +455,32 @@ def fit_statistics(model: BodyModel, shape, poses, views, max_points: int = 1000
     return out
 
 
+def fit_quality(model: BodyModel, shape, poses, views, notes: list[str] | None = None) -> dict:
+    """The quality verdict (`core.fit.quality.verdict`) of a fitted shape and poses on the views:
+    per view the share of points off the model and the residuals by body part; `notes`: warnings
+    from elsewhere (the segmentation's) that make it poor too."""
+    from .quality import verdict, vertex_parts, view_quality
+
+    parts = vertex_parts(model)
+    out = {}
+    for view, pose in zip(views, poses):
+        V = model.pose(shape, pose).vertices
+        vis = visible_vertices(model, V, mesh_normals(model, V), view) if view.camera is not None else None
+        out[view.name] = view_quality(view.points, V, model.triangles, parts, vis, view.tree)
+    return verdict(out, notes)
+
+
+def segmentation_notes(model: BodyModel, shape, segs: dict) -> list[str]:
+    """Warnings about what the views do not show, from their segmentations {view name:
+    Segmentation}: the head out of view in every image, so that the height is the shape prior's
+    guess from the body below it."""
+    notes = []
+    if segs and all("top" in s.cut_sides for s in segs.values()):
+        notes.append(f"the head is out of view in every image: the height ({model.height(shape):.2f} m) is "
+                     f"not measured but guessed from the body below it; move the camera back or tilt it up")
+    return notes
+
+
 # --- from files ----------------------------------------------------------------------------
 
 def view_from_depth(model: BodyModel, path, camera: Camera, name: str, initial_pose: np.ndarray,
@@ -555,6 +583,8 @@ def personalize_depth(model: BodyModel, front, back, camera: Camera, pixels=(Non
     result.stats["segmentation"] = {v.name: {"points": int(len(s.points)), "distance_m": round(s.distance_m, 3),
                                              "truncated": bool(s.truncated), "floor": s.floor is not None}
                                     for v, s in zip(views, segs)}
+    result.quality = fit_quality(model, result.shape, result.poses, result.views,
+                                 segmentation_notes(model, result.shape, {v.name: s for v, s in zip(views, segs)}))
     return result
 
 
@@ -637,4 +667,5 @@ def personalize_scan(model: BodyModel, path, progress=None, **kw) -> PersonFit:
         raise InputError(path, f"the scan does not look like a person: the best fit leaves "
                                f"{result.stats['residual_median_mm']:.0f} mm median residual "
                                f"(a person's scan leaves under {SCAN_MAX_RESIDUAL_MM:.0f})")
+    result.quality = fit_quality(model, result.shape, result.poses, result.views)
     return result

@@ -1,0 +1,86 @@
+"""The fit's quality verdict (core.fit.quality): body parts, points off the model by part, the
+warnings a user sees, person.json's "quality" object."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from core.body.person import load_person, person_document, write_document
+from core.body.poses import abduct_arms, rest_arm_abduction
+from core.fit import quality as Q
+from core.io.camera import Camera, transform
+from core.io.depth import unproject
+from core.synth.pair import synthesize
+
+
+def test_parts_follow_the_skin_weights(model):
+    parts = Q.vertex_parts(model)
+    z = model.mean[:, 2]
+    head, torso, arms, legs = (np.flatnonzero(parts == Q.PARTS.index(p)) for p in Q.PARTS)
+    assert min(len(head), len(torso), len(arms), len(legs)) > 300
+    # head above the trunk above the legs; the arms reach out sideways farther than the trunk
+    assert np.median(z[head]) > np.median(z[torso]) > np.median(z[legs])
+    assert np.percentile(np.abs(model.mean[arms, 0]), 90) > np.percentile(np.abs(model.mean[torso, 0]), 99)
+
+
+@pytest.fixture(scope="module")
+def arms_out(model, sampler):
+    """A held-out body with the arms 45 deg out, rendered (Kinect v1 noise, 2.5 m): the person's
+    depth points (camera frame), the true posed mesh (camera frame), its rest mesh and pose."""
+    _, verts = sampler.heldout(3)
+    rest = np.asarray(verts[: model.n_vertices], float)
+    pose = model.zero_pose()
+    abduct_arms(model, pose, 45.0, 45.0)
+    cam = Camera.preset("kinect1")
+    r = synthesize(model, rest, pose, None, cam, 2.5, 1.0, "kinect1", np.random.default_rng(0), floor=False)
+    v = r["views"]["front"]
+    pts = unproject(v["depth"], cam)[(v["labels"] == 1) & (v["depth"] > 0)]
+    return pts, v, rest
+
+
+def test_the_true_body_is_good_and_arms_along_the_body_are_poor(model, arms_out):
+    """The rendered body's own posed mesh explains its depth points; the same body with the upper
+    arms lowered 35 deg (a fit stuck with the arms along the body) leaves the arms' points off the
+    model, and the verdict says so by part."""
+    pts, v, rest = arms_out
+    parts = Q.vertex_parts(model)
+    good = Q.view_quality(pts, v["vertices"], model.triangles, parts)
+    # measured: 0.0 % of points off the model, residual median 4.3 mm (noise only)
+    assert good["off_model_share"] < 0.02 and good["residual_median_mm"] < 8.0
+    assert all(p["off_model_share"] < 0.02 for p in good["parts"].values())
+    q = Q.verdict({"front": good})
+    assert q["verdict"] == "good" and q["warnings"] == []
+
+    low = np.array(v["pose"])
+    down = rest_arm_abduction(model) - 35.0            # abduct_arms turns further by (rest - this)
+    abduct_arms(model, low, down, down)                 # both upper arms 35 deg lower: 10 deg out
+    T = v["camera_from_model"]
+    bad_mesh = transform(T, model.pose_mesh(rest, low).vertices)
+    bad = Q.view_quality(pts, bad_mesh, model.triangles, parts)
+    arms = bad["parts"]["arms"]
+    # measured: arms 59 % off the model (median 62 mm); trunk, head and legs 0 %
+    assert arms["off_model_share"] > 0.3 and arms["residual_median_mm"] > 30.0
+    assert bad["parts"]["legs"]["off_model_share"] < 0.02 and bad["parts"]["head"]["off_model_share"] < 0.02
+    q = Q.verdict({"front": bad})
+    assert q["verdict"] == "poor"
+    assert any(w.startswith("front, arms: ") and "% of points off the model; check the pose" in w
+               for w in q["warnings"]), q["warnings"]
+
+
+def test_person_json_keeps_the_verdict_and_old_files_read_as_empty(model, tmp_path):
+    from core.body.model import DEFAULT_MODEL
+
+    views = {"front": {"pose": model.zero_pose(), "camera_from_model": np.eye(4)}}
+    verdict = Q.verdict({"front": {"points": 100, "off_model_share": 0.3, "residual_median_mm": 20.0,
+                                   "residual_p90_mm": 60.0, "parts": {}}})
+    doc = person_document(model, DEFAULT_MODEL, np.zeros(model.n_components), views, {}, {}, verdict)
+    js, _ = write_document(tmp_path / "new", model, doc)
+    person = load_person(js, model)
+    assert person.quality["verdict"] == "poor" and person.quality["warnings"] == verdict["warnings"]
+    assert "quality" not in person.extra
+    old = json.loads(js.read_text())
+    del old["quality"]                                   # a person.json written before the verdict
+    (tmp_path / "old.json").write_text(json.dumps(old))
+    assert load_person(tmp_path / "old.json", model).quality == {}
