@@ -1,5 +1,6 @@
 """The fit's quality verdict (core.fit.quality): body parts, points off the model by part, the
-warnings a user sees, person.json's "quality" object."""
+warnings a user sees, person.json's "quality" object; and the wall seen between a tall person's
+legs, which the segmentation once took for the person."""
 from __future__ import annotations
 
 import json
@@ -8,8 +9,10 @@ import numpy as np
 import pytest
 
 from core.body.person import load_person, person_document, write_document
-from core.body.poses import abduct_arms, rest_arm_abduction
+from core.body.poses import abduct_arms, named_pose, perturb, rest_arm_abduction, turn_around
 from core.fit import quality as Q
+from core.fit.personalize import segmentation_notes
+from core.fit.segment import segment_person
 from core.io.camera import Camera, transform
 from core.io.depth import unproject
 from core.synth.pair import synthesize
@@ -84,3 +87,43 @@ def test_person_json_keeps_the_verdict_and_old_files_read_as_empty(model, tmp_pa
     del old["quality"]                                   # a person.json written before the verdict
     (tmp_path / "old.json").write_text(json.dumps(old))
     assert load_person(tmp_path / "old.json", model).quality == {}
+
+
+@pytest.fixture(scope="module")
+def tall_before_wall(model, sampler):
+    """A 2.24 m person 1.6 m from a Kinect v1 (head and feet cut by the image) before a wall 4.7 m
+    away: the scene of issue 22, rendered by the project's renderer."""
+    _, verts = sampler.heldout(3)
+    rest = np.asarray(verts[: model.n_vertices], float)
+    z0 = rest[:, 2].min()
+    rest = (rest - [0, 0, z0]) * (2.24 / np.ptp(rest[:, 2])) + [0, 0, z0]
+    cam = Camera.preset("kinect1")
+    rng = np.random.default_rng(0)
+    pose = named_pose(model, "scan")
+    r = synthesize(model, rest, perturb(pose, model, rng, 0.02), turn_around(perturb(pose, model, rng, 0.03), model),
+                   cam, 1.6, 1.0, "kinect1", rng, wall=4.7)
+    return r, cam
+
+
+def test_the_wall_between_a_tall_persons_legs_is_not_taken_for_them(model, tall_before_wall):
+    r, cam = tall_before_wall
+    for name, v in r["views"].items():
+        seg = segment_person(unproject(v["depth"], cam), v["depth"] > 0, cam)
+        # the person is ~1.5 m away; the wall seen between the legs, 4.7 m away, was chosen before
+        assert seg.distance_m < 2.0, (name, seg.distance_m)
+        mask_labels = v["labels"][seg.mask]
+        assert np.mean(mask_labels == 1) > 0.95
+        assert "top" in seg.cut_sides
+        assert len(seg.candidates) == 1                  # the fragment is listed as background
+
+
+def test_head_cut_in_every_view_warns_that_the_height_is_a_guess(model, tall_before_wall):
+    r, cam = tall_before_wall
+    segs = {name: segment_person(unproject(v["depth"], cam), v["depth"] > 0, cam) for name, v in r["views"].items()}
+    notes = segmentation_notes(model, np.zeros(model.n_components), segs)
+    assert len(notes) == 1 and "head is out of view in every image" in notes[0]
+    assert Q.verdict({}, notes)["verdict"] == "poor"
+    # one view showing the head is enough to measure the height: no note
+    class Whole:
+        cut_sides = ("bottom",)
+    assert segmentation_notes(model, None, {"front": segs["front"], "back": Whole()}) == []

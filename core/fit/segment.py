@@ -21,7 +21,9 @@ Steps and rules (defaults in the signature of `segment_person`):
    people standing side by side at one depth touch in the image. Conversely, two components
    that are not person-sized alone but are together, with overlapping pixel columns, at most a
    few pixels apart vertically and at a similar depth, are joined (`merge_fragments`): a walker
-   cut into legs and a "floating" upper body.
+   cut into legs and a "floating" upper body. A segment inside a nearer person's pixel box and
+   at least 0.5 m behind them is background seen through a gap (`seen_through`): the wall
+   between the legs, cut off from the rest of the wall by the person.
 4. Person-sized: >= min_points points (for grids scaled by the image area relative to 640x480);
    robust extents (0.5-99.5 % along up, 1-99 % across) with up = the floor normal (else -y):
    height <= max_height; width <= max(max_width, 1.1 * height) (arms out: a T-pose spans about
@@ -350,7 +352,29 @@ def _segments(members_of, stats_of, points_of, up, rules, split_width) -> list[d
                     out.extend(sts)
                     continue
         out.append(st)
-    return merge_fragments(out, stats_of, rules)
+    return seen_through(merge_fragments(out, stats_of, rules))
+
+
+def seen_through(segs: list[dict], min_behind: float = 0.5) -> list[dict]:
+    """Mark as not person-sized the segments seen through a gap in a nearer person: a
+    person-sized segment whose pixel box lies inside a nearer person-sized segment's box and whose
+    median depth is at least `min_behind` m farther. The wall between a person's legs (or between
+    an arm and the trunk) is cut from the rest of the wall by the person and the floor removal,
+    and can be person-sized; when the image centre falls in that gap it was taken for the person
+    (a tall person 2 m from the camera before a wall 4.7 m away). Segments without a pixel box
+    (clouds without camera) are left alone."""
+    people = [s for s in segs if not s["reason"] and s.get("bbox") is not None]
+    for s in people:
+        u0, v0, u1, v1 = s["bbox"]
+        for t in people:
+            if t is s or t["reason"] or t["distance_m"] > s["distance_m"] - min_behind:
+                continue
+            a0, b0, a1, b1 = t["bbox"]
+            if a0 <= u0 and b0 <= v0 and u1 <= a1 and v1 <= b1:
+                s["reason"] = (f"seen through a gap in a nearer person ({t['distance_m']:.2f} m away): "
+                               f"background, not a person")
+                break
+    return segs
 
 
 # --- organized grids ---------------------------------------------------------------------
