@@ -151,36 +151,70 @@ def report_height_bands(model, ok: list[dict], band_m: float = 0.10) -> dict:
 
 # --- 1. depth path -----------------------------------------------------------------------------
 
-def run_depth(model, sampler, keys, distances, args, work: Path) -> list[dict]:
+def run_depth(model, sampler, keys, distances, args, work: Path, arm_init: str = "data") -> list[dict]:
+    """Per body a row; with several --arm-init modes, run_depth_modes fits each pair once per mode."""
+    return run_depth_modes(model, sampler, keys, distances, args, work, (arm_init,))[arm_init]
+
+
+def run_depth_modes(model, sampler, keys, distances, args, work: Path, modes) -> dict[str, list[dict]]:
+    """{arm_init mode: rows}: each body's pair is rendered once and fitted once per mode, the modes
+    interleaved body by body, so that load on a shared machine falls on all of them alike."""
     camera = Camera.preset(args.camera)
-    rows = []
+    rows = {m: [] for m in modes}
     for key, dist in zip(keys, distances):
         d = work / f"depth_{key}"
-        row = {"key": key, "distance_m": float(dist)}
         try:
             t = time.perf_counter()
             synth_command(key, "both", args.pose, args.camera, float(dist), args.noise, d, args.seed,
                           args.camera_height, model=model, sampler=sampler)
-            row["synth_s"] = time.perf_counter() - t
+            synth_s = time.perf_counter() - t
             true_rest, _ = read_mesh(d / "truth_rest.obj")
-            t, c = time.perf_counter(), time.process_time()
-            fit = personalize_depth(model, d / "front.png", d / "back.png", camera)
-            row["seconds"] = time.perf_counter() - t
-            row["cpu_s"] = time.process_time() - c
-            row.update(vertex_errors(model, fit.shape, true_rest))
-            row["residual_mean_mm"] = fit.stats["residual_mean_mm"]
-            row["residual_median_mm"] = fit.stats["residual_median_mm"]
-            seg = fit.stats.get("segmentation", {})
-            row["truncated"] = "+".join(v for v, s in seg.items() if s.get("truncated")) or "-"
         except Exception as e:   # report and go on: a benchmark, not a test
-            row["error"] = f"{type(e).__name__}: {e}"
-            if args.verbose:
-                traceback.print_exc()
-        rows.append(row)
-        print(f"  depth body {key}: " + (row.get("error") or
-              f"{row['mean_mm']:.1f} mm (oracle {row['oracle_mean_mm']:.1f}), {row['seconds']:.2f} s"),
-              file=sys.stderr, flush=True)
+            for m in modes:
+                rows[m].append({"key": key, "distance_m": float(dist), "error": f"{type(e).__name__}: {e}"})
+            continue
+        for mode in modes:
+            row = {"key": key, "distance_m": float(dist), "synth_s": synth_s, "arm_init": mode}
+            try:
+                t, c = time.perf_counter(), time.process_time()
+                fit = personalize_depth(model, d / "front.png", d / "back.png", camera, arm_init=mode)
+                row["seconds"] = time.perf_counter() - t
+                row["cpu_s"] = time.process_time() - c
+                row.update(vertex_errors(model, fit.shape, true_rest))
+                row["residual_mean_mm"] = fit.stats["residual_mean_mm"]
+                row["residual_median_mm"] = fit.stats["residual_median_mm"]
+                row["verdict"] = fit.quality.get("verdict")
+                row["off_model_share"] = max(v["off_model_share"] for v in fit.quality["views"].values())
+                seg = fit.stats.get("segmentation", {})
+                row["truncated"] = "+".join(v for v, s in seg.items() if s.get("truncated")) or "-"
+            except Exception as e:   # report and go on: a benchmark, not a test
+                row["error"] = f"{type(e).__name__}: {e}"
+                if args.verbose:
+                    traceback.print_exc()
+            rows[mode].append(row)
+            print(f"  depth body {key} ({mode} arms): " + (row.get("error") or
+                  f"{row['mean_mm']:.1f} mm (oracle {row['oracle_mean_mm']:.1f}), {row['seconds']:.2f} s"),
+                  file=sys.stderr, flush=True)
     return rows
+
+
+def report_arm_init(by_mode: dict[str, dict]) -> None:
+    """Side by side: the summaries of each --arm-init mode, and the ratio to the first mode."""
+    modes = list(by_mode)
+    base = by_mode[modes[0]]
+    print("## Initial arm pose: " + " vs ".join(modes) + " (same bodies, same process)\n")
+    print("fixed = the first stage from three fixed arm starts (rest, 20, 6 deg), the best kept; data = "
+          "one start, the arms' abduction read from each view's points (core/fit/init_pose.py). "
+          f"Ratios against `{modes[0]}`. Times on a shared machine are upper bounds.\n")
+    rows = []
+    for m in modes:
+        s = by_mode[m]
+        rows.append([m, s["n"], f1(s["mean_mm"]["mean"]), f1(s["mean_mm"]["mean"] / base["mean_mm"]["mean"], 3),
+                     f1(s["seconds"]["median"], 2), f1(s["cpu_s"]["median"], 2),
+                     f1(s["cpu_s"]["median"] / base["cpu_s"]["median"], 2),
+                     f"{s.get('good', 0)}/{s['n']}", f1(100 * s.get("max_off_model_share", float("nan")), 2)])
+    print(table(["arm start", "bodies", "mean vertex error (mm)", "error ratio", "median wall (s)",
+                 "median CPU (s)", "CPU ratio", "verdict good", "max % points off the model"], rows) + "\n")
 
 
 def report_depth(model, rows: list[dict]) -> dict:
@@ -209,6 +243,8 @@ def report_depth(model, rows: list[dict]) -> dict:
     s["abs_height_error_mm"] = summarise([{"v": abs(r["height_error_mm"])} for r in ok], "v")
     s["height_error_mm"] = summarise(ok, "height_error_mm")
     s["n"], s["failed"] = len(ok), len(rows) - len(ok)
+    s["good"] = sum(r.get("verdict") == "good" for r in ok)
+    s["max_off_model_share"] = max((r.get("off_model_share", 0.0) for r in ok), default=float("nan"))
     s["per_body_within_oracle"] = sum(r["mean_mm"] <= GOAL_DEPTH_ORACLE_FACTOR * r["oracle_mean_mm"]
                                       + GOAL_DEPTH_ORACLE_PLUS_MM for r in ok)
     s["per_body_le_10mm"] = sum(r["mean_mm"] <= GOAL_DEPTH_MEAN_MM for r in ok)
@@ -296,6 +332,8 @@ def report_scan(model, rows: list[dict]) -> dict:
                                          "oracle_median_mm", "height_error_mm", "seconds", "cpu_s")}
     s["abs_height_error_mm"] = summarise([{"v": abs(r["height_error_mm"])} for r in ok], "v")
     s["n"], s["failed"] = len(ok), len(rows) - len(ok)
+    s["good"] = sum(r.get("verdict") == "good" for r in ok)
+    s["max_off_model_share"] = max((r.get("off_model_share", 0.0) for r in ok), default=float("nan"))
     s["per_body_within_oracle"] = sum(r["mean_mm"] <= GOAL_SCAN_ORACLE_FACTOR * r["oracle_mean_mm"] for r in ok)
     print(f"Summary over {s['n']} scans ({s['failed']} failed):\n")
     hdr = ["quantity", "mean over bodies", "median over bodies", "min", "max"]
@@ -465,6 +503,9 @@ def main(argv=None) -> int:
     ap.add_argument("--keep-data", action="store_true", help="keep the synthetic images and scans in OUT/data")
     ap.add_argument("--skip", nargs="*", default=(), choices=("depth", "scan", "real"), help="parts to skip")
     ap.add_argument("--verbose", action="store_true", help="tracebacks of failed bodies")
+    ap.add_argument("--arm-init", nargs="+", default=["data"], choices=("fixed", "data"),
+                    help="initial arm pose of the depth fits (default data); several: each body fitted with "
+                         "each, compared side by side (the goals use the last)")
     args = ap.parse_args(argv)
     if args.scan_bodies is None:
         args.scan_bodies = args.bodies
@@ -500,8 +541,16 @@ def main(argv=None) -> int:
     try:
         if "depth" not in args.skip and keys:
             print(f"Running the depth path on {len(keys)} bodies (progress on stderr) ...\n", file=sys.stderr)
-            rows = run_depth(model, sampler, keys, distances, args, work)
-            s = report_depth(model, rows)
+            by_mode = run_depth_modes(model, sampler, keys, distances, args, work, args.arm_init)
+            summaries = {}
+            for mode in args.arm_init:
+                if len(args.arm_init) > 1:
+                    print(f"### Initial arms: {mode}\n")
+                summaries[mode] = report_depth(model, by_mode[mode])
+            if len(args.arm_init) > 1:
+                report_arm_init(summaries)
+                results["depth_by_arm_init"] = {m: {"bodies": by_mode[m], "summary": summaries[m]} for m in by_mode}
+            rows, s = by_mode[args.arm_init[-1]], summaries[args.arm_init[-1]]
             results["depth"] = {"bodies": rows, "summary": s}
             m, o, tm = s["mean_mm"]["mean"], s["oracle_mean_mm"]["mean"], s["seconds"]["median"]
             lim = GOAL_DEPTH_ORACLE_FACTOR * o + GOAL_DEPTH_ORACLE_PLUS_MM

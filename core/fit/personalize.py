@@ -312,7 +312,7 @@ def personalize(model: BodyModel, views: list[ViewData], poses0: list[np.ndarray
                 progress=None, shape0=None, placement: float = 0.1, pose_prior: float = 0.1,
                 floor_weight: float = 5.0, arm_candidates=ARM_CANDIDATES, point_weight: float = 0.2,
                 one_sided_floor: bool = True, min_cos: float = 0.2,
-                pose_sigma: np.ndarray | None = None) -> PersonFit:
+                pose_sigma: np.ndarray | None = None, arm_init: str = "data") -> PersonFit:
     """Fit one shape and a pose per view. progress(fraction, message) may return True to cancel.
 
     stages: the coarse-to-fine schedule (None: `DEFAULT_STAGES`); point_weight, normal_weight:
@@ -321,13 +321,21 @@ def personalize(model: BodyModel, views: list[ViewData], poses0: list[np.ndarray
     of the correspondences; pose_sigma (D,): the pose prior's standard deviations (rad; None:
     `scan_pose_sigma(model)`).
 
-    The first stage runs once from each initial arm pose in `arm_candidates` (people do not all
-    hold their arms like the model's rest pose; ICP alone does not swing an arm 40 degrees) and
-    the one whose fit leaves the smallest data residual goes on."""
+    People do not all hold their arms like the model's rest pose, and ICP alone does not swing an
+    arm 40 degrees. arm_init "data": each view's arms start at the abduction read from its points
+    (`core.fit.init_pose.estimate_arms`), and the pose prior is centred there; "fixed": the first
+    stage runs once from each initial arm pose in `arm_candidates` and the one whose fit leaves the
+    smallest data residual goes on. Neither is used without `arm_candidates`, or when the first
+    stage fits the shape (a scan's refinement)."""
+    if arm_init not in ("data", "fixed"):
+        raise ValueError(f"arm_init must be 'data' or 'fixed', not {arm_init!r}")
     stages = DEFAULT_STAGES if stages is None else stages
     kw = dict(normal_weight=normal_weight, seed=seed, placement=placement, pose_prior=pose_prior, pose_sigma=pose_sigma,
               floor_weight=floor_weight, point_weight=point_weight,
               one_sided_floor=one_sided_floor, min_cos=min_cos)
+    if (arm_init == "data" and arm_candidates and stages and not stages[0].fit_shape
+            and all(v.camera is not None for v in views)):
+        return _fit_from_data_arms(model, views, poses0, stages, shape0, progress, kw)
     if arm_candidates and len(arm_candidates) > 1 and stages and not stages[0].fit_shape:
         first, rest = (stages[0],), tuple(stages[1:])
         n = len(arm_candidates)
@@ -350,6 +358,39 @@ def personalize(model: BodyModel, views: list[ViewData], poses0: list[np.ndarray
         result.stats["initial_arm_abduction_deg"] = arms
         return result
     return _run_stages(model, views, poses0, stages, shape0=shape0, progress=progress, **kw)
+
+
+def _fit_from_data_arms(model: BodyModel, views, poses0, stages, shape0, progress, kw) -> PersonFit:
+    """`personalize` with each view's arms started where its points hold them
+    (`core.fit.init_pose`), the pose prior centred on their mean over the views."""
+    from .init_pose import arm_table, arms_pose, estimate_arms
+    from ..body.poses import rest_arm_abduction
+
+    rest = rest_arm_abduction(model)
+    starts, found = [], []
+    shape = np.zeros(model.n_components) if shape0 is None else np.asarray(shape0, float)
+    table = arm_table(model, shape, poses0[0])
+    for view, pose in zip(views, poses0):
+        est = estimate_arms(model, shape, pose, view.points, table)
+        starts.append(arms_pose(model, pose, est["left"], est["right"]))
+        found.append({"left": est["left"], "right": est["right"]})
+    left = [f["left"] for f in found if f["left"] is not None]
+    right = [f["right"] for f in found if f["right"] is not None]
+    mean = arms_pose(model, model.zero_pose(), float(np.mean(left)) if left else rest,
+                     float(np.mean(right)) if right else rest)[3:]
+    first, rest_stages = (stages[0],), tuple(stages[1:])
+    unit = 1.0 / sum(s.iterations for s in stages)
+    text = ", ".join(f"{v.name} {f['left'] if f['left'] is not None else 'rest'}/"
+                     f"{f['right'] if f['right'] is not None else 'rest'} deg" for v, f in zip(views, found))
+    t0 = time.perf_counter()
+    start = _run_stages(model, views, starts, first, shape0=shape0, statistics=False, pose_mean=mean,
+                        progress=sub_progress(progress, 0.0, first[0].iterations * unit,
+                                              f"initial arms from the data (left/right: {text})"), **kw)
+    result = _run_stages(model, views, start.poses, rest_stages, shape0=start.shape, pose_mean=mean,
+                         progress=sub_progress(progress, first[0].iterations * unit, 1.0, "refining"), **kw)
+    result.stats["seconds"] = round(time.perf_counter() - t0, 3)
+    result.stats["initial_arm_abduction_deg"] = {v.name: f for v, f in zip(views, found)}
+    return result
 
 
 def sub_progress(progress, lo: float, hi: float, label: str):
