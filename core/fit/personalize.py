@@ -563,11 +563,10 @@ def view_from_points(model: BodyModel, points: np.ndarray, valid: np.ndarray, ca
                      source=None, shape=None):
     """Like `view_from_depth` for an organized grid of camera-frame points (H, W, 3) (e.g. a PCD
     frame) with its valid mask (H, W)."""
-    from ..io.depth import normals_from_depth
     from .segment import segment_person
 
-    seg = segment_person(points, valid, camera, pixel=pixel, far=far, source=source,
-                         normals=normals_from_depth(points, valid))
+    # a grid's normals are found by the segmentation, on the person's pixel box only
+    seg = segment_person(points, valid, camera, pixel=pixel, far=far, source=source)
     view, own = view_from_segmentation(model, seg, camera, name, initial_pose, frame, shape)
     return view, seg, own
 
