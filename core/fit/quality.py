@@ -30,8 +30,12 @@ _LEG = ("UpLeg", "Leg", "Foot", "ToeBase")
 # holds it 45 deg out, 40-60 % of the arm's points do.
 OFF_MODEL_MM = 40.0
 
-# The verdict's thresholds (the measurements behind them: docs/experiments.md).
-POOR_PART_OFF_SHARE = 0.10      # a part with more of its points off the model
+# The verdict's thresholds (the measurements behind them: docs/experiments.md). Good synthetic
+# fits leave <= 0.1 % of any part's points off the model, the real Kinect v1 frame
+# (five_people.pcd, the nearest person, a plausible fit) 9 % of its legs' (mixed pixels at the
+# feet) and 4 % of the view's; an arm fitted along the body while the person holds it 45 deg out
+# leaves 53-67 % of the arms' points off, the issue's real pair 30 % of the whole view's.
+POOR_PART_OFF_SHARE = 0.15      # a part with more of its points off the model
 POOR_VIEW_OFF_SHARE = 0.10      # a view with more of all its points off the model
 POOR_MEDIAN_MM = 15.0           # a view's residual median above this
 POOR_MODEL_OFF_SHARE = 0.30     # a part with more of its visible vertices over no data
