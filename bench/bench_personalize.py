@@ -65,6 +65,7 @@ from core.io.camera import Camera, transform
 from core.io.mesh import read_mesh
 from core.body.model import load_model
 from core.fit.personalize import (
+    fit_quality,
     personalize,
     personalize_depth,
     personalize_scan,
@@ -391,6 +392,8 @@ def run_real(model, args, out: Path) -> dict | None:
            "model_to_data_mean_mm": float(d_model.mean()), "model_to_data_median_mm": float(np.median(d_model)),
            "visible_within_50mm": float(np.mean(d_model <= 50.0)),
            "fitted_height_m": model.height(fit.shape), "segment_s": t_seg, "fit_s": t_fit}
+    quality = fit_quality(model, fit.shape, fit.poses, fit.views)
+    res["quality"] = quality
     print("**No ground truth exists for this frame**: the person's true shape, height and pose are "
           "unknown, so only the residual (how well the fitted surface explains the points) and the "
           "picture below can be judged; a small residual does not prove a correct shape.\n")
@@ -410,6 +413,11 @@ def run_real(model, args, out: Path) -> dict | None:
              f"{res['model_to_data_mean_mm']:.1f} / {res['model_to_data_median_mm']:.1f} ({res['visible_vertices']} vertices)"],
             ["share of those vertices within 50 mm of a data point",
              f"{100 * res['visible_within_50mm']:.0f} %"],
+            ["quality verdict (core/fit/quality.py)", f"{quality['verdict']}"
+             + (f": {'; '.join(quality['warnings'])}" if quality["warnings"] else "")],
+            ["points off the model (> 40 mm) by part",
+             ", ".join(f"{k} {100 * v['off_model_share']:.1f} %" for k, v in quality["views"]["back"]["parts"].items()
+                       if v.get("points"))],
             ["segmentation + alignment time (s)", f1(t_seg, 2)],
             ["personalize (one view) wall time (s)", f1(t_fit, 2)]]
     print(table(hdr, rows) + "\n")

@@ -127,3 +127,22 @@ def test_head_cut_in_every_view_warns_that_the_height_is_a_guess(model, tall_bef
     class Whole:
         cut_sides = ("bottom",)
     assert segmentation_notes(model, None, {"front": segs["front"], "back": Whole()}) == []
+
+
+def test_personalize_prints_the_verdicts_warnings(monkeypatch, tmp_path, capsys):
+    """The command prints each warning of a poor verdict as one `warning:` line (the job itself is
+    replaced: what is checked is the printing of what person.json holds)."""
+    from types import SimpleNamespace
+
+    from core.app import cli, pipeline
+
+    warnings = ["front, arms: 31 % of points off the model; check the pose (arms 20-45 deg out)"]
+    result = SimpleNamespace(person=SimpleNamespace(quality={"verdict": "poor", "warnings": warnings}),
+                             truncated=[], inputs={}, stats={}, person_json=tmp_path / "person.json",
+                             rest_obj=tmp_path / "rest.obj", height_m=1.7, residual_median_mm=20.0, seconds=1.0)
+    monkeypatch.setattr(pipeline, "personalize_job", lambda request, progress=None: result)
+    front = tmp_path / "front.png"
+    front.write_bytes(b"")
+    assert cli.main(["personalize", "--front", str(front), "--out", str(tmp_path / "out")]) == 0
+    err = capsys.readouterr().err
+    assert f"warning: {warnings[0]}\n" in err
