@@ -1,6 +1,6 @@
 """Arms from the data: the initial arm pose is read from each view's points
-(core/fit/init_pose.py), and a pair rendered with the arms 45 deg out fits with the arms on the
-data, with a good verdict."""
+(core/fit/init_pose.py), and pairs rendered with the arms 45 and 60 deg out fit with the arms on
+the data, with a good verdict."""
 from __future__ import annotations
 
 import numpy as np
@@ -28,9 +28,21 @@ def _pair(model, sampler, out, key: int, degrees: float, distance: float = 2.5):
     return out
 
 
+@pytest.fixture(scope="module")
+def pairs(model, sampler, tmp_path_factory):
+    """Held-out body 104 at 2.3 m with the arms 10, 45 or 60 deg out, each rendered once."""
+    made = {}
+
+    def get(degrees: float):
+        if degrees not in made:
+            made[degrees] = _pair(model, sampler, tmp_path_factory.mktemp(f"arms{degrees:g}"), 104, degrees, 2.3)
+        return made[degrees]
+    return get
+
+
 @pytest.mark.parametrize("degrees", [10.0, 45.0, 60.0])
-def test_arm_abduction_is_read_from_the_points(model, sampler, tmp_path, degrees):
-    d = _pair(model, sampler, tmp_path, 101, degrees)
+def test_arm_abduction_is_read_from_the_points(model, pairs, degrees):
+    d = pairs(degrees)
     cam = Camera.preset("kinect1")
     for name, turn in (("front", 0.0), ("back", np.pi)):
         pose0 = turned_pose(model, turn)
@@ -45,16 +57,17 @@ def test_arm_abduction_is_read_from_the_points(model, sampler, tmp_path, degrees
             assert est[side] is not None and abs(est[side] - degrees) < 16.0, (name, side, est)
 
 
-def test_arms_45_degrees_out_fit_on_the_data_with_a_good_verdict(model, sampler, tmp_path):
-    d = _pair(model, sampler, tmp_path, 104, 45.0, 2.3)
+@pytest.mark.parametrize("degrees", [45.0, 60.0])
+def test_arms_out_fit_on_the_data_with_a_good_verdict(model, pairs, degrees):
+    d = pairs(degrees)
     fit = personalize_depth(model, d / "front.png", d / "back.png", Camera.preset("kinect1"))
     q = fit.quality
     arms = {name: v["parts"]["arms"] for name, v in q["views"].items()}
     print({n: (a["off_model_share"], a["residual_median_mm"]) for n, a in arms.items()}, q["warnings"])
     assert q["verdict"] == "good", q["warnings"]
     for name, v in q["views"].items():
-        # the issue's goal: points outside the mesh <= 10 %; measured 0.0 % (arms 0.0 %)
+        # the issue's goal: points outside the mesh <= 10 %; measured 0.0 % at 45 and 60 deg (arms too)
         assert v["off_model_share"] <= 0.10 and arms[name]["off_model_share"] <= 0.10
-        assert arms[name]["residual_median_mm"] < 10.0                    # measured ~5 mm
+        assert arms[name]["residual_median_mm"] < 10.0               # measured 4.5 mm (45 and 60 deg)
     starts = fit.stats["initial_arm_abduction_deg"]
-    assert all(abs(s[side] - 45.0) < 16.0 for s in starts.values() for side in ("left", "right")), starts
+    assert all(abs(s[side] - degrees) < 16.0 for s in starts.values() for side in ("left", "right")), starts
