@@ -517,8 +517,8 @@ def segmentation_notes(model: BodyModel, shape, segs: dict) -> list[str]:
     guess from the body below it."""
     notes = []
     if segs and all("top" in s.cut_sides for s in segs.values()):
-        notes.append(f"the head is out of view in every image: the height ({model.height(shape):.2f} m) is "
-                     f"not measured but guessed from the body below it; move the camera back or tilt it up")
+        notes.append(f"the top of the head is out of view in every image: the height ({model.height(shape):.2f} m) "
+                     f"is not measured, only inferred from the body below it; move the camera back or tilt it up")
     return notes
 
 
