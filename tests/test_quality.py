@@ -146,3 +146,23 @@ def test_personalize_prints_the_verdicts_warnings(monkeypatch, tmp_path, capsys)
     assert cli.main(["personalize", "--front", str(front), "--out", str(tmp_path / "out")]) == 0
     err = capsys.readouterr().err
     assert f"warning: {warnings[0]}\n" in err
+
+
+def test_the_report_shows_the_verdict(model, tmp_path):
+    pytest.importorskip("matplotlib")
+    from core.app.report import write_report
+    from core.body.model import DEFAULT_MODEL
+
+    views = {"front": {"points": 900, "off_model_share": 0.2, "residual_median_mm": 9.0, "residual_p90_mm": 70.0,
+                       "parts": {"arms": {"points": 300, "off_model_share": 0.55, "residual_median_mm": 48.0,
+                                          "residual_p90_mm": 90.0, "visible_vertices": 800, "model_off_share": 0.4},
+                                 "head": {"points": 0}}}}
+    verdict = Q.verdict(views)
+    doc = person_document(model, DEFAULT_MODEL, np.zeros(model.n_components), {}, {"seconds": 1.0}, {}, verdict)
+    js, _ = write_document(tmp_path / "person", model, doc)
+    r = write_report(tmp_path / "report", js, model=model)
+    assert r["numbers"]["quality"]["verdict"] == "poor"
+    page = r["html"].read_text()
+    assert "Fit quality: poor" in page
+    assert "front, arms: 55 % of points off the model; check the pose" in page
+    assert "<td>arms</td><td>300</td><td>55.0 %</td><td>48.0 / 90.0 mm</td><td>40.0 %</td>" in page
