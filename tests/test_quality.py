@@ -144,8 +144,9 @@ def test_personalize_prints_the_verdicts_warnings(monkeypatch, tmp_path, capsys)
     front = tmp_path / "front.png"
     front.write_bytes(b"")
     assert cli.main(["personalize", "--front", str(front), "--out", str(tmp_path / "out")]) == 0
-    err = capsys.readouterr().err
-    assert f"warning: {warnings[0]}\n" in err
+    out = capsys.readouterr()
+    assert f"warning: {warnings[0]}\n" in out.err
+    assert json.loads(out.out)["verdict"] == "poor"
 
 
 def test_the_report_shows_the_verdict(model, tmp_path):

@@ -193,7 +193,8 @@ def cmd_personalize(args) -> int:
          f"{result.residual_median_mm:.1f} mm, {result.seconds:.1f} s")
     print(json.dumps({"person": str(result.person_json), "rest_mesh": str(result.rest_obj),
                       "height_m": result.height_m,
-                      "fit": {k: v for k, v in result.stats.items() if not isinstance(v, dict)}}, indent=2))
+                      "fit": {k: v for k, v in result.stats.items() if not isinstance(v, dict)},
+                      "verdict": (result.person.quality or {}).get("verdict")}, indent=2))
     return 0
 
 
