@@ -449,12 +449,19 @@ def prepare_track(request: TrackRequest, model=None) -> PreparedTrack:
 
 
 def track_job(request: TrackRequest | PreparedTrack, progress=None, cancel=None,
-              keep_partial: bool = False) -> TrackResult:
+              keep_partial: bool = False, checkpoint_every: int | None = None) -> TrackResult:
     """Track the sequence of `request` (core.track.tracker.track_sequence) and write track.json /
     track.bvh into request.out. A stop request ends the tracker after the frame it is on: with
     keep_partial the frames done so far are the result (cancelled=True; written as well),
     otherwise Cancelled is raised and nothing is written. No frame tracked: InputError (Cancelled
-    when stopped first)."""
+    when stopped first).
+
+    Checkpoints (with request.out): every checkpoint_every frames (None: core.track.checkpoint.EVERY;
+    0: none) the run's state goes to out/track-checkpoint.npz; a run of the same request on the
+    same input finding it goes on from it (same result as an unbroken run), one of another run
+    ignores it with a warning. A run that writes its complete track removes the checkpoint; a
+    stopped or killed one leaves it for the next."""
+    from ..track.checkpoint import CHECKPOINT_NAME, EVERY, Checkpoint
     from ..track.tracker import track_sequence
     from ..track.trackfile import write_track
 
@@ -466,10 +473,13 @@ def track_job(request: TrackRequest | PreparedTrack, progress=None, cancel=None,
         options["revisit_iterations"] = req.backward_iterations
     if req.smooth is not None:
         options["smooth"] = req.smooth
+    every = EVERY if checkpoint_every is None else int(checkpoint_every)
     with _output_folder(req.out) as out:
+        checkpoint = Checkpoint(out / CHECKPOINT_NAME, _track_identity(prepared), every) \
+            if out is not None and every > 0 else None
         frames, tracker = track_sequence(prepared.model, prepared.shape, seq, prepared.posedb,
                                          tuple(req.pixel) if req.pixel else None, stop,
-                                         backward=req.backward, **options)
+                                         backward=req.backward, checkpoint=checkpoint, **options)
         stop.requested = stop.requested or bool(cancel is not None and cancel())
         if stop.requested and not keep_partial:
             raise Cancelled(f"stopped after {len(frames)} of {len(seq)} frames")
@@ -485,12 +495,30 @@ def track_job(request: TrackRequest | PreparedTrack, progress=None, cancel=None,
         if out is not None:
             track_json, track_bvh = write_track(out, prepared.model, prepared.shape, frames, tracker, seq.fps,
                                                 inputs)
+            if checkpoint is not None and not stop.requested:
+                checkpoint.remove()                # complete: nothing left to resume
     return TrackResult(frames=frames, camera_from_model=np.asarray(tracker.cam_from_model, dtype=np.float64),
                        fps=float(seq.fps), n_frames=len(seq), skipped=list(tracker.skipped),
                        cancelled=stop.requested and len(frames) < len(seq), inputs=inputs,
                        track_json=track_json, track_bvh=track_bvh, frames_per_second=_frames_per_second(frames),
                        frames_revised=int(tracker.revised), backward_seconds=float(tracker.backward_seconds),
                        sequence=seq)
+
+
+def _track_identity(prepared: PreparedTrack) -> dict:
+    """What makes two tracking runs the same (a checkpoint of one continues the other): the
+    request's options, the person's shape, the model and pose database files, and the
+    sequence's identity (core.track.checkpoint.input_identity)."""
+    from ..body.model import DEFAULT_MODEL
+    from ..track.checkpoint import array_digest, file_identity, input_identity
+    from ..track.posedb import DEFAULT_POSEDB
+
+    req = prepared.request
+    return {"sequence": input_identity(prepared.sequence), "shape": array_digest(prepared.shape),
+            "model": file_identity(Path(_path(req.model) or DEFAULT_MODEL).resolve()),
+            "posedb": file_identity(Path(_path(req.posedb) or DEFAULT_POSEDB).resolve()) if req.use_posedb else None,
+            "intrinsics": prepared.intrinsics, "pixel": [int(x) for x in req.pixel] if req.pixel else None,
+            "backward": bool(req.backward), "backward_iterations": req.backward_iterations, "smooth": req.smooth}
 
 
 def read_track_result(path, model) -> TrackResult:

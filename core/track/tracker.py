@@ -21,7 +21,7 @@ from .search import LIMBS, hypothesis_poses
 from .settings import INIT_SCHEDULE, RESET_SCHEDULE, TRACK_SCHEDULE, TrackerSettings, local_schedule
 from .trackfile import TrackFrame
 
-__all__ = ["FrameData", "INIT_SCHEDULE", "LIMBS", "RESET_SCHEDULE", "SMOOTH_SIGMA", "TRACK_SCHEDULE", "TrackWarning",
+__all__ = ["FrameData", "FrameProgress", "INIT_SCHEDULE", "LIMBS", "RESET_SCHEDULE", "SMOOTH_SIGMA", "TRACK_SCHEDULE", "TrackWarning",
            "Tracker", "TrackerSettings", "hypothesis_poses", "local_schedule", "smooth_frames", "track_sequence"]
 
 # The temporal smoothing after the backward pass: a Gaussian of 0.7 frames (weights 0.57 on the
@@ -35,7 +35,7 @@ class TrackWarning(UserWarning):
 
 def track_sequence(model: BodyModel, shape, sequence, posedb: PoseDB | None = None, pixel=None,
                    progress=None, far: float = 6.0, backward: bool = True, smooth: float = SMOOTH_SIGMA,
-                   **options) -> tuple[list[TrackFrame], Tracker]:
+                   checkpoint=None, **options) -> tuple[list[TrackFrame], Tracker]:
     """Track every frame of a `core.io.sequence.Sequence`. The person is chosen in the first frame
     (the image centre, or `pixel`) and then followed inside the previous frame's person box
     (`core.fit.segment.follow_person`, the floor of the first frame reused: the camera is static);
@@ -59,6 +59,11 @@ def track_sequence(model: BodyModel, shape, sequence, posedb: PoseDB | None = No
 
     progress(fraction, message) may return True to stop: the frames done so far are returned
     (a stop in the backward pass keeps the forward poses of the frames it had not reached).
+    message is a `FrameProgress` (a str that also carries the pass and its frames done / total).
+
+    checkpoint: a `core.track.checkpoint.Checkpoint` (None: none): every few frames of either
+    pass the run's state is written to its file, and a run started with the checkpoint of the
+    same run goes on from it, to the same frames as a run never stopped.
     options: `TrackerSettings` fields (e.g. n_vertices, n_points, candidates, backend)."""
     if options.get("backend", "auto") != "numpy":
         # the first run after an install compiles (~15 s), later ones load from numba's cache;
@@ -68,10 +73,26 @@ def track_sequence(model: BodyModel, shape, sequence, posedb: PoseDB | None = No
     backward = backward and not tracker.settings.database_only
     share = 0.75 if backward else 1.0          # of the progress bar, the forward pass's
     people = _People(sequence, far, pixel)
-    frames, stopped = _forward_pass(tracker, sequence, people, progress, share)
+    resume = checkpoint.start(tracker, people) if checkpoint is not None else None
+    if resume is None or resume.phase == "forward":
+        frames, stopped = _forward_pass(tracker, sequence, people, progress, share, checkpoint, resume)
+    else:
+        frames, stopped = resume.frames, False
     if backward and not stopped and len(frames) >= 2:
-        frames = _backward_pass(tracker, sequence, people, frames, progress, share, smooth)
+        frames = _backward_pass(tracker, sequence, people, frames, progress, share, smooth, checkpoint,
+                                resume if resume is not None and resume.phase == "backward" else None)
     return frames, tracker
+
+
+class FrameProgress(str):
+    """A progress message (a str, shown as it is) that also says where a pass is: stage
+    ("forward" or "backward"), done and total frames of that pass, so that a front end can show
+    frames per second and the time left per pass (the command line's tqdm bar)."""
+
+    def __new__(cls, text: str, stage: str, done: int, total: int):
+        self = super().__new__(cls, text)
+        self.stage, self.done, self.total = stage, int(done), int(total)
+        return self
 
 
 class _People:
@@ -109,10 +130,12 @@ class _People:
         return seg
 
 
-def _forward_pass(tracker: Tracker, sequence, people: _People, progress, share: float):
-    """Every frame in order (`Tracker.step`): (the frames tracked, whether `progress` asked to
-    stop)."""
-    frames: list[TrackFrame] = []
+def _forward_pass(tracker: Tracker, sequence, people: _People, progress, share: float, checkpoint=None,
+                  resume=None):
+    """Every frame in order (`Tracker.step`), from the checkpoint's frame when resumed: (the
+    frames tracked, whether `progress` asked to stop)."""
+    frames: list[TrackFrame] = [] if resume is None else resume.frames
+    start = 0 if resume is None else resume.at
     t0 = time.perf_counter()
     n = len(sequence)
 
@@ -122,7 +145,9 @@ def _forward_pass(tracker: Tracker, sequence, people: _People, progress, share: 
         tracker.state.skipped.append({"index": i, "reason": reason})
         warnings.warn(f"frame {i} skipped: {reason}", TrackWarning, stacklevel=4)
 
-    for i in range(n):
+    for i in range(start, n):
+        if checkpoint is not None:
+            checkpoint.forward(tracker, people, i, frames)
         try:
             depth = sequence.frame(i)
         except InputError as e:                       # unreadable, vanished, wrong size
@@ -138,22 +163,31 @@ def _forward_pass(tracker: Tracker, sequence, people: _People, progress, share: 
             skip(i, str(error))
             continue
         frames.append(tracker.step(i, float(sequence.timestamps[i]), seg))
-        fps = len(frames) / (time.perf_counter() - t0)
-        if progress is not None and progress(share * (i + 1) / n, f"frame {i + 1}/{n}, {fps:.1f} frames/s"):
+        fps = (i + 1 - start) / (time.perf_counter() - t0)
+        if progress is not None and progress(share * (i + 1) / n, FrameProgress(
+                f"frame {i + 1}/{n}, {fps:.1f} frames/s", "forward", i + 1, n)):
             return frames, True
     return frames, False
 
 
 def _backward_pass(tracker: Tracker, sequence, people: _People, frames: list[TrackFrame], progress, share: float,
-                   smooth: float) -> list[TrackFrame]:
-    """Each frame from the later one (its segmentation followed backwards), then the smoothing
-    unless stopped; a frame that cannot be read or segmented again keeps its forward pose."""
+                   smooth: float, checkpoint=None, resume=None) -> list[TrackFrame]:
+    """Each frame from the later one (its segmentation followed backwards; the frames are read
+    again from the sequence, none is kept), then the smoothing unless stopped; a frame that
+    cannot be read or segmented again keeps its forward pose. resume: a checkpoint's place in
+    this pass (its frames, position and poses)."""
     st = tracker.state
     t1 = time.perf_counter()
     st.backward_iterations = len(tracker.revisit_schedule)
     later, before = frames[-1].pose, None
+    first, earlier = len(frames) - 2, 0.0              # earlier: seconds of this pass before a resume
+    if resume is not None:
+        frames, first, later, before, earlier = resume.frames, resume.at, resume.later, resume.before, \
+            resume.backward_seconds
     stopped = False
-    for k in range(len(frames) - 2, -1, -1):
+    for k in range(first, -1, -1):
+        if checkpoint is not None:
+            checkpoint.backward(tracker, people, k, frames, later, before, earlier + time.perf_counter() - t1)
         f = frames[k]
         try:
             seg = people.find(f.index, sequence.frame(f.index))
@@ -168,14 +202,14 @@ def _backward_pass(tracker: Tracker, sequence, people: _People, frames: list[Tra
         else:                                  # the forward pose stays, the motion restarts from it
             later, before = f.pose, None
         done = len(frames) - 1 - k
-        if progress is not None and progress(share + (1 - share) * done / (len(frames) - 1),
-                                             f"backward pass: frame {done}/{len(frames) - 1}"):
+        if progress is not None and progress(share + (1 - share) * done / (len(frames) - 1), FrameProgress(
+                f"backward pass: frame {done}/{len(frames) - 1}", "backward", done, len(frames) - 1)):
             stopped = True
             break
     if smooth > 0 and not stopped:
         frames = smooth_frames(tracker, frames, smooth)
         st.smoothed = float(smooth)
-    st.backward_seconds = time.perf_counter() - t1
+    st.backward_seconds = earlier + time.perf_counter() - t1
     return frames
 
 
