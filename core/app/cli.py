@@ -154,6 +154,42 @@ def _progress_bar(desc: str):
     return bar, progress
 
 
+class _TrackBars:
+    """tqdm bars on stderr for `track`, one per pass: frames done / total, frames per second and
+    the time left, from the tracker's `FrameProgress` messages (a resumed run's bar starts at the
+    checkpoint's frame, and its speed counts this run's frames only)."""
+
+    FORMAT = "{desc}: {percentage:3.0f}%|{bar}| {n_fmt}/{total_fmt} frames [{elapsed}<{remaining}, {rate_fmt}]"
+
+    def __init__(self, file=None):
+        self.file, self.bar, self.stage = file or sys.stderr, None, None
+
+    def __call__(self, fraction: float, message: str) -> bool:
+        from tqdm import tqdm
+
+        stage, done, total = (getattr(message, k, None) for k in ("stage", "done", "total"))
+        if stage is None:                          # not a frame of a pass: nothing to count
+            return False
+        if stage != self.stage:
+            self.close()
+            self.stage = stage
+            self.bar = tqdm(total=total, initial=max(0, done - 1), desc=f"track ({stage} pass)", unit="frame",
+                            file=self.file, bar_format=self.FORMAT, smoothing=0.05)
+        self.bar.update(done - self.bar.n)
+        return False
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+            self.bar = None
+
+
+def _track_progress():
+    """(closable, progress) for `track` (see `_TrackBars`)."""
+    bars = _TrackBars()
+    return bars, bars
+
+
 def request_from_args(cls, args):
     """A pipeline request (core/app/pipeline.py) from parsed arguments: each field from the option
     of its name, or the negated flag of NEGATED_FLAGS (`--no-posedb` -> use_posedb=False); options
@@ -215,7 +251,7 @@ def cmd_track(args) -> int:
     from .pipeline import TrackRequest, track_job
 
     request = request_from_args(TrackRequest, args)
-    bar, progress = _progress_bar("track")
+    bar, progress = _track_progress()
     try:
         result = track_job(request, progress=progress)
     finally:
@@ -352,7 +388,10 @@ def build_parser() -> argparse.ArgumentParser:
                                     "frames with intrinsics.json, an .npz stack, an Azure Kinect / Orbbec .mkv, "
                                     "a RealSense or ROS .bag, a ROS 2 bag folder or a TUM RGB-D folder): a forward pass frame by "
                                     "frame, then a backward pass over the recorded frames and temporal smoothing; "
-                                    "writes DIR/track.json and DIR/track.bvh.")
+                                    "writes DIR/track.json and DIR/track.bvh. Shows frames/s and the time left per "
+                                    "pass. Checkpoints go into DIR as it runs (track-checkpoint.npz, removed at the "
+                                    "end): run the same command again after a crash or kill and it resumes where "
+                                    "the last checkpoint was, to the same track as an unbroken run.")
     tr.add_argument("--sequence", required=True, metavar="DIR",
                     help="the depth sequence: a folder of 16-bit depth PNGs (with intrinsics.json, optional "
                          "timestamps.txt), an .npz stack, an Azure Kinect / Orbbec .mkv, a RealSense or ROS "
