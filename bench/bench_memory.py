@@ -1,0 +1,246 @@
+"""Memory of tracking a long recording: peak RSS against the frame count.
+
+A recording of any length at 640x576 (the Azure Kinect's NFOV unbinned mode) is made on the fly:
+a short clip of held-out body 7 performing the sample motion (sample_scans/motion, rendered once
+by the project's renderer into a cache folder) played forwards and backwards in a loop (so the
+motion has no jump), `LoopedSource`, a `core.io.frames.FrameSource` that decodes each frame from
+the clip's PNGs when asked. Nothing of the recording is in memory but one frame.
+
+Each frame count is tracked in a fresh process, through `core.app.pipeline.track_job` as the
+command line runs it (forward and backward pass, smoothing, checkpoints every 100 frames into a
+temporary output folder, track.json and track.bvh written at the end). The process samples its
+resident memory (/proc/self/statm) every 50 frames of each pass; the table gives the RSS before
+tracking (model, pose database and compiled kernels loaded: the baseline), the peak RSS of the
+whole run (getrusage ru_maxrss, the write of track.json included), their ratio, and the growth
+of the RSS from frame 200 to the end of the forward pass per 1000 frames (a line fitted through
+the samples). `--tracemalloc` also lists the allocation sites that grew most over the forward
+pass (tracemalloc slows the run several times: use it with short runs).
+
+    .venv/bin/python bench/bench_memory.py                       # 500, 1000, 2000 frames
+    .venv/bin/python bench/bench_memory.py --frames 18000        # the 10-minute recording
+
+The frame counts are run one after the other (one process each); speed numbers taken on a
+shared machine are upper bounds of the time a run needs.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import common  # noqa: F401  (one BLAS thread, repo on sys.path)
+from common import REPO, f1, table
+
+import numpy as np
+
+CLIP = Path(tempfile.gettempdir()) / "scan_to_rig_bench" / "clip_azure_nfov_40"
+CLIP_FRAMES = 40
+SAMPLE_EVERY = 50
+
+
+class LoopedSource:
+    """A FrameSource (core/io/frames.py) of `n` frames at 30 fps from the frames of `base` (a
+    `core.io.sequence.Sequence`) played forwards and backwards in a loop; frame(i) decodes the
+    base's frame from its file each time."""
+
+    def __init__(self, base, n: int):
+        self.base, self.n = base, int(n)
+        self.camera, self.notes, self.path = base.camera, [f"looped from {base.path}"], base.path
+        self.fps = 30.0
+        self.timestamps = np.arange(self.n) / self.fps
+        self.frames = None
+
+    def __len__(self) -> int:
+        return self.n
+
+    def _source_index(self, i: int) -> int:
+        L = len(self.base)
+        period = 2 * (L - 1)
+        j = int(i) % period
+        return j if j < L else period - j
+
+    def frame(self, i: int) -> np.ndarray:
+        if not 0 <= int(i) < self.n:
+            raise IndexError(f"frame {i} of a {self.n}-frame sequence")
+        return self.base.frame(self._source_index(i))
+
+    def iter_frames(self, start: int = 0, stop: int | None = None):
+        for i in range(start, self.n if stop is None else min(stop, self.n)):
+            yield i, float(self.timestamps[i]), self.frame(i)
+
+
+def make_clip() -> Path:
+    """The clip (rendered once, ~40 s here): CLIP_FRAMES frames of the sample motion on held-out
+    body 7, 640x576, Kinect v1 noise, 2.8 m away."""
+    if (CLIP / "intrinsics.json").exists() and len(list(CLIP.glob("frame_*.png"))) == CLIP_FRAMES:
+        return CLIP
+    from core.synth.sequence import synth_sequence_command
+
+    print(f"rendering the clip into {CLIP} ...", file=sys.stderr)
+    synth_sequence_command(bvh=REPO / "sample_scans" / "motion" / "wave_march_squat.bvh", shape_seed=7,
+                           camera="azure-nfov-unbinned", frames=CLIP_FRAMES, out_dir=CLIP, seed=0)
+    return CLIP
+
+
+def _rss_mb() -> float:
+    with open("/proc/self/statm") as f:
+        return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2 ** 20
+
+
+def child(n: int, clip: Path, trace: bool) -> dict:
+    """One run of n frames in this process; returns its numbers."""
+    import tracemalloc
+
+    from core.app.pipeline import PreparedTrack, TrackRequest, load_model_cached, load_posedb_cached, track_job
+    from core.io.sequence import read_sequence
+    from core.track import kernels_numba
+
+    model = load_model_cached()
+    posedb = load_posedb_cached(None, model)
+    kernels_numba.warm_up()
+    shape = np.array(json.loads((REPO / "sample_scans" / "pair" / "truth.json").read_text())["shape"])
+    source = LoopedSource(read_sequence(clip), n)
+    samples = []
+    snapshots = {}
+    out = Path(tempfile.mkdtemp(prefix="bench_memory_"))
+
+    def progress(fraction, message):
+        stage, done = getattr(message, "stage", None), getattr(message, "done", 0)
+        if done % SAMPLE_EVERY == 0:
+            samples.append((stage, done, _rss_mb()))
+        if trace and stage == "forward" and done in (min(200, n // 2), n):
+            snapshots[done] = tracemalloc.take_snapshot()
+        return False
+
+    if trace:
+        tracemalloc.start(5)
+    base = _rss_mb()
+    t0 = time.perf_counter()
+    request = TrackRequest(sequence=clip, person="(bench)", out=out)
+    result = track_job(PreparedTrack(request, model, shape, source, posedb), progress=progress)
+    seconds = time.perf_counter() - t0
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    fwd = np.array([(d, r) for s, d, r in samples if s == "forward" and d >= 200])
+    slope = float(np.polyfit(fwd[:, 0], fwd[:, 1], 1)[0] * 1000) if len(fwd) >= 3 else None
+    grew = []
+    if len(snapshots) == 2:
+        a, b = (snapshots[k] for k in sorted(snapshots))
+        for st in b.compare_to(a, "traceback")[:6]:
+            frame = st.traceback[-1]
+            grew.append(f"{st.size_diff / 2 ** 20:+.2f} MB {Path(frame.filename).name}:{frame.lineno}")
+    track_kb = (out / "track.json").stat().st_size / 1024
+    left = sorted(p.name for p in out.iterdir())
+    for p in out.iterdir():
+        p.unlink()
+    out.rmdir()
+    return {"frames": n, "tracked": len(result.frames), "seconds": seconds, "base_mb": base, "peak_mb": peak,
+            "slope_mb_per_1000": slope, "end_forward_mb": samples and max(r for s, d, r in samples if s == "forward"),
+            "track_json_kb": track_kb, "left": left, "grew": grew}
+
+
+def results(counts, clip: Path) -> list[list]:
+    """Part 2, what does grow: the per-frame results of n frames (the TrackFrame list, a checkpoint
+    of them, the writing of track.json and track.bvh), made up without tracking (poses near rest,
+    the tracker's state after one real frame): the traced Python allocations (tracemalloc; numpy
+    arrays included), MB."""
+    import tracemalloc
+
+    from core.app.pipeline import load_model_cached, load_posedb_cached
+    from core.io.sequence import read_sequence
+    from core.track.checkpoint import Checkpoint
+    from core.track.tracker import Tracker, _People
+    from core.track.trackfile import TrackFrame, write_track
+
+    model = load_model_cached()
+    posedb = load_posedb_cached(None, model)
+    shape = np.array(json.loads((REPO / "sample_scans" / "pair" / "truth.json").read_text())["shape"])
+    seq = read_sequence(clip)
+    tracker = Tracker(model, shape, seq.camera, posedb)
+    people = _People(seq, 6.0, None)
+    tracker.step(0, 0.0, people.find(0, seq.frame(0)))
+    rng = np.random.default_rng(0)
+    rows = []
+    for n in counts:
+        tracker.state.scores = [float(x) for x in rng.random(n) * 0.02]
+        tracemalloc.start()
+        frames = [TrackFrame(i, i / 30, model.zero_pose() + rng.normal(0, 0.01, model.zero_pose().shape),
+                             rng.normal(0, 1, (len(model.bone_names), 3)), 0.01, "previous", 0.05) for i in range(n)]
+        held = tracemalloc.get_traced_memory()[0] / 2 ** 20
+        out = Path(tempfile.mkdtemp(prefix="bench_memory_results_"))
+        tracemalloc.reset_peak()
+        base = tracemalloc.get_traced_memory()[0]
+        t0 = time.perf_counter()
+        ck = Checkpoint(out / "track-checkpoint.npz", {"bench": n})
+        ck.key = "bench"
+        ck._save("forward", n, frames, tracker, people)
+        ck_s = time.perf_counter() - t0
+        ck_peak = (tracemalloc.get_traced_memory()[1] - base) / 2 ** 20
+        ck_mb = (out / "track-checkpoint.npz").stat().st_size / 2 ** 20
+        tracemalloc.reset_peak()
+        base = tracemalloc.get_traced_memory()[0]
+        write_track(out, model, shape, frames, tracker, 30.0, {"bench": n})
+        wr_peak = (tracemalloc.get_traced_memory()[1] - base) / 2 ** 20
+        tracemalloc.stop()
+        js = (out / "track.json").stat().st_size / 2 ** 20
+        for f in out.iterdir():
+            f.unlink()
+        out.rmdir()
+        rows.append([n, f1(held), f1(ck_mb), f1(ck_s, 2), f1(ck_peak), f1(js), f1(wr_peak), f1(held + max(ck_peak, wr_peak))])
+        del frames
+    return rows
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--frames", type=int, nargs="*", default=[500, 1000, 2000])
+    ap.add_argument("--tracemalloc", action="store_true", help="list the allocations that grew most")
+    ap.add_argument("--results", type=int, nargs="+", default=[1000, 18000],
+                    help="frame counts of part 2 (the per-frame results)")
+    ap.add_argument("--child", type=int, help=argparse.SUPPRESS)
+    args = ap.parse_args()
+    clip = make_clip()
+    if args.child:
+        print(json.dumps(child(args.child, clip, args.tracemalloc)))
+        return
+    rows, runs = [], []
+    for n in args.frames:
+        cmd = [sys.executable, __file__, "--child", str(n)] + (["--tracemalloc"] if args.tracemalloc else [])
+        r = subprocess.run(cmd, capture_output=True, text=True)
+        if r.returncode:
+            sys.exit(f"the run of {n} frames failed:\n{r.stderr[-3000:]}")
+        run = json.loads(r.stdout.strip().splitlines()[-1])
+        runs.append(run)
+        print(f"{n} frames: {run}", file=sys.stderr)
+        rows.append([n, run["tracked"], f1(run["seconds"], 0), f1(n / run["seconds"]), f1(run["base_mb"], 0),
+                     f1(run["end_forward_mb"], 0), f1(run["peak_mb"], 0), f1(run["peak_mb"] / run["base_mb"], 2),
+                     f1(run["slope_mb_per_1000"], 1), f1(run["track_json_kb"] / 1024, 1), ", ".join(run["left"])])
+    print(f"\nTracking a looped {CLIP_FRAMES}-frame 640x576 clip through track_job (both passes, checkpoints every "
+          f"100 frames), one process per row\n")
+    print(table(["frames", "tracked", "s", "frames/s (both passes)", "RSS before (MB)", "RSS end of forward (MB)",
+                 "peak RSS (MB)", "peak / before", "RSS growth in the forward pass (MB / 1000 frames)",
+                 "track.json (MB)", "left in the output folder"], rows))
+    if len(runs) >= 2:
+        x = np.array([r["frames"] for r in runs], float)
+        y = np.array([r["peak_mb"] for r in runs])
+        k, c = np.polyfit(x, y, 1)
+        print(f"\npeak RSS ~ {c:.0f} MB + {k * 1000:.1f} MB per 1000 frames: {c + k * 18000:.0f} MB at 18 000 frames "
+              f"(10 min at 30 fps; the goal is <= 1536 MB)")
+    print("\nPart 2: the per-frame results, without tracking (tracemalloc, MB)\n")
+    print(table(["frames", "TrackFrame list held", "checkpoint file", "checkpoint write (s)", "checkpoint write peak",
+                 "track.json file", "track.json + .bvh write peak", "results at their peak"],
+                results(args.results, clip)))
+    for run in runs:
+        if run["grew"]:
+            print(f"\n{run['frames']} frames, grew most over the forward pass (tracemalloc):")
+            for g in run["grew"]:
+                print("   ", g)
+
+
+if __name__ == "__main__":
+    main()
