@@ -170,3 +170,20 @@ def test_a_killed_process_resumes_to_the_unbroken_track(inputs, unbroken, tmp_pa
         result = track_job(_request(inputs, out), progress=again, checkpoint_every=8)
     assert again.seen[0] == ("forward", 9)
     _same_track(result, json.loads((out / "track.json").read_text()), unbroken)
+
+
+def test_a_run_that_finds_nobody_leaves_no_checkpoint_behind(inputs, tmp_path):
+    """Six frames without a reading (checkpoints every 2 frames are written on the way): the run
+    fails with 'no frame could be tracked' and its output folder, checkpoint and all, is gone."""
+    from core.errors import InputError
+    from core.io.depth import write_depth_png
+
+    seq = tmp_path / "empty"
+    seq.mkdir()
+    shutil.copy(inputs[0] / "intrinsics.json", seq / "intrinsics.json")
+    for i in range(6):
+        write_depth_png(seq / f"frame_{i:05d}.png", np.zeros((240, 320)))
+    out = tmp_path / "track"
+    with pytest.warns(UserWarning, match="no depth readings"), pytest.raises(InputError, match="no frame could be tracked"):
+        track_job(TrackRequest(sequence=seq, person=inputs[1], out=out), checkpoint_every=2)
+    assert not out.exists()

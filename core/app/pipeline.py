@@ -486,6 +486,8 @@ def track_job(request: TrackRequest | PreparedTrack, progress=None, cancel=None,
         if not frames:
             if stop.requested:
                 raise Cancelled("cancelled before the first frame was tracked")
+            if checkpoint is not None:
+                checkpoint.remove()                # nobody in any frame: nothing worth resuming
             raise InputError(req.sequence, "no frame could be tracked")
         inputs = {"sequence": str(req.sequence), "person": str(req.person) if req.person else None,
                   "posedb": (str(req.posedb) if req.posedb else "shipped") if req.use_posedb else None,
