@@ -102,6 +102,10 @@ class _Writer:
         if isinstance(x, (set, frozenset)):
             return {"__set__": sorted(x)}
         if isinstance(x, list):
+            if len(x) > 16 and all(type(v) in (float, np.float64) for v in x):
+                # a long list of numbers (the fit scores: one per frame) as one array
+                self.arrays[name] = np.array(x, dtype=np.float64)
+                return {"__floats__": name, "numpy": [type(v) is np.float64 for v in x[:1]] == [True]}
             return [self.value(f"{name}.{k}", v) for k, v in enumerate(x)]
         if isinstance(x, dict):
             if not all(isinstance(k, str) for k in x):
@@ -122,6 +126,9 @@ def _read_value(x, arrays):
         return x
     if "__array__" in x:
         return np.array(arrays[x["__array__"]])
+    if "__floats__" in x:
+        a = arrays[x["__floats__"]]
+        return list(a) if x["numpy"] else a.tolist()
     if "__generator__" in x:
         bits = getattr(np.random, x["__generator__"])()
         bits.state = x["state"]
