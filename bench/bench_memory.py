@@ -175,12 +175,18 @@ def results(counts, clip: Path) -> list[list]:
         out = Path(tempfile.mkdtemp(prefix="bench_memory_results_"))
         tracemalloc.reset_peak()
         base = tracemalloc.get_traced_memory()[0]
-        t0 = time.perf_counter()
         ck = Checkpoint(out / "track-checkpoint.npz", {"bench": n})
         ck.key = "bench"
         ck._save("forward", n, frames, tracker, people)
-        ck_s = time.perf_counter() - t0
         ck_peak = (tracemalloc.get_traced_memory()[1] - base) / 2 ** 20
+        tracemalloc.stop()
+        times = []
+        for _ in range(3):                     # the time of a write, untraced: median of 3
+            t0 = time.perf_counter()
+            ck._save("forward", n, frames, tracker, people)
+            times.append(time.perf_counter() - t0)
+        ck_s = float(np.median(times))
+        tracemalloc.start()
         ck_mb = (out / "track-checkpoint.npz").stat().st_size / 2 ** 20
         tracemalloc.reset_peak()
         base = tracemalloc.get_traced_memory()[0]
@@ -232,7 +238,7 @@ def main() -> None:
         print(f"\npeak RSS ~ {c:.0f} MB + {k * 1000:.1f} MB per 1000 frames: {c + k * 18000:.0f} MB at 18 000 frames "
               f"(10 min at 30 fps; the goal is <= 1536 MB)")
     print("\nPart 2: the per-frame results, without tracking (tracemalloc, MB)\n")
-    print(table(["frames", "TrackFrame list held", "checkpoint file", "checkpoint write (s)", "checkpoint write peak",
+    print(table(["frames", "TrackFrame list held", "checkpoint file", "checkpoint write (s, median of 3)", "checkpoint write peak",
                  "track.json file", "track.json + .bvh write peak", "results at their peak"],
                 results(args.results, clip)))
     for run in runs:
