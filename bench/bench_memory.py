@@ -197,7 +197,8 @@ def results(counts, clip: Path) -> list[list]:
         for f in out.iterdir():
             f.unlink()
         out.rmdir()
-        rows.append([n, f1(held), f1(ck_mb), f1(ck_s, 2), f1(ck_peak), f1(js), f1(wr_peak), f1(held + max(ck_peak, wr_peak))])
+        rows.append([n, f1(held), f1(ck_mb), f1(ck_s, 2), f1(ck_peak), f1(js), f1(wr_peak),
+                     f1(held + max(ck_peak, wr_peak))])
         del frames
     return rows
 
@@ -238,7 +239,8 @@ def main() -> None:
         print(f"\npeak RSS ~ {c:.0f} MB + {k * 1000:.1f} MB per 1000 frames: {c + k * 18000:.0f} MB at 18 000 frames "
               f"(10 min at 30 fps; the goal is <= 1536 MB)")
     print("\nPart 2: the per-frame results, without tracking (tracemalloc, MB)\n")
-    print(table(["frames", "TrackFrame list held", "checkpoint file", "checkpoint write (s, median of 3)", "checkpoint write peak",
+    print(table(["frames", "TrackFrame list held", "checkpoint file", "checkpoint write (s, median of 3)",
+                 "checkpoint write peak",
                  "track.json file", "track.json + .bvh write peak", "results at their peak"],
                 results(args.results, clip)))
     for run in runs:

@@ -184,6 +184,7 @@ def test_a_run_that_finds_nobody_leaves_no_checkpoint_behind(inputs, tmp_path):
     for i in range(6):
         write_depth_png(seq / f"frame_{i:05d}.png", np.zeros((240, 320)))
     out = tmp_path / "track"
-    with pytest.warns(UserWarning, match="no depth readings"), pytest.raises(InputError, match="no frame could be tracked"):
+    with pytest.warns(UserWarning, match="no depth readings"), \
+            pytest.raises(InputError, match="no frame could be tracked"):
         track_job(TrackRequest(sequence=seq, person=inputs[1], out=out), checkpoint_every=2)
     assert not out.exists()

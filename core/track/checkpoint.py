@@ -230,8 +230,9 @@ class Checkpoint:
         except (KeyError, ValueError, TypeError, AttributeError) as e:
             self._warn(f"ignoring the checkpoint {self.path}: it is incomplete ({e}); tracking from the first frame")
             return None
+        n = len(resume.frames)
         where = (f"frame {resume.at} of the forward pass" if resume.phase == "forward"
-                 else f"the backward pass, {len(resume.frames) - 2 - resume.at} of {len(resume.frames) - 1} frames done")
+                 else f"the backward pass, {n - 2 - resume.at} of {n - 1} frames done")
         self._warn(f"resuming from the checkpoint {self.path} at {where}: an earlier run of the same command "
                    f"was stopped there")
         self.resumed = resume

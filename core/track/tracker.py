@@ -21,8 +21,8 @@ from .search import LIMBS, hypothesis_poses
 from .settings import INIT_SCHEDULE, RESET_SCHEDULE, TRACK_SCHEDULE, TrackerSettings, local_schedule
 from .trackfile import TrackFrame
 
-__all__ = ["FrameData", "FrameProgress", "INIT_SCHEDULE", "LIMBS", "RESET_SCHEDULE", "SMOOTH_SIGMA", "TRACK_SCHEDULE", "TrackWarning",
-           "Tracker", "TrackerSettings", "hypothesis_poses", "local_schedule", "smooth_frames", "track_sequence"]
+__all__ = ["FrameData", "FrameProgress", "INIT_SCHEDULE", "LIMBS", "RESET_SCHEDULE", "SMOOTH_SIGMA", "TRACK_SCHEDULE",
+           "TrackWarning", "Tracker", "TrackerSettings", "hypothesis_poses", "local_schedule", "smooth_frames", "track_sequence"]
 
 # The temporal smoothing after the backward pass: a Gaussian of 0.7 frames (weights 0.57 on the
 # frame, 0.21 on each neighbour); docs/experiments.md ("Tracker") has the measurements
