@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import io
 import json
+import pickle
 import weakref
 
 import numpy as np
@@ -87,6 +88,9 @@ def test_progress_reports_say_the_pass_and_its_frames(tracked):
     assert np.all(np.diff(fractions) > 0) and fractions[-1] == pytest.approx(1.0)
     assert reports[0][1].startswith(f"frame 1/{N_FRAMES}, ") and "frames/s" in reports[0][1]
     assert reports[-1][1] == f"backward pass: frame {N_FRAMES - 1}/{N_FRAMES - 1}"
+    # a message survives being sent to another process (batch workers, a log handler)
+    again = pickle.loads(pickle.dumps(reports[-1][1]))
+    assert (again, again.stage, again.done, again.total) == (reports[-1][1], "backward", N_FRAMES - 1, N_FRAMES - 1)
 
 
 def test_the_command_line_shows_a_bar_per_pass_with_speed_and_time_left():

@@ -94,6 +94,9 @@ class FrameProgress(str):
         self.stage, self.done, self.total = stage, int(done), int(total)
         return self
 
+    def __getnewargs__(self):                  # pickles (a message sent to another process)
+        return str(self), self.stage, self.done, self.total
+
 
 class _People:
     """The person in each frame of `sequence`: followed from the previous segmentation, else
