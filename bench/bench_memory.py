@@ -203,12 +203,54 @@ def results(counts, clip: Path) -> list[list]:
     return rows
 
 
+def npz_reading(n: int) -> list:
+    """Part 3 (--npz N): the resident memory while reading every frame of an uncompressed .npz
+    stack of N 640x576 frames (written to the temporary folder, removed after) through
+    `core.io.sequence.read_sequence`, in a fresh process: the stack is a memory map, and the
+    pages read count as resident (file cache the system may take back) until they are dropped."""
+    folder = Path(tempfile.mkdtemp(prefix="bench_memory_npz_"))
+    path = folder / "stack.npz"
+    try:
+        frame = np.full((576, 640), 2500, np.uint16)
+        # written member by member: np.savez would need the whole stack in memory
+        import zipfile
+
+        with zipfile.ZipFile(path, "w", zipfile.ZIP_STORED, allowZip64=True) as zf:
+            with zf.open("depth.npy", "w", force_zip64=True) as f:
+                np.lib.format.write_array_header_1_0(f, {"descr": "<u2", "fortran_order": False,
+                                                         "shape": (n, 576, 640)})
+                for _ in range(n):
+                    f.write(frame.tobytes())
+            for k, v in {"fx": 504.0, "fy": 504.0, "cx": 320.0, "cy": 288.0, "depth_scale": 0.001}.items():
+                with zf.open(f"{k}.npy", "w") as f:
+                    np.lib.format.write_array(f, np.array(v))
+        code = ("import json, os, resource, sys; sys.path.insert(0, sys.argv[2])\n"
+                "from core.io.sequence import read_sequence\n"
+                "rss = lambda: int(open('/proc/self/statm').read().split()[1]) * os.sysconf('SC_PAGE_SIZE') / 2 ** 20\n"
+                "seq = read_sequence(sys.argv[1]); before = rss(); out = []\n"
+                "for i in range(len(seq)):\n"
+                "    seq.frame(i)\n"
+                "    if (i + 1) % (len(seq) // 4) == 0: out.append([i + 1, rss()])\n"
+                "print(json.dumps({'before': before, 'samples': out,\n"
+                "    'peak': resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}))")
+        r = subprocess.run([sys.executable, "-c", code, str(path), str(REPO)], capture_output=True, text=True,
+                           check=True)
+        run = json.loads(r.stdout)
+        return [[n, f1(path.stat().st_size / 2 ** 20, 0), f1(run["before"], 0),
+                 ", ".join(f"{k}: {f1(v, 0)}" for k, v in run["samples"]), f1(run["peak"], 0)]]
+    finally:
+        for f in folder.iterdir():
+            f.unlink()
+        folder.rmdir()
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--frames", type=int, nargs="*", default=[500, 1000, 2000])
     ap.add_argument("--tracemalloc", action="store_true", help="list the allocations that grew most")
-    ap.add_argument("--results", type=int, nargs="+", default=[1000, 18000],
+    ap.add_argument("--results", type=int, nargs="*", default=[1000, 18000],
                     help="frame counts of part 2 (the per-frame results)")
+    ap.add_argument("--npz", type=int, metavar="N", help="part 3: read an uncompressed .npz stack of N frames")
     ap.add_argument("--child", type=int, help=argparse.SUPPRESS)
     args = ap.parse_args()
     clip = make_clip()
@@ -227,22 +269,27 @@ def main() -> None:
         rows.append([n, run["tracked"], f1(run["seconds"], 0), f1(n / run["seconds"]), f1(run["base_mb"], 0),
                      f1(run["end_forward_mb"], 0), f1(run["peak_mb"], 0), f1(run["peak_mb"] / run["base_mb"], 2),
                      f1(run["slope_mb_per_1000"], 1), f1(run["track_json_kb"] / 1024, 1), ", ".join(run["left"])])
-    print(f"\nTracking a looped {CLIP_FRAMES}-frame 640x576 clip through track_job (both passes, checkpoints every "
-          f"100 frames), one process per row\n")
-    print(table(["frames", "tracked", "s", "frames/s (both passes)", "RSS before (MB)", "RSS end of forward (MB)",
-                 "peak RSS (MB)", "peak / before", "RSS growth in the forward pass (MB / 1000 frames)",
-                 "track.json (MB)", "left in the output folder"], rows))
+    if rows:
+        print(f"\nTracking a looped {CLIP_FRAMES}-frame 640x576 clip through track_job (both passes, checkpoints "
+              f"every 100 frames), one process per row\n")
+        print(table(["frames", "tracked", "s", "frames/s (both passes)", "RSS before (MB)", "RSS end of forward (MB)",
+                     "peak RSS (MB)", "peak / before", "RSS growth in the forward pass (MB / 1000 frames)",
+                     "track.json (MB)", "left in the output folder"], rows))
     if len(runs) >= 2:
         x = np.array([r["frames"] for r in runs], float)
         y = np.array([r["peak_mb"] for r in runs])
         k, c = np.polyfit(x, y, 1)
         print(f"\npeak RSS ~ {c:.0f} MB + {k * 1000:.1f} MB per 1000 frames: {c + k * 18000:.0f} MB at 18 000 frames "
               f"(10 min at 30 fps; the goal is <= 1536 MB)")
-    print("\nPart 2: the per-frame results, without tracking (tracemalloc, MB)\n")
-    print(table(["frames", "TrackFrame list held", "checkpoint file", "checkpoint write (s, median of 3)",
-                 "checkpoint write peak",
-                 "track.json file", "track.json + .bvh write peak", "results at their peak"],
-                results(args.results, clip)))
+    if args.results:
+        print("\nPart 2: the per-frame results, without tracking (tracemalloc, MB)\n")
+        print(table(["frames", "TrackFrame list held", "checkpoint file", "checkpoint write (s, median of 3)",
+                     "checkpoint write peak", "track.json file", "track.json + .bvh write peak",
+                     "results at their peak"], results(args.results, clip)))
+    if args.npz:
+        print("\nPart 3: reading every frame of an uncompressed .npz stack (a memory map), RSS (MB)\n")
+        print(table(["frames", "file (MB)", "RSS after reading the index", "RSS after frames read", "peak RSS"],
+                    npz_reading(args.npz)))
     for run in runs:
         if run["grew"]:
             print(f"\n{run['frames']} frames, grew most over the forward pass (tracemalloc):")

@@ -115,3 +115,29 @@ def test_the_command_line_shows_a_bar_per_pass_with_speed_and_time_left():
     last = backward.rstrip().split("\r")[-1]
     # "99/99 frames [elapsed<remaining, rate frame/s]"
     assert " 99/99 frames [00:" in last and "<00:00, " in last and last.endswith("frame/s]"), last
+
+
+def test_an_uncompressed_npz_stack_is_read_frame_by_frame_from_its_file(tmp_path):
+    """The frames of a memory-mapped .npz stack come from the file (not the map, whose pages would
+    stay resident: bench_memory part 3 measured 1444 MB after reading 2000 640x576 frames through
+    it), equal to what was saved; a stack cut short after it was opened is an error naming the frame,
+    not zeros."""
+    from core.errors import InputError
+    from core.io.frames import stack_frame
+    from core.io.sequence import read_sequence
+
+    depth = np.arange(5 * 8 * 9, dtype=np.uint16).reshape(5, 8, 9) + 1000
+    path = tmp_path / "stack.npz"
+    np.savez(path, depth=depth, fx=9.0, fy=9.0, cx=4.0, cy=3.5, depth_scale=0.001)
+    seq = read_sequence(path)
+    assert isinstance(seq._stack, np.memmap)
+    for i in range(5):
+        np.testing.assert_array_equal(stack_frame(seq._stack, i), depth[i])
+        np.testing.assert_array_equal(seq.frame(i), depth[i] * 0.001)
+    # a copy read from the file, not a view of the map (whose pages would stay resident)
+    assert not np.shares_memory(stack_frame(seq._stack, 2), seq._stack)
+    # cut short after opening: through the map the missing bytes read as zeros (or SIGBUS)
+    with open(path, "r+b") as f:
+        f.truncate(seq._stack.offset + 3 * 8 * 9 * 2 + 10)
+    with pytest.raises(InputError, match=r"frame 3 is unreadable \(the file ends inside frame 3\)"):
+        seq.frame(3)

@@ -64,3 +64,20 @@ class Recording:
     notes: list[str] = field(default_factory=list)
     frames: list[Path] | None = None
     reader: FrameReader | None = None
+
+
+def stack_frame(stack: np.ndarray, i: int) -> np.ndarray:
+    """Frame i (H, W) of a (F, H, W) stack, a copy. Of a memory map (an uncompressed .npz read
+    lazily) it is read from the file at the frame's offset rather than through the map: the
+    pages of a map stay resident once read, so going through a 10-minute 640x576 stack twice
+    (the forward and the backward pass) would count its 13 GB against the process (measured by
+    bench/bench_memory.py, part 3). A frame the file no longer holds raises ValueError."""
+    if isinstance(stack, np.memmap) and stack.filename is not None and stack.ndim == 3 \
+            and stack.flags.c_contiguous:
+        _, H, W = stack.shape
+        offset = stack.offset + int(i) * H * W * stack.dtype.itemsize
+        raw = np.fromfile(stack.filename, dtype=stack.dtype, count=H * W, offset=offset)
+        if raw.size != H * W:
+            raise ValueError(f"the file ends inside frame {i}")
+        return raw.reshape(H, W)
+    return np.array(stack[i])

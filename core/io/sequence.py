@@ -39,7 +39,7 @@ from pathlib import Path
 import numpy as np
 
 from .camera import Camera, load_intrinsics
-from .frames import FrameReader, Recording
+from .frames import FrameReader, Recording, stack_frame
 from ..errors import InputError
 from .files import NUMPY_FILE_ERRORS, data_lines, parse_time
 
@@ -109,7 +109,7 @@ class Sequence:
         if self.reader is not None:
             return _frame_depth(self.reader.raw(i), f"{self.path} (frame {i})", self.camera)
         try:
-            raw = np.asarray(self._stack[i])
+            raw = stack_frame(self._stack, i)
         except (OSError, ValueError) as e:                    # a memmap of a file cut short
             raise InputError(self.path, f"frame {i} is unreadable ({e})") from e
         return _frame_depth(raw, f"{self.path} (frame {i})", self.camera)
