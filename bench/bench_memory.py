@@ -16,8 +16,13 @@ of the RSS from frame 200 to the end of the forward pass per 1000 frames (a line
 the samples). `--tracemalloc` also lists the allocation sites that grew most over the forward
 pass (tracemalloc slows the run several times: use it with short runs).
 
-    .venv/bin/python bench/bench_memory.py                       # 500, 1000, 2000 frames
+Part 2 measures what does grow, the per-frame results, at 1000 and 18 000 frames without
+tracking; part 3 (`--npz N`) the resident memory while reading every frame of an uncompressed
+.npz stack of N 640x576 frames.
+
+    .venv/bin/python bench/bench_memory.py                       # 500, 1000, 2000 frames; part 2
     .venv/bin/python bench/bench_memory.py --frames 18000        # the 10-minute recording
+    .venv/bin/python bench/bench_memory.py --frames --results --npz 2000     # part 3 alone
 
 The frame counts are run one after the other (one process each); speed numbers taken on a
 shared machine are upper bounds of the time a run needs.
