@@ -111,8 +111,8 @@ def test_a_stopped_run_resumes_to_the_unbroken_track(inputs, unbroken, tmp_path,
 
 def test_a_checkpoint_of_another_run_or_a_damaged_one_is_ignored(inputs, unbroken, tmp_path):
     """A checkpoint left by a run with other settings (no smoothing) is not used by the default
-    run, which says so and tracks from the first frame to the unbroken track; so is a checkpoint
-    cut short."""
+    run, which says so and tracks from the first frame to the unbroken track; nor is a checkpoint
+    cut short; a left-over temporary checkpoint file is removed."""
     out = tmp_path / "track"
     with pytest.raises(Cancelled):
         track_job(_request(inputs, out, smooth=0.0), progress=_Recorder(("forward", 8)), checkpoint_every=EVERY)
@@ -127,10 +127,14 @@ def test_a_checkpoint_of_another_run_or_a_damaged_one_is_ignored(inputs, unbroke
         track_job(_request(inputs, out), progress=_Recorder(("forward", 8)), checkpoint_every=EVERY)
     data = (out / CHECKPOINT_NAME).read_bytes()
     (out / CHECKPOINT_NAME).write_bytes(data[: len(data) // 2])
+    # and the temporary file of a checkpoint whose writing was killed goes
+    stale = out / f".{CHECKPOINT_NAME}.k1ll3d.npz"
+    stale.write_bytes(data[:100])
     fresh = _Recorder(("forward", 3))
     with pytest.warns(CheckpointWarning, match="cannot be read"), pytest.raises(Cancelled):
         track_job(_request(inputs, out), progress=fresh, checkpoint_every=EVERY)
     assert fresh.seen[0] == ("forward", 1)
+    assert not stale.exists() and (out / CHECKPOINT_NAME).exists()
 
 
 _CHILD = """

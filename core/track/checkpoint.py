@@ -18,6 +18,7 @@ that cannot be read is ignored with a warning (`CheckpointWarning`) and replaced
 """
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import hashlib
 import json
@@ -208,6 +209,11 @@ class Checkpoint:
         kernels = getattr(tracker.kernels, "name", None) or type(tracker.kernels).__name__
         ident = {"run": self.identity, "settings": repr(tracker.settings), "kernels": str(kernels)}
         self.key = _digest(json.dumps(ident, sort_keys=True, default=str).encode())
+        # a run killed while writing a checkpoint leaves its temporary file (atomic_path's
+        # ".track-checkpoint.npz.*" beside it): no other run writes those, so they go
+        for stale in self.path.parent.glob(f".{self.path.name}.*"):
+            with contextlib.suppress(OSError):
+                stale.unlink()
         if not self.path.exists():
             return None
         try:
