@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -48,7 +49,7 @@ def test_killing_track_mid_sequence_leaves_the_old_file(person, tmp_path):
     t0 = time.perf_counter()
     seen = ""
     # wait until it has tracked some frames (tqdm redraws with "\r"), then kill it outright
-    while "frame 10/" not in seen:
+    while not any(int(k) >= 10 for k in re.findall(r" (\d+)/121 frames", seen)):
         assert proc.poll() is None, "track ended before it could be killed"
         assert time.perf_counter() - t0 < 300
         seen += proc.stderr.read(64)
