@@ -76,13 +76,19 @@ class NumpyKernels:
         # (3, n, B); then Y_ink = sum_b w_nb [b below k] g_b(x_n)_i is one matrix product with
         # below_dof (B, D). Dense over all 31 bones, but a few BLAS products on contiguous arrays
         # beat gathering the few bones that weight each vertex and multiplying in small batches.
-        G = np.matmul(X, R.transpose(1, 2, 0)) + t.T[:, None, :]           # (3, n, B)
-        G *= W[None]
-        Y = (G.reshape(3 * n, B) @ k.below_dof_f).reshape(3, n, k.D)
-        Z = Y - point.T[:, None, :] * Wd[None]                              # (3, n, D)
+        # every operand contiguous along the last axis: numpy's broadcasting over a strided
+        # (3, 1, D) view such as point.T[:, None, :] falls back to short inner loops and cost
+        # more than the matrix product itself
+        G = np.matmul(X, np.ascontiguousarray(R.transpose(1, 2, 0)))                 # (3, n, B)
+        G += np.ascontiguousarray(t.T)[:, None, :]
+        G *= W
+        Z = (G.reshape(3 * n, B) @ k.below_dof_f).reshape(3, n, k.D)
+        pc = np.ascontiguousarray(point.T)
+        for i in range(3):
+            Z[i] -= pc[i] * Wd                                                     # (3, n, D)
         J = np.empty((n, 3, 3 + k.D))
         J[:, :, :3] = np.eye(3)
-        ox, oy, oz = omega[:, 0], omega[:, 1], omega[:, 2]
+        ox, oy, oz = np.ascontiguousarray(omega.T)
         J[:, 0, 3:] = oy * Z[2] - oz * Z[1]
         J[:, 1, 3:] = oz * Z[0] - ox * Z[2]
         J[:, 2, 3:] = ox * Z[1] - oy * Z[0]
@@ -95,14 +101,17 @@ class NumpyKernels:
         R, t, omega, point = fk
         X, Wd, W = k.X[rows], k.Wd[rows], k.W[rows]
         m, B = len(X), k.B
-        G = np.matmul(X, R.transpose(1, 2, 0)) + t.T[:, None, :]               # (3, m, B)
-        G *= W[None]
+        G = np.matmul(X, np.ascontiguousarray(R.transpose(1, 2, 0)))           # (3, m, B)
+        G += np.ascontiguousarray(t.T)[:, None, :]
+        G *= W
         Y = (G.reshape(3 * m, B) @ k.below_dof_f).reshape(3, m, k.D)
         c = np.cross(normal[None, :], omega)                                     # (D, 3): N x omega_k
         a = np.empty((m, 3 + k.D))
         a[:, :3] = normal
-        # sum_i Z_i c_ki with Z = Y - W_nk q'_k: the q' part is W_nk (q'_k . c_k)
-        a[:, 3:] = np.einsum("imk,ki->mk", Y, c) - Wd * np.einsum("ki,ki->k", point, c)[None]
+        # sum_i Z_i c_ki with Z = Y - W_nk q'_k: the q' part is W_nk (q'_k . c_k); the sum over i
+        # as three contiguous products (an einsum over the strided c.T is several times slower)
+        cc = np.ascontiguousarray(c.T)
+        a[:, 3:] = Y[0] * cc[0] + Y[1] * cc[1] + Y[2] * cc[2] - Wd * np.einsum("ki,ki->k", point, c)[None]
         aw = a * weight[:, None]
         return aw.T @ a, aw.T @ offset
 
@@ -111,21 +120,45 @@ class NumpyKernels:
         d = V[vertex] - target                                                  # (K, 3)
         dn = np.einsum("ki,ki->k", d, normal)
         energy = float(np.sum(weight * (plane * dn * dn + point * np.einsum("ki,ki->k", d, d))))
-        # per correspondence M_i = w_i (plane N N^T + point I), summed per vertex
-        used, inv = np.unique(vertex, return_inverse=True)
-        M = (plane * weight)[:, None, None] * normal[:, :, None] * normal[:, None, :]
-        M[:, [0, 1, 2], [0, 1, 2]] += (point * weight)[:, None]
-        Mr = np.einsum("kij,kj->ki", M, d)
+        # the used vertices and each correspondence's place among them: np.unique's result in
+        # O(N + K), without its sort
+        present = np.zeros(len(V), bool)
+        present[vertex] = True
+        used = np.flatnonzero(present)
+        inv = (np.cumsum(present) - 1)[vertex]
         m = len(used)
-        cols = np.concatenate([M.reshape(-1, 9), Mr], axis=1)                  # (K, 12)
-        # per-vertex sums, one bincount per column (much faster than np.add.at or a sparse product)
-        sums = np.stack([np.bincount(inv, weights=c, minlength=m) for c in cols.T], axis=1)
-        Ms, rs = sums[:, :9], sums[:, 9:]
+        # per correspondence M_i = w_i (plane N N^T + point I), summed per vertex as the six
+        # entries of sum w_i plane N N^T, sum w_i point and r = sum M_i d_i: one bincount over
+        # (vertex, column) bins (the same sums, in the same order, as one bincount per column)
+        pw = plane * weight
+        cols = np.empty((len(vertex), 10))
+        nn = normal[:, :, None] * normal[:, None, :]
+        cols[:, :6] = nn.reshape(-1, 9)[:, [0, 1, 2, 4, 5, 8]] * pw[:, None]
+        cols[:, 6] = point * weight
+        cols[:, 7:] = (pw * dn)[:, None] * normal + (point * weight)[:, None] * d
+        bins = (inv[:, None] * 10 + np.arange(10)).ravel()
+        s = np.bincount(bins, weights=cols.ravel(), minlength=10 * m).reshape(m, 10)
+        a00, a01, a02, a11, a12, a22 = s[:, 0] + s[:, 6], s[:, 1], s[:, 2], s[:, 3] + s[:, 6], s[:, 4], s[:, 5] + s[:, 6]
         J = self.jacobian(k, fk, used) if jacobian is None else jacobian[used]  # (m, 3, n)
-        MJ = np.matmul(Ms.reshape(m, 3, 3), J)
         n = J.shape[2]
-        H = J.reshape(3 * m, n).T @ MJ.reshape(3 * m, n)
-        g = J.reshape(3 * m, n).T @ rs.reshape(3 * m)
+        if point > 0 and weight.min() > 0:
+            # M_v is positive definite (eigenvalues >= point * its weight): with M_v = L_v L_v^T
+            # (3 x 3 Cholesky, closed form), H = A^T A for A_v = L_v^T J_v, which BLAS forms as a
+            # symmetric rank-k update at half the cost of J^T (M J)
+            Lt = np.zeros((m, 3, 3))
+            Lt[:, 0, 0] = l00 = np.sqrt(a00)
+            Lt[:, 0, 1] = l10 = a01 / l00
+            Lt[:, 0, 2] = l20 = a02 / l00
+            Lt[:, 1, 1] = l11 = np.sqrt(a11 - l10 * l10)
+            Lt[:, 1, 2] = l21 = (a12 - l20 * l10) / l11
+            Lt[:, 2, 2] = np.sqrt(a22 - l20 * l20 - l21 * l21)
+            A = np.matmul(Lt, J).reshape(3 * m, n)
+            H = A.T @ A
+        else:                           # plane only (or zero weights): M_v may be singular
+            Ms = np.stack([a00, a01, a02, a01, a11, a12, a02, a12, a22], axis=1)
+            MJ = np.matmul(Ms.reshape(m, 3, 3), J)
+            H = J.reshape(3 * m, n).T @ MJ.reshape(3 * m, n)
+        g = J.reshape(3 * m, n).T @ s[:, 7:].reshape(3 * m)
         return H, g, energy
 
     # --- the frame: visibility, correspondences, statistics -----------------------------------
