@@ -15,6 +15,30 @@ This module imports nothing from bpy at import time, so posing.py and jobs.py im
 """
 from __future__ import annotations
 
+_KERNELS_SAID: list[str] = []
+
+
+def tracker_kernels() -> str:
+    """Which tracker kernels this Blender runs: "numba" (the bundled wheels, compiled) or "numpy"
+    (the fallback when numba cannot be imported or compiled; the same poses, about a quarter of
+    the speed). The first call logs it, with the reason for a fallback, on the console; later
+    calls only return it. Imports numba, so call it when tracking starts, not at register()."""
+    import logging
+
+    from ..core.track import kernels_numba  # noqa: F401  (imports numba when bundled)
+
+    name = "numba" if kernels_numba.AVAILABLE else "numpy"
+    said = name if kernels_numba.AVAILABLE else f"{name}: {kernels_numba.UNAVAILABLE_REASON}"
+    if said not in _KERNELS_SAID:         # once per outcome (a failed compile changes it later)
+        _KERNELS_SAID.append(said)
+        log = logging.getLogger(__name__)
+        if kernels_numba.AVAILABLE:
+            log.warning("Scan to Rig: tracking with the compiled (numba) kernels")
+        else:
+            log.warning("Scan to Rig: tracking with the numpy kernels, about a quarter of the "
+                        "compiled speed, because %s", kernels_numba.UNAVAILABLE_REASON)
+    return name
+
 
 def _classes():
     from . import ops, panel, props

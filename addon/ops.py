@@ -11,7 +11,7 @@ import bpy
 import numpy as np
 from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, IntVectorProperty, StringProperty
 
-from . import animation, export, rig, shape
+from . import animation, export, rig, shape, tracker_kernels
 from .jobs import (BackgroundJob, Cancelled, PersonalizeRequest, TrackRequest, prepare_track, run_personalize,
                    run_track)
 from .props import CAMERA_ITEMS, EXPORT_ITEMS, SOURCE_ITEMS
@@ -385,6 +385,7 @@ class SCAN_TO_RIG_OT_track(ScanToRigOperator, JobProgressUI, bpy.types.Operator)
                                backward=bool(v("backward")), backward_iterations=int(v("backward_iterations")),
                                # unset: the tracker's own smoothing (a property cannot say "default")
                                smooth=float(self.smooth) if self.properties.is_property_set("smooth") else None)
+        tracker_kernels()                  # says once on the console which kernels track, and why
         return arm, prepare_track(request, model, shape.get_shape(arm))
 
     def _apply(self, context, arm_name, model, outcome):
@@ -406,7 +407,7 @@ class SCAN_TO_RIG_OT_track(ScanToRigOperator, JobProgressUI, bpy.types.Operator)
                                      f"{first.get('reason')}{where}")
         else:
             self.report({"INFO"}, f"Tracked {n} of {total} frames onto {arm.name!r} "
-                                  f"({n / max(secs, 1e-9):.1f} frames/s){where}")
+                                  f"({n / max(secs, 1e-9):.1f} frames/s, {tracker_kernels()} kernels){where}")
         return {"FINISHED"}
 
     # --- synchronous: background mode and scripts --------------------------------------------------

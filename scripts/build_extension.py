@@ -6,7 +6,8 @@ needs beyond Blender's own numpy, built and validated by Blender's own tool.
                                                 [--no-wheels] [--offline] [--out-dir dist]
 
 Steps:
-1. Wheels: the core's pins (pyproject.toml `dependencies`) and everything they need at run time,
+1. Wheels: the core's pins (pyproject.toml `dependencies`, and the `fast` extra: numba and
+   llvmlite, the compiled tracker kernels) and everything they need at run time,
    taken with their exact versions from .venv (which `python3 dev.py env` installed from the pins
    and requirements.lock), with environment markers evaluated for each target platform. numpy is
    never bundled: Blender ships it, and a second numpy would break Blender and other add-ons.
@@ -70,6 +71,10 @@ PLATFORMS = {
 
 # Provided by Blender itself: never bundled.
 BLENDER_PROVIDES = {"numpy"}
+# Optional extras of pyproject.toml bundled too: `fast` is numba (and llvmlite), the compiled
+# tracker kernels, about 4x the numpy kernels' speed in Blender. The add-on falls back to the numpy
+# kernels when its import fails (core/track/kernels_numba.py).
+BUNDLED_EXTRAS = ("fast",)
 # Run-time dependencies that .venv (Linux) does not install, so it cannot give their version:
 # pinned here. tqdm needs colorama on Windows.
 EXTRA_PINS = {"colorama": "0.4.6"}
@@ -112,7 +117,8 @@ def runtime_requirements(platform: str) -> dict[str, str]:
     env = {"python_version": PYTHON_VERSION, "python_full_version": PYTHON_VERSION + ".0",
            "implementation_name": "cpython", "platform_python_implementation": "CPython",
            "extra": "", **PLATFORMS[platform]["markers"]}
-    deps = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["dependencies"]
+    project = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
+    deps = project["dependencies"] + [d for e in BUNDLED_EXTRAS for d in project["optional-dependencies"][e]]
     todo = [Requirement(d) for d in deps]
     found: dict[str, str] = {}
     while todo:

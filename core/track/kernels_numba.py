@@ -49,11 +49,18 @@ def _cache_dir() -> str:
 
 
 numba = None
+# why the compiled kernels are off ("" when they are on), for a front end to say once
+UNAVAILABLE_REASON = "switched off by SCAN_TO_RIG_JIT=0"
 if os.environ.get("SCAN_TO_RIG_JIT", "1") != "0":
     try:
         import numba
-    except ImportError:          # the numpy kernels serve
+        UNAVAILABLE_REASON = ""
+    except Exception as e:       # the numpy kernels serve
+        # not only ImportError: a bundled llvmlite whose shared library does not load (another
+        # platform's wheel, a missing system library) raises OSError, a numpy it was not built
+        # for may raise anything; none of it may take the tracker down
         numba = None
+        UNAVAILABLE_REASON = f"numba cannot be imported ({type(e).__name__}: {e})"
     if numba is not None and not os.environ.get("NUMBA_CACHE_DIR"):
         # numba's config, not the environment: a child process (the add-on's batch script
         # imports this file as another module) must pick its own folder
@@ -652,7 +659,7 @@ def warm_up() -> float:
     passes, on tiny inputs, so that no compilation lands inside a timed or interactive run;
     seconds spent (0 when already done in this process, or without numba). The first run after
     an install or an upgrade compiles for about 15 s; later ones load in under a second."""
-    global _warm, AVAILABLE
+    global _warm, AVAILABLE, UNAVAILABLE_REASON
     if _warm or not AVAILABLE:
         return 0.0
     import time
@@ -664,6 +671,7 @@ def warm_up() -> float:
         import warnings
 
         AVAILABLE = False
+        UNAVAILABLE_REASON = f"the compiled kernels failed to compile ({type(e).__name__}: {e})"
         warnings.warn(f"the compiled tracker kernels are unavailable ({type(e).__name__}: {e}); "
                       f"tracking with the numpy kernels (same results, about a third of the speed)", RuntimeWarning)
         return time.perf_counter() - t0
