@@ -1,9 +1,14 @@
 """Blender side: building the personalized rig (goal < 1.5 s), one shape-slider update on the full
 mesh (goal < 30 ms), writing a 3000-frame x 31-bone motion as keyframes (goal < 0.5 s) and
 exporting the animated rig as GLB / FBX (with the re-imported joints checked), with baselines
-measured in the same process. Needs the `bpy` module.
+measured in the same process; and the add-on's tracking speed on the sample sequence with the
+compiled (numba) and the numpy kernels (`--only tracking`). Needs the `bpy` module.
 
-    PYTHONPATH=. .venv/bin/python bench/bench_blender.py [--runs 7]
+    PYTHONPATH=. .venv/bin/python bench/bench_blender.py [--runs 7] [--only tracking]
+                                                         [--baseline-rev REV]
+
+`--baseline-rev` adds the numpy kernels of an earlier commit (core/track/kernels_numpy.py at REV)
+to the tracking table, run in the same process.
 
 Prints Markdown tables of medians (and min/max) over the runs. Timings are wall-clock on one
 pinned CPU; on a shared machine compare rows with each other, not across runs.
@@ -16,6 +21,7 @@ import importlib.util
 import statistics
 import sys
 import time
+from pathlib import Path
 
 from common import REPO, f1, pin_one_cpu, table, yes
 
@@ -56,8 +62,14 @@ def row(label, secs, goal_ms=None, note=""):
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=int, default=7)
+    ap.add_argument("--only", choices=["tracking"], help="only this section")
+    ap.add_argument("--baseline-rev", metavar="REV", help="also the numpy kernels of this git commit (tracking)")
     args = ap.parse_args(argv)
     pinned = pin_one_cpu()
+    if args.only == "tracking":
+        print(f"# Blender benchmark, tracking only: {pinned}; {args.runs} runs\n")
+        tracking(args)
+        return 0
 
     import bpy
 
@@ -186,7 +198,85 @@ def main(argv=None) -> int:
     ]))
     keyframes_and_export(args, model, phi, rng, rig, posing)
     addon.unregister()
+    tracking(args)
     return 0
+
+
+def baseline_kernels(rev: str):
+    """`NumpyKernels` of core/track/kernels_numpy.py at git commit `rev`, imported as a sibling of
+    today's module (its relative imports resolve the same way)."""
+    import subprocess
+    import tempfile
+
+    text = subprocess.run(["git", "show", f"{rev}:core/track/kernels_numpy.py"], cwd=REPO, check=True,
+                          capture_output=True, text=True).stdout
+    repo_module("core.track.kernels_numpy")
+    path = Path(tempfile.mkdtemp()) / "kernels_numpy_baseline.py"
+    path.write_text(text)
+    name = "scan_to_rig.core.track.kernels_numpy_baseline"
+    spec = importlib.util.spec_from_file_location(name, path)
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[name] = mod
+    spec.loader.exec_module(mod)
+    return mod.NumpyKernels
+
+
+def tracking(args) -> None:
+    """Forward pass over sample_scans/sequence (121 frames, 320x240) through the add-on's job
+    (addon/jobs.py run_track, what the Track operator runs), once per backend per round, the
+    backends alternating so that a change in the machine's load hits them alike: the compiled
+    kernels (numba, as bundled in the extension), the numpy kernels (the fallback when numba
+    cannot be imported) and, with --baseline-rev, an earlier commit's numpy kernels. The person is
+    the sample's true shape (sample_scans/pair/truth.json). Also the largest joint difference of
+    each backend's poses from the compiled kernels' (mm)."""
+    import json
+
+    jobs = repo_module("addon.jobs")
+    knb = repo_module("core.track.kernels_numba")
+    ft = repo_module("core.track.frame_tracker")
+    model = jobs.cached_model()
+    shape = np.array(json.loads((REPO / "sample_scans" / "pair" / "truth.json").read_text())["shape"])
+    request = jobs.TrackRequest(sequence=REPO / "sample_scans" / "sequence", backward=False)
+    prepared = jobs.prepare_track(request, model, shape)
+    backends = {"numba": None, "numpy": None}
+    if args.baseline_rev:
+        backends[f"numpy at {args.baseline_rev}"] = baseline_kernels(args.baseline_rev)
+    if not knb.AVAILABLE:
+        del backends["numba"]
+    available, select = knb.AVAILABLE, ft.select_kernels
+
+    def run(name):
+        knb.AVAILABLE = available and name == "numba"
+        cls = backends[name]
+        ft.select_kernels = select if cls is None else (lambda backend="auto": cls())
+        try:
+            return jobs.run_track(prepared)
+        finally:
+            knb.AVAILABLE, ft.select_kernels = available, select
+
+    for name in backends:               # numba's compilation (or cache load), the first look-ups
+        run(name)
+    fps = {name: [] for name in backends}
+    poses = {}
+    for _ in range(args.runs):
+        for name in backends:
+            result = run(name)
+            fps[name].append(result.frames_per_second)
+            poses[name] = result.poses
+    ref = poses.get("numba", poses["numpy"])
+    joints = lambda p: np.array([model.posed_joints(shape, q) for q in p])  # noqa: E731
+    ref_j = joints(ref)
+    base = statistics.median(fps["numpy"])
+    rows = []
+    for name in backends:
+        med = statistics.median(fps[name])
+        dmm = 1000 * float(np.linalg.norm(joints(poses[name]) - ref_j, axis=-1).max())
+        goal = {"numba": "≥ 60 (issue 21)", "numpy": "≥ 30 (issue 21)"}.get(name, "-")
+        rows.append([f"{name} kernels", f1(med), f1(min(fps[name])), f1(max(fps[name])),
+                     f"{med / base:.2f}", goal, f"{dmm:.2e}"])
+    print("\n## Tracking the sample sequence in the add-on (forward pass, 121 frames, 320x240)\n")
+    print(table(["kernels", "median frames/s", "min", "max", "vs numpy", "goal",
+                 "joints vs numba, max mm"], rows))
 
 
 def smooth_motion(model, rng, n: int, every: int = 30) -> np.ndarray:

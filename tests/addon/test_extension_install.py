@@ -19,6 +19,7 @@ from __future__ import annotations
 import json
 import os
 import platform
+import shutil
 import subprocess
 import sys
 import tomllib
@@ -26,6 +27,7 @@ import zipfile
 from importlib import metadata
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from support import REPO
@@ -40,11 +42,27 @@ BLENDER_BUNDLED = ["bpy", "numpy", "requests", "zstandard", "cython", "certifi",
 BUNDLED_IMPORTS = ["scipy", "igl", "PIL", "trimesh", "tqdm", "pypcd4", "pydantic", "pydantic_core",
                    "lzf", "typing_extensions"]
 
+# Frames of the sample sequence the installed add-on tracks, and how far (mm) its joints may be
+# from this process's compiled kernels'. Measured: the numpy kernels 7.2e-13 mm from the compiled
+# ones over all 121 frames (6.4e-13 over these 30), the bundled numba 0.0 from the .venv's; a
+# tracking decision that went the other way would move joints by millimetres.
+SAMPLE_FRAMES = 30
+SAME_POSES_MM = 1e-6
+
 # Runs in the child interpreter: standard library and bpy only (pytest is not importable there).
 CHILD = r'''
 import importlib, json, os, pkgutil, sys, tempfile, time
 argv = json.loads(sys.argv[1])
 t0 = time.perf_counter()
+if argv.get("block_numba"):
+    # what a bundled llvmlite that cannot load its shared library does: `import numba` raises
+    # OSError (not ImportError); the add-on must track with the numpy kernels
+    class NoNumba:
+        def find_spec(self, name, path=None, target=None):
+            if name.split(".")[0] in ("numba", "llvmlite"):
+                raise OSError("libllvmlite.so: cannot open shared object file (the test blocks numba)")
+            return None
+    sys.meta_path.insert(0, NoNumba())
 import bpy
 
 PKG = "bl_ext.user_default.scan_to_rig"
@@ -153,6 +171,22 @@ out["rig"] = {
         m.type == "ARMATURE" and m.object in arms for m in o.modifiers)),
 }
 out["person_json"] = os.path.exists(os.path.join(work, "person", "person.json"))
+out["person_path"] = os.path.join(work, "person", "person.json")
+
+# The add-on's Track operator on that rig, forward pass only, writing track.json.
+if argv.get("sequence"):
+    t1 = time.perf_counter()
+    r = bpy.ops.scan_to_rig.track(sequence=argv["sequence"], output_dir=os.path.join(work, "track"),
+                                  backward=False, add_points=False, rig=arms[0].name if arms else "")
+    out["track_result"] = sorted(r)
+    out["track_s"] = time.perf_counter() - t1
+    knb = sys.modules[PKG + ".core.track.kernels_numba"]
+    out["kernels"] = addon.tracker_kernels()
+    out["kernels_reason"] = knb.UNAVAILABLE_REASON
+    with open(os.path.join(work, "track", "track.json")) as fh:
+        doc = json.load(fh)
+    out["track_frames"] = [[f["index"], f["pose"]] for f in doc["frames"]]
+    out["track_shape"] = [float(x) for x in importlib.import_module(PKG + ".addon.shape").get_shape(arms[0])]
 
 t1 = time.perf_counter()
 r = bpy.ops.extensions.package_uninstall(repo_directory=repo.directory, pkg_id="scan_to_rig")
@@ -195,20 +229,25 @@ def build(tmp: Path, *flags: str) -> Path:
 
 
 def install_in_child(zip_path: Path, tmp: Path, python_path: list[str], site: bool,
-                     libs: list[str], pair: Path) -> dict:
-    """Install, use and uninstall the zip in a fresh interpreter with its own Blender user folders."""
+                     libs: list[str], pair: Path, sequence: Path | None = None,
+                     block_numba: bool = False) -> dict:
+    """Install, use and uninstall the zip in a fresh interpreter with its own Blender user folders;
+    with `sequence`, the Track operator also tracks it (forward pass) onto the personalized rig;
+    block_numba: `import numba` fails there as a broken bundled llvmlite makes it fail."""
     work = tmp / "child"
     (work / "user").mkdir(parents=True)
     env = {k: v for k, v in os.environ.items() if not k.startswith(("BLENDER_", "PYTHON"))}
     env.update(BLENDER_USER_RESOURCES=str(work / "user"), HOME=str(work / "home"),
                PYTHONPATH=os.pathsep.join(python_path), PYTHONNOUSERSITE="1")
-    args = json.dumps({"zip": str(zip_path), "work": str(work), "libs": libs, "pair": str(pair)})
+    args = json.dumps({"zip": str(zip_path), "work": str(work), "libs": libs, "pair": str(pair),
+                       "sequence": str(sequence) if sequence else "", "block_numba": block_numba})
     cmd = [sys.executable, *([] if site else ["-S"]), "-c", CHILD, args]
     r = subprocess.run(cmd, cwd=work, env=env, capture_output=True, text=True, timeout=600)
     lines = [l for l in r.stdout.splitlines() if l.startswith("RESULT ")]
     assert r.returncode == 0 and lines, f"child failed ({r.returncode}):\n{r.stdout}\n{r.stderr}"
     out = json.loads(lines[-1][len("RESULT "):])
     out["user_root"] = str(work / "user")
+    out["stderr"] = r.stderr
     print(f"extension install {out['install_s']:.1f} s, personalize {out['personalize_s']:.1f} s, "
           f"uninstall {out['uninstall_s']:.1f} s, child total {out['total_s']:.1f} s")
     return out
@@ -253,7 +292,43 @@ def check_round_trip(out: dict) -> None:
     assert not out["package_left"]
 
 
-def test_extension_installs_enables_runs_and_uninstalls(tmp_path, pair):
+def short_sample(tmp: Path, n: int = SAMPLE_FRAMES) -> Path:
+    """The first n frames of sample_scans/sequence (its intrinsics and timestamps) in tmp."""
+    src, dst = REPO / "sample_scans" / "sequence", tmp / "sample_sequence"
+    dst.mkdir()
+    for i in range(n):
+        shutil.copy2(src / f"frame_{i:05d}.png", dst / f"frame_{i:05d}.png")
+    shutil.copy2(src / "intrinsics.json", dst / "intrinsics.json")
+    stamps = (src / "timestamps.txt").read_text().splitlines()[:n]
+    (dst / "timestamps.txt").write_text("\n".join(stamps) + "\n")
+    return dst
+
+
+def check_same_poses_as_the_compiled_kernels(out: dict, sequence: Path, model) -> float:
+    """The child's tracked poses against this process's, tracked by the repository's core with the
+    compiled kernels on the same shape (the rig's); returns the largest joint difference in mm."""
+    from core.app.pipeline import TrackRequest, track_job
+    from core.track import kernels_numba
+
+    if not kernels_numba.AVAILABLE:
+        pytest.skip("numba is not importable here: no compiled reference")
+    assert out["track_result"] == ["FINISHED"]
+    shape = np.array(out["track_shape"])
+    ref = track_job(TrackRequest(sequence=sequence, shape=shape, backward=False))
+    assert [i for i, _ in out["track_frames"]] == [f.index for f in ref.frames] == list(range(SAMPLE_FRAMES))
+    mine = np.array([p for _, p in out["track_frames"]])
+    theirs = np.array([f.pose for f in ref.frames])
+    joints = lambda poses: np.array([model.posed_joints(shape, p) for p in poses])  # noqa: E731
+    worst = 1000 * float(np.linalg.norm(joints(mine) - joints(theirs), axis=-1).max())
+    print(f"{out['kernels']} kernels in the installed add-on vs this process's numba: joints at most "
+          f"{worst:.2e} mm apart over {SAMPLE_FRAMES} frames ({out['track_s']:.1f} s)")
+    return worst
+
+
+def test_extension_installs_enables_runs_and_uninstalls(tmp_path, pair, model):
+    """The development zip (no wheels) on the .venv's packages, with `import numba` failing as a
+    broken bundled llvmlite makes it fail: the add-on says once that it tracks with the numpy
+    kernels, and tracks the sample to the compiled kernels' poses."""
     zip_path = build(tmp_path, "--no-wheels")
     with zipfile.ZipFile(zip_path) as zf:
         names = zf.namelist()
@@ -261,12 +336,20 @@ def test_extension_installs_enables_runs_and_uninstalls(tmp_path, pair):
     assert not any(n.endswith(".whl") for n in names)
     assert not any(n.startswith(("tests/", "bench/", ".venv")) or "__pycache__" in n for n in names)
 
-    out = install_in_child(zip_path, tmp_path, [], site=True, libs=BUNDLED_IMPORTS, pair=pair)
+    sequence = short_sample(tmp_path)
+    out = install_in_child(zip_path, tmp_path, [], site=True, libs=BUNDLED_IMPORTS, pair=pair,
+                           sequence=sequence, block_numba=True)
     check_round_trip(out)
+    assert out["kernels"] == "numpy"
+    assert "numba cannot be imported (OSError: libllvmlite.so" in out["kernels_reason"]
+    # said once on the console, though the operator asks twice (before the run, in its report)
+    assert out["stderr"].count("tracking with the numpy kernels") == 1, out["stderr"]
+    worst = check_same_poses_as_the_compiled_kernels(out, sequence, model)
+    assert worst < SAME_POSES_MM, f"numpy fallback vs compiled kernels: joints {worst:.2e} mm apart"
 
 
 @pytest.mark.slow
-def test_extension_with_bundled_wheels_runs_on_blenders_own_packages(tmp_path, pair):
+def test_extension_with_bundled_wheels_runs_on_blenders_own_packages(tmp_path, pair, model):
     """The Linux zip with its wheels, in a Python that has only what Blender ships. Fetches the
     wheels into build/wheels/ (PyPI) on the first run; later runs use that cache."""
     if _blender_platform() != "linux-x64":
@@ -276,7 +359,7 @@ def test_extension_with_bundled_wheels_runs_on_blenders_own_packages(tmp_path, p
         wheels = sorted(Path(n).name.split("-")[0].lower() for n in zf.namelist() if n.endswith(".whl"))
     assert "numpy" not in wheels, "Blender ships numpy: bundling another one breaks it"
     assert {"scipy", "libigl", "pillow", "trimesh", "tqdm", "pypcd4", "pydantic_core",
-            "python_neo_lzf"} <= set(wheels)
+            "python_neo_lzf", "numba", "llvmlite"} <= set(wheels)
 
     # A folder of links to exactly the packages Blender bundles, as the child's only path entry
     # besides the standard library (-S: no site-packages).
@@ -288,8 +371,16 @@ def test_extension_with_bundled_wheels_runs_on_blenders_own_packages(tmp_path, p
     for top in sorted(tops):
         (farm / top).symlink_to(site_packages / top)
 
-    out = install_in_child(zip_path, tmp_path, [str(farm)], site=False, libs=BUNDLED_IMPORTS, pair=pair)
+    sequence = short_sample(tmp_path)
+    out = install_in_child(zip_path, tmp_path, [str(farm)], site=False, libs=BUNDLED_IMPORTS + ["numba", "llvmlite"],
+                           pair=pair, sequence=sequence)
     check_round_trip(out)
+    # the bundled numba compiles the kernels in the installed package and tracks the sample to
+    # the poses this process's numba gives
+    assert out["kernels"] == "numba" and out["kernels_reason"] == ""
+    assert out["stderr"].count("tracking with the compiled (numba) kernels") == 1, out["stderr"]
+    worst = check_same_poses_as_the_compiled_kernels(out, sequence, model)
+    assert worst < SAME_POSES_MM, f"bundled vs .venv numba: joints {worst:.2e} mm apart"
     local = os.path.join(out["user_root"], "extensions", ".local")
     for name, path in out["lib_files"].items():
         assert path.startswith(local + os.sep), f"{name} must come from the bundled wheels: {path}"
