@@ -240,7 +240,7 @@ def tracking(args) -> None:
     prepared = jobs.prepare_track(request, model, shape)
     backends = {"numba": None, "numpy": None}
     if args.baseline_rev:
-        backends[f"numpy at {args.baseline_rev}"] = baseline_kernels(args.baseline_rev)
+        backends[f"numpy, at {args.baseline_rev},"] = baseline_kernels(args.baseline_rev)
     if not knb.AVAILABLE:
         del backends["numba"]
     available, select = knb.AVAILABLE, ft.select_kernels

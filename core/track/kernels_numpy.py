@@ -41,17 +41,20 @@ class NumpyKernels:
         # one small product per bone in tree order, on Python lists of 3x3 arrays: cheaper than
         # batching by tree level, whose fancy indexing costs more than the products themselves
         Ls, offs = list(L), list(off)
-        Rl, tl, Rpl, tpl = [None] * k.B, [None] * k.B, [None] * k.B, [None] * k.B
         eye, t0 = np.eye(3), pose[:3]
+        # the root's parent frame last, so that parent -1 indexes it below
+        Rl, tl = [None] * k.B + [eye], [None] * k.B + [t0]
         for b, p in k.order:
-            Rpb, tpb = (eye, t0) if p < 0 else (Rl[p], tl[p])
-            Rpl[b], tpl[b] = Rpb, tpb
+            Rpb, tpb = Rl[p], tl[p]
             Rl[b] = Rpb @ Ls[b]
             tl[b] = Rpb @ offs[b] + tpb
-        R, t, Rp, tp = np.array(Rl), np.array(tl), np.array(Rpl), np.array(tpl)
+        Re, te = np.array(Rl), np.array(tl)                 # (B + 1, 3, 3), (B + 1, 3)
+        R, t = Re[:-1], te[:-1]
         b = k.dof_bone
-        omega = np.einsum("kij,kj->ki", Rp[b] @ pre, k.axes)
-        point = np.einsum("kij,kj->ki", Rp[b], q[b]) + tp[b]
+        pb = k.parents[b]
+        Rpb = Re[pb]
+        omega = np.einsum("kij,kj->ki", Rpb @ pre, k.axes)
+        point = np.einsum("kij,kj->ki", Rpb, q[b]) + te[pb]
         return R, t, omega, point
 
     def positions(self, k, fk) -> np.ndarray:
@@ -186,12 +189,13 @@ class NumpyKernels:
         d1, j1, d2, j2 = self.pairs(V, seen, fac, data, bound)
         ok1, ok2 = d1 < gate, d2 < gate
         vertex = np.concatenate([vis[ok1], fac[j2[ok2]]])
-        target = np.concatenate([data.points[j1[ok1]], data.points[ok2]])
-        dn = np.concatenate([data.normals[j1[ok1]], data.normals[ok2]])
+        point = np.concatenate([j1[ok1], np.flatnonzero(ok2)])          # data point of each pair
         dist = np.concatenate([d1[ok1], d2[ok2]])
         nm = N[vertex]
+        dn = data.normals[point]
         agree = (np.einsum("ij,ij->i", nm, dn) > 0.2) | ~np.any(dn, axis=1)
-        vertex, target, nm, dist = vertex[agree], target[agree], nm[agree], dist[agree]
+        vertex, point, nm, dist = vertex[agree], point[agree], nm[agree], dist[agree]
+        target = data.points[point]
         if len(vertex) < 20:
             return None, None, len(vertex), d1, j1, d2, j2
         w = (c * c / (c * c + dist * dist)) ** 2 / len(vertex)
@@ -211,10 +215,10 @@ class NumpyKernels:
         free[vis] = gap[vis] > lost_m
         seen = np.zeros(len(gap), bool)
         seen[vis] = True
-        shares = np.zeros(len(limbs))
-        for i, own in enumerate(limbs):
-            n = int((own & seen).sum())
-            shares[i] = float((free & own).sum() / n) if n >= 5 else 0.0
+        limbs = np.asarray(limbs, dtype=bool).reshape(len(limbs), len(gap))
+        n = (limbs & seen).sum(axis=1)
+        nfree = (limbs & free).sum(axis=1)
+        shares = np.where(n >= 5, nfree / np.maximum(n, 1), 0.0)
         return score, shares, float(np.mean(d2 > lost_m))
 
     def facing_centroid(self, V, N, centre) -> np.ndarray:
