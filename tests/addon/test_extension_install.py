@@ -43,9 +43,9 @@ BUNDLED_IMPORTS = ["scipy", "igl", "PIL", "trimesh", "tqdm", "pypcd4", "pydantic
                    "lzf", "typing_extensions"]
 
 # Frames of the sample sequence the installed add-on tracks, and how far (mm) its joints may be
-# from this process's compiled kernels'. Measured: the numpy kernels 7.2e-13 mm from the compiled
-# ones over all 121 frames (6.4e-13 over these 30), the bundled numba 0.0 from the .venv's; a
-# tracking decision that went the other way would move joints by millimetres.
+# from this process's compiled kernels'. Measured here: the numpy fallback 8.8e-12 mm from them,
+# the bundled numba 0.0 (and, with the sample's true shape, the numpy kernels 7.2e-13 mm over all
+# 121 frames); a tracking decision that went the other way would move joints by millimetres.
 SAMPLE_FRAMES = 30
 SAME_POSES_MM = 1e-6
 
@@ -304,6 +304,9 @@ def short_sample(tmp: Path, n: int = SAMPLE_FRAMES) -> Path:
     return dst
 
 
+_REFERENCE: dict = {}        # shape -> (frame indices, poses) of the compiled kernels on short_sample
+
+
 def check_same_poses_as_the_compiled_kernels(out: dict, sequence: Path, model) -> float:
     """The child's tracked poses against this process's, tracked by the repository's core with the
     compiled kernels on the same shape (the rig's); returns the largest joint difference in mm."""
@@ -314,10 +317,13 @@ def check_same_poses_as_the_compiled_kernels(out: dict, sequence: Path, model) -
         pytest.skip("numba is not importable here: no compiled reference")
     assert out["track_result"] == ["FINISHED"]
     shape = np.array(out["track_shape"])
-    ref = track_job(TrackRequest(sequence=sequence, shape=shape, backward=False))
-    assert [i for i, _ in out["track_frames"]] == [f.index for f in ref.frames] == list(range(SAMPLE_FRAMES))
+    key = shape.tobytes()             # the sequence is always short_sample's
+    if key not in _REFERENCE:           # both tests personalize the same pair: one reference run
+        ref = track_job(TrackRequest(sequence=sequence, shape=shape, backward=False))
+        _REFERENCE[key] = ([f.index for f in ref.frames], np.array([f.pose for f in ref.frames]))
+    indices, theirs = _REFERENCE[key]
+    assert [i for i, _ in out["track_frames"]] == indices == list(range(SAMPLE_FRAMES))
     mine = np.array([p for _, p in out["track_frames"]])
-    theirs = np.array([f.pose for f in ref.frames])
     joints = lambda poses: np.array([model.posed_joints(shape, p) for p in poses])  # noqa: E731
     worst = 1000 * float(np.linalg.norm(joints(mine) - joints(theirs), axis=-1).max())
     print(f"{out['kernels']} kernels in the installed add-on vs this process's numba: joints at most "
