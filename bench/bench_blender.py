@@ -231,26 +231,31 @@ def tracking(args) -> None:
     each backend's poses from the compiled kernels' (mm)."""
     import json
 
+    import bpy  # noqa: F401  (the add-on's job runs where Blender's module is loaded)
+
     jobs = repo_module("addon.jobs")
+    pipeline = repo_module("core.app.pipeline")
     knb = repo_module("core.track.kernels_numba")
     ft = repo_module("core.track.frame_tracker")
     model = jobs.cached_model()
     shape = np.array(json.loads((REPO / "sample_scans" / "pair" / "truth.json").read_text())["shape"])
     request = jobs.TrackRequest(sequence=REPO / "sample_scans" / "sequence", backward=False)
     prepared = jobs.prepare_track(request, model, shape)
-    backends = {"numba": None, "numpy": None}
+    # name -> None (today's kernels) or an earlier commit's NumpyKernels; "command line": the
+    # compiled kernels through core.app.pipeline.track_job, what `python -m core track` runs
+    backends = {"numba": None, "command line": None, "numpy": None}
     if args.baseline_rev:
-        backends[f"numpy, at {args.baseline_rev},"] = baseline_kernels(args.baseline_rev)
+        backends[f"baseline {args.baseline_rev}"] = baseline_kernels(args.baseline_rev)
     if not knb.AVAILABLE:
-        del backends["numba"]
+        del backends["numba"], backends["command line"]
     available, select = knb.AVAILABLE, ft.select_kernels
 
     def run(name):
-        knb.AVAILABLE = available and name == "numba"
+        knb.AVAILABLE = available and name in ("numba", "command line")
         cls = backends[name]
         ft.select_kernels = select if cls is None else (lambda backend="auto": cls())
         try:
-            return jobs.run_track(prepared)
+            return pipeline.track_job(prepared) if name == "command line" else jobs.run_track(prepared)
         finally:
             knb.AVAILABLE, ft.select_kernels = available, select
 
@@ -266,17 +271,25 @@ def tracking(args) -> None:
     ref = poses.get("numba", poses["numpy"])
     joints = lambda p: np.array([model.posed_joints(shape, q) for q in p])  # noqa: E731
     ref_j = joints(ref)
-    base = statistics.median(fps["numpy"])
     rows = []
+    labels = {"numba": "add-on, numba kernels", "command line": "command line's job, numba kernels",
+              "numpy": "add-on, numpy kernels (the fallback)"}
+    goals = {"numba": "≥ 60 (issue 21); ≥ 0.8x the command line (issue 23)", "numpy": "≥ 30 (issue 21)"}
     for name in backends:
         med = statistics.median(fps[name])
         dmm = 1000 * float(np.linalg.norm(joints(poses[name]) - ref_j, axis=-1).max())
-        goal = {"numba": "≥ 60 (issue 21)", "numpy": "≥ 30 (issue 21)"}.get(name, "-")
-        rows.append([f"{name} kernels", f1(med), f1(min(fps[name])), f1(max(fps[name])),
-                     f"{med / base:.2f}", goal, f"{dmm:.2e}"])
+        # each round's ratio, then their median: the load changes between rounds, less within one
+        paired = statistics.median(a / b for a, b in zip(fps[name], fps["numpy"]))
+        rows.append([labels.get(name, f"add-on, numpy kernels of {name.split()[-1]}"), f1(med),
+                     f1(min(fps[name])), f1(max(fps[name])), f"{paired:.2f}", goals.get(name, "-"),
+                     f"{dmm:.2e}"])
     print("\n## Tracking the sample sequence in the add-on (forward pass, 121 frames, 320x240)\n")
-    print(table(["kernels", "median frames/s", "min", "max", "vs numpy", "goal",
+    print(table(["run", "median frames/s", "min", "max", "vs numpy, paired median", "goal",
                  "joints vs numba, max mm"], rows))
+    if "command line" in fps:
+        ratio = statistics.median(a / b for a, b in zip(fps["numba"], fps["command line"]))
+        print(f"\nThe add-on's speed over the command line's (numba, paired median): {ratio:.2f} "
+              f"(goal >= 0.8, issue 23)")
 
 
 def smooth_motion(model, rng, n: int, every: int = 30) -> np.ndarray:
