@@ -46,8 +46,9 @@ class NumpyKernels:
         Rl, tl = [None] * k.B + [eye], [None] * k.B + [t0]
         for b, p in k.order:
             Rpb, tpb = Rl[p], tl[p]
-            Rl[b] = Rpb @ Ls[b]
-            tl[b] = Rpb @ offs[b] + tpb
+            # ndarray.dot: on 3 x 3 operands about half the call cost of the matmul operator
+            Rl[b] = Rpb.dot(Ls[b])
+            tl[b] = Rpb.dot(offs[b]) + tpb
         Re, te = np.array(Rl), np.array(tl)                 # (B + 1, 3, 3), (B + 1, 3)
         R, t = Re[:-1], te[:-1]
         b = k.dof_bone
