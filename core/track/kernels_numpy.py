@@ -81,7 +81,7 @@ class NumpyKernels:
         # below_dof (B, D). Dense over all 31 bones, but a few BLAS products on contiguous arrays
         # beat gathering the few bones that weight each vertex and multiplying in small batches.
         # every operand contiguous along the last axis: numpy's broadcasting over a strided
-        # (3, 1, D) view such as point.T[:, None, :] falls back to short inner loops and cost
+        # (3, 1, D) view such as point.T[:, None, :] falls back to short inner loops and costs
         # more than the matrix product itself
         G = np.matmul(X, np.ascontiguousarray(R.transpose(1, 2, 0)))                 # (3, n, B)
         G += np.ascontiguousarray(t.T)[:, None, :]
@@ -145,7 +145,7 @@ class NumpyKernels:
         a00, a01, a02, a11, a12, a22 = s[:, 0] + s[:, 6], s[:, 1], s[:, 2], s[:, 3] + s[:, 6], s[:, 4], s[:, 5] + s[:, 6]
         J = self.jacobian(k, fk, used) if jacobian is None else jacobian[used]  # (m, 3, n)
         n = J.shape[2]
-        if point > 0 and weight.min() > 0:
+        if point > 0 and len(weight) and weight.min() > 0:
             # M_v is positive definite (eigenvalues >= point * its weight): with M_v = L_v L_v^T
             # (3 x 3 Cholesky, closed form), H = A^T A for A_v = L_v^T J_v, which BLAS forms as a
             # symmetric rank-k update at half the cost of J^T (M J)
@@ -190,13 +190,13 @@ class NumpyKernels:
         d1, j1, d2, j2 = self.pairs(V, seen, fac, data, bound)
         ok1, ok2 = d1 < gate, d2 < gate
         vertex = np.concatenate([vis[ok1], fac[j2[ok2]]])
-        point = np.concatenate([j1[ok1], np.flatnonzero(ok2)])          # data point of each pair
+        source = np.concatenate([j1[ok1], np.flatnonzero(ok2)])         # data point of each pair
         dist = np.concatenate([d1[ok1], d2[ok2]])
         nm = N[vertex]
-        dn = data.normals[point]
+        dn = data.normals[source]
         agree = (np.einsum("ij,ij->i", nm, dn) > 0.2) | ~np.any(dn, axis=1)
-        vertex, point, nm, dist = vertex[agree], point[agree], nm[agree], dist[agree]
-        target = data.points[point]
+        vertex, source, nm, dist = vertex[agree], source[agree], nm[agree], dist[agree]
+        target = data.points[source]
         if len(vertex) < 20:
             return None, None, len(vertex), d1, j1, d2, j2
         w = (c * c / (c * c + dist * dist)) ** 2 / len(vertex)
