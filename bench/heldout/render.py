@@ -21,6 +21,10 @@ Per clip, `render_clip` writes into out_dir/<clip>:
 - `clean.npz`: the noise-free depth (F, H, W) uint16 mm and labels (F, H, W) uint8
   (`scene.LABEL_*`) of the sequence, for tests.
 - `render.json` (written last: a folder with it is complete): body, scene, clip and timings.
+- with `parts=True` (`--parts`) only, `parts.npz`: the true body part (F, H, W) int8 of each
+  pixel (`core.track.parts.PART_NAMES` order, -1 off the person) and `part_names`: the part of
+  the ray cast's face, from MakeHuman's `cmu_mb` weights (`core.track.parts.face_parts`, a table
+  of bone-to-part names; not the model).
 
 Retargeting (`retarget_rotations`): each of our bones takes its BVH bone's rotation from that
 bone's rest, applied to our bone's rest turned onto the BVH bone's rest direction (after one yaw
@@ -359,25 +363,28 @@ def pose_heads(arm, names) -> np.ndarray:
 
 
 def ray_depth(obj, verts: np.ndarray, T: np.ndarray, camera, bg_depth: np.ndarray,
-              bg_label: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+              bg_label: np.ndarray, face_part: np.ndarray | None = None):
     """(depth (H, W) m, labels (H, W)): the background with the person's ray casts over it. Rays
     are cast only inside the person's projected bounding box (+2 px); one `BVHTree` from the
-    evaluated mesh per frame."""
+    evaluated mesh per frame. With `face_part` (Q,) (a part per mesh polygon), also the parts
+    (H, W) int8 of the pixels the person is seen at (-1 elsewhere), as a third item."""
     bpy = _bpy()
     from mathutils import Vector
     from mathutils.bvhtree import BVHTree
 
     depth, label = bg_depth.copy(), bg_label.copy()
+    part = np.full(bg_depth.shape, -1, dtype=np.int8)
+    done = (lambda: (depth, label)) if face_part is None else (lambda: (depth, label, part))
     uvz = scenes.project(T, camera, verts)
     front = uvz[:, 2] > 0.05
     if not front.any():
-        return depth, label
+        return done()
     u0 = max(int(np.floor(uvz[front, 0].min())) - 2, 0)
     u1 = min(int(np.ceil(uvz[front, 0].max())) + 2, camera.width - 1)
     v0 = max(int(np.floor(uvz[front, 1].min())) - 2, 0)
     v1 = min(int(np.ceil(uvz[front, 1].max())) + 2, camera.height - 1)
     if u0 > u1 or v0 > v1:
-        return depth, label
+        return done()
     dg = bpy.context.evaluated_depsgraph_get()
     tree = BVHTree.FromObject(obj, dg)
     R = T[:3, :3]
@@ -389,18 +396,20 @@ def ray_depth(obj, verts: np.ndarray, T: np.ndarray, camera, bg_depth: np.ndarra
     cast = tree.ray_cast
     hits = []
     for k, d in enumerate(dirs.tolist()):
-        loc = cast(origin, Vector(d))[0]
+        loc, _normal, face, _dist = cast(origin, Vector(d))
         if loc is not None:
-            hits.append((k, loc[0], loc[1], loc[2]))
+            hits.append((k, loc[0], loc[1], loc[2], face))
     if hits:
         h = np.array(hits)
         k = h[:, 0].astype(np.int64)
-        z = (h[:, 1:] - C) @ R[2]
+        z = (h[:, 1:4] - C) @ R[2]
         r, c = vv[k], uu[k]
         nearer = (bg_depth[r, c] <= 0) | (z < bg_depth[r, c])
         depth[r[nearer], c[nearer]] = z[nearer]
         label[r[nearer], c[nearer]] = scenes.LABEL_BODY
-    return depth, label
+        if face_part is not None:
+            part[r[nearer], c[nearer]] = face_part[h[nearer, 4].astype(np.int64)]
+    return done()
 
 
 # --------------------------------------------------------------------------------------------
@@ -502,16 +511,38 @@ def clip_seed(clip: str, seed: int) -> list[int]:
     return [int(seed), zlib.crc32(clip.encode())]
 
 
+def mesh_face_parts(sampler, verts: np.ndarray) -> np.ndarray:
+    """True body part (Q,) of each skin polygon of `build_person`'s mesh (MakeHuman's quads):
+    the dominant `cmu_mb` bone of each vertex in MakeHuman's weights, named by
+    `core.track.parts.BONE_PART`, the trunk split at x = 0 of `verts`."""
+    from core.body.rig import WEIGHTS_FILE, load_rig
+    from core.track.parts import face_parts, vertex_parts
+
+    rig = load_rig(sampler.root)
+    nb = sampler.mesh.body_count
+    table = json.loads((Path(sampler.root) / WEIGHTS_FILE).read_text())["weights"]
+    w = np.zeros((nb, len(rig.bone_names)))
+    for b, bname in enumerate(rig.bone_names):
+        for v, wt in table.get(bname, []):
+            if int(v) < nb:
+                w[int(v), b] = float(wt)
+    return face_parts(sampler.mesh.quads, vertex_parts(w, rig.bone_names, verts[:nb, 0]))
+
+
 def render_clip(clip: str, out_dir, seed: int = 0, size=(320, 240), sensors=sensor_noise.SENSORS,
-                max_frames: int = 150, step: int = 4, cmu=CMU, sampler=None, pair: bool = True) -> dict:
+                max_frames: int = 150, step: int = 4, cmu=CMU, sampler=None, pair: bool = True,
+                parts: bool = False) -> dict:
     """Render one CMU clip (see the module docstring) into out_dir/<clip>; returns render.json's
-    content. A folder whose render.json records the same settings is reused as it is."""
+    content. A folder whose render.json records the same settings is reused as it is. `parts`
+    adds parts.npz (true body parts per pixel); it changes nothing else."""
     from core.body.makehuman import BodySampler
     from core.io.camera import Camera
 
     out = Path(out_dir) / clip
     settings = {"version": RENDER_VERSION, "clip": clip, "seed": int(seed), "size": list(size),
                 "sensors": list(sensors), "max_frames": int(max_frames), "step": int(step), "pair": bool(pair)}
+    if parts:                                # only then: the default settings (and caches) stay as they were
+        settings["parts"] = True
     done = out / "render.json"
     if done.is_file():
         doc = json.loads(done.read_text())
@@ -558,18 +589,25 @@ def render_clip(clip: str, out_dir, seed: int = 0, size=(320, 240), sensors=sens
     bg_d, bg_l = scenes.background(sc, T, camera)
 
     t1 = time.perf_counter()
-    clean, labels = [], []
+    clean, labels, part_images = [], [], []
+    face_part = mesh_face_parts(sampler, verts) if parts else None
     for i in range(F):
         set_pose(arm, tgt, world, i, root_path[i])
         bpy.context.view_layer.update()
-        d, lab = ray_depth(obj, evaluated_vertices(obj), T, camera, bg_d, bg_l)
+        d, lab, *part_image = ray_depth(obj, evaluated_vertices(obj), T, camera, bg_d, bg_l, face_part)
         clean.append(d)
         labels.append(lab)
+        part_images.extend(part_image)
     t_render = time.perf_counter() - t1
     joints_c = joints_w @ T[:3, :3].T + T[:3, 3]
     out.mkdir(parents=True, exist_ok=True)
     np.savez_compressed(out / "clean.npz", depth_mm=np.round(np.array(clean) * 1000).astype(np.uint16),
                         labels=np.array(labels, dtype=np.uint8))
+    if parts:
+        from core.track.parts import PART_NAMES
+
+        np.savez_compressed(out / "parts.npz", parts=np.array(part_images, dtype=np.int8),
+                            part_names=np.array(PART_NAMES))
     fps = BVH_FPS / step
     meta = {"heldout": {"clip": clip, "body": body, "scene": sc.to_json(), "bvh_convention": convention,
                         "bvh_frames": frames, "leg_scale": scale}}
@@ -610,11 +648,12 @@ def main(argv=None) -> int:
     ap.add_argument("--sensors", nargs="+", default=list(sensor_noise.SENSORS), choices=sensor_noise.SENSORS)
     ap.add_argument("--cmu", default=str(CMU))
     ap.add_argument("--no-pair", action="store_true")
+    ap.add_argument("--parts", action="store_true", help="also write parts.npz: the true body part of each pixel")
     args = ap.parse_args(argv)
     w, h = (int(x) for x in args.size.lower().split("x"))
     for clip in args.clip:
         render_clip(clip, args.out, args.seed, (w, h), args.sensors, args.frames, args.step, args.cmu,
-                    pair=not args.no_pair)
+                    pair=not args.no_pair, parts=args.parts)
     return 0
 
 

@@ -229,6 +229,31 @@ def cmd_track(args) -> int:
     return 0
 
 
+def cmd_train_parts(args) -> int:
+    from dataclasses import replace
+
+    from ..track.parts_train import TINY, TrainConfig, train_parts_command
+
+    config = TrainConfig(**TINY) if args.tiny else TrainConfig()
+    changes = {k: getattr(args, k) for k in ("frames", "trees", "depth", "seed") if getattr(args, k) is not None}
+    config = replace(config, **changes)
+    cmu = Path(args.cmu) if args.cmu else None
+    if cmu is not None and not cmu.is_dir():
+        raise InputError(cmu, "CMU clip folder not found")
+    model = None
+    if args.model:
+        from ..body.model import load_model
+
+        model = load_model(args.model)
+    bar, progress = _progress_bar("train-parts")
+    try:
+        summary = train_parts_command(args.out, config, model=model, cmu_dir=cmu, progress=progress)
+    finally:
+        bar.close()
+    print(json.dumps(summary, indent=2))
+    return 0
+
+
 def cmd_build_posedb(args) -> int:
     from ..body.model import load_model
     from ..track.posedb import build_posedb, default_poses, default_provenance, save_posedb
@@ -394,6 +419,24 @@ def build_parser() -> argparse.ArgumentParser:
     pd.add_argument("--model", metavar="M", help="body model file (default: the shipped model)")
     pd.add_argument("--out", required=True, metavar="FILE.npz", help="pose database file to write")
     pd.set_defaults(func=cmd_build_posedb)
+
+    tp = sub.add_parser("train-parts", help="train the per-pixel body-part forest on the project's own renders",
+                        description="Render labelled synthetic frames (many bodies, poses of the project's motions "
+                                    "and the training CMU clips, cameras, headings, both sensor models), grow a "
+                                    "randomized decision forest over depth-difference features (needs the `train` "
+                                    "extra: scikit-learn) and write it as a .npz (docs/parts.md). Seeded: the same "
+                                    "options give the same forest.")
+    tp.add_argument("--out", default=str(Path(__file__).resolve().parents[1] / "data" / "parts_forest.npz"),
+                    metavar="FILE.npz", help="forest file to write (default: the shipped core/data/parts_forest.npz)")
+    tp.add_argument("--cmu", metavar="DIR", help="folder with the training CMU clips 131_01, 75_17, 74_06 (.bvh); "
+                                                 "without it only the project's own motions")
+    tp.add_argument("--frames", type=int, help="rendered frames (default 1200)")
+    tp.add_argument("--trees", type=int, help="trees (default 3)")
+    tp.add_argument("--depth", type=int, help="tree depth in levels (default 20)")
+    tp.add_argument("--seed", type=int, help="seed of everything (default 0)")
+    tp.add_argument("--tiny", action="store_true", help="a tiny forest in seconds (for tests)")
+    tp.add_argument("--model", metavar="M", help="body model file (default: the shipped model)")
+    tp.set_defaults(func=cmd_train_parts)
 
     rp = sub.add_parser("report", help="write the visual report (HTML + PNG pictures) of a personalization and a track",
                         description="Write DIR/report.html, its PNG pictures and DIR/report.json: the depth against the "
