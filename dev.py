@@ -11,7 +11,7 @@
     python3 dev.py lock          rewrite requirements.lock from .venv (after changing a pin)
 
 The environment is `.venv` beside this file. Its packages are the pins of pyproject.toml
-(project dependencies and the `blender`, `test`, `report`, `batch` and `fast` extras) constrained by requirements.lock, plus the
+(project dependencies and the `blender`, `test`, `report`, `batch`, `fast` and `train` extras) constrained by requirements.lock, plus the
 MakeHuman asset wheel installed with --no-deps. A stamp of those files' hash skips the install when
 nothing changed. `test` and `env` also install the test tools of tools/package.json (the Khronos
 glTF validator) with `npm ci` into tools/node_modules, likewise stamped; without npm the tests
@@ -52,7 +52,7 @@ def _requirements(numpy2: bool = False) -> tuple[list[str], list[str]]:
     project, tool = meta["project"], meta["tool"]["scan_to_rig"]
     extras = project["optional-dependencies"]
     reqs = (list(project["dependencies"]) + extras["test"] + extras["report"] + extras["batch"] + extras["fast"]
-            + extras["recordings"])
+            + extras["recordings"] + extras["train"])
     if numpy2:
         reqs = [r for r in reqs if not r.startswith("numpy==")] + tool["numpy2"]
     else:
