@@ -237,9 +237,13 @@ def cmd_train_parts(args) -> int:
     config = TrainConfig(**TINY) if args.tiny else TrainConfig()
     changes = {k: getattr(args, k) for k in ("frames", "trees", "depth", "seed") if getattr(args, k) is not None}
     config = replace(config, **changes)
-    cmu = Path(args.cmu) if args.cmu else None
-    if cmu is not None and not cmu.is_dir():
-        raise InputError(cmu, "CMU clip folder not found")
+    cmu = None
+    if not args.tiny:                       # the tiny forest uses the project's own motions only
+        cmu = Path(args.cmu) if args.cmu else Path(__file__).resolve().parents[2].parent / "shared" / "data" / "cmu"
+        missing = [c for c in config.clips if not (cmu / f"{c}.bvh").is_file()]
+        if missing:
+            raise InputError(cmu, f"the training CMU clips {', '.join(missing)} (.bvh) are not in this folder; "
+                                  "give it with --cmu DIR")
     model = None
     if args.model:
         from ..body.model import load_model
@@ -428,9 +432,9 @@ def build_parser() -> argparse.ArgumentParser:
                                     "options give the same forest.")
     tp.add_argument("--out", default=str(Path(__file__).resolve().parents[1] / "data" / "parts_forest.npz"),
                     metavar="FILE.npz", help="forest file to write (default: the shipped core/data/parts_forest.npz)")
-    tp.add_argument("--cmu", metavar="DIR", help="folder with the training CMU clips 131_01, 75_17, 74_06 (.bvh); "
-                                                 "without it only the project's own motions")
-    tp.add_argument("--frames", type=int, help="rendered frames (default 1200)")
+    tp.add_argument("--cmu", metavar="DIR", help="folder with the training CMU clips 131_01, 75_17, 74_06 (.bvh) "
+                                                 "(default ../shared/data/cmu beside the repository)")
+    tp.add_argument("--frames", type=int, help="rendered frames (default 2000)")
     tp.add_argument("--trees", type=int, help="trees (default 3)")
     tp.add_argument("--depth", type=int, help="tree depth in levels (default 20)")
     tp.add_argument("--seed", type=int, help="seed of everything (default 0)")

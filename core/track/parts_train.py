@@ -43,15 +43,15 @@ class TrainConfig:
     every part weighted by the inverse of its pixel count, as if all parts were as common), `bodies`
     distinct bodies, poses at `fps` from the motions, `seed` for everything."""
 
-    frames: int = 1200
-    pixels: int = 400
-    n_features: int = 500
+    frames: int = 2000
+    pixels: int = 250
+    n_features: int = 400
     max_offset: float = 0.5
     trees: int = 3
     depth: int = 20
-    max_features: int = 60
+    max_features: int = 40
     min_leaf: int = 5
-    balanced: bool = False
+    balanced: bool = True
     bodies: int = 60
     fps: float = 10.0
     shape_scale: float = 1.2
@@ -61,7 +61,8 @@ class TrainConfig:
     clips: tuple[str, ...] = TRAINING_CLIPS
 
 
-TINY = dict(frames=6, pixels=150, n_features=40, trees=2, depth=8, max_features=10, bodies=2, fps=2.0)
+TINY = dict(frames=6, pixels=150, n_features=40, trees=2, depth=8, max_features=10, bodies=2, fps=2.0,
+            clips=())
 
 
 def pose_pool(model, fps: float, cmu_dir=None, clips=TRAINING_CLIPS) -> tuple[np.ndarray, list[str]]:
