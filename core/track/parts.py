@@ -330,7 +330,7 @@ def _predict_numpy(forest: Forest, dp: np.ndarray, rows: np.ndarray, cols: np.nd
                 vals.append(np.where(inside, flat[np.where(inside, r * W + c, 0)], bg))
             node = np.where(vals[0] - vals[1] <= forest.thresholds[node], left[node], right[node])
         acc += forest.distributions[forest.leaf[node]]
-    return acc / np.float32(forest.n_trees)
+    return acc * (np.float32(1.0) / np.float32(forest.n_trees))     # as the numba kernel: the same bits
 
 
 @dataclass(frozen=True)

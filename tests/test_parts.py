@@ -1,0 +1,163 @@
+"""Per-pixel body parts (core/track/parts.py): the shipped forest labels a rendered frame's person
+pixels like the truth, both inference paths agree, the forest file loads without pickle and a
+damaged one is refused with an error naming it, the part labels cover the body with left and
+right apart, and training is reproducible."""
+from __future__ import annotations
+
+import shutil
+
+import numpy as np
+import pytest
+
+from core.body.model import load_model
+from core.errors import InputError
+from core.io.camera import Camera
+from core.track import parts as P
+from core.track import parts_numba
+from core.track.parts_train import TINY, TrainConfig, pose_pool, render_frame, train_parts_command
+
+# Measured with the shipped forest on these FRAMES frames of the project's renderer: per-pixel
+# accuracy 0.674 (frames 0.72, 0.67, 0.54, 0.67; always the commonest part, thigh_left at 11.9 % of
+# the training pixels, would give about 0.12).
+# The held-out numbers are bench/bench_parts.py's (docs/parts.md).
+PIXEL_ACCURACY = 0.60
+FRAMES = 4
+
+
+@pytest.fixture(scope="module")
+def model():
+    return load_model()
+
+
+@pytest.fixture(scope="module")
+def forest():
+    return P.load_forest()
+
+
+@pytest.fixture(scope="module")
+def frames(model):
+    """FRAMES labelled frames of the project's renderer: bodies and cameras drawn from a seed the
+    training never uses, poses of the project's own jumping jacks and pick-up."""
+    from core.body import motions
+
+    rng = np.random.default_rng([2026, 21])
+    cam = Camera.preset("kinect1", 320, 240)
+    tri = P.model_triangle_parts(model)
+    poses = np.concatenate([motions.jumping_jacks(model, fps=4.0), motions.pick_up(model, fps=4.0)])
+    sd = np.sqrt(model.variances)
+    out = []
+    for k in range(FRAMES):
+        rest = model.rest_vertices(np.clip(rng.standard_normal(len(sd)), -2, 2) * sd)
+        depth, mask, labels, _ = render_frame(model, rest, poses[rng.integers(len(poses))], cam, rng, tri,
+                                              ("kinect1", "kinect2")[k % 2])
+        out.append((depth, mask, labels))
+    return cam, out
+
+
+def test_vertex_parts_cover_the_body_with_sides(model):
+    vp = P.vertex_parts(model.weights, model.bone_names, model.mean[:, 0])
+    assert set(np.unique(vp)) == set(range(P.N_PARTS))
+    x = model.mean[:, 0]
+    for k, name in enumerate(P.PART_NAMES):
+        if name.endswith("_left"):
+            assert np.median(x[vp == k]) > 0.02, name         # the person's left is +X
+        elif name.endswith("_right"):
+            assert np.median(x[vp == k]) < -0.02, name
+    # a hand vertex is nearer the hand's joint than the elbow's
+    hand = vp == P.PART_NAMES.index("hand_left")
+    j = model.joint_mean
+    d_hand = np.linalg.norm(model.mean[hand] - j[model.bone_index("LeftHand")], axis=1)
+    d_elbow = np.linalg.norm(model.mean[hand] - j[model.bone_index("LeftForeArm")], axis=1)
+    assert np.mean(d_hand < d_elbow) > 0.95
+
+
+def test_labels_agree_with_the_truth(forest, frames):
+    cam, data = frames
+    hit = total = 0
+    for depth, mask, labels in data:
+        pred = P.predict_parts(forest, depth, mask, cam)
+        assert np.all(pred.labels[~mask] == -1)
+        hit += int((pred.labels[mask] == labels[mask]).sum())
+        total += int(mask.sum())
+    assert total > 1000
+    assert hit / total >= PIXEL_ACCURACY
+
+
+@pytest.mark.skipif(not parts_numba.AVAILABLE, reason="numba is not installed")
+def test_numba_and_numpy_paths_agree(forest, frames):
+    cam, data = frames
+    depth, mask, _ = data[0]
+    a = P.predict_parts(forest, depth, mask, cam, backend="numpy")
+    b = P.predict_parts(forest, depth, mask, cam, backend="numba")
+    assert np.array_equal(a.rows, b.rows)
+    # the same float32 arithmetic in the same order: the same bits, so ties in argmax break alike
+    assert np.array_equal(a.probs, b.probs)
+    assert np.array_equal(a.labels, b.labels)
+
+
+def test_proposals_lie_on_the_person(forest, frames):
+    cam, data = frames
+    for depth, mask, labels in data:
+        pred = P.predict_parts(forest, depth, mask, cam)
+        prop, conf = P.part_proposals(pred, cam)
+        r, c = np.nonzero(mask)
+        z = depth[r, c]
+        pts = np.stack([(c - cam.cx) / cam.fx * z, (r - cam.cy) / cam.fy * z, z], 1)
+        found = np.isfinite(prop).all(1)
+        assert found.sum() >= 10 and np.all(conf[found] > 0) and np.all(conf[~found] == 0)
+        for k in np.flatnonzero(found):
+            # a mode of the person's points, pushed 39 mm into the body
+            assert np.min(np.linalg.norm(pts - prop[k], axis=1)) < 0.039 + 0.02, P.PART_NAMES[k]
+        # the head is the best-labelled part (86-92 % in the bench): its proposal is on its pixels
+        head = labels == P.PART_NAMES.index("head")
+        if head.sum() > 30:
+            hp = pts[head[r, c]]
+            assert np.min(np.linalg.norm(hp - prop[0], axis=1)) < 0.039 + 0.02
+
+
+def test_forest_file_loads_without_pickle(forest):
+    assert P.DEFAULT_FOREST.stat().st_size <= 20e6
+    with np.load(P.DEFAULT_FOREST, allow_pickle=False) as z:
+        assert all(z[k].dtype != object for k in z.files)
+    assert forest.part_names == P.PART_NAMES
+    assert forest.n_trees >= 1 and forest.depth() >= 10
+
+
+def test_damaged_forest_is_refused(tmp_path):
+    cut = tmp_path / "cut.npz"
+    data = P.DEFAULT_FOREST.read_bytes()
+    cut.write_bytes(data[: len(data) // 2])
+    with pytest.raises(InputError, match="cut.npz"):
+        P.load_forest(cut)
+    with pytest.raises(InputError, match="not found"):
+        P.load_forest(tmp_path / "missing.npz")
+    # an intact zip whose trees point out of range
+    with np.load(P.DEFAULT_FOREST, allow_pickle=False) as z:
+        arrays = {k: z[k] for k in z.files}
+    split = np.flatnonzero(arrays["left"] >= 0)[0]
+    arrays["left"] = arrays["left"].copy()
+    arrays["left"][split] = len(arrays["left"]) + 5
+    bad = tmp_path / "bad.npz"
+    np.savez(bad, **arrays)
+    with pytest.raises(InputError, match="bad.npz.*out of range"):
+        P.load_forest(bad)
+    shutil.copy(P.DEFAULT_FOREST, tmp_path / "ok.npz")
+    P.load_forest(tmp_path / "ok.npz")
+
+
+def test_train_parts_is_reproducible(tmp_path, model):
+    pytest.importorskip("sklearn", reason="training needs the `train` extra (scikit-learn)")
+    cfg = TrainConfig(**TINY)
+    a = train_parts_command(tmp_path / "a.npz", cfg, model=model)
+    b = train_parts_command(tmp_path / "b.npz", cfg, model=model)
+    fa, fb = P.load_forest(a["out"]), P.load_forest(b["out"])
+    for k in ("roots", "offsets", "thresholds", "left", "right", "leaf", "distributions"):
+        assert np.array_equal(getattr(fa, k), getattr(fb, k)), k
+    c = train_parts_command(tmp_path / "c.npz", TrainConfig(**{**TINY, "seed": 1}), model=model)
+    fc = P.load_forest(c["out"])
+    assert len(fc.thresholds) != len(fa.thresholds) or not np.array_equal(fc.thresholds, fa.thresholds)
+
+
+def test_training_never_sees_heldout_clips(model):
+    with pytest.raises(InputError, match="held-out"):
+        pose_pool(model, 2.0, clips=("131_01", "23_15"))
