@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 from pathlib import Path
@@ -185,6 +186,7 @@ def main(argv=None) -> int:
 
     backends = ["numpy"] + (["numba"] if parts_numba.AVAILABLE else [])
     res = {b: [] for b in backends}
+    best = {b: [] for b in backends}
     npx = []
     for depth, mask, camera in timing_frames:
         npx.append(int(mask.sum()))
@@ -196,12 +198,14 @@ def main(argv=None) -> int:
                 P.predict_parts(forest, depth, mask, camera, backend=b)
                 ts.append(time.perf_counter() - t0)
             res[b].append(1000 * float(np.median(ts)))
+            best[b].append(1000 * float(np.min(ts)))
     base = float(np.median(res["numpy"])) if res["numpy"] else float("nan")
-    rows = [[b, f1(float(np.median(res[b])), 2), f1(1000 / float(np.median(res[b])), 0),
-             f1(base / float(np.median(res[b])), 2)] for b in backends]
-    print(table(["backend", "ms per frame", "frames/s", "speed-up vs numpy"], rows))
+    rows = [[b, f1(float(np.median(res[b])), 2), f1(float(np.median(best[b])), 2),
+             f1(1000 / float(np.median(res[b])), 0), f1(base / float(np.median(res[b])), 2)] for b in backends]
+    print(table(["backend", "ms per frame (median)", "ms (fastest run)", "frames/s", "speed-up vs numpy"], rows))
     print(f"\nperson pixels per timed frame: median {int(np.median(npx)) if npx else 0}; "
-          "the machine is shared, so times are upper bounds")
+          f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores: the machine is shared, so times are "
+          "upper bounds")
     return 0
 
 
