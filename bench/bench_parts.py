@@ -108,6 +108,7 @@ class Score:
         self.hit = np.zeros(P.N_PARTS)
         self.total = np.zeros(P.N_PARTS)
         self.err = [[] for _ in range(P.N_PARTS)]
+        self.err_truth = [[] for _ in range(P.N_PARTS)]     # proposals from the true labels
         self.frames = 0
 
     def add(self, pred: P.PartLabels, truth: np.ndarray, mask: np.ndarray, joints: dict, camera) -> None:
@@ -115,11 +116,14 @@ class Score:
         p = pred.labels[mask]
         self.total += np.bincount(t, minlength=P.N_PARTS)
         self.hit += np.bincount(t[p == t], minlength=P.N_PARTS)
-        prop, _conf = P.part_proposals(pred, camera)
-        for k, name in enumerate(P.PART_NAMES):
-            j = joints.get(P.PART_JOINT[name])
-            if j is not None and np.all(np.isfinite(prop[k])):
-                self.err[k].append(1000 * float(np.linalg.norm(prop[k] - j)))
+        depth = np.zeros(truth.shape)
+        depth[pred.rows, pred.cols] = pred.z
+        for errs, labels in ((self.err, pred), (self.err_truth, P.labels_to_parts(np.where(mask, truth, -1), depth))):
+            prop, _conf = P.part_proposals(labels, camera)
+            for k, name in enumerate(P.PART_NAMES):
+                j = joints.get(P.PART_JOINT[name])
+                if j is not None and np.all(np.isfinite(prop[k])):
+                    errs[k].append(1000 * float(np.linalg.norm(prop[k] - j)))
         self.frames += 1
 
     def acc(self, k):
@@ -173,11 +177,16 @@ def main(argv=None) -> int:
     rows.append(["frames"] + [str(groups[k].frames) for k in keys])
     print(table(["part"] + keys, rows))
 
-    print("\n## Per-part proposal to its joint (mm, median over frames with a proposal)\n")
+    print("\n## Per-part proposal to its joint (mm, median over frames with a proposal; "
+          "in brackets the same from the true labels)\n")
     rows = []
+
+    def med(e):
+        return f1(float(np.median(e)), 0) if e else "-"
+
     for i, name in enumerate(P.PART_NAMES):
-        rows.append([name, P.PART_JOINT[name]] + [f1(float(np.median(groups[k].err[i])), 0)
-                                                   if groups[k].err[i] else "-" for k in keys])
+        rows.append([name, P.PART_JOINT[name]] + [f"{med(groups[k].err[i])} ({med(groups[k].err_truth[i])})"
+                                                   for k in keys])
     print(table(["part", "joint"] + keys, rows))
 
     print("\n## Inference time per 320x240 frame (ms, one core; median of "

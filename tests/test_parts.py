@@ -161,3 +161,20 @@ def test_train_parts_is_reproducible(tmp_path, model):
 def test_training_never_sees_heldout_clips(model):
     with pytest.raises(InputError, match="held-out"):
         pose_pool(model, 2.0, clips=("131_01", "23_15"))
+
+
+def test_proposals_from_true_labels_sit_inside_their_parts(frames):
+    cam, data = frames
+    depth, mask, labels = data[0]
+    parts = P.labels_to_parts(labels, depth)
+    assert np.array_equal(parts.labels[mask], labels[mask])
+    prop, conf = P.part_proposals(parts, cam)
+    for k in range(P.N_PARTS):
+        own = labels == k
+        if own.sum() < 30:
+            continue
+        r, c = np.nonzero(own)
+        z = depth[r, c]
+        pts = np.stack([(c - cam.cx) / cam.fx * z, (r - cam.cy) / cam.fy * z, z], 1)
+        # the mode of the part's own points, 39 mm behind them
+        assert np.min(np.linalg.norm(pts - prop[k], axis=1)) < 0.039 + 0.02, P.PART_NAMES[k]

@@ -415,3 +415,14 @@ def part_proposals(parts: PartLabels, camera, bandwidth: float = 0.065, min_prob
         out[p] = m[best] + push_back * m[best] / np.linalg.norm(m[best])
         conf[p] = float(wq[near].sum()) * scale
     return out, conf
+
+
+def labels_to_parts(labels: np.ndarray, depth: np.ndarray) -> PartLabels:
+    """PartLabels of a label image (H, W) (part index, -1 off the person) and its depth (H, W) m,
+    with one-hot probabilities: for `part_proposals` from labels alone (the truth's, or any)."""
+    labels = np.asarray(labels)
+    rows, cols = np.nonzero((labels >= 0) & (np.asarray(depth) > 0))
+    probs = np.zeros((len(rows), N_PARTS), dtype=np.float32)
+    probs[np.arange(len(rows)), labels[rows, cols]] = 1.0
+    return PartLabels(labels=np.where(labels >= 0, labels, -1).astype(np.int16), rows=rows.astype(np.int64),
+                      cols=cols.astype(np.int64), z=np.asarray(depth, dtype=np.float64)[rows, cols], probs=probs)
