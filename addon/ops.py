@@ -286,6 +286,8 @@ class SCAN_TO_RIG_OT_personalize(ScanToRigOperator, JobProgressUI, bpy.types.Ope
                                      matrix_world=world, context=context)
         self.report({"INFO"}, f"Personalized {built.collection.name!r}: height {model.height(person.shape):.3f} m, "
                               f"residual median {result.stats.get('residual_median_mm', float('nan')):.1f} mm")
+        for message in (person.quality or {}).get("warnings", []):    # the fit's verdict, as the CLI prints it
+            self.report({"WARNING"}, f"Personalize: {message}")
         return {"FINISHED"}
 
     # --- interactive: the fit in a worker thread, a modal timer for progress and Esc ------------

@@ -96,6 +96,10 @@ def run_main(inp: MainInputs, progress_factory=None) -> dict:
                               "height_m": fit.height_m, "seconds": round(fit.seconds, 2),
                               "residual_median_mm": round(fit.residual_median_mm, 2)}
     log(f"personalized: {person_json} (height {fit.height_m:.3f} m, {fit.seconds:.1f} s)")
+    quality = fit.person.quality or {}
+    summary["personalize"]["verdict"] = quality.get("verdict")
+    for message in quality.get("warnings", []):
+        log(f"warning: {message}")
 
     # 2. tracking
     track_json = None

@@ -66,6 +66,9 @@ def test_main_job_writes_every_output(main_run):
     assert 1.4 < h["height_m"] < 2.0
     assert h["shape_error_mm"] < 12 and h["tracking_joint_error_mm"] < 25    # measured 7.8 mm and 13.7 mm
     assert summary["track"]["frames"] == 121
+    # the fit's quality verdict reaches the main job's summary (the sample pair is a good fit:
+    # no warning line)
+    assert summary["personalize"]["verdict"] == "good" and "warning:" not in stderr
     # the frame rate is the forward pass's; the offline backward pass's time is given beside it
     assert summary["track"]["backward_seconds"] > 0 and 0 <= summary["track"]["frames_revised"] <= 121
     assert "frames/s (forward pass; backward pass" in stderr
