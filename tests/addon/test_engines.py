@@ -332,3 +332,42 @@ def test_presets_take_a_rig_with_other_bone_names(registered, model, motion, tmp
         heads = np.array([arm.pose.bones[n].head for n in names]) @ M[:3, :3].T + M[:3, 3]
         err = max(err, 1000 * np.abs(heads - model.posed_joints(shape, poses[f - 1])).max())
     assert err < 1.0
+
+
+FINGERS = ("thumb", "index", "middle", "ring", "pinky")
+
+
+@pytest.mark.parametrize("key, tpose", [("UNREAL", False), ("UNITY", False), ("UNITY", True)])
+def test_presets_on_the_game_engine_rig(registered, model, motion, key, tpose, tmp_path):
+    """MakeHuman's own game_engine rig (Unreal-mannequin names, its own `Root` bone) through the
+    Unreal and Unity presets: no second root is added, and the re-imported joints follow the
+    rig's own posed joints within 1 mm at every sampled frame (with Unity's T-pose rest: the body's
+    joints; its finger joints within 3 mm)."""
+    shape, poses = motion
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    built = rig.build_person_rig(model, shape, None, name="Runner", rig_name="game_engine")
+    rig.apply_rig_motion(built.armature, model, poses, np.arange(N) / FPS, FPS, {"source": "test"})
+    arm0 = built.armature
+    names = [b.name for b in arm0.data.bones]
+    fingers = np.array([n.startswith(FINGERS) for n in names])
+    want = {}
+    for f in SAMPLED:
+        bpy.context.scene.frame_set(f)
+        M = np.array(arm0.matrix_world)
+        want[f] = np.array([arm0.pose.bones[n].head for n in names]) @ M[:3, :3].T + M[:3, 3]
+    path = tmp_path / f"{key}.fbx"
+    assert bpy.ops.scan_to_rig.export(preset=key, tpose=tpose, filepath=str(path)) == {"FINISHED"}
+    arm, _ = reimport(path)
+    assert sorted(b.name for b in arm.data.bones) == sorted(names)     # the rig's own Root, none added
+    body_err = finger_err = 0.0
+    for f in SAMPLED:
+        bpy.context.scene.frame_set(f)
+        M = np.array(arm.matrix_world)
+        heads = np.array([arm.pose.bones[n].head for n in names]) @ M[:3, :3].T + M[:3, 3]
+        e = 1000 * np.abs(heads - want[f]).max(1)
+        body_err, finger_err = max(body_err, e[~fingers].max()), max(finger_err, e[fingers].max())
+    print(f"game_engine {key} tpose={tpose}: body joints max {body_err:.4f} mm, fingers {finger_err:.4f} mm")
+    # measured: Unreal 0.027 mm, Unity without T-pose 0.048 mm; Unity with the T-pose rest: body
+    # 0.83 mm (at hand_l), fingers 2.2 mm (the error grows along the arm chain: a known gap)
+    assert body_err < 1.0
+    assert finger_err < (3.0 if tpose else 1.0)
