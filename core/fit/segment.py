@@ -703,9 +703,69 @@ def grid_normals_fast(C: np.ndarray, mask: np.ndarray, jump: float = 0.05) -> np
     return N
 
 
+# A pixel joins a neighbour whose depth is within max(MIXED_ABS, MIXED_REL * z) m of its own; one
+# that joins fewer than MIXED_MIN of its 8 neighbours is a mixed ("flying") pixel
+MIXED_ABS = 0.04
+MIXED_REL = 0.02
+MIXED_MIN = 3
+
+
+def mixed_pixels(depth: np.ndarray, min_agree: int = MIXED_MIN, join_abs: float = MIXED_ABS,
+                 join_rel: float = MIXED_REL) -> np.ndarray:
+    """(H, W) bool: the readings of a depth image (H, W) metres (0 = none) that agree with fewer
+    than `min_agree` of their 8 neighbours and lie behind one of them, a neighbour agreeing when
+    it has a reading within max(join_abs, join_rel * z) m (and lying behind when it is nearer than
+    that). A time-of-flight pixel on a depth edge integrates both surfaces and reads a depth
+    between them: it agrees with neither side and the nearer surface is beside it, while a true
+    surface pixel, even on a silhouette or a 3-pixel-wide forearm, agrees with at least 3
+    neighbours on its own surface, and a small blob in front (a hand a few pixels wide, with
+    structured light's holes beside it) has nothing nearer beside it. The join rule is the segmentation's (`grid_components`), so Kinect v1's quantization
+    steps (about 5 cm at 4 m) are no edge."""
+    z = np.asarray(depth, dtype=np.float64)
+    H, W = z.shape
+    pad = np.zeros((H + 2, W + 2))
+    pad[1:-1, 1:-1] = z
+    tol = np.maximum(join_abs, join_rel * z)
+    agree = np.zeros((H, W), dtype=np.int8)
+    behind = np.zeros((H, W), dtype=bool)
+    for dv in (-1, 0, 1):
+        for du in (-1, 0, 1):
+            if dv or du:
+                nb = pad[1 + dv:1 + dv + H, 1 + du:1 + du + W]
+                agree += (nb > 0) & (np.abs(nb - z) < tol)
+                behind |= (nb > 0) & (nb < z - tol)
+    return (z > 0) & (agree < min_agree) & behind
+
+
+def _depth_labels(D: np.ndarray, keep: np.ndarray, join_abs: float = MIXED_ABS,
+                  join_rel: float = MIXED_REL) -> np.ndarray:
+    """Labels (h, w) int (0 where not kept, else 1..C) of the 8-connected regions of a depth crop
+    D (h, w) metres over `keep` (h, w) bool, neighbours joining when |dz| < max(join_abs,
+    join_rel * z) (the rule of `grid_components`), as `scipy.ndimage.label` numbers them."""
+    h, w = keep.shape
+    ids = np.arange(h * w).reshape(h, w)
+    rows, cols = [], []
+    for dv, du in ((0, 1), (1, 0), (1, 1), (1, -1)):
+        a = (slice(0, h - dv), slice(max(0, -du), w - max(0, du)))
+        b = (slice(dv, h), slice(max(0, du), w - max(0, -du)))
+        za, zb = D[a], D[b]
+        ok = keep[a] & keep[b] & (np.abs(za - zb) < np.maximum(join_abs, join_rel * np.minimum(za, zb)))
+        rows.append(ids[a][ok])
+        cols.append(ids[b][ok])
+    r, c = np.concatenate(rows), np.concatenate(cols)
+    g = sparse.csr_matrix((np.ones(len(r), dtype=np.int8), (r, c)), shape=(h * w, h * w))
+    _, lab = connected_components(g, directed=False)
+    out = np.zeros(h * w, dtype=np.int64)
+    kept = keep.ravel()
+    _, inv = np.unique(lab[kept], return_inverse=True)
+    out[kept] = inv.ravel() + 1
+    return out.reshape(h, w)
+
+
 def follow_person(depth: np.ndarray, camera: Camera, previous: Segmentation, *, margin_px: int = 12,
                   margin_frac: float = 0.25, depth_margin: float = 0.5, floor_tol: float = 0.025,
-                  min_share: float = 0.3, min_overlap: float = 0.1, normals: bool = True) -> Segmentation | None:
+                  min_share: float = 0.3, min_overlap: float = 0.1, normals: bool = True,
+                  reject_mixed: bool = False, join_depth: bool = False) -> Segmentation | None:
     """The person of `previous` (a grid segmentation of the frame before, same static camera) in
     the next depth image (H, W) metres, cheaply; None when it cannot be followed this way (the
     caller then segments the frame from scratch with `segment_person`).
@@ -719,7 +779,12 @@ def follow_person(depth: np.ndarray, camera: Camera, previous: Segmentation, *, 
     legs from the upper body. None when the kept pixels are fewer than min_share of the previous
     person's points (the person left the box or was occluded: look again from scratch).
     normals=False leaves the normals zero (a caller that needs them at a few pixels only computes
-    those itself: see `pixel_normals`)."""
+    those itself: see `pixel_normals`). reject_mixed: readings that agree with too few of their
+    neighbours (`mixed_pixels`: a time-of-flight sensor's flying pixels) are dropped first; else
+    they bridge the person and the wall behind, and the depth range followed grows onto it.
+    join_depth: neighbours join a region only when their depths agree as in `grid_components`
+    (else any two neighbours in the depth range join): a wall turned towards the camera enters
+    the depth range beside the person, and touches it in the image."""
     from scipy import ndimage
 
     if previous.mask is None or previous.person_pixel_bbox is None or not len(previous.points):
@@ -730,6 +795,8 @@ def follow_person(depth: np.ndarray, camera: Camera, previous: Segmentation, *, 
     mv = max(margin_px, int(margin_frac * (v1 - v0 + 1)))
     a0, b0, a1, b1 = max(0, u0 - mu), max(0, v0 - mv), min(W, u1 + mu + 1), min(H, v1 + mv + 1)
     D = depth[b0:b1, a0:a1]
+    if reject_mixed:
+        D = np.where(mixed_pixels(D), 0.0, D)
     zlo, zhi = np.percentile(previous.points[::7, 2], [1, 99])      # a subsample is plenty
     band = (D >= max(1e-6, zlo - depth_margin)) & (D <= zhi + depth_margin)
     uu = (np.arange(a0, a1) - camera.cx) / camera.fx
@@ -739,7 +806,11 @@ def follow_person(depth: np.ndarray, camera: Camera, previous: Segmentation, *, 
         # height above the floor, a x + b y + c z + d with (x, y) = (uu, vv) z: no point grid
         fa, fb, fc, fd = (float(x) for x in floor)
         band &= (fa * uu[None, :] + fb * vv[:, None] + fc) * D + fd >= floor_tol
-    lab, n = ndimage.label(band, structure=np.ones((3, 3), bool))
+    if join_depth:
+        lab = _depth_labels(D, band)
+        n = int(lab.max())
+    else:
+        lab, n = ndimage.label(band, structure=np.ones((3, 3), bool))
     if n == 0:
         return None
     size = np.bincount(lab.ravel(), minlength=n + 1)

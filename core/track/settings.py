@@ -69,6 +69,13 @@ class TrackerSettings:
     local fits (None: local_iterations); revisit_refine: the frame's own forward pose is refined
     too and the better fit kept.
 
+    Segmentation of a sequence (`core.track.tracker.track_sequence`). reject_mixed: depth
+    readings that agree with too few of their neighbours (`core.fit.segment.mixed_pixels`: a
+    time-of-flight sensor's flying pixels between the person and the wall) are dropped before the
+    person is found and followed. follow_join_depth: the person followed from frame to frame is
+    the regions whose neighbouring depths agree (`core.fit.segment.follow_person`'s join_depth),
+    not every pixel of the depth range that touches it.
+
     database_only: no local tracking, every frame from the database alone (the benchmark's
     second baseline). backend: the kernels, "numba" (compiled), "numpy" (the reference, the same
     results to rounding) or "auto" (numba when it can be imported)."""
@@ -112,6 +119,8 @@ class TrackerSettings:
     relocalize_every: int = 3
     search_low: bool = True
     backend: str = "auto"
+    reject_mixed: bool = True
+    follow_join_depth: bool = True
 
     def __post_init__(self):
         if self.backend not in BACKENDS:

@@ -67,7 +67,7 @@ def track_sequence(model: BodyModel, shape, sequence, posedb: PoseDB | None = No
     tracker = Tracker(model, np.asarray(shape, float), sequence.camera, posedb, **options)
     backward = backward and not tracker.settings.database_only
     share = 0.75 if backward else 1.0          # of the progress bar, the forward pass's
-    people = _People(sequence, far, pixel)
+    people = _People(sequence, far, pixel, tracker.settings.reject_mixed, tracker.settings.follow_join_depth)
     frames, stopped = _forward_pass(tracker, sequence, people, progress, share)
     if backward and not stopped and len(frames) >= 2:
         frames = _backward_pass(tracker, sequence, people, frames, progress, share, smooth)
@@ -78,19 +78,25 @@ class _People:
     """The person in each frame of `sequence`: followed from the previous segmentation, else
     segmented from scratch (at the previous person's centre pixel, then anywhere)."""
 
-    def __init__(self, sequence, far: float, pixel):
+    def __init__(self, sequence, far: float, pixel, reject_mixed: bool = False, join_depth: bool = False):
         self.sequence, self.far, self.pixel = sequence, far, pixel
+        self.reject_mixed = reject_mixed       # drop flying pixels (`core.fit.segment.mixed_pixels`)
+        self.join_depth = join_depth           # follow depth-joined regions only
         self.seg = None                        # the last segmentation (None: start afresh)
 
     def find(self, i: int, depth: np.ndarray):
         """The person in frame i (InputError when nobody is found); remembered for the next."""
-        from ..fit.segment import follow_person, segment_person
+        from ..fit.segment import follow_person, mixed_pixels, segment_person
 
         cam = self.sequence.camera
         # after the first frame the person is followed cheaply inside its previous box (the
         # camera is static); from scratch only when that fails
-        seg = follow_person(depth, cam, self.seg, normals=False) if self.seg is not None else None
+        seg = follow_person(depth, cam, self.seg, normals=False, reject_mixed=self.reject_mixed,
+                            join_depth=self.join_depth) \
+            if self.seg is not None else None
         if seg is None:
+            if self.reject_mixed:
+                depth = np.where(mixed_pixels(depth), 0.0, depth)
             points, valid, source = cam.unproject(depth), depth > 0, f"{self.sequence.path} (frame {i})"
             try:
                 seg = segment_person(points, valid, cam, pixel=self.pixel, far=self.far, source=source)
