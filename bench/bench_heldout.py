@@ -8,9 +8,10 @@ For every clip (``--clips``, default: the held-out clips of bench/heldout/README
    sensor model (``--sensors``: kinect1, tof) and a Kinect v1 front/back pair of the same body.
 2. The person is personalized from that pair with ``core.fit.personalize.personalize_depth`` (what
    ``python -m core personalize`` runs); the tracker never sees the true shape.
-3. Each sequence is tracked with today's defaults, ``track_sequence(model, shape, seq,
-   posedb=load_posedb())``, and by the local-only baseline (``posedb=None``: frame-to-frame
-   refinement from the previous pose, no pose database), in the same run. The first frame's
+3. Each sequence is tracked with the shipped defaults, ``track_sequence(model, shape, seq,
+   posedb=load_posedb())``, and in the same run by a baseline (``--baseline``): ``today``, the
+   tracker as it was before session 14 (``TODAY``: its additions switched off), or ``local``
+   (``posedb=None``: frame-to-frame refinement from the previous pose, no pose database). The first frame's
    person pixel is given (the depth pixel nearest the projected true Spine1 joint), as in
    bench_track.py. Only the longest run of frames with 90 % of the true joints in view is
    tracked: every frame, unless the clip's path is too long for any camera of the scene
@@ -31,7 +32,8 @@ many).
 Usage (from the repository root)::
 
     PYTHONPATH=. .venv/bin/python bench/bench_heldout.py [--clips 23_15 09_01] [--sensors kinect1 tof]
-        [--frames 150] [--cache /tmp/heldout-cache] [--seed 0] [--no-project] [--json FILE]
+        [--frames 150] [--track-frames N] [--baseline today|local|none] [--cache /tmp/heldout-cache]
+        [--seed 0] [--no-project] [--json FILE]
 """
 from __future__ import annotations
 
@@ -59,6 +61,9 @@ from core.track.tracker import track_sequence  # noqa: E402
 CLIP_LABEL = {"131_01": "walk", "09_01": "run", "75_17": "sit", "131_03": "hop", "23_15": "jumping jacks",
               "74_06": "kick", "115_06": "pick-up"}
 PROJECT_TURN = {"09_01": 90.0}
+# today's tracker before session 14 (the baseline beside the shipped one): the same pose database,
+# the tracker's session-14 additions off
+TODAY = {"reject_mixed": False, "follow_join_depth": False, "free_space": 0.0}
 WITHIN_MM = 100.0
 IN_VIEW = 0.9
 DEFAULT_CACHE = Path("/tmp/heldout-cache")
@@ -83,9 +88,10 @@ def score(model, frames, true_joints: np.ndarray, n_frames: int) -> dict:
             "per_joint_mm": {n: float(e) for n, e in zip(BODY21, per_joint)}}
 
 
-def track_and_score(model, shape, seq, true_joints, posedb, pixel, label: str) -> dict:
-    """Track with today's defaults (posedb given or None), score; a run that raises at frame N is
-    scored on frames 0..N-1 tracked again (the row says where it broke)."""
+def track_and_score(model, shape, seq, true_joints, posedb, pixel, label: str, options=None) -> dict:
+    """Track with the shipped defaults (posedb given or None; `options`: TrackerSettings fields
+    changed), score; a run that raises at frame N is scored on frames 0..N-1 tracked again (the
+    row says where it broke)."""
     def progress(frac, msg):
         print(f"\r    {label}: {msg}   ", end="", file=sys.stderr, flush=True)
         return False
@@ -94,7 +100,8 @@ def track_and_score(model, shape, seq, true_joints, posedb, pixel, label: str) -
     t = time.perf_counter()
     while True:
         try:
-            frames, tracker = track_sequence(model, shape, run, posedb=posedb, pixel=pixel, progress=progress)
+            frames, tracker = track_sequence(model, shape, run, posedb=posedb, pixel=pixel, progress=progress,
+                                             **(options or {}))
             break
         except Exception as e:
             print(file=sys.stderr)
@@ -120,6 +127,18 @@ def personalize(model, folder: Path, camera: Camera) -> tuple[np.ndarray, float]
     return fit.shape, time.perf_counter() - t
 
 
+def variants(posedb, args) -> list[tuple[str, object, dict]]:
+    """(label, pose database, settings changed) of each tracker run per sequence: the shipped
+    tracker, then the baseline of `--baseline` (today: the tracker before session 14's changes,
+    `TODAY`; local: `posedb=None`)."""
+    out = [("tracker", posedb, {})]
+    if args.baseline == "today":
+        out.append(("today", posedb, TODAY))
+    elif args.baseline == "local":
+        out.append(("local", None, {}))
+    return out
+
+
 def run_heldout(model, posedb, clip: str, args, sampler) -> dict:
     from bench.heldout.render import render_clip
 
@@ -138,10 +157,11 @@ def run_heldout(model, posedb, clip: str, args, sampler) -> dict:
         order = [truth["bone_names"].index(n) for n in model.bone_names]
         tj = truth["joints"][:, order]
         a, b = in_view_window(tj, seq.camera, IN_VIEW)
+        b = b if args.track_frames is None else min(b, a + args.track_frames)
         seq, tj = subsequence(seq, a, b), tj[a:b]
         pixel = start_pixel(seq, tj[0, model.bone_index("Spine1")])
-        row[sensor] = {label: track_and_score(model, shape, seq, tj, db, pixel, f"{clip} {sensor} {label}")
-                       for label, db in (("tracker", posedb), ("local", None))}
+        row[sensor] = {label: track_and_score(model, shape, seq, tj, db, pixel, f"{clip} {sensor} {label}", opts)
+                       for label, db, opts in variants(posedb, args)}
         row[sensor]["window"] = [a, b]
     return row
 
@@ -165,11 +185,12 @@ def run_project(model, posedb, clip: str, args, sampler) -> dict:
     truth = read_truth(seq_dir)
     tj = truth["joints"]
     a, b = in_view_window(tj, seq.camera, IN_VIEW)
+    b = b if args.track_frames is None else min(b, a + args.track_frames)
     seq, tj = subsequence(seq, a, b), tj[a:b]
     pixel = start_pixel(seq, tj[0, model.bone_index("Spine1")])
     row = {"body": key, "window": [a, b], "person_seconds": secs, "turn_deg": PROJECT_TURN.get(clip, 0.0)}
-    for label, db in (("tracker", posedb), ("local", None)):
-        row[label] = track_and_score(model, shape, seq, tj, db, pixel, f"{clip} project {label}")
+    for label, db, opts in variants(posedb, args):
+        row[label] = track_and_score(model, shape, seq, tj, db, pixel, f"{clip} project {label}", opts)
     return row
 
 
@@ -188,11 +209,16 @@ def _cells(r: dict | None) -> list[str]:
 
 def report(rows: list[dict], args) -> None:
     print("## Held-out evaluation (Blender renders) and the project's renderer\n")
-    print(f"Scores over the 21 body joints ({', '.join(BODY21)}); within = 100 mm. tracker = today's "
-          f"defaults with the shipped pose database; local = `posedb=None`. Size {args.size}, at most "
-          f"{args.frames} frames at 30 fps, render seed {args.seed}.\n")
-    head = ["clip", "data", "frames", "mean mm: tracker", "local", "all 21 within: tracker", "local",
-            "instances within: tracker", "local", "worst joint (mean mm): tracker", "local"]
+    B = args.baseline
+    what = {"today": "today = the tracker before session 14 (`TODAY`: no flying-pixel rejection, no "
+                     "depth-joined following, no free-space term), same database",
+            "local": "local = `posedb=None`", "none": "no baseline"}[B]
+    print(f"Scores over the 21 body joints ({', '.join(BODY21)}); within = 100 mm. tracker = the "
+          f"shipped defaults with the shipped pose database; {what}. Size {args.size}, at most "
+          f"{args.frames} frames at 30 fps{'' if args.track_frames is None else f' (tracked: at most {args.track_frames})'}"
+          f", render seed {args.seed}.\n")
+    head = ["clip", "data", "frames", "mean mm: tracker", B, "all 21 within: tracker", B,
+            "instances within: tracker", B, "worst joint (mean mm): tracker", B]
     body = []
     for row in rows:
         clip = row["clip"]
@@ -202,15 +228,15 @@ def report(rows: list[dict], args) -> None:
             continue
         for sensor in args.sensors:
             r = row[sensor]
-            t, b = _cells(r["tracker"]), _cells(r["local"])
-            n = r["tracker"].get("frames", r["local"].get("frames", "-"))
+            t, b = _cells(r["tracker"]), _cells(r.get(B))
+            n = r["tracker"].get("frames", "-")
             body.append([name, f"Blender, {sensor}", n, t[0], b[0], t[1], b[1], t[2], b[2], t[3], b[3]])
         p = row.get("project")
         if p is not None:
             if "error" in p:
                 body.append([name, "core synth-sequence, kinect1", "error: " + p["error"]] + [""] * (len(head) - 3))
             else:
-                t, b = _cells(p["tracker"]), _cells(p["local"])
+                t, b = _cells(p["tracker"]), _cells(p.get(B))
                 n = p["tracker"].get("frames", "-")
                 body.append([name, "core synth-sequence, kinect1", n, t[0], b[0], t[1], b[1], t[2], b[2], t[3], b[3]])
     print(table(head, body))
@@ -234,13 +260,14 @@ def report(rows: list[dict], args) -> None:
         if "error" in row:
             continue
         cols, data = [], []
+        labels = ("tracker",) if B == "none" else ("tracker", B)
         for sensor in args.sensors:
-            for label in ("tracker", "local"):
+            for label in labels:
                 cols.append(f"{sensor} {label}")
                 data.append(row[sensor][label])
         p = row.get("project")
         if p is not None and "error" not in p:
-            for label in ("tracker", "local"):
+            for label in labels:
                 cols.append(f"core synth {label}")
                 data.append(p[label])
         print(f"{row['clip']} {CLIP_LABEL.get(row['clip'], '')}\n")
@@ -254,6 +281,10 @@ def main(argv=None) -> int:
     ap.add_argument("--clips", nargs="+", default=list(HELDOUT))
     ap.add_argument("--sensors", nargs="+", default=["kinect1", "tof"])
     ap.add_argument("--frames", type=int, default=150, help="at most this many frames per clip (30 fps)")
+    ap.add_argument("--track-frames", type=int, help="track at most this many of the rendered frames "
+                    "(a shorter loop over the same cache; --frames changes the renders)")
+    ap.add_argument("--baseline", choices=("today", "local", "none"), default="today",
+                    help="the second run per sequence: today's tracker (`TODAY`), local only, or none")
     ap.add_argument("--size", default="320x240")
     ap.add_argument("--cache", default=str(DEFAULT_CACHE), help="rendered sequences (kept and reused)")
     ap.add_argument("--seed", type=int, default=0, help="seed of the bodies, scenes and noise")

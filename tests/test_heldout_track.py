@@ -65,3 +65,98 @@ def test_flying_pixels_do_not_carry_the_followed_person_onto_the_wall():
     # (measured: the 99th percentile reaches the wall's 3.7 m): the failure this guards against
     far_old, _ = _follow(False)
     assert far_old.max() > 3.5
+
+
+def _free_space_case():
+    """A frame: a person's mask (a 20 x 60 px block at 3.0 m) in front of a wall at 4.0 m, no
+    reading (a hole) in a strip left of it, and vertices over each kind of pixel (model frame =
+    camera frame shifted)."""
+    from scipy.ndimage import distance_transform_edt
+
+    depth = np.full((240, 320), 4.0)
+    depth[:, 90:96] = 0.0                                   # a hole beside the person
+    depth[100:160, 100:120] = 3.0
+    mask = np.zeros_like(depth, bool)
+    mask[100:160, 100:120] = True
+    zimg = np.where(mask, depth, 0.0)
+    origin = np.array([60, 60])
+    dist, near = distance_transform_edt(~mask[60:200, 60:160], return_indices=True)
+    T = np.eye(4)
+    T[:3, 3] = [0.0, 0.0, 0.5]                              # camera from model
+    uv_z = [(110, 130, 2.9),       # on the person, 10 cm in front of its depth: back along the ray
+            (110, 130, 3.02),      # on the person, at its depth: stays
+            (140, 130, 3.0),       # over the wall 20 px right of the person: towards it
+            (92, 130, 3.0),        # over the hole: nothing known, stays
+            (150, 130, 4.1)]       # behind the wall: hidden, stays
+    Vc = np.array([[(u - CAM.cx) / CAM.fx * z, (v - CAM.cy) / CAM.fy * z, z] for u, v, z in uv_z])
+    V = Vc - T[:3, 3]
+    facing = np.ones(len(V), bool)
+    zo = zimg[[130] * 5, [110, 110, 140, 92, 150]]
+    gap = np.where(zo > 0, zo - Vc[:, 2], np.inf)
+    return V, facing, gap, T, depth, near, dist, origin
+
+
+def test_free_space_pushes_what_the_camera_sees_through_and_both_backends_agree():
+    import pytest
+
+    from core.track import kernels_numba, kernels_numpy
+
+    case = _free_space_case()
+    V, facing, gap, T, depth, near, dist, origin = case
+    rows, goal = kernels_numpy.NumpyKernels().free_space_targets(V, facing, gap, T, CAM, depth, near, dist, origin,
+                                                                 2.0, 0.05, 0.1)
+    assert rows.tolist() == [0, 2]
+    # the vertex in front of the person goes back by its 10 cm along its ray (the push's cap)
+    assert np.linalg.norm(goal[0] - V[0]) == pytest.approx(0.1, abs=1e-9)
+    assert (goal[0] + T[:3, 3])[2] == pytest.approx(3.0, abs=2e-3)
+    # the vertex over the wall goes left towards the person's edge (column 119), at its depth
+    g = goal[1] + T[:3, 3]
+    assert g[2] == pytest.approx(3.0, abs=1e-9)
+    assert g[0] < (V[2] + T[:3, 3])[0]
+    assert np.linalg.norm(goal[1] - V[2]) == pytest.approx(0.1, abs=1e-9)      # 21 px at 3 m > 0.1 m
+    if not kernels_numba.AVAILABLE:
+        pytest.skip("numba is not available")
+    rows_b, goal_b = kernels_numba.NumbaKernels().free_space_targets(V, facing, gap, T, CAM, depth, near, dist, origin,
+                                                                     2.0, 0.05, 0.1)
+    assert rows_b.tolist() == rows.tolist()
+    np.testing.assert_allclose(goal_b, goal, atol=1e-12)
+
+
+def test_free_space_targets_agree_between_the_backends_on_a_random_frame():
+    import pytest
+    from scipy.ndimage import distance_transform_edt
+
+    from core.track import kernels_numba, kernels_numpy
+
+    if not kernels_numba.AVAILABLE:
+        pytest.skip("numba is not available")
+    rng = np.random.default_rng(3)
+    depth = _scene(140, rng)
+    depth[rng.random(depth.shape) < 0.05] = 0.0                   # holes
+    mask = np.zeros(depth.shape, bool)
+    mask[60:180, 140:164] = True
+    zimg = np.where(mask, depth, 0.0)
+    dist, near = distance_transform_edt(~mask[20:220, 100:204], return_indices=True)
+    origin = np.array([100, 20])
+    T = np.eye(4)
+    T[:3, :3] = np.linalg.qr(rng.normal(size=(3, 3)))[0]
+    T[:3, :3] *= np.sign(np.linalg.det(T[:3, :3]))                # a rotation (det +1)
+    T[:3, 3] = [0.1, -0.2, 0.3]
+    # 2000 camera points round the figure, 2.6-4.2 m deep, then into the model frame
+    u, v = rng.uniform(80, 230, 2000), rng.uniform(0, 239, 2000)
+    z = rng.uniform(2.6, 4.2, 2000)
+    Vc = np.stack([(u - CAM.cx) / CAM.fx * z, (v - CAM.cy) / CAM.fy * z, z], axis=1)
+    V = (Vc - T[:3, 3]) @ T[:3, :3]
+    ui, vi = np.rint(u).astype(int), np.rint(v).astype(int)
+    zo = zimg[vi, ui]
+    gap = np.where(zo > 0, zo - z, np.inf)
+    facing = rng.random(2000) < 0.7
+    a = kernels_numpy.NumpyKernels().free_space_targets(V, facing, gap, T, CAM, depth, near, dist, origin, 2.0,
+                                                        0.05, 0.1)
+    b = kernels_numba.NumbaKernels().free_space_targets(V, facing, gap, T, CAM, depth, near, dist, origin, 2.0,
+                                                        0.05, 0.1)
+    front = np.isfinite(gap[a[0]])
+    # both kinds of push occur (measured: 24 in front of the figure, the rest over the wall)
+    assert front.sum() > 10 and (~front).sum() > 100
+    assert a[0].tolist() == b[0].tolist()
+    np.testing.assert_allclose(b[1], a[1], atol=1e-9)

@@ -72,6 +72,8 @@ class Segmentation:
     person_pixel_bbox (u0, v0, u1, v1) inclusive, or None; truncated: partly out of view, through
     the image sides in cut_sides ('left', 'right', 'top', 'bottom'). top_above_floor_m: height of
     the top of the person above the floor (its stature when the head is in view), or None.
+    depth: the whole frame's depth image (H, W) m the person was found in, when the caller keeps
+    it (a tracked sequence: what the camera sees past the person), else None.
     """
 
     points: np.ndarray
@@ -90,6 +92,7 @@ class Segmentation:
     distance_m: float = 0.0
     top_above_floor_m: float | None = None
     stats: dict = field(default_factory=dict)
+    depth: np.ndarray | None = None
 
 
 def segment_person(points: np.ndarray, valid: np.ndarray | None = None, camera: Camera | None = None,

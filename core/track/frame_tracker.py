@@ -40,6 +40,7 @@ _DEBUG = bool(__import__("os").environ.get("SCAN_TO_RIG_TRACK_DEBUG"))
 # Hands and toes are a few pixels at 320x240: their angles are held near neutral
 WEAK_BONES = ("LeftHand", "RightHand", "LeftToeBase", "RightToeBase")
 BEHIND = 0.06             # m: a vertex this far behind the person's depth at its pixel is hidden
+NEAR_MARGIN = 40          # px round the person's box where the free-space term knows the silhouette
 
 
 @dataclass
@@ -57,12 +58,30 @@ class FrameData:
     extrema: np.ndarray | None = None      # geodesic extrema (5, 3), model frame, when computed
     coarse: "FrameData | None" = None      # the first n of the (random) sample, for `screen`
     _tree: cKDTree | None = field(default=None, repr=False)
+    _nearest: tuple | None = field(default=None, repr=False)
 
     @property
     def tree(self) -> cKDTree:
         if self._tree is None:
             self._tree = cKDTree(self.points)
         return self._tree
+
+    @property
+    def nearest(self) -> tuple:
+        """(near (2, h, w) int, dist (h, w) px, origin (u0, v0)): per pixel of a window round the
+        person (its box grown by NEAR_MARGIN px), the nearest person pixel (v, u) relative to the
+        window and the distance to it (0 on the person): the free-space term's silhouette."""
+        if self._nearest is None:
+            from scipy.ndimage import distance_transform_edt
+
+            mask = self.seg.mask
+            H, W = mask.shape
+            u0, v0, u1, v1 = self.seg.person_pixel_bbox
+            a0, b0 = max(0, u0 - NEAR_MARGIN), max(0, v0 - NEAR_MARGIN)
+            a1, b1 = min(W, u1 + NEAR_MARGIN + 1), min(H, v1 + NEAR_MARGIN + 1)
+            dist, near = distance_transform_edt(~mask[b0:b1, a0:a1], return_indices=True)
+            self._nearest = near, dist, np.array([a0, b0])
+        return self._nearest
 
     def head(self, n: int) -> "FrameData":
         """The frame with only its first n sampled points (the sample is in random order, so
@@ -71,6 +90,7 @@ class FrameData:
             return self
         if self.coarse is None or len(self.coarse.points) != n:
             self.coarse = FrameData(self.points[:n], self.normals[:n], self.zimg, self.centroid, self.seg)
+            self.coarse._nearest = self._nearest
         return self.coarse
 
 
@@ -261,6 +281,22 @@ class Tracker:
                 stats = self.stats(V, N, vis, fac, d1, j1, d2, j2, gap, data, cap, limbs)
             if n < 20:
                 break
+            if s.free_space > 0 and data.seg is not None and data.seg.mask is not None \
+                    and getattr(data.seg, "depth", None) is not None:
+                # free space (Ganapathi et al. 2012, Wei et al. 2012): what the camera sees
+                # through cannot hold the body, so a vertex in front of the person's depth goes
+                # back along its ray and one over background towards the silhouette; a hidden
+                # arm has no depth to pull it, but it must not stick out where the camera sees
+                # the wall
+                rows, goal = kern.free_space_targets(V, facing, gap, st.cam_from_model, self.camera, data.seg.depth,
+                                                     *data.nearest,
+                                                     s.free_space_px, s.free_space_ahead, 0.1)
+                if len(rows):
+                    Hs, gs, _ = kern.normal_equations(k, fk, V, rows, goal, np.zeros_like(goal),
+                                                      np.full(len(rows), s.free_space / n), plane=0.0, point=1.0,
+                                                      jacobian=J)
+                    H += Hs
+                    g += gs
             if st.floor is not None:
                 # one-sided floor contact: soles below the floor are pushed up onto it (feet may
                 # lift); the sole kernel shares the skeleton, so the same fk serves

@@ -647,6 +647,52 @@ def graph_search(U, P, max_jump):
 _warm = False
 
 
+@_compiled
+def free_space_targets(V, facing, gap, T, fx, fy, cx, cy, depth, near, near_dist, origin, min_px, ahead, max_push):
+    """rows (K,) and targets (K, 3) of the free-space term, as
+    `core.track.kernels_numpy.free_space_targets` (the same arguments), one vertex at a time."""
+    n = V.shape[0]
+    h, w = near_dist.shape
+    Hh, Ww = depth.shape
+    rows = np.empty(n, np.int64)
+    out = np.empty((n, 3))
+    k = 0
+    for i in range(n):
+        if not facing[i]:
+            continue
+        x, y, zm = V[i, 0], V[i, 1], V[i, 2]
+        xc = T[0, 0] * x + T[0, 1] * y + T[0, 2] * zm + T[0, 3]
+        yc = T[1, 0] * x + T[1, 1] * y + T[1, 2] * zm + T[1, 3]
+        zc = T[2, 0] * x + T[2, 1] * y + T[2, 2] * zm + T[2, 3]
+        z = max(zc, 1e-6)
+        if np.isfinite(gap[i]):
+            if not gap[i] > ahead:
+                continue
+            f = (z + gap[i]) / z
+            tx, ty, tz = xc * f, yc * f, zc * f
+        else:
+            ui = min(max(int(np.rint(fx * xc / z + cx)), 0), Ww - 1)
+            vi = min(max(int(np.rint(fy * yc / z + cy)), 0), Hh - 1)
+            if not depth[vi, ui] > zc + ahead:
+                continue
+            u = min(max(ui - origin[0], 0), w - 1)
+            v = min(max(vi - origin[1], 0), h - 1)
+            if not near_dist[v, u] >= min_px:
+                continue
+            tx = (near[1, v, u] + origin[0] - cx) / fx * z
+            ty = (near[0, v, u] + origin[1] - cy) / fy * z
+            tz = zc
+        dx, dy, dz = tx - xc, ty - yc, tz - zc
+        length = np.sqrt(dx * dx + dy * dy + dz * dz)
+        sc = min(1.0, max_push / max(length, 1e-12))
+        px, py, pz = xc + sc * dx - T[0, 3], yc + sc * dy - T[1, 3], zc + sc * dz - T[2, 3]
+        rows[k] = i
+        for a in range(3):
+            out[k, a] = T[0, a] * px + T[1, a] * py + T[2, a] * pz
+        k += 1
+    return rows[:k], out[:k]
+
+
 def warm_up() -> float:
     """Compile (or load from numba's cache) every kernel with the argument types the tracker
     passes, on tiny inputs, so that no compilation lands inside a timed or interactive run;
@@ -702,6 +748,9 @@ def _compile_all() -> None:
     gn_update(np.eye(m), np.ones(m), np.zeros(m), np.ones(m), np.zeros(m), 0.0, -np.ones(D), np.ones(D), 0.35, 0.15)
     nbr, wt = pixel_neighbours(np.array([[0, 0], [1, 0]], i8), np.zeros((2, 3), f8), 0.1)
     graph_dijkstra(nbr, wt, 0, np.inf)
+    free_space_targets(V, facing, gap, np.eye(4), 1.0, 1.0, 1.0, 1.0, np.ones((3, 3)), np.zeros((2, 3, 3), i8),
+                       np.ones((3, 3)),
+                       np.zeros(2, i8), 2.0, 0.05, 0.1)
 
 
 class NumbaKernels:
@@ -778,3 +827,11 @@ class NumbaKernels:
         from .features import geodesic_extrema
 
         return geodesic_extrema(points, pixels, graph_search=graph_search)
+
+    def free_space_targets(self, V, facing, gap, cam_from_model, camera, depth, near, near_dist, origin, min_px,
+                           ahead, max_push):
+        return free_space_targets(V, facing, gap, np.ascontiguousarray(cam_from_model, dtype=np.float64),
+                                  float(camera.fx), float(camera.fy), float(camera.cx), float(camera.cy),
+                                  np.ascontiguousarray(depth, dtype=np.float64),
+                                  np.ascontiguousarray(near, dtype=np.int64), np.ascontiguousarray(near_dist),
+                                  np.asarray(origin, dtype=np.int64), float(min_px), float(ahead), float(max_push))

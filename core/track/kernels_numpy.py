@@ -21,6 +21,40 @@ from ..fit.segment import pixel_normals
 from .features import geodesic_extrema
 
 
+def free_space_targets(V, facing, gap, T, fx, fy, cx, cy, depth, near, near_dist, origin, min_px, ahead, max_push):
+    """Where the free-space term pushes posed vertices V (n, 3) (model frame, m) that the camera
+    sees through: (rows (K,) int into V, targets (K, 3) model frame). Only vertices `facing` the
+    camera (n,) bool count, with `gap` (n,) (observed minus vertex depth, inf where the pixel shows
+    no person; see `Kernels.visibility`), T (4, 4) camera from model, (fx, fy, cx, cy) the
+    intrinsics (px). In front of the person's depth by more than `ahead` m: back along the ray
+    onto that depth. Over pixels without the person whose reading in the frame's whole `depth`
+    (H, W) m lies behind the vertex by more than `ahead` (the camera sees past it; no reading, the
+    floor under a foot or a box in front tell nothing), `near_dist` (h, w) px or more from the
+    person: to the nearest person pixel `near` (2, h, w) (v, u) at the vertex's depth; both
+    tables cover the image window from pixel `origin` (u0, v0), pixels beyond it are clamped onto
+    it. Each push is at most `max_push` m long."""
+    Vc = V @ T[:3, :3].T + T[:3, 3]
+    z = np.maximum(Vc[:, 2], 1e-6)
+    h, w = near_dist.shape
+    H, W = depth.shape
+    ui = np.clip(np.rint(fx * Vc[:, 0] / z + cx).astype(np.int64), 0, W - 1)   # facing: inside already
+    vi = np.clip(np.rint(fy * Vc[:, 1] / z + cy).astype(np.int64), 0, H - 1)
+    u, v = np.clip(ui - origin[0], 0, w - 1), np.clip(vi - origin[1], 0, h - 1)
+    front = facing & np.isfinite(gap) & (gap > ahead)
+    out = facing & ~np.isfinite(gap) & (depth[vi, ui] > Vc[:, 2] + ahead) & (near_dist[v, u] >= min_px)
+    target = Vc.copy()
+    target[front] *= ((z[front] + gap[front]) / z[front])[:, None]
+    nu = near[1, v[out], u[out]] + origin[0]
+    nv = near[0, v[out], u[out]] + origin[1]
+    target[out, 0] = (nu - cx) / fx * z[out]
+    target[out, 1] = (nv - cy) / fy * z[out]
+    rows = np.flatnonzero(front | out)
+    d = target[rows] - Vc[rows]
+    length = np.sqrt((d * d).sum(axis=1))
+    d *= np.minimum(1.0, max_push / np.maximum(length, 1e-12))[:, None]
+    return rows, (Vc[rows] + d - T[:3, 3]) @ T[:3, :3]
+
+
 class NumpyKernels:
     """`core.track.kernels.Kernels` in numpy."""
 
@@ -203,3 +237,8 @@ class NumpyKernels:
 
     def geodesic_extrema(self, points, pixels) -> np.ndarray:
         return geodesic_extrema(points, pixels)
+
+    def free_space_targets(self, V, facing, gap, cam_from_model, camera, depth, near, near_dist, origin,
+                           min_px: float, ahead: float, max_push: float):
+        return free_space_targets(V, facing, gap, cam_from_model, camera.fx, camera.fy, camera.cx, camera.cy, depth,
+                                  near, near_dist, origin, min_px, ahead, max_push)

@@ -76,6 +76,13 @@ class TrackerSettings:
     the regions whose neighbouring depths agree (`core.fit.segment.follow_person`'s join_depth),
     not every pixel of the depth range that touches it.
 
+    Free space (`Tracker.icp`). free_space: the weight of the pull on a visible vertex the
+    camera sees through, relative to a data correspondence's (0: off): in front of the person's
+    depth by more than free_space_ahead (m) it goes back along its ray, over pixels
+    free_space_px (px) or more off the person's silhouette towards the nearest person pixel. Off
+    by default: on the held-out training renders it made the error worse (docs/experiments.md,
+    "Held-out tracking (session 14)").
+
     database_only: no local tracking, every frame from the database alone (the benchmark's
     second baseline). backend: the kernels, "numba" (compiled), "numpy" (the reference, the same
     results to rounding) or "auto" (numba when it can be imported)."""
@@ -120,6 +127,9 @@ class TrackerSettings:
     search_low: bool = True
     backend: str = "auto"
     reject_mixed: bool = True
+    free_space: float = 0.0
+    free_space_px: float = 2.0
+    free_space_ahead: float = 0.05
     follow_join_depth: bool = True
 
     def __post_init__(self):

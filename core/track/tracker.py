@@ -109,6 +109,7 @@ class _People:
                 except InputError as error:
                     self.seg = None
                     raise error if self.pixel is not None else first_error
+        seg.depth = depth                      # the whole frame: the free-space term's view past the person
         self.seg = seg
         # the person's median pixel: where the next frame looks for it when following fails
         self.pixel = int(np.median(seg.pixels[:, 0])), int(np.median(seg.pixels[:, 1]))
