@@ -742,27 +742,41 @@ def mixed_pixels(depth: np.ndarray, min_agree: int = MIXED_MIN, join_abs: float 
 
 def _depth_labels(D: np.ndarray, keep: np.ndarray, join_abs: float = MIXED_ABS,
                   join_rel: float = MIXED_REL) -> np.ndarray:
-    """Labels (h, w) int (0 where not kept, else 1..C) of the 8-connected regions of a depth crop
-    D (h, w) metres over `keep` (h, w) bool, neighbours joining when |dz| < max(join_abs,
-    join_rel * z) (the rule of `grid_components`), as `scipy.ndimage.label` numbers them."""
+    """Labels (h, w) int (0 where not kept, else 1..C) of the regions of a depth crop D (h, w)
+    metres over `keep` (h, w) bool whose 8-neighbours' depths agree (|dz| < max(join_abs,
+    join_rel * z), the rule of `grid_components`). Cheaply: the pixels with a disagreeing kept
+    neighbour (the regions' rims at depth edges) are left out, the rest labelled as an image, and
+    each rim pixel then takes the label of a neighbour it agrees with; rim pixels without one are
+    labelled among themselves. Two surfaces then join only through pixels that agree with both
+    sides, which a depth edge has not."""
+    from scipy import ndimage
+
     h, w = keep.shape
-    ids = np.arange(h * w).reshape(h, w)
-    rows, cols = [], []
-    for dv, du in ((0, 1), (1, 0), (1, 1), (1, -1)):
-        a = (slice(0, h - dv), slice(max(0, -du), w - max(0, du)))
-        b = (slice(dv, h), slice(max(0, du), w - max(0, -du)))
-        za, zb = D[a], D[b]
-        ok = keep[a] & keep[b] & (np.abs(za - zb) < np.maximum(join_abs, join_rel * np.minimum(za, zb)))
-        rows.append(ids[a][ok])
-        cols.append(ids[b][ok])
-    r, c = np.concatenate(rows), np.concatenate(cols)
-    g = sparse.csr_matrix((np.ones(len(r), dtype=np.int8), (r, c)), shape=(h * w, h * w))
-    _, lab = connected_components(g, directed=False)
-    out = np.zeros(h * w, dtype=np.int64)
-    kept = keep.ravel()
-    _, inv = np.unique(lab[kept], return_inverse=True)
-    out[kept] = inv.ravel() + 1
-    return out.reshape(h, w)
+    z = np.where(keep, D, np.nan)
+    pad = np.full((h + 2, w + 2), np.nan)
+    pad[1:-1, 1:-1] = z
+    tol = np.maximum(join_abs, join_rel * np.where(keep, D, 0.0))
+    shifts = [(dv, du) for dv in (-1, 0, 1) for du in (-1, 0, 1) if dv or du]
+    agree = []
+    rim = np.zeros((h, w), dtype=bool)
+    for dv, du in shifts:
+        nb = pad[1 + dv:1 + dv + h, 1 + du:1 + du + w]
+        diff = np.abs(nb - z)                                # nan where either has no reading
+        ok = diff < tol
+        agree.append(ok)
+        rim |= diff >= tol                                   # nan (no neighbour) compares False
+    lab, _ = ndimage.label(keep & ~rim, structure=np.ones((3, 3), bool))
+    lpad = np.zeros((h + 2, w + 2), dtype=lab.dtype)
+    lpad[1:-1, 1:-1] = lab
+    take = np.zeros_like(lab)
+    for (dv, du), ok in zip(shifts, agree):
+        take = np.maximum(take, np.where(ok, lpad[1 + dv:1 + dv + h, 1 + du:1 + du + w], 0))
+    out = np.where(keep & rim, take, lab)
+    # what is rim only (a hand or forearm 1-2 px wide in front of the thigh or trunk) forms
+    # regions of its own, apart from every surface it does not agree with
+    alone = keep & rim & (take == 0)
+    lab2, _ = ndimage.label(alone, structure=np.ones((3, 3), bool))
+    return np.where(alone & (lab2 > 0), lab2 + out.max(), out)
 
 
 def follow_person(depth: np.ndarray, camera: Camera, previous: Segmentation, *, margin_px: int = 12,

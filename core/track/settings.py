@@ -74,7 +74,11 @@ class TrackerSettings:
     time-of-flight sensor's flying pixels between the person and the wall) are dropped before the
     person is found and followed. follow_join_depth: the person followed from frame to frame is
     the regions whose neighbouring depths agree (`core.fit.segment.follow_person`'s join_depth),
-    not every pixel of the depth range that touches it.
+    not every pixel of the depth range that touches it: a wall within the depth range then
+    joins only through pixels that agree in depth with both, which flying pixels the rejection
+    missed rarely do. Off by default: on the training renders the rejection alone held the
+    person, and the joining lost hands held against the thighs in Kinect v1 frames (mean of 3
+    seeds on 75_17: 26 mm without it, 38 with it).
 
     Free space (`Tracker.icp`). free_space: the weight of the pull on a visible vertex the
     camera sees through, relative to a data correspondence's (0: off): in front of the person's
@@ -130,7 +134,7 @@ class TrackerSettings:
     free_space: float = 0.0
     free_space_px: float = 2.0
     free_space_ahead: float = 0.05
-    follow_join_depth: bool = True
+    follow_join_depth: bool = False
 
     def __post_init__(self):
         if self.backend not in BACKENDS:
