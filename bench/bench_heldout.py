@@ -139,6 +139,11 @@ def variants(posedb, args) -> list[tuple[str, object, dict]]:
     return out
 
 
+def tracked_sensors(args) -> list[str]:
+    """The sensor models tracked: --track-sensors (a subset of the rendered --sensors), else all."""
+    return [x for x in args.sensors if args.track_sensors is None or x in args.track_sensors]
+
+
 def run_heldout(model, posedb, clip: str, args, sampler) -> dict:
     from bench.heldout.render import render_clip
 
@@ -150,7 +155,7 @@ def run_heldout(model, posedb, clip: str, args, sampler) -> dict:
     shape, secs = personalize(model, out / "pair", load_intrinsics(out / "pair" / "intrinsics.json"))
     row["person"] = {"seconds": secs, "height_m": float(model.height(shape)),
                      "true_height_m": doc["body"]["height_m"]}
-    for sensor in args.sensors:
+    for sensor in tracked_sensors(args):
         folder = out / sensor
         seq = read_sequence(folder)
         truth = read_truth(folder)
@@ -226,7 +231,7 @@ def report(rows: list[dict], args) -> None:
         if "error" in row:
             body.append([name, "error: " + row["error"]] + [""] * (len(head) - 2))
             continue
-        for sensor in args.sensors:
+        for sensor in tracked_sensors(args):
             r = row[sensor]
             t, b = _cells(r["tracker"]), _cells(r.get(B))
             n = r["tracker"].get("frames", "-")
@@ -261,7 +266,7 @@ def report(rows: list[dict], args) -> None:
             continue
         cols, data = [], []
         labels = ("tracker",) if B == "none" else ("tracker", B)
-        for sensor in args.sensors:
+        for sensor in tracked_sensors(args):
             for label in labels:
                 cols.append(f"{sensor} {label}")
                 data.append(row[sensor][label])
@@ -283,6 +288,8 @@ def main(argv=None) -> int:
     ap.add_argument("--frames", type=int, default=150, help="at most this many frames per clip (30 fps)")
     ap.add_argument("--track-frames", type=int, help="track at most this many of the rendered frames "
                     "(a shorter loop over the same cache; --frames changes the renders)")
+    ap.add_argument("--track-sensors", nargs="+", help="track only these of the rendered --sensors "
+                    "(a cache keeps its renders only when --sensors matches it)")
     ap.add_argument("--baseline", choices=("today", "local", "none"), default="today",
                     help="the second run per sequence: today's tracker (`TODAY`), local only, or none")
     ap.add_argument("--size", default="320x240")
