@@ -160,3 +160,23 @@ def test_free_space_targets_agree_between_the_backends_on_a_random_frame():
     assert front.sum() > 10 and (~front).sum() > 100
     assert a[0].tolist() == b[0].tolist()
     np.testing.assert_allclose(b[1], a[1], atol=1e-9)
+
+
+def test_flying_pixels_are_dropped_only_for_a_sensor_that_has_them():
+    """reject_mixed=None (the default) decides on the first person found: a time-of-flight-like
+    frame (70 % of the edge pixels flying) turns the rejection on, the same frame without flying
+    pixels leaves it off (its sequence is tracked as before)."""
+    from types import SimpleNamespace
+
+    from core.track.tracker import _People
+
+    seq = SimpleNamespace(camera=CAM, path="synthetic")
+    decided = []
+    for flying in (0.7, 0.0):
+        depth = _scene(100, np.random.default_rng(1), flying=flying)
+        depth[180:, :] = 0.0                         # no floor: the figure stands in the air
+        people = _People(seq, 6.0, (110, 120), None)
+        seg = people.find(0, depth)
+        decided.append(people.reject_mixed)
+        assert np.percentile(seg.points[:, 2], 99) < 3.1
+    assert decided == [True, False]

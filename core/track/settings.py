@@ -72,7 +72,10 @@ class TrackerSettings:
     Segmentation of a sequence (`core.track.tracker.track_sequence`). reject_mixed: depth
     readings that agree with too few of their neighbours (`core.fit.segment.mixed_pixels`: a
     time-of-flight sensor's flying pixels between the person and the wall) are dropped before the
-    person is found and followed. follow_join_depth: the person followed from frame to frame is
+    person is found and followed; None (the default): only when those round the first person
+    found number over 5 % of its pixels (`core.track.tracker.MIXED_SHARE`), so a structured-light sequence is tracked
+    as before: there the rejection only changed which points were sampled, and the project's
+    synthetic walk of tests/test_track.py tracked worse (41 against 19 mm median). follow_join_depth: the person followed from frame to frame is
     the regions whose neighbouring depths agree (`core.fit.segment.follow_person`'s join_depth),
     not every pixel of the depth range that touches it: a wall within the depth range then
     joins only through pixels that agree in depth with both, which flying pixels the rejection
@@ -130,7 +133,7 @@ class TrackerSettings:
     relocalize_every: int = 3
     search_low: bool = True
     backend: str = "auto"
-    reject_mixed: bool = True
+    reject_mixed: bool | None = None
     free_space: float = 0.0
     free_space_px: float = 2.0
     free_space_ahead: float = 0.05

@@ -74,18 +74,29 @@ def track_sequence(model: BodyModel, shape, sequence, posedb: PoseDB | None = No
     return frames, tracker
 
 
+# Mixed pixels (`core.fit.segment.mixed_pixels`) within 2 px of the first person found, per
+# pixel of that person, above which a sequence's flying pixels are dropped when `reject_mixed` is
+# None. Measured on the first frames of bench/heldout's training renders: 16-21 % with
+# time-of-flight noise, 0.7-1.5 % with Kinect v1
+MIXED_SHARE = 0.05
+
+
 class _People:
     """The person in each frame of `sequence`: followed from the previous segmentation, else
     segmented from scratch (at the previous person's centre pixel, then anywhere)."""
 
-    def __init__(self, sequence, far: float, pixel, reject_mixed: bool = False, join_depth: bool = False):
+    def __init__(self, sequence, far: float, pixel, reject_mixed: bool | None = False, join_depth: bool = False):
         self.sequence, self.far, self.pixel = sequence, far, pixel
-        self.reject_mixed = reject_mixed       # drop flying pixels (`core.fit.segment.mixed_pixels`)
+        # drop flying pixels (`core.fit.segment.mixed_pixels`); None: decided on the first person
+        # found (`MIXED_SHARE`)
+        self.reject_mixed = reject_mixed
         self.join_depth = join_depth           # follow depth-joined regions only
         self.seg = None                        # the last segmentation (None: start afresh)
 
     def find(self, i: int, depth: np.ndarray):
         """The person in frame i (InputError when nobody is found); remembered for the next."""
+        from scipy.ndimage import binary_dilation
+
         from ..fit.segment import follow_person, mixed_pixels, segment_person
 
         cam = self.sequence.camera
@@ -109,6 +120,14 @@ class _People:
                 except InputError as error:
                     self.seg = None
                     raise error if self.pixel is not None else first_error
+            if self.reject_mixed is None and seg.mask is not None:
+                # the sensor decides: a time-of-flight camera's flying pixels are about a tenth of
+                # a person's pixels, structured light's silhouette noise a few in a thousand
+                # (counted round the person: the segmentation leaves most of them out already)
+                ring = binary_dilation(seg.mask, iterations=2)
+                self.reject_mixed = bool(mixed_pixels(depth)[ring].sum() > MIXED_SHARE * seg.mask.sum())
+                if self.reject_mixed:
+                    return self.find(i, depth)
         seg.depth = depth                      # the whole frame: the free-space term's view past the person
         self.seg = seg
         # the person's median pixel: where the next frame looks for it when following fails
