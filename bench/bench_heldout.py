@@ -33,7 +33,10 @@ Usage (from the repository root)::
 
     PYTHONPATH=. .venv/bin/python bench/bench_heldout.py [--clips 23_15 09_01] [--sensors kinect1 tof]
         [--frames 150] [--track-frames N] [--baseline today|local|none] [--cache /tmp/heldout-cache]
-        [--seed 0] [--no-project] [--json FILE]
+        [--seed 0] [--no-project] [--json FILE] [--speed N]
+
+``--speed N`` measures the forward pass instead (frames/s of CPU time, both kernel backends, the
+shipped tracker against the baseline, median of N runs) on the cached renders of ``--clips``.
 """
 from __future__ import annotations
 
@@ -199,6 +202,42 @@ def run_project(model, posedb, clip: str, args, sampler) -> dict:
     return row
 
 
+def run_speed(model, posedb, clip: str, args) -> list[list]:
+    """Forward-pass speed (`--speed N`): each tracked sensor's sequence of `clip` (from the cache,
+    rendered as it is) tracked forward only, N times per variant, interleaved; frames per second
+    of this process's CPU time (other jobs on the machine slow the wall clock, not this), median of
+    the N runs, and the ratio against the baseline's. Table rows."""
+    from core.track import kernels_numba
+
+    kernels_numba.warm_up()
+    out = Path(args.cache) / clip
+    shape, _ = personalize(model, out / "pair", load_intrinsics(out / "pair" / "intrinsics.json"))
+    rows = []
+    for sensor in tracked_sensors(args):
+        seq = read_sequence(out / sensor)
+        truth = read_truth(out / sensor)
+        order = [truth["bone_names"].index(n) for n in model.bone_names]
+        tj = truth["joints"][:, order]
+        a, b = in_view_window(tj, seq.camera, IN_VIEW)
+        b = b if args.track_frames is None else min(b, a + args.track_frames)
+        seq, tj = subsequence(seq, a, b), tj[a:b]
+        pixel = start_pixel(seq, tj[0, model.bone_index("Spine1")])
+        fps = {}
+        for _ in range(args.speed):
+            for label, db, opts in variants(posedb, args):
+                for backend in ("numba", "numpy"):
+                    t = time.process_time()
+                    frames, _ = track_sequence(model, shape, seq, posedb=db, pixel=pixel, backward=False,
+                                               backend=backend, **opts)
+                    fps.setdefault((label, backend), []).append(len(frames) / (time.process_time() - t))
+        for backend in ("numba", "numpy"):
+            med = {label: float(np.median(fps[(label, backend)])) for label, _, _ in variants(posedb, args)}
+            base = [v for k, v in med.items() if k != "tracker"]
+            rows.append([clip, sensor, backend, len(seq), f1(med["tracker"], 1),
+                         f1(base[0], 1) if base else "-", f"{med['tracker'] / base[0]:.2f}" if base else "-"])
+    return rows
+
+
 # --- report ------------------------------------------------------------------------------------
 
 def _cells(r: dict | None) -> list[str]:
@@ -298,6 +337,8 @@ def main(argv=None) -> int:
     ap.add_argument("--cmu", default=str(REPO.parent / "shared" / "data" / "cmu"))
     ap.add_argument("--project-body", type=int, default=300, help="held-out body of the project's renderer")
     ap.add_argument("--no-project", action="store_true", help="skip the project's renderer")
+    ap.add_argument("--speed", type=int, default=0, metavar="N",
+                    help="instead: the forward pass's speed, N runs per variant and backend (cached renders)")
     ap.add_argument("--json", help="write every number to this file")
     ap.add_argument("--verbose", action="store_true")
     args = ap.parse_args(argv)
@@ -310,6 +351,13 @@ def main(argv=None) -> int:
     model = load_model()
     posedb = load_posedb()
     sampler = BodySampler()
+    if args.speed:
+        srows = []
+        for clip in args.clips:
+            srows += run_speed(model, posedb, clip, args)
+        print(f"## Forward pass speed: frames/s of CPU time, median of {args.speed} runs\n")
+        print(table(["clip", "sensor", "backend", "frames", "tracker", args.baseline, "ratio"], srows))
+        return 0
     rows = []
     for clip in args.clips:
         try:
