@@ -121,8 +121,8 @@ class _People:
                     self.seg = None
                     raise error if self.pixel is not None else first_error
             if self.reject_mixed is None and seg.mask is not None:
-                # the sensor decides: a time-of-flight camera's flying pixels are about a tenth of
-                # a person's pixels, structured light's silhouette noise a few in a thousand
+                # the sensor decides: a time-of-flight camera's flying pixels round a person
+                # number a fifth of its pixels, structured light's silhouette noise about 1 %
                 # (counted round the person: the segmentation leaves most of them out already)
                 ring = binary_dilation(seg.mask, iterations=2)
                 self.reject_mixed = bool(mixed_pixels(depth)[ring].sum() > MIXED_SHARE * seg.mask.sum())
