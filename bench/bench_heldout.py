@@ -8,9 +8,10 @@ For every clip (``--clips``, default: the held-out clips of bench/heldout/README
    sensor model (``--sensors``: kinect1, tof) and a Kinect v1 front/back pair of the same body.
 2. The person is personalized from that pair with ``core.fit.personalize.personalize_depth`` (what
    ``python -m core personalize`` runs); the tracker never sees the true shape.
-3. Each sequence is tracked with today's defaults, ``track_sequence(model, shape, seq,
-   posedb=load_posedb())``, and by the local-only baseline (``posedb=None``: frame-to-frame
-   refinement from the previous pose, no pose database), in the same run. The first frame's
+3. Each sequence is tracked with the shipped defaults, ``track_sequence(model, shape, seq,
+   posedb=load_posedb())``, and in the same run by a baseline (``--baseline``): ``today``, the
+   tracker as it was before session 14 (``TODAY``: its additions switched off), or ``local``
+   (``posedb=None``: frame-to-frame refinement from the previous pose, no pose database). The first frame's
    person pixel is given (the depth pixel nearest the projected true Spine1 joint), as in
    bench_track.py. Only the longest run of frames with 90 % of the true joints in view is
    tracked: every frame, unless the clip's path is too long for any camera of the scene
@@ -31,7 +32,11 @@ many).
 Usage (from the repository root)::
 
     PYTHONPATH=. .venv/bin/python bench/bench_heldout.py [--clips 23_15 09_01] [--sensors kinect1 tof]
-        [--frames 150] [--cache /tmp/heldout-cache] [--seed 0] [--no-project] [--json FILE]
+        [--frames 150] [--track-frames N] [--baseline today|local|none] [--cache /tmp/heldout-cache]
+        [--seed 0] [--no-project] [--json FILE] [--speed N]
+
+``--speed N`` measures the forward pass instead (frames/s of CPU time, both kernel backends, the
+shipped tracker against the baseline, median of N runs) on the cached renders of ``--clips``.
 """
 from __future__ import annotations
 
@@ -59,6 +64,9 @@ from core.track.tracker import track_sequence  # noqa: E402
 CLIP_LABEL = {"131_01": "walk", "09_01": "run", "75_17": "sit", "131_03": "hop", "23_15": "jumping jacks",
               "74_06": "kick", "115_06": "pick-up"}
 PROJECT_TURN = {"09_01": 90.0}
+# today's tracker before session 14 (the baseline beside the shipped one): the same pose database,
+# the tracker's session-14 additions off
+TODAY = {"reject_mixed": False, "follow_join_depth": False, "free_space": 0.0}
 WITHIN_MM = 100.0
 IN_VIEW = 0.9
 DEFAULT_CACHE = Path("/tmp/heldout-cache")
@@ -83,9 +91,10 @@ def score(model, frames, true_joints: np.ndarray, n_frames: int) -> dict:
             "per_joint_mm": {n: float(e) for n, e in zip(BODY21, per_joint)}}
 
 
-def track_and_score(model, shape, seq, true_joints, posedb, pixel, label: str) -> dict:
-    """Track with today's defaults (posedb given or None), score; a run that raises at frame N is
-    scored on frames 0..N-1 tracked again (the row says where it broke)."""
+def track_and_score(model, shape, seq, true_joints, posedb, pixel, label: str, options=None) -> dict:
+    """Track with the shipped defaults (posedb given or None; `options`: TrackerSettings fields
+    changed), score; a run that raises at frame N is scored on frames 0..N-1 tracked again (the
+    row says where it broke)."""
     def progress(frac, msg):
         print(f"\r    {label}: {msg}   ", end="", file=sys.stderr, flush=True)
         return False
@@ -94,7 +103,8 @@ def track_and_score(model, shape, seq, true_joints, posedb, pixel, label: str) -
     t = time.perf_counter()
     while True:
         try:
-            frames, tracker = track_sequence(model, shape, run, posedb=posedb, pixel=pixel, progress=progress)
+            frames, tracker = track_sequence(model, shape, run, posedb=posedb, pixel=pixel, progress=progress,
+                                             **(options or {}))
             break
         except Exception as e:
             print(file=sys.stderr)
@@ -120,6 +130,23 @@ def personalize(model, folder: Path, camera: Camera) -> tuple[np.ndarray, float]
     return fit.shape, time.perf_counter() - t
 
 
+def variants(posedb, args) -> list[tuple[str, object, dict]]:
+    """(label, pose database, settings changed) of each tracker run per sequence: the shipped
+    tracker, then the baseline of `--baseline` (today: the tracker before session 14's changes,
+    `TODAY`; local: `posedb=None`)."""
+    out = [("tracker", posedb, {})]
+    if args.baseline == "today":
+        out.append(("today", posedb, TODAY))
+    elif args.baseline == "local":
+        out.append(("local", None, {}))
+    return out
+
+
+def tracked_sensors(args) -> list[str]:
+    """The sensor models tracked: --track-sensors (a subset of the rendered --sensors), else all."""
+    return [x for x in args.sensors if args.track_sensors is None or x in args.track_sensors]
+
+
 def run_heldout(model, posedb, clip: str, args, sampler) -> dict:
     from bench.heldout.render import render_clip
 
@@ -131,17 +158,18 @@ def run_heldout(model, posedb, clip: str, args, sampler) -> dict:
     shape, secs = personalize(model, out / "pair", load_intrinsics(out / "pair" / "intrinsics.json"))
     row["person"] = {"seconds": secs, "height_m": float(model.height(shape)),
                      "true_height_m": doc["body"]["height_m"]}
-    for sensor in args.sensors:
+    for sensor in tracked_sensors(args):
         folder = out / sensor
         seq = read_sequence(folder)
         truth = read_truth(folder)
         order = [truth["bone_names"].index(n) for n in model.bone_names]
         tj = truth["joints"][:, order]
         a, b = in_view_window(tj, seq.camera, IN_VIEW)
+        b = b if args.track_frames is None else min(b, a + args.track_frames)
         seq, tj = subsequence(seq, a, b), tj[a:b]
         pixel = start_pixel(seq, tj[0, model.bone_index("Spine1")])
-        row[sensor] = {label: track_and_score(model, shape, seq, tj, db, pixel, f"{clip} {sensor} {label}")
-                       for label, db in (("tracker", posedb), ("local", None))}
+        row[sensor] = {label: track_and_score(model, shape, seq, tj, db, pixel, f"{clip} {sensor} {label}", opts)
+                       for label, db, opts in variants(posedb, args)}
         row[sensor]["window"] = [a, b]
     return row
 
@@ -165,12 +193,49 @@ def run_project(model, posedb, clip: str, args, sampler) -> dict:
     truth = read_truth(seq_dir)
     tj = truth["joints"]
     a, b = in_view_window(tj, seq.camera, IN_VIEW)
+    b = b if args.track_frames is None else min(b, a + args.track_frames)
     seq, tj = subsequence(seq, a, b), tj[a:b]
     pixel = start_pixel(seq, tj[0, model.bone_index("Spine1")])
     row = {"body": key, "window": [a, b], "person_seconds": secs, "turn_deg": PROJECT_TURN.get(clip, 0.0)}
-    for label, db in (("tracker", posedb), ("local", None)):
-        row[label] = track_and_score(model, shape, seq, tj, db, pixel, f"{clip} project {label}")
+    for label, db, opts in variants(posedb, args):
+        row[label] = track_and_score(model, shape, seq, tj, db, pixel, f"{clip} project {label}", opts)
     return row
+
+
+def run_speed(model, posedb, clip: str, args) -> list[list]:
+    """Forward-pass speed (`--speed N`): each tracked sensor's sequence of `clip` (from the cache,
+    rendered as it is) tracked forward only, N times per variant, interleaved; frames per second
+    of this process's CPU time (other jobs on the machine slow the wall clock, not this), median of
+    the N runs, and the ratio against the baseline's. Table rows."""
+    from core.track import kernels_numba
+
+    kernels_numba.warm_up()
+    out = Path(args.cache) / clip
+    shape, _ = personalize(model, out / "pair", load_intrinsics(out / "pair" / "intrinsics.json"))
+    rows = []
+    for sensor in tracked_sensors(args):
+        seq = read_sequence(out / sensor)
+        truth = read_truth(out / sensor)
+        order = [truth["bone_names"].index(n) for n in model.bone_names]
+        tj = truth["joints"][:, order]
+        a, b = in_view_window(tj, seq.camera, IN_VIEW)
+        b = b if args.track_frames is None else min(b, a + args.track_frames)
+        seq, tj = subsequence(seq, a, b), tj[a:b]
+        pixel = start_pixel(seq, tj[0, model.bone_index("Spine1")])
+        fps = {}
+        for _ in range(args.speed):
+            for label, db, opts in variants(posedb, args):
+                for backend in ("numba", "numpy"):
+                    t = time.process_time()
+                    frames, _ = track_sequence(model, shape, seq, posedb=db, pixel=pixel, backward=False,
+                                               backend=backend, **opts)
+                    fps.setdefault((label, backend), []).append(len(frames) / (time.process_time() - t))
+        for backend in ("numba", "numpy"):
+            med = {label: float(np.median(fps[(label, backend)])) for label, _, _ in variants(posedb, args)}
+            base = [v for k, v in med.items() if k != "tracker"]
+            rows.append([clip, sensor, backend, len(seq), f1(med["tracker"], 1),
+                         f1(base[0], 1) if base else "-", f"{med['tracker'] / base[0]:.2f}" if base else "-"])
+    return rows
 
 
 # --- report ------------------------------------------------------------------------------------
@@ -188,11 +253,16 @@ def _cells(r: dict | None) -> list[str]:
 
 def report(rows: list[dict], args) -> None:
     print("## Held-out evaluation (Blender renders) and the project's renderer\n")
-    print(f"Scores over the 21 body joints ({', '.join(BODY21)}); within = 100 mm. tracker = today's "
-          f"defaults with the shipped pose database; local = `posedb=None`. Size {args.size}, at most "
-          f"{args.frames} frames at 30 fps, render seed {args.seed}.\n")
-    head = ["clip", "data", "frames", "mean mm: tracker", "local", "all 21 within: tracker", "local",
-            "instances within: tracker", "local", "worst joint (mean mm): tracker", "local"]
+    B = args.baseline
+    what = {"today": "today = the tracker before session 14 (`TODAY`: no flying-pixel rejection, no "
+                     "depth-joined following, no free-space term), same database",
+            "local": "local = `posedb=None`", "none": "no baseline"}[B]
+    print(f"Scores over the 21 body joints ({', '.join(BODY21)}); within = 100 mm. tracker = the "
+          f"shipped defaults with the shipped pose database; {what}. Size {args.size}, at most "
+          f"{args.frames} frames at 30 fps{'' if args.track_frames is None else f' (tracked: at most {args.track_frames})'}"
+          f", render seed {args.seed}.\n")
+    head = ["clip", "data", "frames", "mean mm: tracker", B, "all 21 within: tracker", B,
+            "instances within: tracker", B, "worst joint (mean mm): tracker", B]
     body = []
     for row in rows:
         clip = row["clip"]
@@ -200,17 +270,17 @@ def report(rows: list[dict], args) -> None:
         if "error" in row:
             body.append([name, "error: " + row["error"]] + [""] * (len(head) - 2))
             continue
-        for sensor in args.sensors:
+        for sensor in tracked_sensors(args):
             r = row[sensor]
-            t, b = _cells(r["tracker"]), _cells(r["local"])
-            n = r["tracker"].get("frames", r["local"].get("frames", "-"))
+            t, b = _cells(r["tracker"]), _cells(r.get(B))
+            n = r["tracker"].get("frames", "-")
             body.append([name, f"Blender, {sensor}", n, t[0], b[0], t[1], b[1], t[2], b[2], t[3], b[3]])
         p = row.get("project")
         if p is not None:
             if "error" in p:
                 body.append([name, "core synth-sequence, kinect1", "error: " + p["error"]] + [""] * (len(head) - 3))
             else:
-                t, b = _cells(p["tracker"]), _cells(p["local"])
+                t, b = _cells(p["tracker"]), _cells(p.get(B))
                 n = p["tracker"].get("frames", "-")
                 body.append([name, "core synth-sequence, kinect1", n, t[0], b[0], t[1], b[1], t[2], b[2], t[3], b[3]])
     print(table(head, body))
@@ -234,13 +304,14 @@ def report(rows: list[dict], args) -> None:
         if "error" in row:
             continue
         cols, data = [], []
-        for sensor in args.sensors:
-            for label in ("tracker", "local"):
+        labels = ("tracker",) if B == "none" else ("tracker", B)
+        for sensor in tracked_sensors(args):
+            for label in labels:
                 cols.append(f"{sensor} {label}")
                 data.append(row[sensor][label])
         p = row.get("project")
         if p is not None and "error" not in p:
-            for label in ("tracker", "local"):
+            for label in labels:
                 cols.append(f"core synth {label}")
                 data.append(p[label])
         print(f"{row['clip']} {CLIP_LABEL.get(row['clip'], '')}\n")
@@ -254,12 +325,20 @@ def main(argv=None) -> int:
     ap.add_argument("--clips", nargs="+", default=list(HELDOUT))
     ap.add_argument("--sensors", nargs="+", default=["kinect1", "tof"])
     ap.add_argument("--frames", type=int, default=150, help="at most this many frames per clip (30 fps)")
+    ap.add_argument("--track-frames", type=int, help="track at most this many of the rendered frames "
+                    "(a shorter loop over the same cache; --frames changes the renders)")
+    ap.add_argument("--track-sensors", nargs="+", help="track only these of the rendered --sensors "
+                    "(a cache keeps its renders only when --sensors matches it)")
+    ap.add_argument("--baseline", choices=("today", "local", "none"), default="today",
+                    help="the second run per sequence: today's tracker (`TODAY`), local only, or none")
     ap.add_argument("--size", default="320x240")
     ap.add_argument("--cache", default=str(DEFAULT_CACHE), help="rendered sequences (kept and reused)")
     ap.add_argument("--seed", type=int, default=0, help="seed of the bodies, scenes and noise")
     ap.add_argument("--cmu", default=str(REPO.parent / "shared" / "data" / "cmu"))
     ap.add_argument("--project-body", type=int, default=300, help="held-out body of the project's renderer")
     ap.add_argument("--no-project", action="store_true", help="skip the project's renderer")
+    ap.add_argument("--speed", type=int, default=0, metavar="N",
+                    help="instead: the forward pass's speed, N runs per variant and backend (cached renders)")
     ap.add_argument("--json", help="write every number to this file")
     ap.add_argument("--verbose", action="store_true")
     args = ap.parse_args(argv)
@@ -272,6 +351,13 @@ def main(argv=None) -> int:
     model = load_model()
     posedb = load_posedb()
     sampler = BodySampler()
+    if args.speed:
+        srows = []
+        for clip in args.clips:
+            srows += run_speed(model, posedb, clip, args)
+        print(f"## Forward pass speed: frames/s of CPU time, median of {args.speed} runs\n")
+        print(table(["clip", "sensor", "backend", "frames", "tracker", args.baseline, "ratio"], srows))
+        return 0
     rows = []
     for clip in args.clips:
         try:

@@ -74,6 +74,8 @@ class Segmentation:
     person_pixel_bbox (u0, v0, u1, v1) inclusive, or None; truncated: partly out of view, through
     the image sides in cut_sides ('left', 'right', 'top', 'bottom'). top_above_floor_m: height of
     the top of the person above the floor (its stature when the head is in view), or None.
+    depth: the whole frame's depth image (H, W) m the person was found in, when the caller keeps
+    it (a tracked sequence: what the camera sees past the person), else None.
     """
 
     points: np.ndarray
@@ -92,6 +94,7 @@ class Segmentation:
     distance_m: float = 0.0
     top_above_floor_m: float | None = None
     stats: dict = field(default_factory=dict)
+    depth: np.ndarray | None = None
 
 
 def segment_person(points: np.ndarray, valid: np.ndarray | None = None, camera: Camera | None = None,
@@ -727,9 +730,83 @@ def grid_normals_fast(C: np.ndarray, mask: np.ndarray, jump: float = 0.05) -> np
     return N
 
 
+# A pixel joins a neighbour whose depth is within max(MIXED_ABS, MIXED_REL * z) m of its own; one
+# that joins fewer than MIXED_MIN of its 8 neighbours is a mixed ("flying") pixel
+MIXED_ABS = 0.04
+MIXED_REL = 0.02
+MIXED_MIN = 3
+
+
+def mixed_pixels(depth: np.ndarray, min_agree: int = MIXED_MIN, join_abs: float = MIXED_ABS,
+                 join_rel: float = MIXED_REL) -> np.ndarray:
+    """(H, W) bool: the readings of a depth image (H, W) metres (0 = none) that agree with fewer
+    than `min_agree` of their 8 neighbours and lie behind one of them, a neighbour agreeing when
+    it has a reading within max(join_abs, join_rel * z) m (and lying behind when it is nearer than
+    that). A time-of-flight pixel on a depth edge integrates both surfaces and reads a depth
+    between them: it agrees with neither side and the nearer surface is beside it, while a true
+    surface pixel, even on a silhouette or a 3-pixel-wide forearm, agrees with at least 3
+    neighbours on its own surface, and a small blob in front (a hand a few pixels wide, with
+    structured light's holes beside it) has nothing nearer beside it. The join rule is the segmentation's (`grid_components`), so Kinect v1's quantization
+    steps (about 5 cm at 4 m) are no edge."""
+    z = np.asarray(depth, dtype=np.float64)
+    H, W = z.shape
+    pad = np.zeros((H + 2, W + 2))
+    pad[1:-1, 1:-1] = z
+    tol = np.maximum(join_abs, join_rel * z)
+    agree = np.zeros((H, W), dtype=np.int8)
+    behind = np.zeros((H, W), dtype=bool)
+    for dv in (-1, 0, 1):
+        for du in (-1, 0, 1):
+            if dv or du:
+                nb = pad[1 + dv:1 + dv + H, 1 + du:1 + du + W]
+                agree += (nb > 0) & (np.abs(nb - z) < tol)
+                behind |= (nb > 0) & (nb < z - tol)
+    return (z > 0) & (agree < min_agree) & behind
+
+
+def _depth_labels(D: np.ndarray, keep: np.ndarray, join_abs: float = MIXED_ABS,
+                  join_rel: float = MIXED_REL) -> np.ndarray:
+    """Labels (h, w) int (0 where not kept, else 1..C) of the regions of a depth crop D (h, w)
+    metres over `keep` (h, w) bool whose 8-neighbours' depths agree (|dz| < max(join_abs,
+    join_rel * z), the rule of `grid_components`). Cheaply: the pixels with a disagreeing kept
+    neighbour (the regions' rims at depth edges) are left out, the rest labelled as an image, and
+    each rim pixel then takes the label of a neighbour it agrees with; rim pixels without one are
+    labelled among themselves. Two surfaces then join only through pixels that agree with both
+    sides, which a depth edge has not."""
+    from scipy import ndimage
+
+    h, w = keep.shape
+    z = np.where(keep, D, np.nan)
+    pad = np.full((h + 2, w + 2), np.nan)
+    pad[1:-1, 1:-1] = z
+    tol = np.maximum(join_abs, join_rel * np.where(keep, D, 0.0))
+    shifts = [(dv, du) for dv in (-1, 0, 1) for du in (-1, 0, 1) if dv or du]
+    agree = []
+    rim = np.zeros((h, w), dtype=bool)
+    for dv, du in shifts:
+        nb = pad[1 + dv:1 + dv + h, 1 + du:1 + du + w]
+        diff = np.abs(nb - z)                                # nan where either has no reading
+        ok = diff < tol
+        agree.append(ok)
+        rim |= diff >= tol                                   # nan (no neighbour) compares False
+    lab, _ = ndimage.label(keep & ~rim, structure=np.ones((3, 3), bool))
+    lpad = np.zeros((h + 2, w + 2), dtype=lab.dtype)
+    lpad[1:-1, 1:-1] = lab
+    take = np.zeros_like(lab)
+    for (dv, du), ok in zip(shifts, agree):
+        take = np.maximum(take, np.where(ok, lpad[1 + dv:1 + dv + h, 1 + du:1 + du + w], 0))
+    out = np.where(keep & rim, take, lab)
+    # what is rim only (a hand or forearm 1-2 px wide in front of the thigh or trunk) forms
+    # regions of its own, apart from every surface it does not agree with
+    alone = keep & rim & (take == 0)
+    lab2, _ = ndimage.label(alone, structure=np.ones((3, 3), bool))
+    return np.where(alone & (lab2 > 0), lab2 + out.max(), out)
+
+
 def follow_person(depth: np.ndarray, camera: Camera, previous: Segmentation, *, margin_px: int = 12,
                   margin_frac: float = 0.25, depth_margin: float = 0.5, floor_tol: float = 0.025,
-                  min_share: float = 0.3, min_overlap: float = 0.1, normals: bool = True) -> Segmentation | None:
+                  min_share: float = 0.3, min_overlap: float = 0.1, normals: bool = True,
+                  reject_mixed: bool = False, join_depth: bool = False) -> Segmentation | None:
     """The person of `previous` (a grid segmentation of the frame before, same static camera) in
     the next depth image (H, W) metres, cheaply; None when it cannot be followed this way (the
     caller then segments the frame from scratch with `segment_person`).
@@ -743,7 +820,12 @@ def follow_person(depth: np.ndarray, camera: Camera, previous: Segmentation, *, 
     legs from the upper body. None when the kept pixels are fewer than min_share of the previous
     person's points (the person left the box or was occluded: look again from scratch).
     normals=False leaves the normals zero (a caller that needs them at a few pixels only computes
-    those itself: see `pixel_normals`)."""
+    those itself: see `pixel_normals`). reject_mixed: readings that agree with too few of their
+    neighbours (`mixed_pixels`: a time-of-flight sensor's flying pixels) are dropped first; else
+    they bridge the person and the wall behind, and the depth range followed grows onto it.
+    join_depth: neighbours join a region only when their depths agree as in `grid_components`
+    (else any two neighbours in the depth range join): a wall turned towards the camera enters
+    the depth range beside the person, and touches it in the image."""
     from scipy import ndimage
 
     if previous.mask is None or previous.person_pixel_bbox is None or not len(previous.points):
@@ -754,6 +836,8 @@ def follow_person(depth: np.ndarray, camera: Camera, previous: Segmentation, *, 
     mv = max(margin_px, int(margin_frac * (v1 - v0 + 1)))
     a0, b0, a1, b1 = max(0, u0 - mu), max(0, v0 - mv), min(W, u1 + mu + 1), min(H, v1 + mv + 1)
     D = depth[b0:b1, a0:a1]
+    if reject_mixed:
+        D = np.where(mixed_pixels(D), 0.0, D)
     zlo, zhi = np.percentile(previous.points[::7, 2], [1, 99])      # a subsample is plenty
     band = (D >= max(1e-6, zlo - depth_margin)) & (D <= zhi + depth_margin)
     uu = (np.arange(a0, a1) - camera.cx) / camera.fx
@@ -763,7 +847,11 @@ def follow_person(depth: np.ndarray, camera: Camera, previous: Segmentation, *, 
         # height above the floor, a x + b y + c z + d with (x, y) = (uu, vv) z: no point grid
         fa, fb, fc, fd = (float(x) for x in floor)
         band &= (fa * uu[None, :] + fb * vv[:, None] + fc) * D + fd >= floor_tol
-    lab, n = ndimage.label(band, structure=np.ones((3, 3), bool))
+    if join_depth:
+        lab = _depth_labels(D, band)
+        n = int(lab.max())
+    else:
+        lab, n = ndimage.label(band, structure=np.ones((3, 3), bool))
     if n == 0:
         return None
     size = np.bincount(lab.ravel(), minlength=n + 1)

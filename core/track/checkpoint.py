@@ -277,6 +277,8 @@ class Checkpoint:
                 "at": int(at), "frames": _frames_value(w, frames),
                 "state": _dataclass_value(w, "state", tracker.state),
                 "seg": _dataclass_value(w, "seg", people.seg), "pixel": w.value("pixel", people.pixel),
+                # decided on the first person found when the settings leave it to the data (None)
+                "reject_mixed": people.reject_mixed,
                 "later": w.value("later", later), "before": w.value("before", before),
                 "backward_seconds": float(seconds)}
         w.arrays["meta"] = np.array(json.dumps(meta))
@@ -300,4 +302,5 @@ class Checkpoint:
         for k, v in state.items():
             setattr(tracker.state, k, v)
         people.seg, people.pixel = seg, pixel
+        people.reject_mixed = meta.get("reject_mixed", people.reject_mixed)
         return Resume(meta["phase"], int(meta["at"]), frames, later, before, float(meta["backward_seconds"]))

@@ -69,6 +69,27 @@ class TrackerSettings:
     local fits (None: local_iterations); revisit_refine: the frame's own forward pose is refined
     too and the better fit kept.
 
+    Segmentation of a sequence (`core.track.tracker.track_sequence`). reject_mixed: depth
+    readings that agree with too few of their neighbours (`core.fit.segment.mixed_pixels`: a
+    time-of-flight sensor's flying pixels between the person and the wall) are dropped before the
+    person is found and followed; None (the default): only when those round the first person
+    found number over 5 % of its pixels (`core.track.tracker.MIXED_SHARE`), so a structured-light sequence is tracked
+    as before: there the rejection only changed which points were sampled, and the project's
+    synthetic walk of tests/test_track.py tracked worse (41 against 19 mm median). follow_join_depth: the person followed from frame to frame is
+    the regions whose neighbouring depths agree (`core.fit.segment.follow_person`'s join_depth),
+    not every pixel of the depth range that touches it: a wall within the depth range then
+    joins only through pixels that agree in depth with both, which flying pixels the rejection
+    missed rarely do. Off by default: on the training renders the rejection alone held the
+    person, and the joining lost hands held against the thighs in Kinect v1 frames (mean of 3
+    seeds on 75_17: 26 mm without it, 38 with it).
+
+    Free space (`Tracker.icp`). free_space: the weight of the pull on a visible vertex the
+    camera sees through, relative to a data correspondence's (0: off): in front of the person's
+    depth by more than free_space_ahead (m) it goes back along its ray, over pixels
+    free_space_px (px) or more off the person's silhouette towards the nearest person pixel. Off
+    by default: on the held-out training renders it made the error worse (docs/experiments.md,
+    "Held-out tracking (session 14)").
+
     database_only: no local tracking, every frame from the database alone (the benchmark's
     second baseline). backend: the kernels, "numba" (compiled), "numpy" (the reference, the same
     results to rounding) or "auto" (numba when it can be imported)."""
@@ -112,6 +133,11 @@ class TrackerSettings:
     relocalize_every: int = 3
     search_low: bool = True
     backend: str = "auto"
+    reject_mixed: bool | None = None
+    free_space: float = 0.0
+    free_space_px: float = 2.0
+    free_space_ahead: float = 0.05
+    follow_join_depth: bool = False
 
     def __post_init__(self):
         if self.backend not in BACKENDS:

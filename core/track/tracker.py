@@ -72,7 +72,7 @@ def track_sequence(model: BodyModel, shape, sequence, posedb: PoseDB | None = No
     tracker = Tracker(model, np.asarray(shape, float), sequence.camera, posedb, **options)
     backward = backward and not tracker.settings.database_only
     share = 0.75 if backward else 1.0          # of the progress bar, the forward pass's
-    people = _People(sequence, far, pixel)
+    people = _People(sequence, far, pixel, tracker.settings.reject_mixed, tracker.settings.follow_join_depth)
     resume = checkpoint.start(tracker, people) if checkpoint is not None else None
     if resume is None or resume.phase == "forward":
         frames, stopped = _forward_pass(tracker, sequence, people, progress, share, checkpoint, resume)
@@ -98,23 +98,40 @@ class FrameProgress(str):
         return str(self), self.stage, self.done, self.total
 
 
+# Mixed pixels (`core.fit.segment.mixed_pixels`) within 2 px of the first person found, per
+# pixel of that person, above which a sequence's flying pixels are dropped when `reject_mixed` is
+# None. Measured on the first frames of bench/heldout's training renders: 16-21 % with
+# time-of-flight noise, 0.7-1.5 % with Kinect v1
+MIXED_SHARE = 0.05
+
+
 class _People:
     """The person in each frame of `sequence`: followed from the previous segmentation, else
     segmented from scratch (at the previous person's centre pixel, then anywhere)."""
 
-    def __init__(self, sequence, far: float, pixel):
+    def __init__(self, sequence, far: float, pixel, reject_mixed: bool | None = False, join_depth: bool = False):
         self.sequence, self.far, self.pixel = sequence, far, pixel
+        # drop flying pixels (`core.fit.segment.mixed_pixels`); None: decided on the first person
+        # found (`MIXED_SHARE`)
+        self.reject_mixed = reject_mixed
+        self.join_depth = join_depth           # follow depth-joined regions only
         self.seg = None                        # the last segmentation (None: start afresh)
 
     def find(self, i: int, depth: np.ndarray):
         """The person in frame i (InputError when nobody is found); remembered for the next."""
-        from ..fit.segment import follow_person, segment_person
+        from scipy.ndimage import binary_dilation
+
+        from ..fit.segment import follow_person, mixed_pixels, segment_person
 
         cam = self.sequence.camera
         # after the first frame the person is followed cheaply inside its previous box (the
         # camera is static); from scratch only when that fails
-        seg = follow_person(depth, cam, self.seg, normals=False) if self.seg is not None else None
+        seg = follow_person(depth, cam, self.seg, normals=False, reject_mixed=self.reject_mixed,
+                            join_depth=self.join_depth) \
+            if self.seg is not None else None
         if seg is None:
+            if self.reject_mixed:
+                depth = np.where(mixed_pixels(depth), 0.0, depth)
             points, valid, source = cam.unproject(depth), depth > 0, f"{self.sequence.path} (frame {i})"
             try:
                 seg = segment_person(points, valid, cam, pixel=self.pixel, far=self.far, source=source)
@@ -127,6 +144,15 @@ class _People:
                 except InputError as error:
                     self.seg = None
                     raise error if self.pixel is not None else first_error
+            if self.reject_mixed is None and seg.mask is not None:
+                # the sensor decides: a time-of-flight camera's flying pixels round a person
+                # number a fifth of its pixels, structured light's silhouette noise about 1 %
+                # (counted round the person: the segmentation leaves most of them out already)
+                ring = binary_dilation(seg.mask, iterations=2)
+                self.reject_mixed = bool(mixed_pixels(depth)[ring].sum() > MIXED_SHARE * seg.mask.sum())
+                if self.reject_mixed:
+                    return self.find(i, depth)
+        seg.depth = depth                      # the whole frame: the free-space term's view past the person
         self.seg = seg
         # the person's median pixel: where the next frame looks for it when following fails
         self.pixel = int(np.median(seg.pixels[:, 0])), int(np.median(seg.pixels[:, 1]))
