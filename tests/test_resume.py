@@ -192,3 +192,33 @@ def test_a_run_that_finds_nobody_leaves_no_checkpoint_behind(inputs, tmp_path):
             pytest.raises(InputError, match="no frame could be tracked"):
         track_job(TrackRequest(sequence=seq, person=inputs[1], out=out), checkpoint_every=2)
     assert not out.exists()
+
+
+def test_the_flying_pixel_decision_comes_back_with_the_checkpoint(tmp_path):
+    """`reject_mixed` left to the data (None) is decided on the first person found; a resumed run
+    must go on with that decision, not decide again on a later frame."""
+    import dataclasses
+    from types import SimpleNamespace
+
+    from core.track.checkpoint import Checkpoint
+
+    @dataclasses.dataclass
+    class State:
+        pose: np.ndarray
+
+    def run(reject_mixed):
+        tracker = SimpleNamespace(state=State(np.zeros(3)), settings="settings", kernels=SimpleNamespace(name="numpy"))
+        people = SimpleNamespace(seg=None, pixel=None, reject_mixed=reject_mixed)
+        return tracker, people
+
+    path = tmp_path / CHECKPOINT_NAME
+    cp = Checkpoint(path, {"run": 1}, every=1)
+    tracker, people = run(None)
+    assert cp.start(tracker, people) is None
+    people.reject_mixed = True                       # decided on the first frame
+    cp.forward(tracker, people, 1, [])
+    tracker2, people2 = run(None)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", CheckpointWarning)
+        resume = Checkpoint(path, {"run": 1}, every=1).start(tracker2, people2)
+    assert resume is not None and resume.at == 1 and people2.reject_mixed is True
