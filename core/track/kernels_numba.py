@@ -719,7 +719,7 @@ def warm_up() -> float:
         AVAILABLE = False
         UNAVAILABLE_REASON = f"the compiled kernels failed to compile ({type(e).__name__}: {e})"
         warnings.warn(f"the compiled tracker kernels are unavailable ({type(e).__name__}: {e}); "
-                      f"tracking with the numpy kernels (same results, about a third of the speed)", RuntimeWarning)
+                      f"tracking with the numpy kernels (same results, about a quarter of the speed)", RuntimeWarning)
         return time.perf_counter() - t0
     _warm = True
     return time.perf_counter() - t0
