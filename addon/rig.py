@@ -137,19 +137,24 @@ def init_sliders(arm_obj, model, shape) -> None:
 
 # --- building ------------------------------------------------------------------------------------
 
+def _new_bones(obj: bpy.types.Object, names, parents, rest: posing.RestBones, context) -> None:
+    """Bones `names` in the empty armature of `obj` at `rest`, parented by `parents` (B,) (-1: a
+    root), not connected, deforming."""
+    with edit_bones_of(obj, context) as ebs:
+        bones = [ebs.new(n) for n in names]        # one call per bone, not per vertex
+        write_rest_bones(ebs, rest)
+        for b, eb in enumerate(bones):
+            p = int(parents[b])
+            eb.parent = bones[p] if p >= 0 else None
+            eb.use_connect = False
+            eb.use_deform = True
+
+
 def _add_bones(obj: bpy.types.Object, model, shape, context) -> None:
     """The model's bones in the empty armature of `obj`: at the person's joints, the model's rest
     frames, parented as the model's chain, not connected, deforming; rotation modes as posing.py
     maps the pose vector."""
-    rest = posing.rest_bones(model, shape)
-    with edit_bones_of(obj, context) as ebs:
-        bones = [ebs.new(n) for n in model.bone_names]      # one per bone: 31 calls, not per vertex
-        write_rest_bones(ebs, rest)
-        for b, eb in enumerate(bones):
-            p = int(model.parents[b])
-            eb.parent = bones[p] if p >= 0 else None
-            eb.use_connect = False
-            eb.use_deform = True
+    _new_bones(obj, model.bone_names, model.parents, posing.rest_bones(model, shape), context)
     root = posing.root_index(model)
     for b, pb in enumerate(obj.pose.bones):
         pb.rotation_mode = posing.ROOT_ROTATION_MODE if b == root else posing.BONE_ROTATION_MODE
@@ -162,14 +167,7 @@ def _add_rig_bones(obj: bpy.types.Object, out_rig, model, shape, context) -> Non
     heads, tails = out_rig.joints(model, shape)
     rest = posing.RestBones(heads=heads, tails=tails, rolls=np.asarray(out_rig.roll),
                             frames=out_rig.frames(heads, tails))
-    with edit_bones_of(obj, context) as ebs:
-        bones = [ebs.new(n) for n in out_rig.bone_names]   # one call per bone, not per vertex
-        write_rest_bones(ebs, rest)
-        for b, eb in enumerate(bones):
-            p = int(out_rig.parents[b])
-            eb.parent = bones[p] if p >= 0 else None
-            eb.use_connect = False
-            eb.use_deform = True
+    _new_bones(obj, out_rig.bone_names, out_rig.parents, rest, context)
     for pb in obj.pose.bones:
         pb.rotation_mode = "QUATERNION"
 
