@@ -252,29 +252,23 @@ def cmd_personalize(args) -> dict:
 def _view_points(person, person_path: Path, view: str, model_from_cam) -> "np.ndarray":
     """The person's depth points of `view` (N, 3) in the model frame: the depth image or point
     cloud named in person.json, segmented again (no fit)."""
-    from ..core.io.camera import Camera, load_intrinsics, transform
+    from ..core.io.camera import transform
     from ..core.errors import InputError
     from ..core.fit.segment import segment_person
-    from ..core.io.views import read_view
+    from ..core.io.views import find_input, read_view, recorded_view_cameras
 
     inputs = person.extra.get("inputs", {}) or {}
     if not inputs.get(view):
         raise InputError(person_path, f"names no depth image for the {view!r} view")
-
-    def find(name: str) -> str:
-        # paths in person.json are as given to personalize: relative ones to its working folder,
-        # which is often the person.json's own
-        p = Path(name)
-        return str(p if p.is_absolute() or p.exists() or not (person_path.parent / p).exists()
-                   else person_path.parent / p)
-
-    image = find(inputs[view])
-    intr = str(inputs.get("intrinsics") or "preset:kinect1")
-    preset = intr.startswith("preset:")
-    camera = Camera.preset(intr[len("preset:"):]) if preset else load_intrinsics(find(intr))
-    # as personalize read it: a depth image, or a point cloud (drawn with the given intrinsics,
-    # or with the camera chosen from the cloud)
-    view = read_view(image, camera, None if preset else camera)
+    # paths in person.json are as given to personalize: relative ones to its working folder,
+    # which is often the person.json's own
+    base = [person_path.parent]
+    image = str(find_input(inputs[view], *base) or inputs[view])
+    cams = recorded_view_cameras(inputs, view, base)
+    if cams is None:
+        raise InputError(person_path, f"the intrinsics file {inputs.get('intrinsics')} it names is missing")
+    # as personalize read it: a depth image, or a point cloud (with the camera it was read with)
+    view = read_view(image, cams.depth, cams.cloud)
     seg = segment_person(view.points, view.valid, view.camera, source=image)
     return transform(model_from_cam, seg.points)
 

@@ -12,9 +12,16 @@ import pytest
 
 from core.app.pipeline import PersonalizeRequest, personalize_job
 from core.errors import InputError
-from core.io.camera import load_intrinsics
+from core.io.camera import PRESETS, Camera, load_intrinsics
 from core.io.depth import read_depth
-from core.io.views import camera_for_cloud, read_view
+from core.io.views import (
+    camera_for_cloud,
+    camera_record,
+    find_input,
+    read_view,
+    recorded_view_cameras,
+    view_cameras,
+)
 from support import REPO, SHARED_DATA
 
 PAIR = REPO / "sample_scans" / "pair"
@@ -169,17 +176,81 @@ def test_chosen_camera_sees_every_point_with_a_margin():
     assert (uv[:, 1] > 0.1 * cam.height).all() and (uv[:, 1] < 0.9 * cam.height).all()
 
 
+@pytest.fixture(scope="module")
+def chosen_fit(cloud_pair, tmp_path_factory):
+    """The cloud pair personalized with neither --intrinsics nor --camera, written out."""
+    out = tmp_path_factory.mktemp("chosen") / "p"
+    return personalize_job(PersonalizeRequest(front=cloud_pair["front"], back=cloud_pair["back"], out=out)), out
+
+
 @needs_pair
-def test_report_of_a_person_fitted_from_clouds_reads_the_clouds(cloud_pair, tmp_path):
+def test_report_of_a_person_fitted_from_clouds_reads_the_clouds(chosen_fit, tmp_path):
     """The report segments each view again: a cloud view is read as personalize read it (with the
     camera chosen from the cloud), not refused as an unknown depth image format."""
     from core.app.report import write_report
 
-    fit = personalize_job(PersonalizeRequest(front=cloud_pair["front"], back=cloud_pair["back"], out=tmp_path / "p"))
-    out = write_report(tmp_path / "report", tmp_path / "p" / "person.json")
+    fit, person_dir = chosen_fit
+    out = write_report(tmp_path / "report", person_dir / "person.json")
     numbers = json.loads(Path(out["json"]).read_text())
+    recorded = json.loads((person_dir / "person.json").read_text())["inputs"]["cameras"]
     for name in ("front", "back"):
         view = numbers["views"][name]
         assert view["points"] > 5000
         # the report's residuals are the fit's: measured 5.80 / 6.54 mm against 5.87 / 6.56
         assert abs(view["residual_mm"]["median"] - fit.person.views[name]["residual_median_mm"]) < 0.2
+        assert view["camera"] == recorded[name]                     # and it says which camera
+
+
+@needs_pair
+def test_person_json_records_the_camera_chosen_from_the_cloud(chosen_fit, cloud_pair):
+    """Not 'preset:kinect1' (the default for depth images, which no view here used): the camera
+    each cloud was rendered with, which reads the cloud into the same grid again."""
+    fit, person_dir = chosen_fit
+    inputs = json.loads((person_dir / "person.json").read_text())["inputs"]
+    assert inputs["intrinsics"] is None
+    for name in ("front", "back"):
+        rec = inputs["cameras"][name]
+        chosen = read_view(cloud_pair[name], Camera.preset("kinect2")).camera     # no cloud camera: chosen
+        assert rec["source"] == "cloud"
+        assert Camera(**{k: v for k, v in rec.items() if k != "source"}) == chosen
+        assert rec["fx"] == pytest.approx(585.0, rel=1e-3)         # the back-projection's own focal length
+
+
+@needs_pair
+def test_a_camera_preset_renders_an_unorganized_cloud(cloud_pair, depth_fit, tmp_path):
+    """--camera kinect1 (the sample pair's own intrinsics) makes the clouds the depth images again:
+    the same fit as from the PNGs, and person.json and the report name the preset."""
+    from core.app.report import write_report
+
+    assert view_cameras(None, "kinect2").cloud == Camera.preset("kinect2")
+    assert view_cameras().cloud is None and view_cameras().depth == Camera.preset("kinect1")
+    fit = personalize_job(PersonalizeRequest(front=cloud_pair["front"], back=cloud_pair["back"], camera="kinect1",
+                                             out=tmp_path / "p"))
+    assert _vertex_error_mm(fit, depth_fit).max() < 0.5            # chosen from the cloud: mean 8.2 mm
+    inputs = json.loads((tmp_path / "p" / "person.json").read_text())["inputs"]
+    assert inputs["intrinsics"] == "preset:kinect1"
+    assert inputs["cameras"]["front"] == {"source": "preset:kinect1", **PRESETS["kinect1"], "depth_scale": 0.001}
+    numbers = json.loads(Path(write_report(tmp_path / "r", tmp_path / "p" / "person.json")["json"]).read_text())
+    assert numbers["views"]["back"]["camera"]["source"] == "preset:kinect1"
+    assert abs(numbers["views"]["back"]["residual_mm"]["median"] - fit.person.views["back"]["residual_median_mm"]) < 0.2
+
+
+def test_person_json_cameras_are_read_back_by_one_rule(tmp_path):
+    """recorded_view_cameras: the recorded camera for images and clouds alike; person.json files
+    without one keep their old meaning (a preset there left clouds to a chosen camera)."""
+    cam = Camera(320, 240, 290.0, 290.0, 159.5, 119.5)
+    rec = {"cameras": {"front": camera_record(cam, "cloud")}, "intrinsics": "preset:kinect1"}
+    got = recorded_view_cameras(rec, "front")
+    assert got.depth == cam and got.cloud == cam and got.source(cam) == "cloud"
+    old = recorded_view_cameras({"intrinsics": "preset:kinect2"}, "front")
+    assert old.depth == Camera.preset("kinect2") and old.cloud is None
+    (tmp_path / "cam").mkdir()
+    (tmp_path / "cam" / "intr.json").write_text(json.dumps(PRESETS["kinect2"]))
+    moved = recorded_view_cameras({"intrinsics": "/elsewhere/intr.json"}, "back", [tmp_path / "cam"])
+    assert moved.depth == moved.cloud == Camera.preset("kinect2")
+    assert recorded_view_cameras({"intrinsics": "gone.json"}, "back", [tmp_path]) is None
+    assert recorded_view_cameras({"intrinsics": "preset:kinect1"}, "front", camera=cam).cloud == cam
+    # find_input: as given, relative to a base, or by its name in a base
+    assert find_input("cam/intr.json", tmp_path) == tmp_path / "cam" / "intr.json"
+    assert find_input("/old/place/intr.json", tmp_path / "cam") == tmp_path / "cam" / "intr.json"
+    assert find_input("nothing.json", tmp_path) is None and find_input(None, tmp_path) is None

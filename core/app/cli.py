@@ -407,12 +407,13 @@ def build_parser() -> argparse.ArgumentParser:
     pe.add_argument("--front", metavar="F",
                     help="front view: a depth image (16-bit PNG in mm, .npy or .npz) or a point cloud in the "
                          "camera's frame (.ply, .pcd organized or not, .xyz; an unorganized one is rendered with "
-                         "--intrinsics or a camera chosen from the cloud)")
+                         "--intrinsics or --camera, else a camera chosen from the cloud)")
     pe.add_argument("--back", metavar="B", help="back view, as --front (the person turned around)")
     pe.add_argument("--scan", metavar="FILE", help="full scan instead: mesh (OBJ/PLY/glTF) or point cloud (PLY/PCD/OBJ)")
     pe.add_argument("--intrinsics", metavar="J", help="intrinsics JSON (default: the --camera preset)")
-    pe.add_argument("--camera", default="kinect1",
-                    help=f"camera preset when there is no --intrinsics: {presets} (default kinect1)")
+    pe.add_argument("--camera", default=None,
+                    help=f"camera preset when there is no --intrinsics, for depth images and unorganized clouds: "
+                         f"{presets} (default: kinect1 for depth images, a camera chosen from the cloud for clouds)")
     pe.add_argument("--front-pixel", type=int, nargs=2, metavar=("U", "V"), help="a pixel on the person in the front image")
     pe.add_argument("--back-pixel", type=int, nargs=2, metavar=("U", "V"), help="a pixel on the person in the back image")
     pe.add_argument("--front-point", type=float, nargs=3, metavar=("X", "Y", "Z"),
@@ -548,7 +549,8 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument("--front", metavar="F", help="front depth image instead of --pair")
     m.add_argument("--back", metavar="B", help="back depth image (with --front)")
     m.add_argument("--intrinsics", metavar="J", help="intrinsics JSON (with --front; default: the --camera preset)")
-    m.add_argument("--camera", default="kinect1", help=f"camera preset without --intrinsics: {presets} (default kinect1)")
+    m.add_argument("--camera", default=None, help=f"camera preset without --intrinsics: {presets} (default: kinect1 "
+                                                  f"for depth images, a camera chosen from the cloud for clouds)")
     m.add_argument("--truth", metavar="truth.json", help="the pair's truth, for the report's error numbers")
     m.add_argument("--sequence", metavar="DIR", help="depth sequence to track (default sample_scans/sequence)")
     m.add_argument("--no-track", action="store_true", help="personalize only")

@@ -158,8 +158,9 @@ class PersonalizeRequest:
     see core.io.views); or scan: a mesh or point cloud file of a whole body; or scan_points (N, 3)
     with optional scan_faces (F, 3): a scan given as arrays in its own units (the add-on's mesh
     object), recorded in person.json as `scan_label`. intrinsics: JSON
-    of the depth camera (None: the `camera` preset, see core.io.camera.PRESETS; an unorganized
-    cloud is rendered with it when given, else with a camera chosen from the cloud); front_pixel /
+    of the depth camera, else the `camera` preset (core.io.camera.PRESETS), used for depth images
+    and unorganized clouds alike; with neither, depth images use kinect1 and an unorganized cloud a
+    camera chosen from it (core.io.views.view_cameras); front_pixel /
     back_pixel: (u, v) on the person when several are in view; front_point / back_point: (x, y, z)
     (camera frame, m) instead; model: body model file (None: the shipped one); out: folder for
     person.json, rest.obj and measurements.json / .csv (None: not written)."""
@@ -168,7 +169,7 @@ class PersonalizeRequest:
     back: str | Path | None = None
     scan: str | Path | None = None
     intrinsics: str | Path | None = None
-    camera: str = "kinect1"
+    camera: str | None = None
     front_pixel: tuple | None = None
     back_pixel: tuple | None = None
     front_point: tuple | None = None
@@ -245,7 +246,7 @@ def personalize_job(request: PersonalizeRequest, progress=None, cancel=None) -> 
     from ..body.model import DEFAULT_MODEL
     from ..body.person import fit_document, person_from_document, write_document
     from ..fit import personalize as fitting
-    from ..io.camera import Camera, load_intrinsics
+    from ..io.views import camera_record, view_cameras
 
     model_path = _path(request.model) or DEFAULT_MODEL
     model = load_model_cached(model_path)
@@ -254,14 +255,16 @@ def personalize_job(request: PersonalizeRequest, progress=None, cancel=None) -> 
     with _output_folder(request.out) as out:
         try:
             if request.source == "depth":
-                camera = load_intrinsics(request.intrinsics) if request.intrinsics else Camera.preset(request.camera)
+                cams = view_cameras(request.intrinsics, request.camera)
                 pixels = tuple(tuple(p) if p is not None else None for p in (request.front_pixel, request.back_pixel))
                 points = tuple(tuple(p) if p is not None else None for p in (request.front_point, request.back_point))
-                fit = fitting.personalize_depth(model, request.front, _path(request.back), camera, pixels,
-                                                progress=stop, points=points,
-                                                cloud_camera=camera if request.intrinsics else None)
+                fit = fitting.personalize_depth(model, request.front, _path(request.back), cams.depth, pixels,
+                                                progress=stop, points=points, cloud_camera=cams.cloud)
+                # the camera each view was read with (a cloud's may have been chosen from it)
+                used = {v.name: camera_record(v.camera, cams.source(v.camera)) for v in fit.views}
+                depth_cams = [c["source"] for c in used.values() if c["source"] != "cloud"]
                 inputs = {"front": str(request.front), "back": str(request.back) if request.back else None,
-                          "intrinsics": str(request.intrinsics) if request.intrinsics else f"preset:{request.camera}"}
+                          "intrinsics": cams.given or (depth_cams[0] if depth_cams else None), "cameras": used}
             elif request.source == "scan":
                 fit = fitting.personalize_scan(model, request.scan, progress=stop)
                 inputs = {"scan": str(request.scan)}

@@ -28,7 +28,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..io.camera import Camera, invert, load_intrinsics, transform
+from ..io.camera import Camera, invert, transform
+from ..io.views import camera_record, recorded_view_cameras
 from ..errors import InputError
 from ..io.files import atomic_path, read_json, write_text_atomic
 from ..track.trackfile import TrackFile, read_track
@@ -105,20 +106,10 @@ def _crop(masks, margin: int, shape) -> tuple[slice, slice]:
 
 
 def _resolve(path, *bases) -> Path | None:
-    """An existing file for a path stored in a document: as given, or relative to the bases."""
-    if path is None:
-        return None
-    p = Path(path)
-    if p.exists():
-        return p
-    for b in bases:
-        q = Path(b) / p
-        if q.exists():
-            return q
-        q = Path(b) / p.name
-        if q.exists():
-            return q
-    return None
+    """An existing file for a path stored in a document (core.io.views.find_input)."""
+    from ..io.views import find_input
+
+    return find_input(path, *bases)
 
 
 def _fmt(x, digits: int = 1, unit: str = "") -> str:
@@ -471,26 +462,16 @@ def write_report(out_dir, person, *, model=None, depth: dict | None = None, came
     inputs = p.extra.get("inputs") or {}
     base = [person_path.parent, Path.cwd()]
     tr = _read_truth(truth) if truth is not None else None
-    cam = camera
-    intr = inputs.get("intrinsics")
-    if cam is None:
-        if isinstance(intr, str) and intr.startswith("preset:"):
-            cam = Camera.preset(intr.split(":", 1)[1])
-        else:
-            cam = _resolve(intr, *base)
-    if isinstance(cam, (str, Path)):
-        cam = load_intrinsics(cam)
-    # an unorganized cloud was drawn with the intrinsics given to personalize, else with a camera
-    # chosen from the cloud (as personalize did)
-    given = camera is not None or not (isinstance(intr, str) and intr.startswith("preset:"))
-    cloud_camera = cam if given else None
     if depth is None:
         depth = {name: _resolve(inputs.get(name), *base) for name in ("front", "back")}
         depth = {k: v for k, v in depth.items() if v is not None}
+    # each view is read with the camera personalize read it with (person.json records it)
+    cams = {}
     for name, path in depth.items():
         if name not in p.views:
             raise InputError(person_path, f"has no view {name!r} for the depth image {path}")
-        if cam is None:
+        cams[name] = recorded_view_cameras(inputs, name, base, camera)
+        if cams[name] is None:
             raise InputError(path, "no camera intrinsics for this depth image (pass camera=)")
     tk = seq = st = errors = None
     if track is not None:
@@ -532,10 +513,10 @@ def write_report(out_dir, person, *, model=None, depth: dict | None = None, came
     fit_numbers = {}
     for name, path in depth.items():
         v = p.views[name]
-        fv = fit_view(model, p.shape, v["pose"], v["camera_from_model"], cam, path, cloud_camera)
+        fv = fit_view(model, p.shape, v["pose"], v["camera_from_model"], cams[name].depth, path, cams[name].cloud)
         pictures[f"fit_{name}"] = plot_fit_view(name, fv, fv["camera"], out_dir / f"fit_{name}.png")
         fit_numbers[name] = {"points": int(len(fv["residual_mm"])), "residual_mm": _stats(fv["residual_mm"]),
-                             "file": str(path)}
+                             "file": str(path), "camera": camera_record(fv["camera"], cams[name].source(fv["camera"]))}
         if tr is not None and tr["joints"].get(name):
             want = np.array([tr["joints"][name][b] for b in model.bone_names])
             fit_numbers[name]["joint_error_mm"] = _stats(1000 * np.linalg.norm(fv["joints"] - want, axis=1))

@@ -118,3 +118,100 @@ def render_points(points: np.ndarray, camera: Camera) -> tuple[np.ndarray, np.nd
     valid = np.zeros(camera.height * camera.width, bool)
     valid[pixel[keep]] = True
     return grid.reshape(camera.height, camera.width, 3), valid.reshape(camera.height, camera.width)
+
+
+# --- which camera a view is read with, and what person.json records of it -------------------
+
+DEFAULT_PRESET = "kinect1"
+
+
+@dataclass(frozen=True)
+class ViewCameras:
+    """The cameras personalize reads its views with. depth: the camera of depth images (the
+    intrinsics file, else the preset, else DEFAULT_PRESET); cloud: the camera an unorganized
+    cloud is rendered with (the intrinsics or preset the user gave; None: chosen from the cloud);
+    given: what the user gave ('preset:NAME', an intrinsics path, or None)."""
+
+    depth: Camera
+    cloud: Camera | None
+    given: str | None
+
+    def source(self, used: Camera) -> str:
+        """Where the camera a view was read with (`GridView.camera`) came from: the intrinsics or
+        preset given (or the default preset, for a depth image), else 'cloud' (chosen from an
+        unorganized cloud's points, or estimated from an organized cloud's)."""
+        if used == self.depth:
+            return self.given or f"preset:{DEFAULT_PRESET}"
+        return "cloud"
+
+
+def view_cameras(intrinsics: str | Path | None = None, preset: str | None = None) -> ViewCameras:
+    """The one rule of which camera a view uses: an intrinsics JSON wins, then a preset name
+    (core.io.camera.PRESETS); both apply to depth images and unorganized clouds alike. With
+    neither, depth images use DEFAULT_PRESET and unorganized clouds a camera chosen from the cloud.
+    Organized clouds always use the camera of their own points (see `read_view`)."""
+    from .camera import load_intrinsics
+
+    if intrinsics:
+        cam = load_intrinsics(intrinsics)
+        return ViewCameras(cam, cam, str(intrinsics))
+    if preset:
+        cam = Camera.preset(preset)
+        return ViewCameras(cam, cam, f"preset:{preset}")
+    return ViewCameras(Camera.preset(DEFAULT_PRESET), None, None)
+
+
+def camera_record(camera: Camera, source: str) -> dict:
+    """A view's camera as person.json's `inputs.cameras.<view>` records it: {"source": where it
+    came from (see `ViewCameras.source`), "width", "height", "fx", "fy", "cx", "cy" (pixels),
+    "depth_scale" (m per unit)}."""
+    from dataclasses import asdict
+
+    return {"source": source, **asdict(camera)}
+
+
+def find_input(path, *bases) -> Path | None:
+    """An existing file for a path stored in a document (person.json's inputs, track.json's
+    sequence): as given, else relative to each base folder, else its name in a base folder
+    (the document moved with its inputs); None when none exists."""
+    if not path:
+        return None
+    p = Path(path)
+    if p.exists():
+        return p
+    for b in bases:
+        for q in (Path(b) / p, Path(b) / p.name):
+            if q.exists():
+                return q
+    return None
+
+
+def recorded_view_cameras(inputs: dict, view: str, bases=(), camera=None) -> ViewCameras | None:
+    """The cameras to read `view` of a person.json's `inputs` with, as personalize read it.
+    camera: a Camera or intrinsics JSON path given by the caller, used instead of the record.
+    Else the view's recorded camera (`inputs["cameras"][view]`), used for a depth image and an
+    unorganized cloud alike (a camera chosen from a cloud renders it again the same way); else,
+    in person.json files without it, `inputs["intrinsics"]` by the rule of `view_cameras` (a
+    'preset:NAME' there was the default: an unorganized cloud had a camera chosen from it).
+    None when the recorded intrinsics file cannot be found (relative paths are tried against
+    `bases`, see `find_input`)."""
+    from .camera import load_intrinsics
+
+    if camera is not None:
+        cam = camera if isinstance(camera, Camera) else load_intrinsics(camera)
+        return ViewCameras(cam, cam, str(camera) if not isinstance(camera, Camera) else None)
+    rec = (inputs.get("cameras") or {}).get(view)
+    if isinstance(rec, dict):
+        try:
+            cam = Camera(**{k: rec[k] for k in ("width", "height", "fx", "fy", "cx", "cy", "depth_scale")})
+        except (KeyError, TypeError, ValueError):
+            cam = None
+        if cam is not None:
+            return ViewCameras(cam, cam, rec.get("source"))
+    intr = inputs.get("intrinsics")
+    if isinstance(intr, str) and intr.startswith("preset:"):
+        return ViewCameras(Camera.preset(intr.split(":", 1)[1]), None, intr)
+    if intr:
+        found = find_input(intr, *bases)
+        return view_cameras(found) if found is not None else None
+    return view_cameras()
