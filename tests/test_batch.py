@@ -79,6 +79,27 @@ def test_discovery_finds_pairs_and_scans_and_ignores_truth_outputs_and_hidden(tm
         discover_inputs(tmp_path / "nope", tmp_path / "out")
 
 
+def test_discovery_takes_a_folder_of_point_cloud_views_for_a_pair(tmp_path):
+    """front.ply / back.pcd are a pair's views, not two scans; a lone front.xyz is a pair too."""
+    root = tmp_path / "in"
+    _touch(root / "clouds" / "front.ply")
+    _touch(root / "clouds" / "back.pcd")
+    _touch(root / "one" / "front.XYZ")
+    _touch(root / "mixed" / "front.png")
+    _touch(root / "mixed" / "front.ply")
+    _touch(root / "scans" / "frontal.ply")                            # not named front: a scan
+    found = {b.id: b for b in discover_inputs(root, tmp_path / "out")}
+    assert sorted(found) == ["clouds", "mixed", "one", "scans/frontal.ply"]
+    assert found["clouds"].kind == "pair" and found["clouds"].problem is None
+    assert found["clouds"].files == {"front": str(root / "clouds" / "front.ply"),
+                                     "back": str(root / "clouds" / "back.pcd")}
+    assert found["one"].kind == "pair" and found["one"].files == {"front": str(root / "one" / "front.XYZ")}
+    assert "2 front images" in found["mixed"].problem and "front.ply" in found["mixed"].problem
+    assert found["scans/frontal.ply"].kind == "scan"
+    # nothing is tracked from a pair folder of clouds
+    assert discover_inputs(root, tmp_path / "out", kind="track") == []
+
+
 def test_discovery_of_sequences_and_their_person(tmp_path):
     root = tmp_path / "in"
     _touch(root / "person.json", b"{}")

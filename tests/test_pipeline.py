@@ -99,7 +99,7 @@ def test_batch_options_reach_each_inputs_request(tmp_path):
     pair = batch.BatchInput("p", "pair", {"front": "/in/p/front.png"}, "/out/p")
     assert batch.personalize_request(pair, settings) == PersonalizeRequest(
         front="/in/p/front.png", camera="kinect2", model=str(tmp_path / "m.npz"), out="/out/p")
-    assert batch.personalize_request(pair, batch.BatchSettings()).camera == "kinect1"
+    assert batch.personalize_request(pair, batch.BatchSettings()).camera is None    # kinect1 for images
 
 
 def _all_parsers():

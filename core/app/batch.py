@@ -5,10 +5,12 @@ Inputs, found recursively under --inputs (hidden files and folders, and the outp
 lies inside, are ignored):
 
 - personalize (default --kind):
-  - a *pair*: a folder holding `front.{png,npy,npz}` (and optionally `back.*`), with its
-    `intrinsics.json` or else the --camera preset (default kinect1). Nothing below a pair folder
-    is an input of its own.
-  - a *scan*: a mesh or point-cloud file (.ply .obj .pcd .glb .gltf .xyz) outside pair folders.
+  - a *pair*: a folder holding `front.{png,npy,npz}` or a point cloud `front.{ply,pcd,xyz}` (and
+    optionally `back.*`), with its `intrinsics.json` or else the --camera preset (default: kinect1
+    for depth images, a camera chosen from the cloud for clouds). Nothing below a pair folder is
+    an input of its own.
+  - a *scan*: a mesh or point-cloud file (.ply .obj .pcd .glb .gltf .xyz) outside pair folders
+    (a file named front.* or back.* makes its folder a pair).
     Files whose name starts with `truth` are the ground truth the project's synth commands write
     beside their inputs (`truth_rest.obj`), never inputs.
 - track (--kind track):
@@ -85,6 +87,7 @@ from ..errors import InputError, ScanToRigError
 from ..io.files import check_writable_folder, write_text_atomic
 from .argtypes import camera_presets, non_negative, positive_int
 from ..io.sequence import npz_has
+from ..io.views import DEFAULT_PRESET, VIEW_CLOUD_SUFFIXES
 
 KINDS = ("personalize", "track")
 DEPTH_SUFFIXES = (".png", ".npy", ".npz")
@@ -129,11 +132,11 @@ def _visible(names) -> list[str]:
 
 
 def _views_in(folder: Path, files: list[str]) -> dict[str, list[str]]:
-    """{'front': [...], 'back': [...]}: the depth images of a pair folder."""
+    """{'front': [...], 'back': [...]}: the views of a pair folder (depth images or point clouds)."""
     found = {"front": [], "back": []}
     for name in files:
         stem, suffix = os.path.splitext(name)
-        if stem in found and suffix.lower() in DEPTH_SUFFIXES:
+        if stem in found and suffix.lower() in DEPTH_SUFFIXES + VIEW_CLOUD_SUFFIXES:
             found[stem].append(name)
     return found
 
@@ -207,7 +210,8 @@ class BatchSettings:
     """What every input of a batch shares: the options of the pipeline's requests
     (core/app/pipeline.py) that are not per input. model / posedb: file paths (None: the shipped
     ones of the worker's checkout); camera: preset name for inputs without intrinsics.json (None:
-    kinect1 for pairs, and sequences then need their own intrinsics); no_posedb, no_backward,
+    kinect1 for depth pairs and a camera chosen from the cloud for point-cloud pairs, and sequences
+    then need their own intrinsics); no_posedb, no_backward,
     backward_iterations, smooth: as `track`'s options of those names."""
 
     kind: str = "personalize"
@@ -358,7 +362,7 @@ def personalize_request(inp: BatchInput, settings: BatchSettings):
     if inp.kind == "scan":
         return PersonalizeRequest(scan=f["scan"], model=settings.model, out=inp.out)
     return PersonalizeRequest(front=f["front"], back=f.get("back"), intrinsics=f.get("intrinsics"),
-                              camera=settings.camera or "kinect1", model=settings.model, out=inp.out)
+                              camera=settings.camera, model=settings.model, out=inp.out)
 
 
 def track_request(inp: BatchInput, settings: BatchSettings):
@@ -378,7 +382,9 @@ def _personalize(inp: BatchInput, settings: BatchSettings, log) -> dict:
 
     request = personalize_request(inp, settings)
     if inp.kind == "pair" and not request.intrinsics:
-        log(f"camera: preset:{request.camera} (no intrinsics.json beside the images)")
+        log(f"camera: preset:{request.camera} (no intrinsics.json beside the images)" if request.camera else
+            f"camera: preset:{DEFAULT_PRESET} for depth images, one chosen from the cloud for point clouds "
+            f"(no intrinsics.json beside the views)")
     try:
         result = personalize_job(request, progress=_progress_to(log), cancel=_stopping)
     except Cancelled as e:
