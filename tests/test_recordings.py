@@ -188,15 +188,19 @@ REALSENSE = "/device_0/sensor_0/Depth_0"
 
 def write_realsense_bag(path: Path, depth: np.ndarray, times: np.ndarray, cam: Camera | None, *,
                         units: float | None = 0.001, encoding: str = "mono16", topic: str = REALSENSE + "/image/data",
-                        raw: np.ndarray | None = None) -> Path:
+                        raw: np.ndarray | None = None, compression: str | None = None) -> Path:
     """A RealSense-style ROS 1 bag: depth (F, H, W) on `topic` (header stamps `times` s; bag times
     from 0), camera_info, the Depth Units option; a colour topic alongside. `raw`: frames as
-    stored when not `depth` (e.g. 0.1 mm units)."""
+    stored when not `depth` (e.g. 0.1 mm units; or a list of frames of any sizes); compression:
+    'LZ4' or 'BZ2' chunks (None: uncompressed, as RealSense's recorder writes)."""
     from rosbags.rosbag1 import Writer
 
     ts = _ros1()
     frames = depth if raw is None else raw
-    with Writer(path) as w:
+    writer = Writer(path)
+    if compression:
+        writer.set_compression(Writer.CompressionFormat[compression])
+    with writer as w:
         img = w.add_connection(topic, "sensor_msgs/msg/Image", typestore=ts)
         col = w.add_connection("/device_0/sensor_1/Color_0/image/data", "sensor_msgs/msg/Image", typestore=ts)
         if cam is not None:
@@ -227,6 +231,56 @@ def test_realsense_bag_reads_back_frames_intrinsics_units_and_times(tmp_path):
     order = [3, 0, 4, 1, 2]                              # random access, as the backward pass reads
     for i in order:
         np.testing.assert_allclose(seq.frame(i), depth[i] * 0.001, atol=1e-12)
+
+
+def _count_image_reads(monkeypatch) -> list:
+    """Record the message type of every message rosbags deserializes (AnyReader.deserialize)."""
+    from rosbags.highlevel import AnyReader
+
+    seen, real = [], AnyReader.deserialize
+    monkeypatch.setattr(AnyReader, "deserialize", lambda self, raw, typ: (seen.append(typ), real(self, raw, typ))[1])
+    return seen
+
+
+def test_opening_a_bag_reads_its_index_not_its_images(tmp_path, monkeypatch):
+    """Frames and stamps come from the bag's index and the messages' headers: opening a
+    RealSense-style bag deserializes one depth image (the first: size, encoding), not all 30;
+    frames read later are the ones written, and the compressed bag (read the slow way) agrees."""
+    W, H, F = 32, 24, 30
+    cam = Camera(W, H, 30.0, 30.0, 15.5, 11.5)
+    depth = _depth_frames(F, W, H)
+    times = 1700000000.0 + np.arange(F) / 30 + 0.0001 * np.arange(F) ** 2
+    plain = write_realsense_bag(tmp_path / "plain.bag", depth, times, cam)
+    packed = write_realsense_bag(tmp_path / "lz4.bag", depth, times, cam, compression="LZ4")
+    seen = _count_image_reads(monkeypatch)
+    seq = read_sequence(plain)
+    assert seen.count("sensor_msgs/msg/Image") == 1           # before: 30, one per frame
+    assert len(seq) == F and seq.camera == Camera(W, H, 30.0, 30.0, 15.5, 11.5, 0.001)
+    np.testing.assert_allclose(seq.timestamps, times, rtol=0, atol=1e-6)
+    for i in (F - 1, 0, 17):
+        np.testing.assert_allclose(seq.frame(i), depth[i] * 0.001, atol=1e-12)
+    slow = read_sequence(packed)
+    np.testing.assert_array_equal(slow.timestamps, seq.timestamps)
+    np.testing.assert_array_equal(slow.frame(17), seq.frame(17))
+
+
+def test_a_bag_frame_of_another_size_is_named_when_it_is_read(tmp_path):
+    """Opening no longer reads every image: a frame of another size is an InputError naming the
+    bag and the frame when the tracker reaches it (and at opening for a compressed bag)."""
+    W, H = 32, 24
+    cam = Camera(W, H, 30.0, 30.0, 15.5, 11.5)
+    frames = list(_depth_frames(4, W, H))
+    frames[2] = _depth_frames(1, W // 2, H // 2)[0]
+    path = write_realsense_bag(tmp_path / "sizes.bag", frames[0][None], np.arange(4) / 30, cam, raw=frames)
+    seq = read_sequence(path)
+    seq.frame(1)
+    with pytest.raises(InputError, match=r"frame 2 on /device_0/sensor_0/Depth_0/image/data is 16x12 mono16, "
+                                         r"the first is 32x24 mono16") as e:
+        seq.frame(2)
+    assert str(e.value).startswith(f"{path}: ")
+    packed = write_realsense_bag(tmp_path / "sizes-lz4.bag", frames[0][None], np.arange(4) / 30, cam, raw=frames,
+                                 compression="LZ4")
+    _expect(packed, r"frame 2 on .* is 16x12 mono16, the first is 32x24 mono16")
 
 
 def test_ros_bag_with_float_depth_and_a_camera_info_beside_it(tmp_path):

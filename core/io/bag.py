@@ -12,8 +12,12 @@ Timestamps are the images' header stamps (the sensor's clock) in seconds; where 
 increasing (or all zero) the bag's receive times are used and a note says so. Distortion
 coefficients are not applied (pinhole intrinsics).
 
-Reading the bag reads every depth message once to index it (times, sizes, encoding); only that
-index is kept, and `frame(i)` reads message i again from the bag (by its bag time).
+Opening a ROS 1 bag with uncompressed chunks (RealSense's recorder writes them) reads only the
+bag's index (rosbags: the connections, their message counts and each message's bag time and
+place), the first depth message (its size and encoding) and each depth message's header stamp
+(a few bytes at its place), never the images; `frame(i)` reads message i from the bag (by its
+bag time) and checks it against the first. Compressed ROS 1 bags and ROS 2 bags are indexed by
+reading every depth message once.
 """
 from __future__ import annotations
 
@@ -90,8 +94,10 @@ class BagFrames:
     """The depth frames of one bag's `topic`, read on demand by bag time: times (F,) ns, rank (F,)
     (which of the messages sharing a bag time)."""
 
-    def __init__(self, path: Path, topic: str, times: np.ndarray, rank: np.ndarray):
+    def __init__(self, path: Path, topic: str, times: np.ndarray, rank: np.ndarray,
+                 first: tuple | None = None):
         self.path, self.topic, self.times, self.rank = path, topic, times, rank
+        self.first = first                 # (height, width, encoding) of frame 0, when not checked on opening
         self._reader = None
         self._conns = None
 
@@ -110,6 +116,8 @@ class BagFrames:
             raise InputError(self.path, f"frame {i} on {self.topic} is unreadable ({type(e).__name__}: {e})") from e
         if found is None:
             raise InputError(self.path, f"frame {i} on {self.topic} has disappeared since the bag was read")
+        if self.first is not None:
+            _check_like_first(found, self.first, self.path, i, self.topic)
         return _pixels(found, self.path, i, self.topic)
 
     def close(self) -> None:
@@ -129,6 +137,55 @@ def _pixels(msg, path: Path, i: int, topic: str) -> np.ndarray:
                                f"{msg.encoding} (row step {step}): a damaged message")
     rows = data[: step * H].reshape(H, step)[:, : W * dtype.itemsize]
     return np.ascontiguousarray(rows).view(dtype).reshape(H, W).astype(dtype.newbyteorder("="))
+
+
+def _check_like_first(msg, first: tuple, path: Path, k: int, topic: str) -> None:
+    """Frame k's Image message has the size and encoding of the first, (height, width, encoding)."""
+    if msg.encoding not in ENCODINGS:
+        raise InputError(path, f"depth topic {topic} has encoding {msg.encoding!r}; expected "
+                               f"16UC1 or mono16 (16-bit depth units) or 32FC1 (metres)")
+    if (int(msg.height), int(msg.width), msg.encoding) != tuple(first):
+        raise InputError(path, f"frame {k} on {topic} is {msg.width}x{msg.height} {msg.encoding}, "
+                               f"the first is {first[1]}x{first[0]} {first[2]}: one size and encoding")
+    itemsize = np.dtype(ENCODINGS[msg.encoding][0]).itemsize
+    if int(msg.step) < int(msg.width) * itemsize or int(msg.step) * int(msg.height) > len(msg.data):
+        raise InputError(path, f"frame {k} on {topic}: {len(msg.data)} bytes of image data for "
+                               f"{msg.width}x{msg.height} {msg.encoding}: a damaged message")
+
+
+def _stamps_from_index(reader, conns) -> tuple[list, list] | None:
+    """(bag times ns, header stamps s) of the messages on `conns`, in bag-time order, from a ROS 1
+    bag's index: each message's place in its chunk is in the index, and a std_msgs/Header starts
+    its data (seq uint32, stamp sec uint32, nsec uint32), so 12 bytes per message are read, not
+    the image. None when this does not apply (ROS 2, compressed chunks): then read every message."""
+    import heapq
+    import struct
+
+    try:
+        from rosbags.rosbag1.reader import Header, Reader as Reader1, RecordType, decompressors
+    except ImportError:
+        return None
+    if getattr(reader, "is2", True) or len(reader.readers) != 1 or not isinstance(reader.readers[0], Reader1):
+        return None
+    bag = reader.readers[0]
+    entries = list(heapq.merge(*(bag.indexes[c.id] for c in conns)))
+    if any(bag.chunks[e.chunk_pos].decompressor is not decompressors["none"] for e in entries):
+        return None
+    times, stamps = [], []
+    for e in entries:
+        bag.bio.seek(bag.chunks[e.chunk_pos].datapos + e.offset)
+        while True:                                          # connection records may come first
+            header = Header.read(bag.bio)
+            size = struct.unpack("<I", bag.bio.read(4))[0]
+            if header.get_uint8("op") != RecordType.CONNECTION:
+                break
+            bag.bio.seek(size, 1)
+        if header.get_uint8("op") != RecordType.MSGDATA or size < 12:
+            raise ValueError(f"no message data at the place the index gives for bag time {e.time}")
+        _seq, sec, nsec = struct.unpack("<III", bag.bio.read(12))
+        times.append(int(e.time))
+        stamps.append(sec + nsec * 1e-9)
+    return times, stamps
 
 
 def read_bag(path: Path, camera: Camera | None = None) -> Recording:
@@ -170,8 +227,27 @@ def read_bag(path: Path, camera: Camera | None = None) -> Recording:
         conns = [c for c in reader.connections if c.topic == topic]
 
         times, stamps, rank, shape, encoding = [], [], [], None, None
+        first = None
         try:
-            for k, (c, t, raw) in enumerate(reader.messages(connections=conns)):
+            indexed = _stamps_from_index(reader, conns)
+        except InputError:
+            raise
+        except Exception as e:
+            raise InputError(path, f"the depth messages on {topic} are unreadable ({type(e).__name__}: {e}): "
+                                   f"a truncated or damaged bag") from e
+        if indexed is not None and indexed[0]:
+            times, stamps = indexed
+            msg = _message(reader, conns[0], path, "first depth image")
+            if msg.encoding not in ENCODINGS:
+                raise InputError(path, f"depth topic {topic} has encoding {msg.encoding!r}; expected "
+                                       f"16UC1 or mono16 (16-bit depth units) or 32FC1 (metres)")
+            shape, encoding = (int(msg.height), int(msg.width)), msg.encoding
+            first = (shape[0], shape[1], encoding)
+            _check_like_first(msg, first, path, 0, topic)
+            for k, t in enumerate(times):                        # which of the messages sharing a bag time
+                rank.append(rank[-1] + 1 if k and times[k - 1] == t else 0)
+        try:
+            for k, (c, t, raw) in enumerate(reader.messages(connections=conns) if indexed is None else ()):
                 msg = reader.deserialize(raw, c.msgtype)
                 if msg.encoding not in ENCODINGS:
                     raise InputError(path, f"depth topic {topic} has encoding {msg.encoding!r}; expected "
@@ -243,4 +319,4 @@ def read_bag(path: Path, camera: Camera | None = None) -> Recording:
         seconds = t_bag * 1e-9
         notes.append("image header stamps are not increasing: the bag's message times are used")
     return Recording(camera=camera, timestamps=seconds.astype(np.float64), notes=notes,
-                     reader=BagFrames(path, topic, t_bag, np.array(rank, dtype=np.int64)))
+                     reader=BagFrames(path, topic, t_bag, np.array(rank, dtype=np.int64), first))
