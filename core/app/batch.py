@@ -859,7 +859,8 @@ def add_batch_parser(sub) -> argparse.ArgumentParser:
     ba.add_argument("--model", metavar="M", help="body model file (default: the shipped model)")
     ba.add_argument("--camera", metavar="PRESET",
                     help=f"camera preset for inputs without intrinsics.json: {camera_presets()} (pairs default "
-                         f"to kinect1; sequences then need their own intrinsics)")
+                         f"to kinect1 for depth images and a camera chosen from the cloud for point clouds; "
+                         f"sequences then need their own intrinsics)")
     ba.add_argument("--posedb", metavar="FILE.npz", help="track: pose database (default: the shipped one)")
     ba.add_argument("--no-posedb", action="store_true",
                     help="track: frame-to-frame fitting alone: no database look-ups, no extremum anchors")
