@@ -234,7 +234,8 @@ class SCAN_TO_RIG_OT_personalize(ScanToRigOperator, JobProgressUI, bpy.types.Ope
         request = PersonalizeRequest(model=_abspath(v("model")) or None, out=_abspath(v("output_dir")) or None)
         if source == "DEPTH":
             request.front, request.back = _abspath(v("front")) or None, _abspath(v("back")) or None
-            request.intrinsics, request.camera = _abspath(v("intrinsics")) or None, v("camera")
+            camera = v("camera")
+            request.intrinsics, request.camera = _abspath(v("intrinsics")) or None, None if camera == "AUTO" else camera
             request.front_pixel, request.back_pixel = (_pixel(v(n)) for n in ("front_pixel", "back_pixel"))
             if not request.front:
                 raise InputError(None, "no front depth image given")

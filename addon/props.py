@@ -23,7 +23,10 @@ EXPORT_ITEMS = [
 ]
 RIG_ITEMS = [(name, name, RIG_DESCRIPTIONS[name]) for name in RIG_NAMES]
 ENGINE_ITEMS = PRESET_ITEMS
-CAMERA_ITEMS = [(name, name, f"{p['width']}x{p['height']}, fx {p['fx']:g} px") for name, p in PRESETS.items()]
+# AUTO (the default): kinect1 for depth images, a camera chosen from the points for a point cloud
+# (core.io.views.view_cameras with no preset)
+CAMERA_ITEMS = [("AUTO", "Auto", "kinect1 for depth images; for a point cloud, a camera chosen from its points")] + [
+    (name, name, f"{p['width']}x{p['height']}, fx {p['fx']:g} px") for name, p in PRESETS.items()]
 
 
 def _slider_changed(self, context):

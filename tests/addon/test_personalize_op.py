@@ -250,3 +250,26 @@ def test_interactive_run_progress_esc_and_errors(registered, pair):
     assert op.modal(ui.context, TIMER) == {"CANCELLED"}
     assert ui.log[-1][0] == "ERROR" and "front.png" in ui.log[-1][1] and "512x424" in ui.log[-1][1]
     assert scene_state() == before
+
+
+def test_a_point_cloud_view_with_the_auto_camera_uses_a_camera_chosen_from_the_cloud(registered, pair, tmp_path):
+    """The Camera setting's default, Auto, leaves the camera to the data: a PLY cloud as the front
+    view is rendered with a camera chosen from its points (person.json says "cloud"), not with a
+    preset that the user never picked."""
+    import json
+
+    import trimesh
+
+    from repo_package import repo_module
+
+    load_intrinsics = repo_module("core.io.camera").load_intrinsics
+    read_depth = repo_module("core.io.depth").read_depth
+    cam = load_intrinsics(pair / "intrinsics.json")
+    depth = read_depth(pair / "front.png", cam)
+    ply = tmp_path / "front.ply"
+    trimesh.PointCloud(cam.unproject(depth)[depth > 0]).export(ply)
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    out = tmp_path / "out"
+    assert bpy.ops.scan_to_rig.personalize(front=str(ply), output_dir=str(out)) == {"FINISHED"}
+    inputs = json.loads((out / "person.json").read_text())["inputs"]
+    assert inputs["intrinsics"] is None and inputs["cameras"]["front"]["source"] == "cloud"
