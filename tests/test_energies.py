@@ -155,6 +155,12 @@ def test_block_normal_equations_match_the_dense_product(model):
         H, g = problem.normal_equations(ev_c, w)
         assert np.allclose(H, H_dense, rtol=1e-10, atol=1e-12)
         assert np.allclose(g, g_dense, rtol=1e-10, atol=1e-12)
+        # fit()'s setting: the data rows' J^T W J in float32 (float32 rounding, about 1e-7
+        # relative; measured here at most 7e-8 of the largest entry), the gradient float64
+        problem.float32_hessian = True
+        H32, g32 = problem.normal_equations(ev_c, w)
+        assert np.abs(H32 - H_dense).max() <= 1e-5 * np.abs(H_dense).max()
+        assert np.allclose(g32, g_dense, rtol=1e-10, atol=1e-12)
 
 
 def test_a_broken_derivative_is_caught(model, case, monkeypatch):

@@ -465,25 +465,51 @@ def _run_stages(model: BodyModel, views, poses0, stages, normal_weight, seed, pr
     return PersonFit(shape=shape, poses=poses, views=views, stats=stats)
 
 
+_SURFACES: dict = {}      # id(view) -> (model, shape, pose, view, surface): `_view_surface`'s last results
+
+
+def _view_surface(model: BodyModel, shape, pose, view: ViewData, max_points: int = 10000) -> dict:
+    """The fitted, posed surface against one view's points: posed vertices "V" (V, 3), the
+    visible vertex indices "visible", a fixed random subset "points" (n, 3) of at most
+    `max_points` data points (seed 0) and libigl's point_mesh_squared_distance of them to the
+    surface, "nearest" (squared distances (n,), faces (n,), closest points (n, 3)).
+
+    `fit_statistics` and `fit_quality` both need it for the same fit; the exact distances are
+    their costly part, so the last results per view are kept and reused when the model, shape,
+    pose and view are the same."""
+    import igl
+
+    shape = np.asarray(shape, dtype=np.float64)
+    pose = np.asarray(pose, dtype=np.float64)
+    hit = _SURFACES.get(id(view))
+    if (hit is not None and hit[0] is model and hit[3] is view and np.array_equal(hit[1], shape)
+            and np.array_equal(hit[2], pose)):
+        return hit[4]
+    V = model.pose(shape, pose).vertices
+    vis = visible_vertices(model, V, mesh_normals(model, V), view)
+    pts = view.points
+    if len(pts) > max_points:
+        pts = pts[np.random.default_rng(0).choice(len(pts), max_points, replace=False)]
+    pts = np.asarray(pts, dtype=np.float64)
+    nearest = igl.point_mesh_squared_distance(pts, V, model.triangles.astype(np.int64))
+    surface = {"V": V, "visible": vis, "points": pts, "nearest": nearest}
+    if len(_SURFACES) > 16:
+        _SURFACES.clear()
+    _SURFACES[id(view)] = (model, shape.copy(), pose.copy(), view, surface)
+    return surface
+
+
 def fit_statistics(model: BodyModel, shape, poses, views, max_points: int = 10000) -> dict:
     """Distances (mm) from each view's points to the fitted, posed surface, and from its visible
     vertices to the nearest point. Views with more than `max_points` points are measured on a
     fixed random subset of that many: the exact distance to the surface is the costly part, and
     the mean and median barely move. "points" is the view's full count."""
-    import igl
-
     out = {}
     all_d, all_m = [], []
-    rng = np.random.default_rng(0)
     for view, pose in zip(views, poses):
-        V = model.pose(shape, pose).vertices
-        pts = view.points
-        if len(pts) > max_points:
-            pts = pts[rng.choice(len(pts), max_points, replace=False)]
-        d2, _, _ = igl.point_mesh_squared_distance(pts, V, model.triangles.astype(np.int64))
-        d = 1000 * np.sqrt(d2)
-        vis = visible_vertices(model, V, mesh_normals(model, V), view)
-        dm = 1000 * view.tree.query(V[vis])[0]
+        surface = _view_surface(model, shape, pose, view, max_points)
+        d = 1000 * np.sqrt(surface["nearest"][0])
+        dm = 1000 * view.tree.query(surface["V"][surface["visible"]])[0]
         all_d.append(d)
         all_m.append(dm)
         out[view.name] = {"points": int(len(view.points)), "residual_mean_mm": round(float(d.mean()), 3),
@@ -505,9 +531,10 @@ def fit_quality(model: BodyModel, shape, poses, views, notes: list[str] | None =
     parts = vertex_parts(model)
     out = {}
     for view, pose in zip(views, poses):
-        V = model.pose(shape, pose).vertices
-        vis = visible_vertices(model, V, mesh_normals(model, V), view) if view.camera is not None else None
-        out[view.name] = view_quality(view.points, V, model.triangles, parts, vis, view.tree)
+        surface = _view_surface(model, shape, pose, view)
+        vis = surface["visible"] if view.camera is not None else None
+        out[view.name] = view_quality(view.points, surface["V"], model.triangles, parts, vis, view.tree,
+                                      nearest=(surface["points"], surface["nearest"]))
     return verdict(out, notes)
 
 

@@ -72,6 +72,12 @@ class FitProblem:
         self.caches = [JacobianCache(model, v.corr.vertex) for v in self.views]
         self.R, self.np_ = model.n_components, model.dofs.size
         self.compact = False      # evaluate(): dense J (False) or blocks for normal_equations
+        # normal_equations with blocks: the data rows' J^T W J in float32 (what `fit` sets). That
+        # product over thousands of rows is the largest part of a step, and float32 takes about
+        # 3/4 of its time; the step is only a proposal (the solver keeps it only if it lowers the
+        # float64 energy) and the gradient, which fixes where the fit converges, stays float64.
+        self.float32_hessian = False
+        self._kin_cache = {}      # pose index -> ((index, shape, pose bytes), Kinematics): `_skeletons`
         # per view: (first row, end row, the columns of J its rows touch), for normal_equations
         layout, _ = self._data_layout()
         self._rows = []
@@ -131,7 +137,12 @@ class FitProblem:
         terms) share them."""
         kins, joint_jacs = {}, {}
         for k in set(self.pose_index):
-            kins[k] = self.model.kinematics(shape, poses[k])
+            # the solver evaluates a trial point's residuals, then (if it is accepted) its
+            # Jacobian at the same point: the skeleton is posed once for both
+            key = (k, shape.tobytes(), poses[k].tobytes())
+            if self._kin_cache.get(k, (None,))[0] != key:
+                self._kin_cache[k] = (key, self.model.kinematics(shape, poses[k]))
+            kins[k] = self._kin_cache[k][1]
             if jacobian and self.fit_shape:
                 joint_jacs[k] = joint_translation_jacobian(kins[k], self.model.ancestors,
                                                            self.model.joint_basis[: self.model.n_bones])
@@ -220,9 +231,12 @@ class FitProblem:
                 if stop == start or len(cols) == 0:
                     continue
                 sw = np.sqrt(weights[start:stop])
-                Jc = Jc * sw[:, None]
-                H[np.ix_(cols, cols)] += Jc.T @ Jc
-                g[cols] += Jc.T @ (r[start:stop] * sw)
+                if self.float32_hessian:
+                    Js = np.multiply(Jc, sw[:, None], dtype=np.float32)
+                else:
+                    Js = Jc * sw[:, None]
+                H[np.ix_(cols, cols)] += Js.T @ Js
+                g[cols] += Jc.T @ (r[start:stop] * weights[start:stop])
             Jp = ev.blocks[-1]
             if len(Jp):
                 sw = np.sqrt(weights[end:])
@@ -305,6 +319,7 @@ def fit(model: BodyModel, views: list[View], shape, poses, fit_shape=True, fit_p
     """Solve one fitting problem; returns (shape, poses, SolverResult)."""
     problem = FitProblem(model, views, shape, poses, fit_shape, fit_pose, priors)
     problem.compact = True        # the solver only needs the normal equations
+    problem.float32_hessian = True
     result: SolverResult = levenberg_marquardt(problem, problem.pack(), options, callback)
     shape, poses = problem.unpack(result.x)
     return shape, poses, result

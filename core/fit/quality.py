@@ -74,19 +74,25 @@ def _summary(d: np.ndarray) -> dict:
 
 
 def view_quality(points: np.ndarray, vertices: np.ndarray, triangles: np.ndarray, parts: np.ndarray,
-                 visible: np.ndarray | None = None, tree=None, max_points: int = 10000, seed: int = 0) -> dict:
+                 visible: np.ndarray | None = None, tree=None, max_points: int = 10000, seed: int = 0,
+                 nearest: tuple | None = None) -> dict:
     """The quality of one view: points (N, 3) and the posed vertices (V, 3) in one frame (m),
     triangles (F, 3), parts (V,) from `vertex_parts`, visible: indices of the vertices the camera
     sees (None: no model -> data check), tree: a cKDTree of the points (built when None).
     Returns {"points", "off_model_share", "residual_median_mm", "residual_p90_mm",
-    "parts": {part: same keys + "model_off_share"}}; distances in mm."""
+    "parts": {part: same keys + "model_off_share"}}; distances in mm. nearest: (the points measured
+    (n, 3), their point_mesh_squared_distance result (d2, faces, closest)) when the caller has them
+    (`core.fit.personalize.fit_statistics` measures the same points), else computed here."""
     import igl
 
-    pts = np.asarray(points, dtype=np.float64)
-    if len(pts) > max_points:
-        pts = pts[np.random.default_rng(seed).choice(len(pts), max_points, replace=False)]
     tri = np.asarray(triangles, dtype=np.int64)
-    d2, face, closest = igl.point_mesh_squared_distance(pts, vertices, tri)
+    if nearest is not None:
+        pts, (d2, face, closest) = nearest
+    else:
+        pts = np.asarray(points, dtype=np.float64)
+        if len(pts) > max_points:
+            pts = pts[np.random.default_rng(seed).choice(len(pts), max_points, replace=False)]
+        d2, face, closest = igl.point_mesh_squared_distance(pts, vertices, tri)
     d = 1000 * np.sqrt(d2)
     corners = tri[face]                                              # (n, 3) the nearest face's vertices
     gap = np.linalg.norm(vertices[corners] - closest[:, None, :], axis=2)

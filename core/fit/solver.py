@@ -109,6 +109,7 @@ def levenberg_marquardt(problem, x0: np.ndarray, options: SolverOptions = Solver
     mu = options.damping
     it = 0
     rejected = 0
+    H = grad = None          # the normal equations at x: kept while trial steps are rejected
     while True:
         if energy <= options.abs_tol:
             result.reason = "converged: energy is zero"
@@ -117,16 +118,19 @@ def levenberg_marquardt(problem, x0: np.ndarray, options: SolverOptions = Solver
             result.reason = f"stopped: {options.max_iterations} iterations"
             break
         it += 1
-        if normal_equations is not None:
-            H, grad = normal_equations(ev, w)
-        else:
-            if np.all(w == 1.0):
-                Js, rs = ev.J, ev.r
+        if H is None:
+            if ev.J is None and ev.blocks is None:   # x came from a trial point: its Jacobian now
+                ev = problem.evaluate(x, jacobian=True)
+            if normal_equations is not None:
+                H, grad = normal_equations(ev, w)
             else:
-                sw = np.sqrt(w)
-                Js, rs = ev.J * sw[:, None], ev.r * sw
-            H = Js.T @ Js            # numpy recognises A.T @ A and does half the work (syrk)
-            grad = Js.T @ rs
+                if np.all(w == 1.0):
+                    Js, rs = ev.J, ev.r
+                else:
+                    sw = np.sqrt(w)
+                    Js, rs = ev.J * sw[:, None], ev.r * sw
+                H = Js.T @ Js            # numpy recognises A.T @ A and does half the work (syrk)
+                grad = Js.T @ rs
         diag = np.diag(H).copy()
         diag[diag <= 0] = 1.0
         try:
@@ -135,12 +139,15 @@ def levenberg_marquardt(problem, x0: np.ndarray, options: SolverOptions = Solver
             mu *= 10
             continue
         x_new = x + step
-        # The Jacobian comes with the trial point: most steps are accepted, and then it is needed.
-        ev_new = problem.evaluate(x_new, jacobian=True)
+        # A trial point gets residuals only: its Jacobian is needed only if the step is accepted
+        # and the solver goes on (a rejected trial, the last iteration and a converged one need
+        # none); the residuals are a small part of an evaluation's cost.
+        ev_new = problem.evaluate(x_new, jacobian=False)
         energy_new, w_new = _energy_and_weights(ev_new, options)
         if np.isfinite(energy_new) and energy_new < energy:
             decrease = (energy - energy_new) / max(energy, 1e-300)
             x, ev, energy, w = x_new, ev_new, energy_new, w_new
+            H = grad = None
             result.energies.append(energy)
             mu = max(mu / 3.0, 1e-12)
             rejected = 0
