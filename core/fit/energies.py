@@ -61,8 +61,8 @@ class VertexJacobian:
 
 class JacobianCache:
     """Constants of one vertex set, reused across evaluations (the fitting loop calls
-    `vertex_jacobian` with the same vertices many times): the rest-shape rows, dense skin weights,
-    and which bones lie below each DOF's joint."""
+    `vertex_jacobian` with the same vertices many times): the rest-shape rows, the skin weights'
+    sparsity, and which bones lie below each DOF's joint."""
 
     def __init__(self, model: BodyModel, index: np.ndarray):
         self.index = np.asarray(index)
@@ -71,10 +71,8 @@ class JacobianCache:
         self.basis = np.ascontiguousarray(model.basis[:, self.index].transpose(1, 2, 0))  # (N, 3, R)
         self.basis_mat = self.basis.reshape(3 * N, R)
         self.w_sparse = model.weights[self.index]                                # (N, B) CSR
-        self.w = self.w_sparse.toarray()                                         # (N, B)
         self.below = model.ancestors                                             # [b, j]: j is b or above b
         self.below_dof = np.ascontiguousarray(self.below[:, model.dofs.bone])    # (B, D)
-        self.w_below_dof = self.w @ self.below_dof                               # (N, D): W_pj per DOF
         self.head_jac = model.joint_basis[: model.n_bones]                       # (B, 3, R)
         # Sparsity of the pose Jacobian's inner product: each nonzero skin weight (n, b) gives
         # the 4 entries (g_b(p_n) w_nb, w_nb) of row n at columns b, B + b, 2B + b, 3B + b.
