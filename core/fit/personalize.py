@@ -493,7 +493,7 @@ def _view_surface(model: BodyModel, shape, pose, view: ViewData, max_points: int
     pts = np.asarray(pts, dtype=np.float64)
     nearest = igl.point_mesh_squared_distance(pts, V, model.triangles.astype(np.int64))
     surface = {"V": V, "visible": vis, "points": pts, "nearest": nearest}
-    if len(_SURFACES) > 16:
+    if len(_SURFACES) >= 4:             # a fit has one or two views: keep little alive
         _SURFACES.clear()
     _SURFACES[id(view)] = (model, shape.copy(), pose.copy(), view, surface)
     return surface
