@@ -238,9 +238,6 @@ def read_bag(path: Path, camera: Camera | None = None) -> Recording:
         if indexed is not None and indexed[0]:
             times, stamps = indexed
             msg = _message(reader, conns[0], path, "first depth image")
-            if msg.encoding not in ENCODINGS:
-                raise InputError(path, f"depth topic {topic} has encoding {msg.encoding!r}; expected "
-                                       f"16UC1 or mono16 (16-bit depth units) or 32FC1 (metres)")
             shape, encoding = (int(msg.height), int(msg.width)), msg.encoding
             first = (shape[0], shape[1], encoding)
             _check_like_first(msg, first, path, 0, topic)
@@ -249,18 +246,9 @@ def read_bag(path: Path, camera: Camera | None = None) -> Recording:
         try:
             for k, (c, t, raw) in enumerate(reader.messages(connections=conns) if indexed is None else ()):
                 msg = reader.deserialize(raw, c.msgtype)
-                if msg.encoding not in ENCODINGS:
-                    raise InputError(path, f"depth topic {topic} has encoding {msg.encoding!r}; expected "
-                                           f"16UC1 or mono16 (16-bit depth units) or 32FC1 (metres)")
-                if shape is None:
+                if shape is None and msg.encoding in ENCODINGS:
                     shape, encoding = (int(msg.height), int(msg.width)), msg.encoding
-                elif (int(msg.height), int(msg.width)) != shape or msg.encoding != encoding:
-                    raise InputError(path, f"frame {k} on {topic} is {msg.width}x{msg.height} {msg.encoding}, "
-                                           f"the first is {shape[1]}x{shape[0]} {encoding}: one size and encoding")
-                itemsize = np.dtype(ENCODINGS[msg.encoding][0]).itemsize
-                if int(msg.step) < int(msg.width) * itemsize or int(msg.step) * int(msg.height) > len(msg.data):
-                    raise InputError(path, f"frame {k} on {topic}: {len(msg.data)} bytes of image data for "
-                                           f"{msg.width}x{msg.height} {msg.encoding}: a damaged message")
+                _check_like_first(msg, (*(shape or (None, None)), encoding), path, k, topic)
                 rank.append(0 if not times or times[-1] != t else rank[-1] + 1)   # equal bag times
                 times.append(t)
                 st = _field(msg.header, "stamp")
