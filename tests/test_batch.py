@@ -346,7 +346,11 @@ def test_batch_tracks_sequences_with_the_person_beside_them(pool_run, tmp_path):
 
 # --- Ctrl-C -------------------------------------------------------------------------------------
 
-CLI = ("import argparse, sys\n"
+# A terminal's Ctrl-C: the handler Python installs at start-up, which it leaves out when the
+# process is started with SIGINT ignored (a background job of a non-interactive shell, as CI may
+# run this suite), so the child puts it back itself
+CLI = ("import argparse, signal, sys\n"
+       "signal.signal(signal.SIGINT, signal.default_int_handler)\n"
        "from core.app.batch import add_batch_parser\n"
        "p = argparse.ArgumentParser()\n"
        "add_batch_parser(p.add_subparsers(dest='command', required=True))\n"
