@@ -142,6 +142,23 @@ def variants(posedb, args) -> list[tuple[str, object, dict]]:
     return out
 
 
+def blender_sequence(model, folder: Path):
+    """(sequence, true joints (F, B, 3) in the model's bone order) of a Blender-rendered folder."""
+    seq = read_sequence(folder)
+    truth = read_truth(folder)
+    order = [truth["bone_names"].index(n) for n in model.bone_names]
+    return seq, truth["joints"][:, order]
+
+
+def tracked_window(model, seq, tj, args):
+    """The frames tracked: the longest run with IN_VIEW of the true joints in view, at most
+    --track-frames of it. Returns (sequence, true joints, first-frame person pixel, [a, b])."""
+    a, b = in_view_window(tj, seq.camera, IN_VIEW)
+    b = b if args.track_frames is None else min(b, a + args.track_frames)
+    seq, tj = subsequence(seq, a, b), tj[a:b]
+    return seq, tj, start_pixel(seq, tj[0, model.bone_index("Spine1")]), [a, b]
+
+
 def tracked_sensors(args) -> list[str]:
     """The sensor models tracked: --track-sensors (a subset of the rendered --sensors), else all."""
     return [x for x in args.sensors if args.track_sensors is None or x in args.track_sensors]
@@ -159,18 +176,10 @@ def run_heldout(model, posedb, clip: str, args, sampler) -> dict:
     row["person"] = {"seconds": secs, "height_m": float(model.height(shape)),
                      "true_height_m": doc["body"]["height_m"]}
     for sensor in tracked_sensors(args):
-        folder = out / sensor
-        seq = read_sequence(folder)
-        truth = read_truth(folder)
-        order = [truth["bone_names"].index(n) for n in model.bone_names]
-        tj = truth["joints"][:, order]
-        a, b = in_view_window(tj, seq.camera, IN_VIEW)
-        b = b if args.track_frames is None else min(b, a + args.track_frames)
-        seq, tj = subsequence(seq, a, b), tj[a:b]
-        pixel = start_pixel(seq, tj[0, model.bone_index("Spine1")])
+        seq, tj, pixel, window = tracked_window(model, *blender_sequence(model, out / sensor), args)
         row[sensor] = {label: track_and_score(model, shape, seq, tj, db, pixel, f"{clip} {sensor} {label}", opts)
                        for label, db, opts in variants(posedb, args)}
-        row[sensor]["window"] = [a, b]
+        row[sensor]["window"] = window
     return row
 
 
@@ -190,13 +199,8 @@ def run_project(model, posedb, clip: str, args, sampler) -> dict:
                            camera="kinect1", width=w, height=h, frames=args.frames, out_dir=seq_dir,
                            seed=args.seed, model=model, sampler=sampler, turn=PROJECT_TURN.get(clip, 0.0))
     seq = read_sequence(seq_dir)
-    truth = read_truth(seq_dir)
-    tj = truth["joints"]
-    a, b = in_view_window(tj, seq.camera, IN_VIEW)
-    b = b if args.track_frames is None else min(b, a + args.track_frames)
-    seq, tj = subsequence(seq, a, b), tj[a:b]
-    pixel = start_pixel(seq, tj[0, model.bone_index("Spine1")])
-    row = {"body": key, "window": [a, b], "person_seconds": secs, "turn_deg": PROJECT_TURN.get(clip, 0.0)}
+    seq, tj, pixel, window = tracked_window(model, seq, read_truth(seq_dir)["joints"], args)
+    row = {"body": key, "window": window, "person_seconds": secs, "turn_deg": PROJECT_TURN.get(clip, 0.0)}
     for label, db, opts in variants(posedb, args):
         row[label] = track_and_score(model, shape, seq, tj, db, pixel, f"{clip} project {label}", opts)
     return row
@@ -214,14 +218,7 @@ def run_speed(model, posedb, clip: str, args) -> list[list]:
     shape, _ = personalize(model, out / "pair", load_intrinsics(out / "pair" / "intrinsics.json"))
     rows = []
     for sensor in tracked_sensors(args):
-        seq = read_sequence(out / sensor)
-        truth = read_truth(out / sensor)
-        order = [truth["bone_names"].index(n) for n in model.bone_names]
-        tj = truth["joints"][:, order]
-        a, b = in_view_window(tj, seq.camera, IN_VIEW)
-        b = b if args.track_frames is None else min(b, a + args.track_frames)
-        seq, tj = subsequence(seq, a, b), tj[a:b]
-        pixel = start_pixel(seq, tj[0, model.bone_index("Spine1")])
+        seq, tj, pixel, _ = tracked_window(model, *blender_sequence(model, out / sensor), args)
         fps = {}
         for _ in range(args.speed):
             for label, db, opts in variants(posedb, args):
