@@ -297,17 +297,22 @@ def forced_jump(model, shape, seq, true_joints, posedb, pixel, args) -> dict:
 
 
 def tracker_options(args) -> dict:
-    """--option NAME=VALUE settings as Tracker keyword arguments (numbers where they parse)."""
+    """--option NAME=VALUE settings as `track_sequence` keyword arguments (a `TrackerSettings`
+    field, or far / backward / smooth): the value is a Python literal where it reads as one (5,
+    0.1, False, None), else the text; an unknown NAME is an error."""
+    import ast
+
+    from core.track.settings import TrackerSettings
+
     out = {}
     for text in args.option:
         name, _, value = text.partition("=")
+        if name not in TrackerSettings.names() + ("far", "backward", "smooth"):
+            raise SystemExit(f"--option {text}: no tracker setting {name!r} (core/track/settings.py)")
         try:
-            out[name] = int(value)
-        except ValueError:
-            try:
-                out[name] = float(value)
-            except ValueError:
-                out[name] = value
+            out[name] = ast.literal_eval(value)
+        except (ValueError, SyntaxError):
+            out[name] = value
     return out
 
 
