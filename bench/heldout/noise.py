@@ -13,7 +13,17 @@ focal length in pixels at that image size, and return a new (H, W) float64 image
   time.
 - `tof`: time of flight (Kinect v2, Azure Kinect). Gaussian noise of a few millimetres, and
   flying pixels: a pixel on a depth edge integrates light from both surfaces and reads a depth
-  between them.
+  between them. With a `corner` map (the wide scene set, `scene.corner_distance`), multipath
+  too: light that reaches a surface after a bounce off the floor (or off the wall, for the floor
+  next to it) travels farther, so near the floor/wall corner and at the feet the depth reads
+  long. Reported for Kinect v2 / Azure Kinect as errors of a few cm in concave corners that fade
+  away from them (Fuchs 2010, "Multipath interference compensation in time-of-flight camera
+  images"; Sarbolandi et al. 2015, "Kinect range sensing: structured-light versus
+  time-of-flight Kinect"). Modelled simply: depth + MP_BIAS * exp(-distance / MP_FALLOFF), the
+  distance being the point's height above the floor (the floor's own pixels: their distance to
+  the wall or box), so 4 cm at the corner, 1.5 cm at 20 cm up, under 2 mm above 0.6 m.
+  Structured light (Kinect v1) reads a projected pattern's position, not a path length: no
+  such bias there.
 """
 from __future__ import annotations
 
@@ -36,6 +46,8 @@ TOF_SD = (0.0015, 0.0005)     # m: sd = a + b * z
 TOF_RANGE = (0.5, 6.0)        # m
 TOF_EDGE_JUMP = 0.05          # m
 TOF_FLYING = 0.7              # share of edge pixels that read a mixed depth
+MP_BIAS = 0.04                # m, multipath: the extra depth at the floor/wall corner
+MP_FALLOFF = 0.2              # m, its decay length away from the corner (height above the floor)
 
 
 def _edges(depth: np.ndarray, jump: float) -> tuple[np.ndarray, np.ndarray]:
@@ -95,11 +107,20 @@ def kinect1(depth: np.ndarray, focal: float, rng: np.random.Generator) -> np.nda
     return out
 
 
-def tof(depth: np.ndarray, focal: float, rng: np.random.Generator) -> np.ndarray:
+def multipath(corner: np.ndarray) -> np.ndarray:
+    """(H, W) m the time-of-flight depth reads long by, from (H, W) m distances to the floor/wall
+    corner (`scene.corner_distance`; inf: none)."""
+    return MP_BIAS * np.exp(-np.asarray(corner, dtype=np.float64) / MP_FALLOFF)
+
+
+def tof(depth: np.ndarray, focal: float, rng: np.random.Generator, corner: np.ndarray | None = None) -> np.ndarray:
     """Time-of-flight noise on a clean depth image (H, W) metres (`focal` unused: kept for one
-    signature with `kinect1`)."""
+    signature with `kinect1`); with `corner` (H, W) m, multipath near the floor (`multipath`).
+    The same draws from `rng` either way."""
     z = np.asarray(depth, dtype=np.float64)
     valid = z > 0
+    if corner is not None:
+        z = np.where(valid, z + multipath(corner), 0.0)
     edge, other = _edges(z, TOF_EDGE_JUMP)
     fly = edge & (rng.random(z.shape) < TOF_FLYING)
     a = rng.random(z.shape)
@@ -112,10 +133,12 @@ def tof(depth: np.ndarray, focal: float, rng: np.random.Generator) -> np.ndarray
     return out
 
 
-def apply(sensor: str, depth: np.ndarray, focal: float, rng: np.random.Generator) -> np.ndarray:
-    """The noise of `sensor` (one of SENSORS) on a clean depth image."""
+def apply(sensor: str, depth: np.ndarray, focal: float, rng: np.random.Generator,
+          corner: np.ndarray | None = None) -> np.ndarray:
+    """The noise of `sensor` (one of SENSORS) on a clean depth image; `corner` (H, W) m (the
+    floor/wall corner distances) adds multipath to time of flight and is unused by Kinect v1."""
     if sensor == "kinect1":
         return kinect1(depth, focal, rng)
     if sensor == "tof":
-        return tof(depth, focal, rng)
+        return tof(depth, focal, rng, corner)
     raise ValueError(f"unknown sensor model {sensor!r} (choose from {', '.join(SENSORS)})")

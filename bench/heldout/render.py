@@ -69,6 +69,7 @@ PAIR_DISTANCE = 2.8          # m
 PAIR_CAMERA_HEIGHT = 1.0     # m
 HEIGHTS = (1.45, 2.00)       # m, top of head to sole
 RENDER_VERSION = 4
+WIDE_STREAM = 7              # the wide scene set's draws: their own stream of the clip's seed
 
 # 3ds Max-friendly conversion (bvh11 131_*) -> cmu_mb bone names; the MotionBuilder conversion
 # uses cmu_mb's names but for the index finger.
@@ -531,10 +532,13 @@ def mesh_face_parts(sampler, verts: np.ndarray) -> np.ndarray:
 
 def render_clip(clip: str, out_dir, seed: int = 0, size=(320, 240), sensors=sensor_noise.SENSORS,
                 max_frames: int = 150, step: int = 4, cmu=CMU, sampler=None, pair: bool = True,
-                parts: bool = False) -> dict:
+                parts: bool = False, scene_set: str = "default", extras: scenes.Extras | None = None) -> dict:
     """Render one CMU clip (see the module docstring) into out_dir/<clip>; returns render.json's
     content. A folder whose render.json records the same settings is reused as it is. `parts`
-    adds parts.npz (true body parts per pixel); it changes nothing else."""
+    adds parts.npz (true body parts per pixel); it changes nothing else. `scene_set` "wide" adds
+    the heading, turn, second person and multipath of `scenes.sample_extras` (drawn from a stream
+    of their own: the default set's draws are unchanged); `extras` gives them instead of drawing
+    them (tests)."""
     from core.body.makehuman import BodySampler
     from core.io.camera import Camera
 
@@ -543,6 +547,12 @@ def render_clip(clip: str, out_dir, seed: int = 0, size=(320, 240), sensors=sens
                 "sensors": list(sensors), "max_frames": int(max_frames), "step": int(step), "pair": bool(pair)}
     if parts:                                # only then: the default settings (and caches) stay as they were
         settings["parts"] = True
+    if scene_set not in scenes.SCENE_SETS:
+        raise ValueError(f"unknown scene set {scene_set!r} (choose from {', '.join(scenes.SCENE_SETS)})")
+    if scene_set != "default" or extras is not None:
+        settings["scenes"] = scene_set
+        if extras is not None:
+            settings["extras"] = extras.to_json()
     done = out / "render.json"
     if done.is_file():
         doc = json.loads(done.read_text())
@@ -573,9 +583,17 @@ def render_clip(clip: str, out_dir, seed: int = 0, size=(320, 240), sensors=sens
     set_pose(arm, tgt, world, 0, root_path[0])
     bpy.context.view_layer.update()
     root_path[:, 2] -= evaluated_vertices(obj)[:, 2].min()     # first frame's lowest vertex on the floor
+    F = len(frames)
+    if extras is None and scene_set == "wide":
+        from bench.heldout.joints import HELDOUT, TRAINING
+
+        extras = scenes.sample_extras(np.random.default_rng(clip_seed(clip, seed) + [WIDE_STREAM]), F, clip,
+                                      HELDOUT + TRAINING)
+    if extras is not None:
+        world, root_path = turn_motion(world, root_path, scenes.turn_yaws(extras, F))
+        set_pose(arm, tgt, world, 0, root_path[0])
     t_setup = time.perf_counter() - t0
 
-    F = len(frames)
     joints_w = np.empty((F, len(bone_names), 3))
     tops = np.empty((F, 3))
     for i in range(F):
@@ -587,6 +605,10 @@ def render_clip(clip: str, out_dir, seed: int = 0, size=(320, 240), sensors=sens
     sc = scenes.sample_scene(rng, camera, np.concatenate([joints_w.reshape(-1, 3), tops]))
     T = scenes.camera_pose(sc)
     bg_d, bg_l = scenes.background(sc, T, camera)
+    other = None
+    if extras is not None and extras.other is not None:
+        other = add_other(extras.other, sampler, sc, T, camera, np.concatenate([joints_w.reshape(-1, 3), tops]),
+                          step, max_frames, cmu, bg_d, bg_l)
 
     t1 = time.perf_counter()
     clean, labels, part_images = [], [], []
@@ -611,15 +633,23 @@ def render_clip(clip: str, out_dir, seed: int = 0, size=(320, 240), sensors=sens
     fps = BVH_FPS / step
     meta = {"heldout": {"clip": clip, "body": body, "scene": sc.to_json(), "bvh_convention": convention,
                         "bvh_frames": frames, "leg_scale": scale}}
+    wide = None
+    if extras is not None:
+        wide = {"set": scene_set, **extras.to_json(), "other_placed": other}
+        meta["heldout"]["wide"] = wide
     for k, sensor in enumerate(sensors):
         nrng = np.random.default_rng(clip_seed(clip, seed) + [k + 1])
-        noisy = [sensor_noise.apply(sensor, d, camera.fx, nrng) for d in clean]
+        if extras is not None and extras.multipath and sensor == "tof":
+            noisy = [sensor_noise.apply(sensor, d, camera.fx, nrng, scenes.corner_distance(sc, T, camera, d, lab))
+                     for d, lab in zip(clean, labels)]
+        else:
+            noisy = [sensor_noise.apply(sensor, d, camera.fx, nrng) for d in clean]
         _write_sequence(out / sensor, noisy, camera, T, joints_c, bone_names, fps,
                         {**meta, "noise": {"model": sensor, "source": "bench.heldout.noise"}})
     pair_doc = render_pair(arm, obj, tgt, out / "pair", rng) if pair else None
     doc = {"settings": settings, "clip": clip, "frames": F, "fps": fps, "body": body, "scene": sc.to_json(),
            "bvh_convention": convention, "leg_scale": scale, "sensors": list(sensors),
-           "pair": pair_doc is not None, "seconds": {"setup": round(t_setup, 2), "render": round(t_render, 2),
+           "pair": pair_doc is not None, **({"wide": wide} if wide is not None else {}), "seconds": {"setup": round(t_setup, 2), "render": round(t_render, 2),
                                                       "total": round(time.perf_counter() - t0, 2)}}
     from core.io.files import write_text_atomic
 
@@ -628,6 +658,51 @@ def render_clip(clip: str, out_dir, seed: int = 0, size=(320, 240), sensors=sens
          f"camera {sc.distance:.2f} m / {sc.height:.2f} m / pitch {sc.pitch:+.0f} deg, "
          f"{t_render / F * 1000:.0f} ms per frame -> {out}")
     return doc
+
+
+def turn_motion(world: dict, root_path: np.ndarray, yaws: np.ndarray) -> tuple[dict, np.ndarray]:
+    """(world rotations, root path (F, 3)) of a motion turned by (F,) yaws (rad) about the
+    vertical through each frame's root: every bone's world rotation turned, the path's steps
+    turned with them (`scenes.turn_path`)."""
+    Rz = np.stack([_rz(float(a)) for a in yaws])
+    return {n: Rz @ W for n, W in world.items()}, scenes.turn_path(root_path, yaws)
+
+
+def add_other(other: dict, sampler, sc, T: np.ndarray, camera, points: np.ndarray, step: int, max_frames: int,
+              cmu, bg_d: np.ndarray, bg_l: np.ndarray) -> dict | None:
+    """The second person (`scenes.Extras.other`): a MakeHuman body of its own (seeded by
+    other["body_seed"]) standing still in one frame of another clip, at `scenes.place_other`'s
+    place; its depth is merged into the background (bg_d, bg_l: changed in place, its pixels
+    labelled LABEL_OTHER), so the tracked person's ray casts go over it. Returns where it stands
+    and what it is, or None when the place does not fit the scene (then no second person)."""
+    placed = scenes.place_other(sc, points, other)
+    if placed is None:
+        return None
+    pos, heading = placed
+    bpy = _bpy()
+    _p, verts, body = make_body(sampler, np.random.default_rng(other["body_seed"]))
+    arm, obj = build_person(sampler, verts, name="other")
+    tgt = target_rest(arm)
+    path = Path(cmu) / f"{other['clip']}.bvh"
+    src, convention = import_bvh(path)
+    frames = source_frames(src, convention, _bvh_frame_count(path), step, max_frames)
+    k = min(int(other["frame_u"] * len(frames)), len(frames) - 1)
+    rest, posed, _root = read_source(src, [frames[k]])
+    src.hide_set(True)
+    world, _scale = retarget_rotations(tgt, rest, posed, convention)
+    world = {n: _rz(math.radians(heading)) @ W for n, W in world.items()}
+    head = np.array([pos[0], pos[1], tgt[next(iter(tgt))][1][2]])
+    set_pose(arm, tgt, world, 0, head)
+    bpy.context.view_layer.update()
+    head[2] -= evaluated_vertices(obj)[:, 2].min()          # its lowest vertex on the floor
+    set_pose(arm, tgt, world, 0, head)
+    bpy.context.view_layer.update()
+    d, lab = ray_depth(obj, evaluated_vertices(obj), T, camera, bg_d, bg_l)
+    seen = lab == scenes.LABEL_BODY
+    bg_d[:] = d
+    bg_l[:] = np.where(seen, scenes.LABEL_OTHER, lab)
+    return {"clip": other["clip"], "frame": k, "place": other["place"], "root_world": head.tolist(),
+            "heading_deg": heading, "sex": body["sex"], "height_m": body["height_m"], "pixels": int(seen.sum())}
 
 
 def _bvh_frame_count(path: Path) -> int:
@@ -649,11 +724,13 @@ def main(argv=None) -> int:
     ap.add_argument("--cmu", default=str(CMU))
     ap.add_argument("--no-pair", action="store_true")
     ap.add_argument("--parts", action="store_true", help="also write parts.npz: the true body part of each pixel")
+    ap.add_argument("--scenes", default="default", choices=scenes.SCENE_SETS,
+                    help="scene set: default, or wide (any heading, turning, a second person, ToF multipath)")
     args = ap.parse_args(argv)
     w, h = (int(x) for x in args.size.lower().split("x"))
     for clip in args.clip:
         render_clip(clip, args.out, args.seed, (w, h), args.sensors, args.frames, args.step, args.cmu,
-                    pair=not args.no_pair, parts=args.parts)
+                    pair=not args.no_pair, parts=args.parts, scene_set=args.scenes)
     return 0
 
 

@@ -14,6 +14,15 @@ path, box in half of the scenes. A draw is kept only if every true joint of ever
 top of the head) projects inside the image with a margin (`fits`): a camera that cuts the person
 off measures the framing, not the tracker. The rejected draws are counted in the scene record;
 a path too long for every draw (a run towards the camera) is seen from up to FALLBACK_DISTANCE.
+
+The "wide" scene set (`SCENE_SETS`; `sample_extras`, drawn from a stream of its own so the
+default set's draws stay as they were) adds, on top of the above: the person's heading over the
+whole circle (the motion turned about the vertical through its first root position), in
+TURN_SHARE of the scenes a slow extra turn during the clip (up to TURN_MAX deg per 150 frames,
+added linearly: the path bends with it), in OTHER_SHARE of the scenes a second, static person
+(another MakeHuman body in a frame of another clip: beside the path, behind it, or in front of
+it off to one side, where it hides part of the tracked person at times; `place_other`), and
+multipath for the time-of-flight noise (`corner_distance`, used by `noise.tof`).
 """
 from __future__ import annotations
 
@@ -32,7 +41,13 @@ MARGIN = 0.04                # share of the image width kept free at every borde
 MAX_DRAWS = 400
 FALLBACK_DISTANCE = 5.0      # m: no farther back than this when no draw fits
 
-LABEL_NONE, LABEL_BODY, LABEL_FLOOR, LABEL_WALL, LABEL_BOX = 0, 1, 2, 3, 4
+LABEL_NONE, LABEL_BODY, LABEL_FLOOR, LABEL_WALL, LABEL_BOX, LABEL_OTHER = 0, 1, 2, 3, 4, 5
+
+SCENE_SETS = ("default", "wide")
+TURN_SHARE = 0.5             # share of the wide scenes in which the person turns during the clip
+TURN_MAX = 90.0              # deg per 150 frames, either way
+OTHER_SHARE = 0.5            # share of the wide scenes with a second person
+OTHER_PLACES = ("beside", "behind", "front")
 
 
 @dataclass
@@ -181,3 +196,116 @@ def background(scene: Scene, T: np.ndarray, camera) -> tuple[np.ndarray, np.ndar
             take(t_box, LABEL_BOX)
     depth = np.where(np.isfinite(best), best, 0.0)          # t along d, whose camera z is 1
     return depth, label
+
+
+@dataclass
+class Extras:
+    """The wide set's additions to a scene (see the module docstring)."""
+    heading: float           # deg, the motion turned counter-clockwise about the vertical
+    turn: float              # deg, the extra turn over the whole clip (0: none)
+    other: dict | None       # second person: clip, frame (0-based, of its used frames), place,
+    #                          heading (deg), gap (m), lateral (m), body seed; None: alone
+    multipath: bool          # time-of-flight multipath near the floor
+
+    def to_json(self) -> dict:
+        return asdict(self)
+
+
+def sample_extras(rng: np.random.Generator, n_frames: int, clip: str, clips) -> Extras:
+    """The wide set's draws for a clip of `n_frames` frames; the second person's clip is one of
+    `clips` other than `clip` (its frame is drawn later, `other["frame_u"]` in [0, 1))."""
+    heading = float(rng.uniform(0.0, 360.0))
+    turn = float(rng.uniform(-TURN_MAX, TURN_MAX) * n_frames / 150.0) if rng.random() < TURN_SHARE else 0.0
+    other = None
+    if rng.random() < OTHER_SHARE:
+        pool = [c for c in clips if c != clip]
+        other = {"clip": str(pool[int(rng.integers(len(pool)))]), "frame_u": float(rng.random()),
+                 "place": OTHER_PLACES[int(rng.integers(len(OTHER_PLACES)))],
+                 "heading": float(rng.uniform(0.0, 360.0)), "gap": float(rng.random()),
+                 "lateral": float(rng.random()), "body_seed": int(rng.integers(2 ** 31))}
+    return Extras(heading=heading, turn=turn, other=other, multipath=True)
+
+
+def turn_yaws(extras: Extras, n_frames: int) -> np.ndarray:
+    """(F,) rad: the yaw added to each frame, heading + turn * i / (F - 1)."""
+    t = np.linspace(0.0, 1.0, n_frames) if n_frames > 1 else np.zeros(1)
+    return np.radians(extras.heading + extras.turn * t)
+
+
+def turn_path(root_path: np.ndarray, yaws: np.ndarray) -> np.ndarray:
+    """(F, 3) root positions of a motion turned by (F,) yaws: the first stays, each horizontal
+    step is turned by its frame's yaw (so a walk bends as the person turns); heights kept."""
+    c, s = np.cos(yaws), np.sin(yaws)
+    step = np.diff(root_path[:, :2], axis=0)
+    rot = np.column_stack([c[1:] * step[:, 0] - s[1:] * step[:, 1], s[1:] * step[:, 0] + c[1:] * step[:, 1]])
+    out = root_path.copy()
+    out[1:, :2] = root_path[0, :2] + np.cumsum(rot, axis=0)
+    return out
+
+
+def place_other(scene: Scene, points: np.ndarray, other: dict) -> tuple[np.ndarray, float] | None:
+    """(position (2,) m on the floor, heading deg) of the second person, or None when its place
+    does not fit the scene. In the camera's ground frame (x right, y along the view), with the
+    tracked person's joints `points` (N, 3) spanning x0..x1 and y0..y1:
+
+    - beside: 0.6-1.0 m clear of the path sideways, level with its centre, on the side without the
+      box (the box stands 0.4-0.8 m clear: a person there would stand in it);
+    - behind: 0.3 m or more past the path's far end (and 0.35 m clear of the wall), within the
+      path's width: seen around and through the tracked person;
+    - front: 0.4-0.9 m nearer than the path's near end (and 1 m or more from the camera), its
+      centre 0.15-0.35 m outside the ray past the path's edge on the side without the box: a
+      body's half width covers the edge of the view of the path, so it hides part of the
+      tracked person when they move to that side or reach out.
+    """
+    origin, right, fwd = ground_frame(scene)
+    rel = points[:, :2] - origin
+    x, y = rel @ right, rel @ fwd
+    x0, x1, y0, y1 = x.min(), x.max(), y.min(), y.max()
+    side = 1.0
+    if scene.box is not None:
+        side = -1.0 if scene.box[0] > x1 else 1.0         # away from the box
+    g, lat = other["gap"], other["lateral"]
+    place = other["place"]
+    if place == "behind":
+        room = scene.wall - 0.35 - (y1 + 0.3)
+        if room < 0.0:
+            return None
+        along, across = y1 + 0.3 + g * min(room, 0.7), x0 + lat * (x1 - x0)
+    elif place == "front":
+        along = y0 - 0.4 - 0.5 * g
+        if along < 1.0:
+            return None
+        tan = x / np.maximum(y, 1e-3)
+        edge = tan.max() if side > 0 else tan.min()                 # the path edge's ray, seen
+        across = edge * along + side * (0.15 + 0.2 * lat)
+    else:
+        along = 0.5 * (y0 + y1)
+        across = (x1 + 0.6 + 0.4 * g) if side > 0 else (x0 - 0.6 - 0.4 * g)
+    pos = origin + across * right + along * fwd
+    return pos, float(other["heading"])
+
+
+def corner_distance(scene: Scene, T: np.ndarray, camera, depth: np.ndarray, labels: np.ndarray) -> np.ndarray:
+    """(H, W) m: how far each pixel's surface point is from the floor/wall corner's reflecting
+    surface: its height above the floor, and for floor pixels their horizontal distance to the
+    wall or the box (the nearest vertical surface standing on the floor). Inf where depth is 0."""
+    H, W = depth.shape
+    u, v = np.meshgrid(np.arange(W, dtype=np.float64), np.arange(H, dtype=np.float64))
+    d_cam = np.stack([(u - camera.cx) / camera.fx, (v - camera.cy) / camera.fy, np.ones_like(u)], axis=-1)
+    R = T[:3, :3]
+    C = -R.T @ T[:3, 3]
+    p = C + depth[..., None] * (d_cam @ R)                 # world points (camera z = depth)
+    out = np.maximum(p[..., 2], 0.0)
+    floor = labels == LABEL_FLOOR
+    if floor.any():
+        origin, right, fwd = ground_frame(scene)
+        q = p[floor][:, :2] - origin
+        dist = np.abs(scene.wall - q @ fwd)
+        if scene.box is not None:
+            x0, y0, x1, y1, _h = scene.box
+            gx = np.maximum(np.maximum(x0 - q @ right, q @ right - x1), 0.0)
+            gy = np.maximum(np.maximum(y0 - q @ fwd, q @ fwd - y1), 0.0)
+            dist = np.minimum(dist, np.hypot(gx, gy))
+        out[floor] = dist
+    out[depth <= 0] = np.inf
+    return out
