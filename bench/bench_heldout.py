@@ -33,7 +33,20 @@ Usage (from the repository root)::
 
     PYTHONPATH=. .venv/bin/python bench/bench_heldout.py [--clips 23_15 09_01] [--sensors kinect1 tof]
         [--frames 150] [--track-frames N] [--baseline today|local|none] [--cache /tmp/heldout-cache]
-        [--seed 0] [--no-project] [--json FILE] [--speed N]
+        [--seed 0] [--no-project] [--json FILE] [--speed N] [--scenes default|wide] [--drop N]
+
+``--scenes wide`` renders the wide scene set instead (bench/heldout/scene.py: any heading, turning
+during the clip, sometimes a second person, time-of-flight multipath near the floor; cached apart,
+default cache /tmp/heldout-cache-wide): a cache folder holding the other set is refused, never
+overwritten.
+
+``--drop N`` also measures recovery after dropped frames ("back within 5 frames after 15 dropped
+frames"): in every tracked sequence, at N seeded places (the same for both trackers), DROP_FRAMES
+consecutive frames are removed (the tracker sees the time jump), the rest is tracked forward
+only (the real-time question; seed 0), and a drop counts as recovered when the mean error over
+the 21 joints is back within max(DROP_MM, 1.5 x the median before the drop) within
+DROP_WITHIN frames after it (`common.recovery`, bench_track.py --jump's definition). A run that
+raises counts as not recovered.
 
 ``--speed N`` measures the forward pass instead (frames/s of CPU time, both kernel backends, the
 shipped tracker against the baseline, median of N runs) on the cached renders of ``--clips``.
@@ -41,6 +54,7 @@ shipped tracker against the baseline, median of N runs) on the cached renders of
 from __future__ import annotations
 
 from common import REPO, f1, pin_one_cpu, table  # first: pins BLAS threads before numpy loads
+from common import drop_frames, recovery  # noqa: E402
 from bench_track import in_view_window, start_pixel, subsequence  # noqa: E402  as the own bench
 
 import argparse  # noqa: E402
@@ -70,6 +84,11 @@ TODAY = {"reject_mixed": False, "follow_join_depth": False, "free_space": 0.0}
 WITHIN_MM = 100.0
 IN_VIEW = 0.9
 DEFAULT_CACHE = Path("/tmp/heldout-cache")
+DEFAULT_CACHE_WIDE = Path("/tmp/heldout-cache-wide")
+DROP_FRAMES = 15             # frames removed per drop
+DROP_WITHIN = 5              # frames after the drop to be back in
+DROP_MM = 100.0              # error floor of "back" (mm, mean over the 21 joints)
+DROP_MARGIN = (10, 5)        # tracked frames kept before the first / after the last dropped one
 
 
 def _log(msg: str) -> None:
@@ -164,12 +183,57 @@ def tracked_sensors(args) -> list[str]:
     return [x for x in args.sensors if args.track_sensors is None or x in args.track_sensors]
 
 
+def check_cache(cache: Path, clip: str, scene_set: str) -> None:
+    """Refuse a cache folder whose render is of another scene set (render_clip would replace it)."""
+    done = Path(cache) / clip / "render.json"
+    if done.is_file():
+        have = json.loads(done.read_text()).get("settings", {}).get("scenes", "default")
+        if have != scene_set:
+            raise SystemExit(f"{done}: a render of the {have!r} scene set; --scenes {scene_set} needs another --cache")
+
+
+def drop_places(n: int, count: int, clip: str, sensor: str, seed: int) -> list[int]:
+    """Up to `count` first dropped frames a (sorted) for a sequence of n frames, seeded by the
+    clip, the sensor and --seed: DROP_MARGIN[0] <= a and a + DROP_FRAMES + DROP_MARGIN[1] <= n."""
+    import zlib
+
+    lo, hi = DROP_MARGIN[0], n - DROP_FRAMES - DROP_MARGIN[1]
+    if hi < lo:
+        return []
+    rng = np.random.default_rng([int(seed), zlib.crc32(clip.encode()), zlib.crc32(sensor.encode())])
+    pool = np.arange(lo, hi + 1)
+    return sorted(int(a) for a in rng.choice(pool, size=min(count, len(pool)), replace=False))
+
+
+def drop_runs(model, shape, seq, tj, posedb, pixel, places, options) -> list[dict]:
+    """One forward-only run per dropped place (frames a..a+DROP_FRAMES-1 removed), seed 0:
+    `common.recovery` of the mean error over BODY21, plus `back` (within DROP_WITHIN frames)."""
+    body = [model.bone_index(n) for n in BODY21]
+    out = []
+    for a in places:
+        cut, keep = drop_frames(seq, a, a + DROP_FRAMES)
+        try:
+            frames, _ = track_sequence(model, shape, cut, posedb=posedb, pixel=pixel,
+                                       **{**(options or {}), "backward": False})
+        except Exception as e:
+            out.append({"drop": a, "error": f"{type(e).__name__}: {e}", "recovered_after": None, "back": False})
+            continue
+        t = tj[keep]
+        err = {f.index: 1000 * float(np.linalg.norm(f.joints[body] - t[f.index][body], axis=1).mean())
+               for f in frames}
+        r = recovery(err, a, len(keep), DROP_MM)
+        k = r["recovered_after"]
+        out.append({"drop": a, **r, "back": k is not None and k < DROP_WITHIN})
+    return out
+
+
 def run_heldout(model, posedb, clip: str, args, sampler) -> dict:
     from bench.heldout.render import render_clip
 
     w, h = (int(x) for x in args.size.lower().split("x"))
+    check_cache(args.cache, clip, args.scenes)
     doc = render_clip(clip, args.cache, args.seed, (w, h), args.sensors, args.frames, sampler=sampler,
-                      cmu=args.cmu)
+                      cmu=args.cmu, scene_set=args.scenes)
     out = Path(args.cache) / clip
     row = {"clip": clip, "render": doc}
     shape, secs = personalize(model, out / "pair", load_intrinsics(out / "pair" / "intrinsics.json"))
@@ -180,6 +244,11 @@ def run_heldout(model, posedb, clip: str, args, sampler) -> dict:
         row[sensor] = {label: track_and_score(model, shape, seq, tj, db, pixel, f"{clip} {sensor} {label}", opts)
                        for label, db, opts in variants(posedb, args)}
         row[sensor]["window"] = window
+        if args.drop:
+            places = drop_places(len(seq), args.drop, clip, sensor, args.seed)
+            row[sensor]["drops"] = {label: drop_runs(model, shape, seq, tj, db, pixel, places, opts)
+                                    for label, db, opts in variants(posedb, args)}
+            _log(f"    {clip} {sensor}: drops at {places}")
     return row
 
 
@@ -257,7 +326,7 @@ def report(rows: list[dict], args) -> None:
     print(f"Scores over the 21 body joints ({', '.join(BODY21)}); within = 100 mm. tracker = the "
           f"shipped defaults with the shipped pose database; {what}. Size {args.size}, at most "
           f"{args.frames} frames at 30 fps{'' if args.track_frames is None else f' (tracked: at most {args.track_frames})'}"
-          f", render seed {args.seed}.\n")
+          f", render seed {args.seed}, scene set {args.scenes}.\n")
     head = ["clip", "data", "frames", "mean mm: tracker", B, "all 21 within: tracker", B,
             "instances within: tracker", B, "worst joint (mean mm): tracker", B]
     body = []
@@ -296,6 +365,50 @@ def report(rows: list[dict], args) -> None:
     print(table(["clip", "body (true)", "personalized height", "camera distance m", "camera height m",
                  "pitch deg", "yaw deg", "box", "scene draws", "frames", "render ms/frame"], srows))
     print()
+    wide = [row for row in rows if "error" not in row and "wide" in row["render"]]
+    if wide:
+        print("### Wide scene set: heading, turn, second person\n")
+        wrows = []
+        for row in wide:
+            x = row["render"]["wide"]
+            o = x.get("other_placed")
+            wrows.append([row["clip"], f"{x['heading']:.0f}", f"{x['turn']:+.0f}",
+                          "-" if o is None else f"{o['place']}: {o['sex']} {o['height_m']:.2f} m, {o['clip']} "
+                          f"frame {o['frame']}, {o['pixels']} px", "yes" if x["multipath"] else "no"])
+        print(table(["clip", "heading deg", "turn over the clip deg", "second person (static)",
+                     "ToF multipath"], wrows))
+        print()
+    dropped = [row for row in rows if "error" not in row
+               and any("drops" in row.get(s, {}) for s in tracked_sensors(args))]
+    if dropped:
+        print(f"### Recovery: {DROP_FRAMES} frames dropped, back within {DROP_WITHIN} frames\n")
+        print(f"Per place: the frames after the drop until the mean error over the 21 joints is within "
+              f"max({DROP_MM:g} mm, 1.5 x its median before the drop) (0 = the first frame after it; "
+              f"lost = never); forward pass only, tracker seed 0. Back = within {DROP_WITHIN} frames.\n")
+        labels = ("tracker",) if B == "none" else ("tracker", B)
+        drows, tot = [], {label: [0, 0] for label in labels}
+        for row in dropped:
+            for sensor in tracked_sensors(args):
+                d = row[sensor].get("drops")
+                if d is None:
+                    continue
+                places = [r["drop"] for r in d["tracker"]]
+                cells = []
+                for label in labels:
+                    runs = d[label]
+                    back = sum(r["back"] for r in runs)
+                    tot[label][0] += back
+                    tot[label][1] += len(runs)
+                    cells += [f"{back} / {len(runs)}" + (f" ({100 * back / len(runs):.0f} %)" if runs else ""),
+                              ", ".join("error" if "error" in r else "lost" if r["recovered_after"] is None
+                                        else str(r["recovered_after"]) for r in runs)]
+                drows.append([row["clip"], sensor, ", ".join(map(str, places)) or "too short"] + cells)
+        drows.append(["all", "", ""] + sum([[f"{tot[lb][0]} / {tot[lb][1]}"
+                                             + (f" ({100 * tot[lb][0] / tot[lb][1]:.0f} %)" if tot[lb][1] else ""), ""]
+                                            for lb in labels], []))
+        print(table(["clip", "sensor", "dropped from frame"] + sum([[f"back: {lb}", f"frames after: {lb}"]
+                                                                    for lb in labels], []), drows))
+        print()
     print("### Per joint (mean mm)\n")
     for row in rows:
         if "error" in row:
@@ -329,7 +442,12 @@ def main(argv=None) -> int:
     ap.add_argument("--baseline", choices=("today", "local", "none"), default="today",
                     help="the second run per sequence: today's tracker (`TODAY`), local only, or none")
     ap.add_argument("--size", default="320x240")
-    ap.add_argument("--cache", default=str(DEFAULT_CACHE), help="rendered sequences (kept and reused)")
+    ap.add_argument("--cache", help=f"rendered sequences, kept and reused (default {DEFAULT_CACHE}, "
+                    f"{DEFAULT_CACHE_WIDE} with --scenes wide)")
+    ap.add_argument("--scenes", default="default", choices=("default", "wide"),
+                    help="scene set: default (the cached distribution) or wide (bench/heldout/scene.py)")
+    ap.add_argument("--drop", type=int, default=0, metavar="N",
+                    help=f"also: recovery after {DROP_FRAMES} dropped frames at N seeded places per sequence")
     ap.add_argument("--seed", type=int, default=0, help="seed of the bodies, scenes and noise")
     ap.add_argument("--cmu", default=str(REPO.parent / "shared" / "data" / "cmu"))
     ap.add_argument("--project-body", type=int, default=300, help="held-out body of the project's renderer")
@@ -339,6 +457,8 @@ def main(argv=None) -> int:
     ap.add_argument("--json", help="write every number to this file")
     ap.add_argument("--verbose", action="store_true")
     args = ap.parse_args(argv)
+    if args.cache is None:
+        args.cache = str(DEFAULT_CACHE_WIDE if args.scenes == "wide" else DEFAULT_CACHE)
     training = [c for c in args.clips if c in TRAINING]
     if training:
         _log(f"note: {', '.join(training)} are training clips (bench/heldout/README.md): not for reported numbers")

@@ -82,6 +82,7 @@ from __future__ import annotations
 import os
 
 from common import REPO, f1, pin_one_cpu, table  # first: pins BLAS threads before numpy loads
+from common import drop_frames, recovery  # noqa: E402
 
 import argparse  # noqa: E402
 import json  # noqa: E402
@@ -262,9 +263,7 @@ def forced_jump(model, shape, seq, true_joints, posedb, pixel, args) -> dict:
     n = len(seq)
     if n < b + 5 or a < 5:
         return {"skipped": f"{n} frames: too short for --jump {args.jump}"}
-    keep = list(range(a)) + list(range(b, n))
-    cut = replace(seq, frames=[seq.frames[i] for i in keep], timestamps=seq.timestamps[keep],
-                  numbers=None if seq.numbers is None else seq.numbers[keep])
+    cut, keep = drop_frames(seq, a, b)
     tj = true_joints[keep]
     out = {"removed": [a, b], "frames": len(keep)}
     for label, db in (("baseline", None), ("tracker", posedb)):
@@ -279,13 +278,7 @@ def forced_jump(model, shape, seq, true_joints, posedb, pixel, args) -> dict:
                 runs = {"error": f"{type(e).__name__}: {e}"}
                 break
             err = {f.index: 1000 * float(np.linalg.norm(f.joints - tj[f.index], axis=1).mean()) for f in frames}
-            before = [err[i] for i in range(3, a) if i in err]
-            limit = max(args.recovered_mm, 1.5 * float(np.median(before))) if before else args.recovered_mm
-            after = [err.get(i, np.inf) for i in range(a, len(keep))]
-            k = next((j for j, e in enumerate(after) if e <= limit), None)
-            runs.append({"before_median_mm": float(np.median(before)) if before else None, "limit_mm": limit,
-                         "recovered_after": k, "after_mean_mm": float(np.mean([e for e in after if np.isfinite(e)])),
-                         "after5_mean_mm": float(np.mean(after[:5]))})
+            runs.append(recovery(err, a, len(keep), args.recovered_mm))
         if isinstance(runs, dict):
             out[label] = runs
             continue

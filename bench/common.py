@@ -44,3 +44,37 @@ def pin_one_cpu() -> str:
         return f"bound to CPU {cpus[0]} (of {len(cpus)} available)"
     except (AttributeError, OSError) as e:       # pragma: no cover - non-Linux
         return f"not bound to one CPU ({e}); threads pinned to 1"
+
+
+# --- recovery after dropped frames (bench_track.py --jump, bench_heldout.py --drop) ------------
+
+RECOVERY_START = 3           # frames before a drop counted from here on (the start-up ones left out)
+RECOVERY_RATIO = 1.5         # times the median error before the drop
+
+
+def drop_frames(seq, a: int, b: int):
+    """(sequence, kept indices (F',)): a folder sequence with frames a..b-1 removed; the tracker
+    sees the time jump of the timestamps (frame indices restart at 0 and run on)."""
+    from dataclasses import replace
+
+    n = len(seq)
+    keep = np.array(list(range(a)) + list(range(b, n)), dtype=np.int64)
+    cut = replace(seq, frames=[seq.frames[i] for i in keep], timestamps=seq.timestamps[keep],
+                  numbers=None if seq.numbers is None else seq.numbers[keep])
+    return cut, keep
+
+
+def recovery(err: dict, a: int, n: int, floor_mm: float) -> dict:
+    """How soon a tracker is back after a drop at index a of a cut sequence of n frames, from
+    its per-frame errors `err` {frame index: mean joint error mm} (a frame it skipped is
+    missing): recovered k frames after the drop (k = 0: on the first frame after it) at the
+    first frame whose error is within max(floor_mm, RECOVERY_RATIO x the median error of the
+    frames RECOVERY_START..a-1); `recovered_after` None: never, within the sequence."""
+    before = [err[i] for i in range(RECOVERY_START, a) if i in err]
+    limit = max(floor_mm, RECOVERY_RATIO * float(np.median(before))) if before else floor_mm
+    after = [err.get(i, np.inf) for i in range(a, n)]
+    k = next((j for j, e in enumerate(after) if e <= limit), None)
+    finite = [e for e in after if np.isfinite(e)]
+    return {"before_median_mm": float(np.median(before)) if before else None, "limit_mm": limit,
+            "recovered_after": k, "after_mean_mm": float(np.mean(finite)) if finite else float("nan"),
+            "after5_mean_mm": float(np.mean(after[:5]))}

@@ -131,3 +131,103 @@ def test_kinect1_shadow_is_beside_a_foreground_edge():
     width = int(shadow[0].sum())
     assert abs(width - 290.0 * noise.K1_BASELINE * (1 - 1 / 3)) <= 1
     assert shadow[0, 50 - width:50].all() and not shadow[0, 50:].any()
+
+
+# --- the wide scene set: heading, turn, a second person, multipath ------------------------------
+
+HEADING, TURN = 90.0, 60.0      # deg: forced (a 6-frame clip's drawn turn would be a few degrees)
+
+
+@pytest.fixture(scope="module")
+def wide(tmp_path_factory):
+    """The same clip, seed and frames as `rendered`, in the wide set with its draws given: turned
+    by HEADING and by TURN over the frames, a second person beside the path, both sensors."""
+    from bench.heldout.render import render_clip
+    from bench.heldout.scene import Extras
+
+    out = tmp_path_factory.mktemp("heldout_wide")
+    extras = Extras(heading=HEADING, turn=TURN, multipath=True,
+                    other={"clip": "74_06", "frame_u": 0.0, "place": "beside", "heading": 180.0, "gap": 0.5,
+                           "lateral": 0.5, "body_seed": 1})
+    doc = render_clip("23_15", out, seed=0, size=SIZE, sensors=("kinect1", "tof"), max_frames=FRAMES, step=8,
+                      pair=False, scene_set="wide", extras=extras)
+    return out / "23_15", doc
+
+
+def _facing(folder: Path) -> np.ndarray:
+    """(F,) deg: the direction of the true hip axis (right hip to left hip) in the world frame."""
+    truth = read_truth(folder / "kinect1")
+    names = truth["bone_names"]
+    T = truth["camera_from_model"]
+    J = (truth["joints"] - T[:3, 3]) @ T[:3, :3]                     # camera -> world
+    axis = J[:, names.index("LeftUpLeg")] - J[:, names.index("RightUpLeg")]
+    return np.degrees(np.arctan2(axis[:, 1], axis[:, 0]))
+
+
+def test_wide_set_turns_the_person_as_asked(rendered, wide):
+    """The truth joints' facing is the default render's turned by HEADING + TURN * i / (F - 1):
+    the rotation is exact, so to 0.01 deg (measured within 0.0005 deg: the truth's joints are
+    rounded to 1 um); a motion left unturned is 90 deg off."""
+    turned = np.mod(_facing(wide[0]) - _facing(rendered[0]) + 180.0, 360.0) - 180.0
+    want = np.mod(HEADING + TURN * np.linspace(0, 1, FRAMES) + 180.0, 360.0) - 180.0
+    assert np.allclose(turned, want, atol=0.01), (turned, want)
+
+
+def test_second_person_is_seen_but_not_scored(wide):
+    """The second person is in the depth the tracker gets (label 5, readings in the Kinect v1
+    frames) and away from the tracked one; truth.json holds the tracked person's 31 joints only,
+    and they still lie on the tracked person (label 1), never on the other. Measured: 729
+    pixels of it in every frame, 83 % with a Kinect v1 reading in the first, its root 0.82 m
+    from the nearest tracked joint (horizontally)."""
+    folder, doc = wide
+    placed = doc["wide"]["other_placed"]
+    assert placed is not None and placed["pixels"] > 0
+    clean = np.load(folder / "clean.npz")
+    other = clean["labels"] == 5
+    assert other.any(axis=(1, 2)).all()
+    seq = read_sequence(folder / "kinect1")
+    assert np.mean(seq.frame(0)[other[0]] > 0) > 0.5          # holes at its edges only
+    truth = read_truth(folder / "kinect1")
+    assert truth["joints"].shape == (FRAMES, 31, 3)
+    T = truth["camera_from_model"]
+    J = (truth["joints"] - T[:3, 3]) @ T[:3, :3]
+    gap = np.linalg.norm(J[..., :2] - np.asarray(placed["root_world"])[:2], axis=-1)
+    assert gap.min() > 0.3
+    off, on = _offsets(folder)
+    assert on.all()
+
+
+def test_multipath_only_for_tof_and_near_the_floor(wide):
+    """Depth minus the clean depth, by the surface's distance from the floor/wall corner
+    (`scene.corner_distance`): ToF reads 2.4-4 cm long within 0.1 m of it (noise.MP_BIAS 4 cm,
+    decay 0.2 m: 4 exp(-0.5) = 2.4 cm at 0.1 m; measured median 29 mm over 3186 pixels) and is
+    unbiased above 1 m (0.0 mm); Kinect v1 is not read long there (-9 mm measured: its disparity
+    steps are 6 cm at the wall's 4-5 m), and its noise ignores a corner map altogether."""
+    from bench.heldout import scene as scenes
+    from core.io.camera import load_intrinsics
+
+    folder, doc = wide
+    s = doc["scene"]
+    sc = scenes.Scene(**{**s, "centre": tuple(s["centre"]), "box": None if s["box"] is None else tuple(s["box"])})
+    cam = load_intrinsics(folder / "tof" / "intrinsics.json")
+    T = read_truth(folder / "tof")["camera_from_model"]
+    clean = np.load(folder / "clean.npz")
+    near, far, err = [], [], {"tof": [], "kinect1": []}
+    for f in range(FRAMES):
+        d0 = clean["depth_mm"][f] / 1000.0
+        c = scenes.corner_distance(sc, T, cam, d0, clean["labels"][f])
+        near.append(c < 0.1)
+        far.append(c > 1.0)
+        for sensor in err:
+            d = read_sequence(folder / sensor).frame(f)
+            err[sensor].append(np.where((d > 0) & (d0 > 0), d - d0, np.nan))
+    near, far = np.array(near), np.array(far)
+    tof, k1 = np.array(err["tof"]), np.array(err["kinect1"])
+    assert np.sum(np.isfinite(tof[near])) > 200
+    assert 0.022 <= np.nanmedian(tof[near]) <= 0.041
+    assert abs(np.nanmedian(tof[far])) < 0.003
+    assert np.nanmedian(k1[near]) < 0.015
+    d0 = clean["depth_mm"][0] / 1000.0
+    c = scenes.corner_distance(sc, T, cam, d0, clean["labels"][0])
+    plain = noise.apply("kinect1", d0, cam.fx, np.random.default_rng(0))
+    assert np.array_equal(noise.apply("kinect1", d0, cam.fx, np.random.default_rng(0), c), plain)
