@@ -317,6 +317,15 @@ def _cells(r: dict | None) -> list[str]:
             f1(100 * r["instances_within"], 0) + " %", f"{r['worst_joint']} {r['worst_mm']:.0f}"]
 
 
+def _lost_before(r: dict) -> bool:
+    """A drop run whose tracker was lost before the drop (median error over DROP_MM)."""
+    return r.get("before_median_mm") is not None and r["before_median_mm"] > DROP_MM
+
+
+def _share(k: int, n: int) -> str:
+    return f"{k} / {n} ({100 * k / n:.0f} %)" if n else "-"
+
+
 def report(rows: list[dict], args) -> None:
     print("## Held-out evaluation (Blender renders) and the project's renderer\n")
     B = args.baseline
@@ -384,9 +393,12 @@ def report(rows: list[dict], args) -> None:
         print(f"### Recovery: {DROP_FRAMES} frames dropped, back within {DROP_WITHIN} frames\n")
         print(f"Per place: the frames after the drop until the mean error over the 21 joints is within "
               f"max({DROP_MM:g} mm, 1.5 x its median before the drop) (0 = the first frame after it; "
-              f"lost = never); forward pass only, tracker seed 0. Back = within {DROP_WITHIN} frames.\n")
+              f"lost = never); forward pass only, tracker seed 0. Back = within {DROP_WITHIN} frames. "
+              f"A * marks a drop before which the tracker was already lost (median error before it over "
+              f"{DROP_MM:g} mm): its limit is then loose, and 'back' says little; the last columns leave "
+              f"those out.\n")
         labels = ("tracker",) if B == "none" else ("tracker", B)
-        drows, tot = [], {label: [0, 0] for label in labels}
+        drows, tot, kept = [], {label: [0, 0] for label in labels}, {label: [0, 0] for label in labels}
         for row in dropped:
             for sensor in tracked_sensors(args):
                 d = row[sensor].get("drops")
@@ -397,15 +409,18 @@ def report(rows: list[dict], args) -> None:
                 for label in labels:
                     runs = d[label]
                     back = sum(r["back"] for r in runs)
+                    good = [r for r in runs if not _lost_before(r)]
                     tot[label][0] += back
                     tot[label][1] += len(runs)
-                    cells += [f"{back} / {len(runs)}" + (f" ({100 * back / len(runs):.0f} %)" if runs else ""),
-                              ", ".join("error" if "error" in r else "lost" if r["recovered_after"] is None
-                                        else str(r["recovered_after"]) for r in runs)]
+                    kept[label][0] += sum(r["back"] for r in good)
+                    kept[label][1] += len(good)
+                    cells += [_share(back, len(runs)),
+                              ", ".join(("error" if "error" in r else "lost" if r["recovered_after"] is None
+                                         else str(r["recovered_after"])) + ("*" if _lost_before(r) else "")
+                                        for r in runs)]
                 drows.append([row["clip"], sensor, ", ".join(map(str, places)) or "too short"] + cells)
-        drows.append(["all", "", ""] + sum([[f"{tot[lb][0]} / {tot[lb][1]}"
-                                             + (f" ({100 * tot[lb][0] / tot[lb][1]:.0f} %)" if tot[lb][1] else ""), ""]
-                                            for lb in labels], []))
+        drows.append(["all", "", ""] + sum([[_share(*tot[lb]), ""] for lb in labels], []))
+        drows.append(["all, tracked before (no *)", "", ""] + sum([[_share(*kept[lb]), ""] for lb in labels], []))
         print(table(["clip", "sensor", "dropped from frame"] + sum([[f"back: {lb}", f"frames after: {lb}"]
                                                                     for lb in labels], []), drows))
         print()
@@ -455,6 +470,7 @@ def main(argv=None) -> int:
     ap.add_argument("--speed", type=int, default=0, metavar="N",
                     help="instead: the forward pass's speed, N runs per variant and backend (cached renders)")
     ap.add_argument("--json", help="write every number to this file")
+    ap.add_argument("--from-json", help="print the report of a run saved with --json (same other options)")
     ap.add_argument("--verbose", action="store_true")
     args = ap.parse_args(argv)
     if args.cache is None:
@@ -463,6 +479,9 @@ def main(argv=None) -> int:
     if training:
         _log(f"note: {', '.join(training)} are training clips (bench/heldout/README.md): not for reported numbers")
     print(f"# bench_heldout: {' '.join(sys.argv)}\n\n{pin_one_cpu()}\n")
+    if args.from_json:
+        report(json.loads(Path(args.from_json).read_text()), args)
+        return 0
     from core.body.makehuman import BodySampler
 
     model = load_model()
