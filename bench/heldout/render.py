@@ -35,10 +35,15 @@ heading and path; the clip is lifted once so that its first frame's lowest skin 
 floor. Frames: the BVH at 120 fps is taken every `step` frames (4: 30 fps), the MotionBuilder
 conversion's added T-pose frame skipped, at most `max_frames`.
 
+The wide scene set (`scene_set="wide"`, `--scenes wide`; bench/heldout/README.md): the motion
+turned by `scenes.Extras`' heading and turn (`turn_motion`), a static second person merged into
+the background (`add_other`), ToF multipath (`scenes.corner_distance`). render.json and
+truth.json's `heldout` record its draws under `wide`.
+
 Run as a script (from the repository root)::
 
     .venv/bin/python bench/heldout/render.py --clip 23_15 --out /tmp/heldout [--seed 0]
-        [--frames 150] [--size 320x240] [--sensors kinect1 tof]
+        [--frames 150] [--size 320x240] [--sensors kinect1 tof] [--scenes default|wide]
 """
 from __future__ import annotations
 
