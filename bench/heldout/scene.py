@@ -203,8 +203,9 @@ class Extras:
     """The wide set's additions to a scene (see the module docstring)."""
     heading: float           # deg, the motion turned counter-clockwise about the vertical
     turn: float              # deg, the extra turn over the whole clip (0: none)
-    other: dict | None       # second person: clip, frame (0-based, of its used frames), place,
-    #                          heading (deg), gap (m), lateral (m), body seed; None: alone
+    other: dict | None       # second person: clip, frame_u (its frame, a share of the clip's
+    #                          used frames), place, heading (deg), gap and lateral (shares of
+    #                          their ranges, `place_other`), body_seed; None: alone
     multipath: bool          # time-of-flight multipath near the floor
 
     def to_json(self) -> dict:
