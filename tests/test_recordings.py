@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from core.errors import InputError
-from core.io.camera import PRESETS, Camera, load_intrinsics
+from core.io.camera import PRESETS, Camera, load_intrinsics, undistort_depth
 from core.io.frames import FrameSource
 from core.io.sequence import Sequence, read_sequence
 from support import REPO
@@ -106,9 +106,13 @@ def test_mkv_reads_back_frames_intrinsics_and_times(tmp_path):
     cx, cy, fx, fy = AZURE_NORMALISED
     # the SDK's NFOV 2x2 binned mode: 512 px binned sensor, crop (96, 90), pixel centres at 0
     assert seq.camera == Camera(W, H, fx * 512, fy * 512, cx * 512 - 96 - 0.5, cy * 512 - 90 - 0.5, 0.001)
+    # the lens: calibration.json's k1..k6 and p2, p1 (the SDK's order) as OpenCV's k1, k2, p1, p2, k3..k6
+    assert seq.lens == Camera(W, H, seq.camera.fx, seq.camera.fy, seq.camera.cx, seq.camera.cy, 0.001,
+                              "brown-conrady", (3.13, 2.32, 8.1e-5, -5.1e-5, 0.13, 3.46, 3.35, 0.66), 1.74)
     for i, t, d in seq.iter_frames():
-        np.testing.assert_array_equal(d, depth[i] * 0.001)
-    np.testing.assert_array_equal(seq.frame(-1), depth[-1] * 0.001)
+        np.testing.assert_array_equal(seq.reader.raw(i), depth[i])
+        np.testing.assert_array_equal(d, undistort_depth(seq.lens, depth[i] * 0.001))
+    np.testing.assert_array_equal(seq.frame(-1), undistort_depth(seq.lens, depth[-1] * 0.001))
 
 
 def test_mkv_calibration_gives_the_preset_of_each_depth_mode(tmp_path):
@@ -172,11 +176,12 @@ def _image(ts, t: float, depth: np.ndarray, encoding: str = "mono16"):
                                              is_bigendian=0, step=data.size // H, data=data)
 
 
-def _camera_info(ts, cam: Camera):
+def _camera_info(ts, cam: Camera, model: str = "plumb_bob"):
     CameraInfo, Roi = ts.types["sensor_msgs/msg/CameraInfo"], ts.types["sensor_msgs/msg/RegionOfInterest"]
     K = np.array([cam.fx, 0, cam.cx, 0, cam.fy, cam.cy, 0, 0, 1.0])
-    kw = dict(header=_header(ts, 0.0), height=cam.height, width=cam.width, distortion_model="plumb_bob")
-    mats = dict(d=np.zeros(5), k=K, r=np.eye(3).reshape(-1), p=np.zeros(12))
+    kw = dict(header=_header(ts, 0.0), height=cam.height, width=cam.width, distortion_model=model)
+    d = np.array(cam.coeffs) if cam.coeffs else np.zeros(5)
+    mats = dict(d=d, k=K, r=np.eye(3).reshape(-1), p=np.zeros(12))
     lower = "k" in CameraInfo.__dataclass_fields__                  # ROS 2 field names
     kw.update(mats if lower else {k.upper(): v for k, v in mats.items()})
     return CameraInfo(**kw, binning_x=0, binning_y=0,
@@ -188,7 +193,8 @@ REALSENSE = "/device_0/sensor_0/Depth_0"
 
 def write_realsense_bag(path: Path, depth: np.ndarray, times: np.ndarray, cam: Camera | None, *,
                         units: float | None = 0.001, encoding: str = "mono16", topic: str = REALSENSE + "/image/data",
-                        raw: np.ndarray | None = None, compression: str | None = None) -> Path:
+                        raw: np.ndarray | None = None, compression: str | None = None,
+                        lens_model: str = "plumb_bob") -> Path:
     """A RealSense-style ROS 1 bag: depth (F, H, W) on `topic` (header stamps `times` s; bag times
     from 0), camera_info, the Depth Units option; a colour topic alongside. `raw`: frames as
     stored when not `depth` (e.g. 0.1 mm units; or a list of frames of any sizes); compression:
@@ -206,7 +212,7 @@ def write_realsense_bag(path: Path, depth: np.ndarray, times: np.ndarray, cam: C
         if cam is not None:
             info = w.add_connection(topic.rsplit("/image/data", 1)[0] + "/info/camera_info",
                                     "sensor_msgs/msg/CameraInfo", typestore=ts)
-            w.write(info, 0, ts.serialize_ros1(_camera_info(ts, cam), "sensor_msgs/msg/CameraInfo"))
+            w.write(info, 0, ts.serialize_ros1(_camera_info(ts, cam, lens_model), "sensor_msgs/msg/CameraInfo"))
         if units is not None:
             unit = w.add_connection("/device_0/sensor_0/option/Depth Units/value", "std_msgs/msg/Float32", typestore=ts)
             w.write(unit, 0, ts.serialize_ros1(ts.types["std_msgs/msg/Float32"](data=units), "std_msgs/msg/Float32"))
@@ -420,6 +426,47 @@ def test_the_sample_sequence_as_a_bag_and_an_mkv_reads_as_the_png_folder(tmp_pat
         assert rec.fps == pytest.approx(png.fps, rel=1e-4)
         for i in range(len(png)):
             np.testing.assert_array_equal(rec.frame(i), png.frame(i))
+
+
+def test_a_frame_recorded_through_a_lens_unprojects_like_the_pinhole_frame(tmp_path):
+    """A sample frame as a lens with strong barrel distortion records it (each raw pixel takes the
+    pinhole image's depth where its ray lands), written into a bag with the lens in camera_info:
+    read back, the frame is the pinhole image again, its points where the sample's are."""
+    from dataclasses import replace
+
+    png = _sample()
+    cam = png.camera
+    lens = replace(cam, distortion="brown-conrady", coeffs=(-0.28, 0.08, 1e-3, -5e-4, 0.0))
+    rays = lens.rays()
+    u = np.rint(lens.fx * rays[..., 0] + lens.cx).astype(int)
+    v = np.rint(lens.fy * rays[..., 1] + lens.cy).astype(int)
+    seen = (u >= 0) & (u < cam.width) & (v >= 0) & (v < cam.height)
+    ideal = [png.frame(i) for i in (0, 60)]
+    raw = np.stack([np.where(seen, np.rint(f * 1000)[v.clip(0, cam.height - 1), u.clip(0, cam.width - 1)], 0)
+                    for f in ideal]).astype(np.uint16)
+    for model in ("plumb_bob", "Brown Conrady"):       # ROS's name, and librealsense's
+        seq = read_sequence(write_realsense_bag(tmp_path / f"{model[0]}.bag", raw, png.timestamps[:2], lens,
+                                                lens_model=model))
+        assert seq.lens == lens and seq.camera == cam
+        assert any("lens distortion (brown-conrady) removed" in n for n in seq.notes)
+        for k, truth in enumerate(ideal):
+            got = seq.frame(k)
+            both = (got > 0) & (truth > 0)
+            assert both.sum() > 0.95 * (truth > 0).sum()          # measured 0.984
+            err = np.linalg.norm(cam.unproject(got) - cam.unproject(truth), axis=-1)[both]
+            # measured: median 0.5 mm on both frames; the raw frame read as pinhole: 123 and 126 mm
+            assert np.median(err) < 0.005
+            flat = raw[k] * 0.001
+            off = (flat > 0) & (truth > 0)
+            assert np.median(np.linalg.norm(cam.unproject(flat) - cam.unproject(truth), axis=-1)[off]) > 0.02
+
+
+def test_mkv_with_another_lens_model_is_read_as_pinhole_with_a_note(tmp_path):
+    cal = _calibration()
+    cal["CalibrationInformation"]["Cameras"][0]["Intrinsics"]["ModelType"] = "CALIBRATION_LensDistortionModelRational6KT"
+    seq = read_sequence(write_mkv(tmp_path / "r.mkv", _depth_frames(2, 320, 288), np.array([0.0, 0.1]), calibration=cal))
+    assert seq.lens is None and not seq.camera.distorted
+    assert any("Rational6KT is not Brown-Conrady" in n for n in seq.notes)
 
 
 def _zero_person(folder: Path) -> Path:

@@ -9,8 +9,9 @@ message definitions stored in the bag). The depth stream is a sensor_msgs/Image 
 - any other ROS camera driver: an image topic with "depth" in its name, encoding 16UC1 or mono16
   (millimetres) or 32FC1 (metres), the intrinsics on the `camera_info` topic beside it.
 Timestamps are the images' header stamps (the sensor's clock) in seconds; where those are not
-increasing (or all zero) the bag's receive times are used and a note says so. Distortion
-coefficients are not applied (pinhole intrinsics).
+increasing (or all zero) the bag's receive times are used and a note says so. The camera_info's
+lens distortion (`lens_model`) goes into the camera; `read_sequence` then resamples each frame
+into the ideal pinhole image.
 
 Opening a ROS 1 bag with uncompressed chunks (RealSense's recorder writes them) reads only the
 bag's index (rosbags: the connections, their message counts and each message's bag time and
@@ -22,6 +23,7 @@ reading every depth message once.
 from __future__ import annotations
 
 import re
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -37,6 +39,32 @@ REALSENSE_UNITS = re.compile(r"/sensor_\d+/option/Depth[ _]Units/value$")
 # encodings of depth images: numpy dtype and whether values are metres (else depth units)
 ENCODINGS = {"16UC1": ("u2", False), "mono16": ("u2", False), "32FC1": ("f4", True)}
 _INSTALL = "reading .bag recordings needs rosbags (the 'recordings' extra: pip install rosbags==0.11.9)"
+
+
+# CameraInfo distortion_model names (ROS's, and librealsense's rs2_distortion names as its recorder
+# writes them), squeezed to lower-case letters, and the core.io.camera model each one is
+LENS_MODELS = {"plumbbob": "brown-conrady", "rationalpolynomial": "brown-conrady", "brownconrady": "brown-conrady",
+               "modifiedbrownconrady": "modified-brown-conrady", "inversebrownconrady": "modified-brown-conrady"}
+
+
+def lens_model(name: str, d: np.ndarray, notes: list) -> tuple[str, tuple]:
+    """The core.io.camera distortion (model, coefficients) of a CameraInfo's distortion_model and
+    D. All-zero coefficients (RealSense D400 depth streams are rectified on the device) or an
+    empty D give a pinhole camera. A model not handled (equidistant, F-theta, Kannala-Brandt) is
+    not applied and a line is added to `notes`. Coefficient order is OpenCV's (k1, k2, p1, p2, k3,
+    k4, k5, k6), which is also librealsense's for its five."""
+    d = [float(x) for x in d]
+    if not any(d):
+        return "none", ()
+    key = re.sub(r"[^a-z]", "", name.lower())
+    model = LENS_MODELS.get(key)
+    if model == "brown-conrady" and len(d) in (4, 5, 8):
+        return model, tuple(d)
+    if model == "modified-brown-conrady" and len(d) >= 5:
+        return model, tuple(d[:5])
+    notes.append(f"lens distortion not applied: camera_info's model {name!r} with {len(d)} coefficients "
+                 f"is not one this reader handles (plumb_bob, rational_polynomial, RealSense Brown Conrady)")
+    return "none", ()
 
 
 def _ros1_index_pos(path: Path) -> int | None:
@@ -283,12 +311,15 @@ def read_bag(path: Path, camera: Camera | None = None) -> Recording:
                 raise InputError(path, f"no intrinsics: no sensor_msgs/CameraInfo on {base} for the depth topic "
                                        f"{topic}; pass an intrinsics file (--intrinsics)")
             K = np.asarray(_field(msg, "K", "k"), dtype=np.float64)
+            distortion, coeffs = lens_model(str(getattr(msg, "distortion_model", "") or ""),
+                                            np.asarray(_field(msg, "D", "d"), dtype=np.float64), notes)
             try:
-                camera = Camera(int(msg.width), int(msg.height), float(K[0]), float(K[4]), float(K[2]), float(K[5]))
+                camera = Camera(int(msg.width), int(msg.height), float(K[0]), float(K[4]), float(K[2]), float(K[5]),
+                                0.001, distortion, coeffs)
             except (ValueError, IndexError) as e:
                 raise InputError(path, f"unusable intrinsics on {base}: {e}") from e
         try:
-            camera = Camera(camera.width, camera.height, camera.fx, camera.fy, camera.cx, camera.cy, scale)
+            camera = replace(camera, depth_scale=scale)
         except ValueError as e:
             raise InputError(path, f"depth units {scale} m are not plausible: {e}") from e
         if (camera.width, camera.height) != (shape[1], shape[0]):

@@ -1,14 +1,34 @@
-"""Depth cameras: pinhole intrinsics (OpenCV frame: x right, y down, z forward), presets, the
-intrinsics JSON file, and the rigid transform between the model frame and a camera.
+"""Depth cameras: pinhole intrinsics (OpenCV frame: x right, y down, z forward) with an optional
+lens distortion, presets, the intrinsics JSON file, and the rigid transform between the model frame
+and a camera.
 
 Intrinsics JSON: {"width", "height", "fx", "fy", "cx", "cy", "depth_scale"}: pixels, and metres
-per depth unit (0.001 for depth PNGs in millimetres).
+per depth unit (0.001 for depth PNGs in millimetres); optionally "distortion" (a model name of
+DISTORTION_MODELS), "coeffs" (its coefficients, unitless, for normalised image coordinates) and
+"max_radius" (the normalised radius beyond which the model does not hold; 0 = no limit).
+
+Lens distortion: a model maps an ideal (pinhole) normalised image point (x, y) = (X/Z, Y/Z) to
+the distorted one the sensor records, pixel u = fx xd + cx, v = fy yd + cy.
+- "brown-conrady": OpenCV's rational model, coeffs (k1, k2, p1, p2[, k3[, k4, k5, k6]]):
+  r2 = x^2 + y^2, f = (1 + k1 r2 + k2 r2^2 + k3 r2^3) / (1 + k4 r2 + k5 r2^2 + k6 r2^3),
+  xd = x f + 2 p1 x y + p2 (r2 + 2 x^2), yd = y f + p1 (r2 + 2 y^2) + 2 p2 x y.
+  The Azure Kinect / Orbbec Femto calibration (their "Brown-Conrady") and ROS's plumb_bob and
+  rational_polynomial are this model.
+- "modified-brown-conrady": librealsense's (k1, k2, p1, p2, k3): the tangential terms act on the
+  radially distorted point: xq = x f, yq = y f (f = 1 + k1 r2 + k2 r2^2 + k3 r2^3),
+  xd = xq + 2 p1 xq yq + p2 (r2 + 2 xq^2), yd = yq + 2 p2 xq yq + p1 (r2 + 2 yq^2). librealsense
+  projects with it for both its "Modified" and its "Inverse Brown Conrady" streams.
+`project` distorts; `unproject` undistorts each pixel through a ray table made once per camera
+(Newton's method on the model). The tracker and the fit compute with fx, fy, cx, cy directly, so
+a recording from a distorted lens is resampled once per frame into the ideal pinhole image of the
+same size (`undistort_depth`) and everything downstream sees `camera.pinhole()`.
 """
 from __future__ import annotations
 
 import json
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
+from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
@@ -63,10 +83,17 @@ PRESETS = {
 }
 
 
+# lens distortion models (see the module docstring) and how many coefficients each takes
+DISTORTION_MODELS = {"none": (0,), "brown-conrady": (4, 5, 8), "modified-brown-conrady": (5,)}
+
+
 @dataclass(frozen=True)
 class Camera:
-    """Pinhole depth camera. width, height in pixels; fx, fy, cx, cy in pixels (principal point
-    in pixel coordinates, pixel centres at integers); depth_scale metres per stored depth unit."""
+    """Depth camera. width, height in pixels; fx, fy, cx, cy in pixels (principal point in pixel
+    coordinates, pixel centres at integers); depth_scale metres per stored depth unit; distortion:
+    a DISTORTION_MODELS name, coeffs its coefficients (unitless), max_radius the normalised image
+    radius past which the lens model is not valid (0: no limit). Pinhole when distortion is
+    "none" or every coefficient is 0."""
 
     width: int
     height: int
@@ -75,11 +102,42 @@ class Camera:
     cx: float
     cy: float
     depth_scale: float = 0.001
+    distortion: str = "none"
+    coeffs: tuple = ()
+    max_radius: float = 0.0
 
     def __post_init__(self):
+        object.__setattr__(self, "coeffs", tuple(float(c) for c in self.coeffs))
         problems = validate_intrinsics(asdict(self))
         if problems:
             raise ValueError("; ".join(problems))
+
+    @property
+    def distorted(self) -> bool:
+        """Whether the lens model moves any point (a model other than "none", a coefficient not 0)."""
+        return self.distortion != "none" and any(c != 0.0 for c in self.coeffs)
+
+    def pinhole(self) -> "Camera":
+        """The ideal pinhole camera of the same size and intrinsics (distortion removed)."""
+        return replace(self, distortion="none", coeffs=(), max_radius=0.0) if self.distortion != "none" \
+            or self.coeffs or self.max_radius else self
+
+    def distort(self, xy: np.ndarray) -> np.ndarray:
+        """Distorted normalised image points (N, 2) of ideal ones (N, 2) (see the module docstring)."""
+        return _distort(self.distortion, self.coeffs, np.asarray(xy, dtype=np.float64))
+
+    def undistort(self, xy_d: np.ndarray) -> np.ndarray:
+        """Ideal normalised image points (N, 2) whose distortion is `xy_d` (N, 2): Newton's method
+        from xy_d, to 1e-12; NaN where it does not converge or lands past max_radius."""
+        xy_d = np.asarray(xy_d, dtype=np.float64)
+        if not self.distorted:
+            return xy_d.copy()
+        return _undistort(self.distortion, self.coeffs, self.max_radius, xy_d)
+
+    def rays(self) -> np.ndarray:
+        """(H, W, 2) float64: each pixel's ideal normalised ray (x, y) (the ray through (x, y, 1)),
+        NaN where the lens model gives none; made once per camera and cached (read-only)."""
+        return _ray_table(self)
 
     @classmethod
     def preset(cls, name: str, width: int | None = None, height: int | None = None) -> "Camera":
@@ -95,31 +153,62 @@ class Camera:
         width = width or round(self.width * (height / self.height))
         height = height or round(self.height * (width / self.width))
         sx, sy = width / self.width, height / self.height
+        # the distortion acts on normalised coordinates: the same at every resolution
         return Camera(width, height, self.fx * sx, self.fy * sy, (self.cx + 0.5) * sx - 0.5,
-                      (self.cy + 0.5) * sy - 0.5, self.depth_scale)
+                      (self.cy + 0.5) * sy - 0.5, self.depth_scale, self.distortion, self.coeffs, self.max_radius)
 
     @property
     def K(self) -> np.ndarray:
         return np.array([[self.fx, 0, self.cx], [0, self.fy, self.cy], [0, 0, 1.0]])
 
     def unproject(self, depth_m: np.ndarray) -> np.ndarray:
-        """Points (H, W, 3) in camera coordinates (m) of a depth image in metres (H, W); pixels
-        without a reading (0 or non-finite) give (0, 0, 0)."""
+        """Points (H, W, 3) in camera coordinates (m) of a depth image in metres (H, W) (z along
+        the optical axis, as depth cameras store it); pixels without a reading (0 or non-finite),
+        and with a distorted lens pixels without a ray, give (0, 0, 0)."""
         H, W = depth_m.shape
         if (W, H) != (self.width, self.height):
             raise ValueError(f"depth image is {W}x{H}, the intrinsics are {self.width}x{self.height}")
         z = np.where(np.isfinite(depth_m) & (depth_m > 0), depth_m, 0.0)
+        if self.distorted:
+            rays = self.rays()
+            z = np.where(np.isfinite(rays[..., 0]), z, 0.0)
+            return np.stack([np.nan_to_num(rays[..., 0]) * z, np.nan_to_num(rays[..., 1]) * z, z], axis=-1)
         u = np.arange(W)[None, :]
         v = np.arange(H)[:, None]
         return np.stack([(u - self.cx) * z / self.fx, (v - self.cy) * z / self.fy, z], axis=-1)
 
+    def unproject_pixels(self, uv: np.ndarray, z: np.ndarray) -> np.ndarray:
+        """Camera-frame points (N, 3) (m) at pixel coordinates uv (N, 2) (any sub-pixel place) and
+        depths z (N,) m along the optical axis; NaN where the lens model gives no ray."""
+        uv = np.asarray(uv, dtype=np.float64)
+        xy = np.stack([(uv[:, 0] - self.cx) / self.fx, (uv[:, 1] - self.cy) / self.fy], axis=1)
+        xy = self.undistort(xy)
+        z = np.asarray(z, dtype=np.float64)
+        return np.stack([xy[:, 0] * z, xy[:, 1] * z, z], axis=1)
+
     def project(self, points: np.ndarray) -> np.ndarray:
-        """Pixel coordinates (N, 2) (u, v) of camera-frame points (N, 3) with z > 0."""
+        """Pixel coordinates (N, 2) (u, v) of camera-frame points (N, 3) with z > 0, through the
+        lens distortion when there is one."""
         z = points[:, 2]
-        return np.stack([self.fx * points[:, 0] / z + self.cx, self.fy * points[:, 1] / z + self.cy], axis=1)
+        x, y = points[:, 0] / z, points[:, 1] / z
+        if self.distorted:
+            x, y = self.distort(np.stack([x, y], axis=1)).T
+        return np.stack([self.fx * x + self.cx, self.fy * y + self.cy], axis=1)
 
     def to_json(self) -> str:
-        return json.dumps(asdict(self), indent=2)
+        """The intrinsics JSON (the lens fields only when there is a distortion model)."""
+        return json.dumps(self.record(), indent=2)
+
+    def record(self) -> dict:
+        """The intrinsics as a JSON-able dict: width, height, fx, fy, cx, cy, depth_scale, and
+        distortion, coeffs (a list), max_radius when the model is not "none"."""
+        d = asdict(self)
+        if self.distortion == "none" and not self.coeffs and not self.max_radius:
+            for k in ("distortion", "coeffs", "max_radius"):
+                d.pop(k)
+        else:
+            d["coeffs"] = list(self.coeffs)
+        return d
 
 
 def validate_intrinsics(d: dict) -> list[str]:
@@ -141,7 +230,137 @@ def validate_intrinsics(d: dict) -> list[str]:
         problems.append(f"principal point ({d['cx']}, {d['cy']}) lies outside the {d['width']}x{d['height']} image")
     if not 1e-6 <= d["depth_scale"] <= 1.0:
         problems.append(f"depth_scale {d['depth_scale']} m per unit is not plausible (1e-6 .. 1)")
+    model = d.get("distortion", "none")
+    coeffs = d.get("coeffs", ())
+    if model not in DISTORTION_MODELS:
+        problems.append(f"distortion model {model!r} is not one of {', '.join(DISTORTION_MODELS)}")
+    elif not isinstance(coeffs, (list, tuple)) or not all(
+            isinstance(c, (int, float)) and not isinstance(c, bool) and math.isfinite(c) for c in coeffs):
+        problems.append(f"'coeffs' must be a list of finite numbers, got {coeffs!r}")
+    elif len(coeffs) not in DISTORTION_MODELS[model] and not (model == "none" or not any(coeffs)):
+        problems.append(f"distortion {model!r} takes {' or '.join(map(str, DISTORTION_MODELS[model]))} "
+                        f"coefficients, got {len(coeffs)}")
+    r = d.get("max_radius", 0.0)
+    if not isinstance(r, (int, float)) or isinstance(r, bool) or not math.isfinite(r) or r < 0:
+        problems.append(f"'max_radius' must be a number >= 0, got {r!r}")
     return problems
+
+
+# --- lens distortion ------------------------------------------------------------------------
+
+def _distort(model: str, coeffs: tuple, xy: np.ndarray) -> np.ndarray:
+    """The model's distorted normalised points (..., 2) of ideal ones (..., 2)."""
+    x, y = xy[..., 0], xy[..., 1]
+    if model == "none" or not any(coeffs):
+        return xy.copy()
+    c = list(coeffs) + [0.0] * (8 - len(coeffs))
+    r2 = x * x + y * y
+    if model == "brown-conrady":
+        k1, k2, p1, p2, k3, k4, k5, k6 = c
+        f = (1 + r2 * (k1 + r2 * (k2 + r2 * k3))) / (1 + r2 * (k4 + r2 * (k5 + r2 * k6)))
+        xd = x * f + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
+        yd = y * f + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
+    else:                                   # modified-brown-conrady (librealsense)
+        k1, k2, p1, p2, k3 = c[:5]
+        f = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
+        xq, yq = x * f, y * f
+        xd = xq + 2 * p1 * xq * yq + p2 * (r2 + 2 * xq * xq)
+        yd = yq + 2 * p2 * xq * yq + p1 * (r2 + 2 * yq * yq)
+    return np.stack([xd, yd], axis=-1)
+
+
+def _undistort(model: str, coeffs: tuple, max_radius: float, xy_d: np.ndarray) -> np.ndarray:
+    """Invert `_distort` by Newton's method with a finite-difference Jacobian (the model is smooth;
+    a central difference of 1e-7 is exact to ~1e-12 in the step); NaN where no inverse is found."""
+    target = xy_d.reshape(-1, 2)
+    xy = target.copy()
+    h = 1e-7
+    done = np.zeros(len(xy), bool)
+    for _ in range(30):
+        act = ~done
+        p = xy[act]
+        r = _distort(model, coeffs, p) - target[act]
+        converged = np.abs(r).max(axis=1) < 1e-12
+        dx = (_distort(model, coeffs, p + [h, 0]) - _distort(model, coeffs, p - [h, 0])) / (2 * h)
+        dy = (_distort(model, coeffs, p + [0, h]) - _distort(model, coeffs, p - [0, h])) / (2 * h)
+        a, b, c, d = dx[:, 0], dy[:, 0], dx[:, 1], dy[:, 1]
+        det = a * d - b * c
+        det = np.where(np.abs(det) > 1e-12, det, np.nan)
+        step = np.stack([(d * r[:, 0] - b * r[:, 1]) / det, (a * r[:, 1] - c * r[:, 0]) / det], axis=1)
+        p = np.where(converged[:, None], p, p - step)
+        xy[act] = p
+        idx = np.flatnonzero(act)
+        done[idx[converged | ~np.isfinite(p).all(axis=1)]] = True
+        if done.all():
+            break
+    bad = ~np.isfinite(xy).all(axis=1) | (np.abs(_distort(model, coeffs, np.nan_to_num(xy)) - target).max(axis=1) > 1e-9)
+    if max_radius > 0:
+        bad |= np.hypot(xy[:, 0], xy[:, 1]) > max_radius
+    xy[bad] = np.nan
+    return xy.reshape(xy_d.shape)
+
+
+@lru_cache(maxsize=8)
+def _ray_table(camera: Camera) -> np.ndarray:
+    u, v = np.meshgrid(np.arange(camera.width, dtype=np.float64), np.arange(camera.height, dtype=np.float64))
+    xy_d = np.stack([(u - camera.cx) / camera.fx, (v - camera.cy) / camera.fy], axis=-1)
+    rays = camera.undistort(xy_d)
+    rays.setflags(write=False)
+    return rays
+
+
+# Neighbouring raw depths are interpolated only when they differ by at most this fraction of the
+# nearest: over a depth edge (a hand before the body, the body before a wall) the nearest raw
+# pixel is taken instead, so no point is made in the air between two surfaces.
+EDGE_FRACTION = 0.02
+
+
+@lru_cache(maxsize=8)
+def _resample_map(camera: Camera) -> tuple:
+    """For each pixel of the ideal pinhole image: the raw pixel it sees (the distorted place of its
+    ray), as the flat index of the top-left of the 2x2 raw neighbourhood, the bilinear weights, the
+    flat index of the nearest raw pixel, and whether the place lies inside the raw image."""
+    W, H = camera.width, camera.height
+    u, v = np.meshgrid(np.arange(W, dtype=np.float64), np.arange(H, dtype=np.float64))
+    xy = np.stack([(u - camera.cx) / camera.fx, (v - camera.cy) / camera.fy], axis=-1).reshape(-1, 2)
+    inside_model = np.ones(len(xy), bool)
+    if camera.max_radius > 0:
+        inside_model = np.hypot(xy[:, 0], xy[:, 1]) <= camera.max_radius
+    d = camera.distort(xy)
+    ud, vd = camera.fx * d[:, 0] + camera.cx, camera.fy * d[:, 1] + camera.cy
+    ok = inside_model & np.isfinite(ud) & np.isfinite(vd) & (ud > -0.5) & (ud < W - 0.5) & (vd > -0.5) & (vd < H - 0.5)
+    ud, vd = np.where(ok, ud, 0.0), np.where(ok, vd, 0.0)
+    i0 = np.clip(np.floor(ud), 0, W - 2).astype(np.int64)
+    j0 = np.clip(np.floor(vd), 0, H - 2).astype(np.int64)
+    wx, wy = np.clip(ud - i0, 0, 1), np.clip(vd - j0, 0, 1)
+    nearest = np.clip(np.rint(vd), 0, H - 1).astype(np.int64) * W + np.clip(np.rint(ud), 0, W - 1).astype(np.int64)
+    out = (j0 * W + i0, wx, wy, nearest, ok)
+    for a in out:
+        a.setflags(write=False)
+    return out
+
+
+def undistort_depth(camera: Camera, depth_m: np.ndarray) -> np.ndarray:
+    """The depth image (H, W) metres a pinhole camera (`camera.pinhole()`) would record, from one
+    recorded through `camera`'s lens (H, W) metres (0 = no reading). Depth is z along the optical
+    axis, so each ideal pixel takes the raw depth where its ray lands: bilinear among the 4 raw
+    neighbours when all have a reading within EDGE_FRACTION of each other, else the nearest raw
+    pixel's. Ideal pixels whose ray falls outside the raw image (or past max_radius) get 0."""
+    if not camera.distorted:
+        return depth_m
+    H, W = depth_m.shape
+    if (W, H) != (camera.width, camera.height):
+        raise ValueError(f"depth image is {W}x{H}, the intrinsics are {camera.width}x{camera.height}")
+    top_left, wx, wy, nearest, ok = _resample_map(camera)
+    flat = np.where(np.isfinite(depth_m) & (depth_m > 0), depth_m, 0.0).ravel()
+    d00, d01 = flat[top_left], flat[top_left + 1]
+    d10, d11 = flat[top_left + W], flat[top_left + W + 1]
+    lo = np.minimum(np.minimum(d00, d01), np.minimum(d10, d11))
+    hi = np.maximum(np.maximum(d00, d01), np.maximum(d10, d11))
+    smooth = (lo > 0) & (hi - lo <= EDGE_FRACTION * lo)
+    bilinear = (d00 * (1 - wx) + d01 * wx) * (1 - wy) + (d10 * (1 - wx) + d11 * wx) * wy
+    out = np.where(smooth, bilinear, flat[nearest])
+    return np.where(ok, out, 0.0).reshape(H, W)
 
 
 def load_intrinsics(path: str | Path) -> Camera:
@@ -155,7 +374,8 @@ def load_intrinsics(path: str | Path) -> Camera:
     if problems:
         raise InputError(path, "bad intrinsics: " + "; ".join(problems))
     return Camera(int(d["width"]), int(d["height"]), float(d["fx"]), float(d["fy"]), float(d["cx"]),
-                  float(d["cy"]), float(d["depth_scale"]))
+                  float(d["cy"]), float(d["depth_scale"]), str(d.get("distortion", "none")),
+                  tuple(d.get("coeffs", ())), float(d.get("max_radius", 0.0)))
 
 
 # --- model <-> camera ----------------------------------------------------------------------

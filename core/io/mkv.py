@@ -6,8 +6,9 @@ writes a Matroska file with a video track named "DEPTH": codec V_MS/VFW/FOURCC, 
 file "calibration.json" with each camera's factory intrinsics for its 1024 x 1024 raw sensor
 (normalised cx, cy, fx, fy). The depth intrinsics of the recorded mode follow the SDK's mode
 table: scaled to the mode's binned resolution (1024 or 512), shifted by its crop offset and by
--0.5 px (pixel centres at integers). Lens distortion (Brown-Conrady k1..k6, p1, p2) is read but
-not applied: the model is a pinhole camera (a note says so).
+-0.5 px (pixel centres at integers). The lens distortion (Brown-Conrady k1..k6, p1, p2, valid
+within the calibration's MetricRadius) goes into the camera; `read_sequence` then resamples each
+frame into the ideal pinhole image.
 
 Timestamps are the blocks' times: (cluster timecode + block timecode) x TimecodeScale, in
 seconds from the start of the recording. Parsing uses ebmlite (EBML elements, the Matroska
@@ -18,6 +19,7 @@ is decoded until `frame(i)` asks for it.
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -40,9 +42,13 @@ DEPTH_MODES = {
 _INSTALL = "reading .mkv recordings needs ebmlite (the 'recordings' extra: pip install ebmlite==3.4.1)"
 
 
-def depth_intrinsics(calibration: dict, width: int, height: int, where) -> Camera:
-    """The pinhole depth camera of an Azure Kinect calibration.json (a dict) for the recorded
-    width x height mode; InputError (naming `where`) when the file lacks the depth camera."""
+def depth_intrinsics(calibration: dict, width: int, height: int, where, notes: list | None = None) -> Camera:
+    """The depth camera of an Azure Kinect calibration.json (a dict) for the recorded width x
+    height mode, with its lens distortion ("brown-conrady", see core.io.camera) and the metric
+    radius that bounds it; InputError (naming `where`) when the file lacks the depth camera.
+    A lens model other than Brown-Conrady, or a centre of distortion off the principal point, is
+    not applied (the camera is then pinhole) and a line is added to `notes`."""
+    notes = notes if notes is not None else []
     try:
         cams = calibration["CalibrationInformation"]["Cameras"]
         depth = [c for c in cams if c.get("Purpose") == "CALIBRATION_CameraPurposeDepth"
@@ -51,8 +57,11 @@ def depth_intrinsics(calibration: dict, width: int, height: int, where) -> Camer
             raise InputError(where, "calibration.json has no depth camera (Purpose "
                                     "CALIBRATION_CameraPurposeDepth)")
         cam = depth[0]
-        cx, cy, fx, fy = (float(v) for v in cam["Intrinsics"]["ModelParameters"][:4])
+        params = [float(v) for v in cam["Intrinsics"]["ModelParameters"]]
+        cx, cy, fx, fy = params[:4]
         sensor = (int(cam["SensorWidth"]), int(cam["SensorHeight"]))
+        model = str(cam["Intrinsics"].get("ModelType", ""))
+        radius = float(cam.get("MetricRadius", 0.0) or 0.0)
     except (KeyError, TypeError, ValueError, IndexError) as e:
         raise InputError(where, f"calibration.json is not an Azure Kinect calibration ({type(e).__name__}: {e})") from e
     if sensor != (1024, 1024):
@@ -61,8 +70,21 @@ def depth_intrinsics(calibration: dict, width: int, height: int, where) -> Camer
         raise InputError(where, f"the depth track is {width}x{height}, not an Azure Kinect depth mode "
                                 f"({', '.join(f'{w}x{h} {m[0]}' for (w, h), m in DEPTH_MODES.items())})")
     _mode, res, (ox, oy) = DEPTH_MODES[(width, height)]
+    # ModelParameters: cx, cy, fx, fy, k1..k6, codx, cody, p2, p1 (the SDK's parameter order)
+    distortion, coeffs = "none", ()
+    if len(params) >= 14 and any(params[4:14]):
+        k, (codx, cody, p2, p1) = params[4:10], params[10:14]
+        if model.endswith("BrownConrady") and codx == 0 and cody == 0:
+            distortion, coeffs = "brown-conrady", (k[0], k[1], p1, p2, k[2], k[3], k[4], k[5])
+        else:
+            notes.append(f"lens distortion not applied: calibration.json's model {model or '?'}"
+                         + (f" with its centre of distortion at ({codx}, {cody})" if codx or cody else "")
+                         + " is not Brown-Conrady about the principal point")
+    # a radius at or below 1e-4 means the factory estimate failed; the SDK then uses 1.7
+    radius = (radius if radius > 1e-4 else 1.7) if distortion != "none" else 0.0
     try:
-        return Camera(width, height, fx * res, fy * res, cx * res - ox - 0.5, cy * res - oy - 0.5, 0.001)
+        return Camera(width, height, fx * res, fy * res, cx * res - ox - 0.5, cy * res - oy - 0.5, 0.001,
+                      distortion, coeffs, radius)
     except ValueError as e:
         raise InputError(where, f"calibration.json gives unusable depth intrinsics: {e}") from e
 
@@ -238,11 +260,10 @@ def read_mkv(path: Path, camera: Camera | None = None) -> Recording:
         raise InputError(path, f"no depth frames: the {DEPTH_TRACK} track is empty")
 
     if camera is not None:
-        camera = Camera(camera.width, camera.height, camera.fx, camera.fy, camera.cx, camera.cy, 0.001)
+        camera = replace(camera, depth_scale=0.001)
         notes.append("the recording's calibration ignored: the given camera is used (depth in mm)")
     elif calibration is not None:
-        camera = depth_intrinsics(calibration, W, H, path)
-        notes.append("Azure Kinect lens distortion not applied (pinhole intrinsics of calibration.json)")
+        camera = depth_intrinsics(calibration, W, H, path, notes)
     else:
         raise InputError(path, "no calibration.json attachment: the recording does not say its intrinsics; "
                                "pass an intrinsics file (--intrinsics)")

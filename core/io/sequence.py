@@ -74,6 +74,7 @@ class Sequence:
     numbers: np.ndarray | None = None            # frame numbers from the file names (folders)
     _stack: np.ndarray | None = field(default=None, repr=False)   # (F, H, W), memmap or array
     reader: FrameReader | None = field(default=None, repr=False)  # a recording's frames (.mkv, .bag)
+    lens: Camera | None = None                   # the recorded camera with its lens distortion, if any
 
     def __len__(self) -> int:
         return len(self.timestamps)
@@ -93,8 +94,17 @@ class Sequence:
         return float(self.timestamps[-1] - self.timestamps[0]) if len(self) else 0.0
 
     def frame(self, i: int) -> np.ndarray:
-        """Depth (H, W) float64 metres of frame i (negative i counts from the end). A corrupt
-        frame raises InputError naming its file."""
+        """Depth (H, W) float64 metres of frame i (negative i counts from the end), as the pinhole
+        `camera` sees it (undistorted through `lens` when there is one). A corrupt frame raises
+        InputError naming its file."""
+        depth = self._decoded(i)
+        if self.lens is not None:
+            from .camera import undistort_depth
+
+            depth = undistort_depth(self.lens, depth)
+        return depth
+
+    def _decoded(self, i: int) -> np.ndarray:
         n = len(self)
         if not -n <= int(i) < n:
             raise IndexError(f"frame {i} of a {n}-frame sequence")
@@ -142,6 +152,20 @@ _KINDS = ("a folder of 16-bit depth PNGs, a TUM RGB-D folder (depth.txt), an .np
 
 
 def read_sequence(path: str | Path, camera: Camera | None = None) -> Sequence:
+    """Read a depth sequence's metadata (see `_read_any`). A camera with lens distortion (a
+    recording's calibration, an intrinsics.json with a distortion model, or the given camera) is
+    kept as `Sequence.lens`: each frame is resampled into the ideal pinhole image of the same size
+    (`core.io.camera.undistort_depth`) and `Sequence.camera` is that pinhole camera, so the fit and
+    the tracker (which compute with fx, fy, cx, cy) need not know the lens."""
+    seq = _read_any(path, camera)
+    if seq.camera.distorted:
+        seq.lens, seq.camera = seq.camera, seq.camera.pinhole()
+        seq.notes.append(f"lens distortion ({seq.lens.distortion}) removed: each frame is resampled into the "
+                         f"pinhole image of the same intrinsics")
+    return seq
+
+
+def _read_any(path: str | Path, camera: Camera | None = None) -> Sequence:
     """Read a depth sequence's metadata (see the module docstring): a folder of 16-bit PNG
     frames, a TUM RGB-D folder, an .npz stack, an .mkv or .bag recording or a ROS 2 bag folder.
     `camera` overrides the intrinsics on disk (a recording keeps its own depth units). Every

@@ -11,6 +11,7 @@ calibration (presets tum-fr1, tum-fr2, tum-fr3) chosen by the folder name
 from __future__ import annotations
 
 import re
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -69,7 +70,7 @@ def tum_camera(folder: Path, camera: Camera | None, notes: list[str]) -> Camera:
                                      "its calibration is used")
         notes.append(f"intrinsics: the {name} preset (the benchmark's published calibration)")
         return Camera(**PRESETS[name])
-    return Camera(camera.width, camera.height, camera.fx, camera.fy, camera.cx, camera.cy, TUM_DEPTH_SCALE)
+    return replace(camera, depth_scale=TUM_DEPTH_SCALE)
 
 
 def read_tum(folder: Path, camera: Camera | None = None) -> Recording:

@@ -2,7 +2,8 @@
 
 The fit segments and aligns a view from an organized grid (H, W, 3) of camera-frame points
 (metres) with its camera. Each input gives one:
-- a depth image (16-bit PNG, .npy, .npz): unprojected with the given camera;
+- a depth image (16-bit PNG, .npy, .npz): unprojected with the given camera (a camera with lens
+  distortion: the image resampled first into the ideal pinhole image, whose camera the view has);
 - an organized point cloud (a PCD with HEIGHT > 1, e.g. a Kinect frame): used as it is, with the
   pinhole camera estimated from its points (organized clouds carry points, not intrinsics);
 - an unorganized cloud (PLY, PCD with HEIGHT 1, XYZ), in the depth camera's frame (OpenCV: x
@@ -56,6 +57,11 @@ def read_view(path: str | Path, camera: Camera, cloud_camera: Camera | None = No
             raise InputError(path, f"unsupported depth image format {path.suffix!r} (use a 16-bit PNG, .npy "
                                    f"or .npz, or a point cloud: {', '.join(VIEW_CLOUD_SUFFIXES)})")
         depth = read_depth(path, camera)
+        if camera.distorted:
+            # the fit computes with fx, fy, cx, cy: hand it the ideal pinhole image of the lens
+            from .camera import undistort_depth
+
+            depth, camera = undistort_depth(camera, depth), camera.pinhole()
         return GridView(camera.unproject(depth), depth > 0, camera, "depth")
     cloud = read_point_cloud(path)
     if cloud.grid is not None:
@@ -75,7 +81,8 @@ def read_view(path: str | Path, camera: Camera, cloud_camera: Camera | None = No
         raise InputError(path, f"{int((~ahead).sum())} of {len(points)} points have z <= 0: a view's cloud must be "
                                f"in the depth camera's frame (x right, y down, z forward, metres)")
     points = points[ahead]
-    cam = cloud_camera if cloud_camera is not None else camera_for_cloud(points)
+    # a cloud's points are already where they are: its grid is the pinhole camera's, lens or not
+    cam = cloud_camera.pinhole() if cloud_camera is not None else camera_for_cloud(points)
     grid, valid = render_points(points, cam)
     if valid.sum() < MIN_CLOUD_POINTS:
         raise InputError(path, f"only {int(valid.sum())} of its {len(points)} points fall inside the camera's "
@@ -140,7 +147,8 @@ class ViewCameras:
         """Where the camera a view was read with (`GridView.camera`) came from: the intrinsics or
         preset given (or the default preset, for a depth image), else 'cloud' (chosen from an
         unorganized cloud's points, or estimated from an organized cloud's)."""
-        if used == self.depth:
+        if used == self.depth or used == self.depth.pinhole():
+            # (a depth image read through a distorted lens is a view of its pinhole camera)
             return self.given or f"preset:{DEFAULT_PRESET}"
         return "cloud"
 
@@ -164,10 +172,8 @@ def view_cameras(intrinsics: str | Path | None = None, preset: str | None = None
 def camera_record(camera: Camera, source: str) -> dict:
     """A view's camera as person.json's `inputs.cameras.<view>` records it: {"source": where it
     came from (see `ViewCameras.source`), "width", "height", "fx", "fy", "cx", "cy" (pixels),
-    "depth_scale" (m per unit)}."""
-    from dataclasses import asdict
-
-    return {"source": source, **asdict(camera)}
+    "depth_scale" (m per unit), and the lens fields of a distorted camera (`Camera.record`)}."""
+    return {"source": source, **camera.record()}
 
 
 def find_input(path, *bases) -> Path | None:
@@ -207,7 +213,8 @@ def recorded_view_cameras(inputs: dict, view: str, bases=(), camera=None) -> Vie
         except (KeyError, TypeError, ValueError):
             cam = None
         if cam is not None:
-            return ViewCameras(cam, cam, rec.get("source"))
+            lens = _recorded_lens(rec.get("source"), cam, bases)
+            return ViewCameras(lens, lens, rec.get("source"))
     intr = inputs.get("intrinsics")
     if isinstance(intr, str) and intr.startswith("preset:"):
         return ViewCameras(Camera.preset(intr.split(":", 1)[1]), None, intr)
@@ -215,3 +222,21 @@ def recorded_view_cameras(inputs: dict, view: str, bases=(), camera=None) -> Vie
         found = find_input(intr, *bases)
         return view_cameras(found) if found is not None else None
     return view_cameras()
+
+
+def _recorded_lens(source, cam: Camera, bases) -> Camera:
+    """The camera a view recorded as `cam` (its pinhole camera) was read with: the intrinsics file
+    `source` when it still has that pinhole camera with a lens distortion (person.json records the
+    pinhole camera of the view), else `cam`."""
+    from .camera import load_intrinsics
+
+    if not source or str(source).startswith("preset:") or source == "cloud":
+        return cam
+    found = find_input(source, *bases)
+    if found is None or found.suffix.lower() != ".json":
+        return cam
+    try:
+        lens = load_intrinsics(found)
+    except InputError:
+        return cam
+    return lens if lens.distorted and lens.pinhole() == cam else cam
