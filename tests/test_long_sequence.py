@@ -141,3 +141,38 @@ def test_an_uncompressed_npz_stack_is_read_frame_by_frame_from_its_file(tmp_path
         f.truncate(seq._stack.offset + 3 * 8 * 9 * 2 + 10)
     with pytest.raises(InputError, match=r"frame 3 is unreadable \(the file ends inside frame 3\)"):
         seq.frame(3)
+
+
+def test_track_json_is_written_frame_by_frame_with_the_same_bytes(tracked, model, tmp_path, monkeypatch):
+    """write_track streams track.json into its temporary file: byte for byte the document the
+    whole-text writer made (json.dumps of track_document), and a write that fails half-way leaves
+    the previous track.json as it was and no temporary file behind."""
+    import dataclasses
+
+    from core.track import trackfile
+
+    _, frames, tracker, _ = tracked
+    shape = np.array(json.loads((REPO / "sample_scans" / "pair" / "truth.json").read_text())["shape"])
+    # a frame without a score (NaN) and inputs that are not ASCII: json.dumps's spellings of both
+    frames = frames[:5] + [dataclasses.replace(frames[5], score=float("nan"))] + frames[6:]
+    inputs = {"sequence": "/tmp/séquence", "note": None, "list": [1, 2.5]}
+    js, _ = trackfile.write_track(tmp_path, model, shape, frames, tracker, 30.0, inputs)
+    expected = json.dumps(trackfile.track_document(model, frames, tracker, 30.0, inputs))
+    assert js.read_bytes() == expected.encode("utf-8")
+    assert len(trackfile.read_track(js, model).frames) == len(frames)
+
+    before = js.read_bytes()
+    calls = []
+
+    def failing(model, f):
+        calls.append(f.index)
+        if len(calls) == 4:
+            raise OSError("disk full")
+        return record(model, f)
+
+    record = trackfile._frame_record
+    monkeypatch.setattr(trackfile, "_frame_record", failing)
+    with pytest.raises(OSError, match="disk full"):
+        trackfile.write_track(tmp_path, model, shape, frames, tracker, 30.0, {"run": 2})
+    assert js.read_bytes() == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["track.bvh", "track.json"]

@@ -18,7 +18,7 @@ from ..body.model import BodyModel
 from ..body.retarget import pose_to_bvh_motion
 from ..errors import InputError
 from ..io.bvh import write_motion
-from ..io.files import read_document, write_text_atomic
+from ..io.files import read_document, write_atomic
 
 TRACK_FORMAT = "scan_to_rig.track"
 TRACK_VERSION = 1
@@ -92,6 +92,11 @@ class TrackFile:
 def track_document(model: BodyModel, frames: list[TrackFrame], tracker, fps: float, inputs: dict) -> dict:
     """The track.json document of `frames` tracked by `tracker` (its camera frame, skipped frames and
     backward-pass counters are recorded)."""
+    return {**_document_head(model, tracker, fps, inputs), "frames": [_frame_record(model, f) for f in frames]}
+
+
+def _document_head(model: BodyModel, tracker, fps: float, inputs: dict) -> dict:
+    """Everything of track.json but its frames, in the document's key order ("frames" comes last)."""
     return {
         "format": TRACK_FORMAT, "format_version": TRACK_VERSION, "fps": fps,
         "bone_names": list(model.bone_names), "dof_layout": model.summary()["dof_layout"],
@@ -102,21 +107,37 @@ def track_document(model: BodyModel, frames: list[TrackFrame], tracker, fps: flo
                           "seconds": round(float(tracker.backward_seconds), 3),
                           "iterations": int(tracker.backward_iterations),
                           "smoothing_sigma_frames": float(tracker.smoothed)},
-        "frames": [{"index": f.index, "time": round(f.time, 6), "pose": [float(x) for x in f.pose],
-                    "joints": {n: [round(float(c), 5) for c in f.joints[b]] for b, n in enumerate(model.bone_names)},
-                    "fit_score_m": round(f.score, 6), "hypothesis": f.hypothesis,
-                    "seconds": round(f.seconds, 4)} for f in frames],
     }
+
+
+def _frame_record(model: BodyModel, f: TrackFrame) -> dict:
+    return {"index": f.index, "time": round(f.time, 6), "pose": [float(x) for x in f.pose],
+            "joints": {n: [round(float(c), 5) for c in f.joints[b]] for b, n in enumerate(model.bone_names)},
+            "fit_score_m": round(f.score, 6), "hypothesis": f.hypothesis, "seconds": round(f.seconds, 4)}
+
+
+def _write_document(path: Path, model: BodyModel, frames: list[TrackFrame], tracker, fps: float,
+                    inputs: dict) -> None:
+    """track.json written one frame at a time: the same bytes as json.dumps(track_document(...))
+    (default separators: ", " between items, ": " after keys), without the whole text in memory
+    (245 MB at 18 000 frames)."""
+    head = json.dumps({**_document_head(model, tracker, fps, inputs), "frames": []})     # ends '"frames": []}'
+    with open(path, "w", encoding="utf-8") as f:
+        f.write(head[:-len("[]}")] + "[")
+        for k, frame in enumerate(frames):
+            f.write((", " if k else "") + json.dumps(_frame_record(model, frame)))
+        f.write("]}")
 
 
 def write_track(out_dir, model: BodyModel, shape, frames: list[TrackFrame], tracker, fps: float,
                 inputs: dict):
-    """out_dir/track.json and out_dir/track.bvh (the motion on the person's skeleton), atomically.
-    Returns (track.json path, track.bvh path)."""
+    """out_dir/track.json and out_dir/track.bvh (the motion on the person's skeleton), atomically
+    (each written into a temporary file that is then renamed). Returns (track.json path, track.bvh
+    path)."""
     out_dir = Path(out_dir)
     poses = np.array([f.pose for f in frames])
     bvh = write_motion(out_dir / "track.bvh", pose_to_bvh_motion(model, shape, poses, fps))
-    js = write_text_atomic(out_dir / "track.json", json.dumps(track_document(model, frames, tracker, fps, inputs)))
+    js = write_atomic(out_dir / "track.json", lambda tmp: _write_document(tmp, model, frames, tracker, fps, inputs))
     return js, bvh
 
 
