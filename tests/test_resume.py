@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -118,7 +119,7 @@ def test_a_checkpoint_of_another_run_or_a_damaged_one_is_ignored(inputs, unbroke
         track_job(_request(inputs, out, smooth=0.0), progress=_Recorder(("forward", 8)), checkpoint_every=EVERY)
     assert (out / CHECKPOINT_NAME).exists()
     fresh = _Recorder()
-    with pytest.warns(CheckpointWarning, match="it is of another run"):
+    with pytest.warns(CheckpointWarning, match=r"it is of another run \(other smooth\)"):
         result = track_job(_request(inputs, out), progress=fresh, checkpoint_every=EVERY)
     assert fresh.seen[0] == ("forward", 1)
     _same_track(result, json.loads((out / "track.json").read_text()), unbroken)
@@ -135,6 +136,48 @@ def test_a_checkpoint_of_another_run_or_a_damaged_one_is_ignored(inputs, unbroke
         track_job(_request(inputs, out), progress=fresh, checkpoint_every=EVERY)
     assert fresh.seen[0] == ("forward", 1)
     assert not stale.exists() and (out / CHECKPOINT_NAME).exists()
+
+
+def test_a_checkpoint_of_another_program_version_is_not_resumed(inputs, unbroken, tmp_path, monkeypatch):
+    """A checkpoint records the program version that wrote it (release and a digest of the core's
+    sources); the same command run by another version says so and starts over, to the unbroken
+    track. The run's parts are recorded too, so the version is what it names."""
+    from core.track import checkpoint
+
+    out = tmp_path / "track"
+    with pytest.raises(Cancelled):
+        track_job(_request(inputs, out), progress=_Recorder(("forward", 8)), checkpoint_every=EVERY)
+    with np.load(out / CHECKPOINT_NAME) as z:
+        made = json.loads(str(z["meta"]))["made_with"]
+    assert made["program"] == checkpoint.program_version() and made["program"].startswith("0.")
+    assert made["run"]["smooth"] == _request(inputs, out).smooth and "settings" in made
+    monkeypatch.setattr(checkpoint, "program_version", lambda: "9.9.9+0123456789ab")
+    fresh = _Recorder()
+    with pytest.warns(CheckpointWarning, match=rf"made by version {re.escape(made['program'])} of the program, "
+                                               r"this is version 9\.9\.9\+0123456789ab.*starts over"):
+        result = track_job(_request(inputs, out), progress=fresh, checkpoint_every=EVERY)
+    assert fresh.seen[0] == ("forward", 1)
+    _same_track(result, json.loads((out / "track.json").read_text()), unbroken)
+    assert not (out / CHECKPOINT_NAME).exists()
+
+
+def test_the_program_version_follows_the_core_sources(tmp_path, monkeypatch):
+    from core.track import checkpoint
+
+    core = tmp_path / "core"
+    (core / "track").mkdir(parents=True)
+    (tmp_path / "blender_manifest.toml").write_text('schema_version = "1.0.0"\nversion = "2.3.4"\n')
+    (core / "track" / "a.py").write_text("x = 1\n")
+    monkeypatch.setattr(checkpoint, "CORE", core)
+    checkpoint.program_version.cache_clear()
+    try:
+        first = checkpoint.program_version()
+        assert first.startswith("2.3.4+") and len(first) == len("2.3.4+") + 12
+        (core / "track" / "a.py").write_text("x = 2\n")
+        checkpoint.program_version.cache_clear()
+        assert checkpoint.program_version() != first
+    finally:
+        checkpoint.program_version.cache_clear()
 
 
 _CHILD = """

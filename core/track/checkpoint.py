@@ -13,8 +13,12 @@ The file is an .npz without pickled objects: the arrays under their names, every
 one JSON document (`meta`), which also holds the run's identity: a SHA-256 over the request
 (sequence, person's shape, camera, pixel, pose database, model, passes, smoothing), the input's
 identity (`input_identity`: its path, frame count, timestamps, camera, file sizes and times) and
-the tracker's settings and kernels. A checkpoint of another run, another format version, or one
-that cannot be read is ignored with a warning (`CheckpointWarning`) and replaced as the run goes on.
+the tracker's settings and kernels. It also records the program that wrote it
+(`program_version`: the release and a digest of the core's sources) and the parts of the
+identity one by one, so a checkpoint that is not resumed says why. A checkpoint of another
+program version, of another run (naming what differs: e.g. `smooth`, the tracker settings),
+another format version, or one that cannot be read is ignored with a warning
+(`CheckpointWarning`): the run starts over from the first frame and replaces it as it goes on.
 """
 from __future__ import annotations
 
@@ -23,7 +27,9 @@ import dataclasses
 import hashlib
 import json
 import os
+import re
 import warnings
+from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
@@ -54,6 +60,36 @@ def array_digest(a) -> str:
     return _digest(f"{a.dtype.str}{a.shape}".encode() + a.tobytes())
 
 
+CORE = Path(__file__).resolve().parent.parent
+
+
+@lru_cache(maxsize=1)
+def program_version() -> str:
+    """'RELEASE+DIGEST': the release in blender_manifest.toml beside the core package (the add-on's
+    version, also the package's) and the first 12 hex digits of a SHA-256 over the core's Python
+    sources (path and bytes of every core/**/*.py). An update, or an edited file, is another
+    version: its tracker state may not mean what this one's does."""
+    manifest = CORE.parent / "blender_manifest.toml"
+    release = "unknown"
+    with contextlib.suppress(OSError):
+        found = re.search(r'^version\s*=\s*"([^"]+)"', manifest.read_text(encoding="utf-8"), re.M)
+        release = found.group(1) if found else release
+    h = hashlib.sha256()
+    for f in sorted(CORE.rglob("*.py")):
+        h.update(f.relative_to(CORE).as_posix().encode() + b"\0" + f.read_bytes() + b"\0")
+    return f"{release}+{h.hexdigest()[:12]}"
+
+
+def _differences(a, b, prefix: str = "") -> list[str]:
+    """The keys (dotted paths) where two JSON-able identities differ."""
+    if isinstance(a, dict) and isinstance(b, dict):
+        out = []
+        for k in sorted(set(a) | set(b), key=str):
+            out += _differences(a.get(k), b.get(k), f"{prefix}{k}.") if k in a and k in b else [f"{prefix}{k}"]
+        return out
+    return [] if a == b else [prefix.rstrip(".") or "the run"]
+
+
 def file_identity(path: Path) -> list:
     """[name, size in bytes, modification time in ns] of a file (None for a missing one)."""
     try:
@@ -79,8 +115,12 @@ def input_identity(sequence) -> dict:
         files = []
     cam = sequence.camera
     camera = [cam.width, cam.height, cam.fx, cam.fy, cam.cx, cam.cy, cam.depth_scale]
-    return {"path": str(path), "frames": len(sequence), "timestamps": array_digest(np.asarray(sequence.timestamps)),
-            "camera": [float(x) for x in camera], "files": _digest(json.dumps(files).encode())}
+    ident = {"path": str(path), "frames": len(sequence), "timestamps": array_digest(np.asarray(sequence.timestamps)),
+             "camera": [float(x) for x in camera], "files": _digest(json.dumps(files).encode())}
+    lens = getattr(sequence, "lens", None)
+    if lens is not None:                         # the frames are resampled through it
+        ident["lens"] = lens.record()
+    return ident
 
 
 # --- values to and from the file ------------------------------------------------------------
@@ -200,6 +240,7 @@ class Checkpoint:
         self.key: str | None = None
         self.resumed: Resume | None = None      # what `start` resumed from (None: a fresh run)
         self.saves = 0                          # checkpoints written by this run
+        self.made_with: dict = {}               # program version and run identity, set by `start`
 
     # --- the tracker's hooks ------------------------------------------------------------------
     def start(self, tracker, people) -> Resume | None:
@@ -209,6 +250,7 @@ class Checkpoint:
         kernels = getattr(tracker.kernels, "name", None) or type(tracker.kernels).__name__
         ident = {"run": self.identity, "settings": repr(tracker.settings), "kernels": str(kernels)}
         self.key = _digest(json.dumps(ident, sort_keys=True, default=str).encode())
+        self.made_with = {"program": program_version(), **json.loads(json.dumps(ident, sort_keys=True, default=str))}
         # a run killed while writing a checkpoint leaves its temporary file (atomic_path's
         # ".track-checkpoint.npz.*" beside it): no other run writes those, so they go
         for stale in self.path.parent.glob(f".{self.path.name}.*"):
@@ -227,9 +269,24 @@ class Checkpoint:
             self._warn(f"ignoring the checkpoint {self.path}: not a checkpoint of this version "
                        f"({meta.get('format')} {meta.get('version')}); tracking from the first frame")
             return None
+        made = meta.get("made_with") if isinstance(meta.get("made_with"), dict) else {}
+        program = made.get("program")
+        if program != self.made_with["program"]:
+            self._warn(f"ignoring the checkpoint {self.path}: it was made by "
+                       f"{'version ' + str(program) if program else 'an earlier version'} of the program, this is "
+                       f"version {self.made_with['program']}; a run is not continued across versions (the "
+                       f"tracker's state may differ), so it starts over from the first frame")
+            return None
         if meta.get("key") != self.key:
-            self._warn(f"ignoring the checkpoint {self.path}: it is of another run (a different sequence, person "
-                       f"or settings); tracking from the first frame (it will be replaced)")
+            theirs = {k: v for k, v in made.items() if k != "program"}
+            ours = {k: v for k, v in self.made_with.items() if k != "program"}
+            what = _differences(theirs, ours) if theirs else []
+            names = [{"settings": "tracker settings", "kernels": "kernels"}.get(w, w.removeprefix("run."))
+                     for w in what]
+            self._warn(f"ignoring the checkpoint {self.path}: it is of another run ("
+                       + ("other " + ", ".join(names[:6]) + (", ..." if len(names) > 6 else "") if names
+                          else "a different sequence, person or settings")
+                       + "); tracking from the first frame (it will be replaced)")
             return None
         try:
             resume = self._restore(meta, arrays, tracker, people)
@@ -273,7 +330,8 @@ class Checkpoint:
 
     def _save(self, phase: str, at: int, frames, tracker, people, later=None, before=None, seconds=0.0) -> None:
         w = _Writer()
-        meta = {"format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION, "key": self.key, "phase": phase,
+        meta = {"format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION, "key": self.key,
+                "made_with": self.made_with, "phase": phase,
                 "at": int(at), "frames": _frames_value(w, frames),
                 "state": _dataclass_value(w, "state", tracker.state),
                 "seg": _dataclass_value(w, "seg", people.seg), "pixel": w.value("pixel", people.pixel),
