@@ -18,11 +18,18 @@ pass (tracemalloc slows the run several times: use it with short runs).
 
 Part 2 measures what does grow, the per-frame results, at 1000 and 18 000 frames without
 tracking; part 3 (`--npz N`) the resident memory while reading every frame of an uncompressed
-.npz stack of N 640x576 frames.
+.npz stack of N 640x576 frames. Part 4 (`--recording mkv bag --recording-frames N`) writes the
+looped clip into a real recording file of N frames, each with its format's library (an Azure
+Kinect .mkv with ebmlite's element encoder, one cluster at a time, its calibration.json with one
+unit's Brown-Conrady lens, so every frame is also undistorted; a RealSense .bag with rosbags'
+writer, uncompressed as librealsense writes it), and tracks it through `track_job` reading the
+file (`read_sequence`) in a fresh process, as in part 1. The file (~2.9 GB at 4000 frames) is
+written before the child starts and removed after.
 
     .venv/bin/python bench/bench_memory.py                       # 500, 1000, 2000 frames; part 2
     .venv/bin/python bench/bench_memory.py --frames 18000        # the 10-minute recording
     .venv/bin/python bench/bench_memory.py --frames --results --npz 2000     # part 3 alone
+    .venv/bin/python bench/bench_memory.py --frames --results --recording mkv bag --recording-frames 4000
 
 The frame counts are run one after the other (one process each); speed numbers taken on a
 shared machine are upper bounds of the time a run needs.
@@ -98,8 +105,105 @@ def _rss_mb() -> float:
         return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2 ** 20
 
 
-def child(n: int, clip: Path, trace: bool) -> dict:
-    """One run of n frames in this process; returns its numbers."""
+# one Azure Kinect unit's depth calibration (normalised cx, cy, fx, fy; k1..k6, codx, cody, p2, p1 in
+# the SDK's order), as printed from its calibration.json
+AZURE_DEPTH = [0.5122698, 0.4945123, 0.4921168, 0.4921667, 0.5479398, -0.0209714, -0.0026522, 0.8896791,
+               0.0861302, -0.0139104, 0.0, 0.0, -7.2104158e-5, 2.0557534e-5]
+
+
+def _looped_mm(clip: Path, n: int):
+    """The looped clip's frames 0..n-1 as (576, 640) uint16 millimetres, one at a time."""
+    from core.io.sequence import read_sequence
+
+    source = LoopedSource(read_sequence(clip), n)
+    cache = {}
+    for i in range(n):
+        j = source._source_index(i)
+        if j not in cache:
+            cache[j] = np.rint(source.base.frame(j) * 1000).astype(np.uint16)
+        yield cache[j]
+
+
+def write_long_mkv(path: Path, clip: Path, n: int) -> Path:
+    """An Azure Kinect-style .mkv of n looped clip frames at 30 fps (the layout of k4arecorder: a
+    DEPTH track of b16g frames, a cluster per frame, calibration.json attached), written with
+    ebmlite's element encoder one cluster at a time (the Segment's size patched in at the end)."""
+    import struct
+
+    import ebmlite
+    from ebmlite.encoding import encodeId, encodeSize
+
+    schema = ebmlite.loadSchema("matroska.xml")
+    W, H = 640, 576
+    bih = struct.pack("<IiiHH4sIiiII", 40, W, H, 1, 16, b"b16g", W * H * 2, 0, 0, 0, 0)
+    calibration = {"CalibrationInformation": {"Cameras": [{
+        "Location": "CALIBRATION_CameraLocationD0", "Purpose": "CALIBRATION_CameraPurposeDepth",
+        "Intrinsics": {"ModelType": "CALIBRATION_LensDistortionModelBrownConrady", "ModelParameterCount": 14,
+                       "ModelParameters": AZURE_DEPTH},
+        "SensorWidth": 1024, "SensorHeight": 1024, "MetricRadius": 1.74,
+        "Rt": {"Rotation": [1, 0, 0, 0, 1, 0, 0, 0, 1], "Translation": [0, 0, 0]}}]}}
+    with open(path, "wb") as f:
+        f.write(schema["EBML"].encode({"EBMLVersion": 1, "EBMLReadVersion": 1, "EBMLMaxIDLength": 4,
+                                       "EBMLMaxSizeLength": 8, "DocType": "matroska", "DocTypeVersion": 4,
+                                       "DocTypeReadVersion": 2}))
+        f.write(encodeId(schema["Segment"].id) + encodeSize(0, 8))
+        start = f.tell()
+        f.write(schema["Info"].encode({"TimecodeScale": 1000, "MuxingApp": "bench", "WritingApp": "bench"}))
+        f.write(schema["Tracks"].encode({"TrackEntry": [{
+            "TrackNumber": 1, "TrackUID": 1001, "TrackType": 1, "Name": "DEPTH", "CodecID": "V_MS/VFW/FOURCC",
+            "CodecPrivate": bih, "Video": {"PixelWidth": W, "PixelHeight": H}}]}))
+        f.write(schema["Attachments"].encode({"AttachedFile": [{
+            "FileName": "calibration.json", "FileMimeType": "application/octet-stream",
+            "FileData": json.dumps(calibration).encode(), "FileUID": 77}]}))
+        for k, mm in enumerate(_looped_mm(clip, n)):
+            block = b"\x81" + struct.pack(">hB", 0, 0x80) + mm.astype(">u2").tobytes()
+            f.write(schema["Cluster"].encode({"Timecode": int(round(k / 30 * 1e6)), "SimpleBlock": [block]}))
+        end = f.tell()
+        f.seek(start - 8)
+        f.write(encodeSize(end - start, 8))
+    return path
+
+
+def write_long_bag(path: Path, clip: Path, n: int) -> Path:
+    """A RealSense-style ROS 1 .bag of n looped clip frames at 30 fps, written with rosbags' writer
+    (uncompressed chunks, as librealsense's recorder): the depth topic, its camera_info (the
+    clip's pinhole camera: D400 depth is rectified) and the Depth Units option."""
+    from rosbags.rosbag1 import Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    from core.io.sequence import read_sequence
+
+    cam = read_sequence(clip).camera
+    ts = get_typestore(Stores.ROS1_NOETIC)
+    Header, Time = ts.types["std_msgs/msg/Header"], ts.types["builtin_interfaces/msg/Time"]
+    Image, Info = ts.types["sensor_msgs/msg/Image"], ts.types["sensor_msgs/msg/CameraInfo"]
+    Roi = ts.types["sensor_msgs/msg/RegionOfInterest"]
+
+    def header(t):
+        return Header(seq=0, stamp=Time(sec=int(t), nanosec=int(round((t % 1) * 1e9))), frame_id="depth")
+
+    topic = "/device_0/sensor_0/Depth_0"
+    with Writer(path) as w:
+        img = w.add_connection(topic + "/image/data", Image.__msgtype__, typestore=ts)
+        info = w.add_connection(topic + "/info/camera_info", Info.__msgtype__, typestore=ts)
+        unit = w.add_connection("/device_0/sensor_0/option/Depth Units/value", "std_msgs/msg/Float32", typestore=ts)
+        K = np.array([cam.fx, 0, cam.cx, 0, cam.fy, cam.cy, 0, 0, 1.0])
+        w.write(info, 0, ts.serialize_ros1(Info(
+            header=header(0.0), height=cam.height, width=cam.width, distortion_model="Brown Conrady", D=np.zeros(5),
+            K=K, R=np.eye(3).reshape(-1), P=np.zeros(12), binning_x=0, binning_y=0,
+            roi=Roi(x_offset=0, y_offset=0, height=0, width=0, do_rectify=False)), Info.__msgtype__))
+        w.write(unit, 0, ts.serialize_ros1(ts.types["std_msgs/msg/Float32"](data=0.001), "std_msgs/msg/Float32"))
+        for k, mm in enumerate(_looped_mm(clip, n)):
+            data = np.ascontiguousarray(mm).view(np.uint8).reshape(-1)
+            msg = Image(header=header(1.0 + k / 30), height=mm.shape[0], width=mm.shape[1], encoding="mono16",
+                        is_bigendian=0, step=mm.shape[1] * 2, data=data)
+            w.write(img, int(1e9 + k * 1e9 / 30), ts.serialize_ros1(msg, Image.__msgtype__))
+    return path
+
+
+def child(n: int, clip: Path, trace: bool, recording: Path | None = None) -> dict:
+    """One run of n frames in this process (of the looped clip, or of the frames of `recording`,
+    read through read_sequence); returns its numbers."""
     import tracemalloc
 
     from core.app.pipeline import PreparedTrack, TrackRequest, load_model_cached, load_posedb_cached, track_job
@@ -110,7 +214,7 @@ def child(n: int, clip: Path, trace: bool) -> dict:
     posedb = load_posedb_cached(None, model)
     kernels_numba.warm_up()
     shape = np.array(json.loads((REPO / "sample_scans" / "pair" / "truth.json").read_text())["shape"])
-    source = LoopedSource(read_sequence(clip), n)
+    source = LoopedSource(read_sequence(clip), n) if recording is None else read_sequence(recording)
     samples = []
     snapshots = {}
     out = Path(tempfile.mkdtemp(prefix="bench_memory_"))
@@ -127,7 +231,7 @@ def child(n: int, clip: Path, trace: bool) -> dict:
         tracemalloc.start(5)
     base = _rss_mb()
     t0 = time.perf_counter()
-    request = TrackRequest(sequence=clip, person="(bench)", out=out)
+    request = TrackRequest(sequence=recording or clip, person="(bench)", out=out)
     result = track_job(PreparedTrack(request, model, shape, source, posedb), progress=progress)
     seconds = time.perf_counter() - t0
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
@@ -256,11 +360,16 @@ def main() -> None:
     ap.add_argument("--results", type=int, nargs="*", default=[1000, 18000],
                     help="frame counts of part 2 (the per-frame results)")
     ap.add_argument("--npz", type=int, metavar="N", help="part 3: read an uncompressed .npz stack of N frames")
+    ap.add_argument("--recording", nargs="*", choices=("mkv", "bag"), default=[],
+                    help="part 4: track a long .mkv / .bag recording file")
+    ap.add_argument("--recording-frames", type=int, default=4000, help="frames of each part-4 recording")
     ap.add_argument("--child", type=int, help=argparse.SUPPRESS)
+    ap.add_argument("--child-recording", help=argparse.SUPPRESS)
     args = ap.parse_args()
     clip = make_clip()
     if args.child:
-        print(json.dumps(child(args.child, clip, args.tracemalloc)))
+        rec = Path(args.child_recording) if args.child_recording else None
+        print(json.dumps(child(args.child, clip, args.tracemalloc, rec)))
         return
     rows, runs = [], []
     for n in args.frames:
@@ -295,6 +404,34 @@ def main() -> None:
         print("\nPart 3: reading every frame of an uncompressed .npz stack (a memory map), RSS (MB)\n")
         print(table(["frames", "file (MB)", "RSS after reading the index", "RSS after frames read", "peak RSS"],
                     npz_reading(args.npz)))
+    if args.recording:
+        rec_rows = []
+        for kind in args.recording:
+            folder = Path(tempfile.mkdtemp(prefix="bench_memory_rec_"))
+            n = args.recording_frames
+            try:
+                t0 = time.perf_counter()
+                path = (write_long_mkv if kind == "mkv" else write_long_bag)(folder / f"long.{kind}", clip, n)
+                write_s = time.perf_counter() - t0
+                size = path.stat().st_size / 2 ** 30
+                r = subprocess.run([sys.executable, __file__, "--child", str(n), "--child-recording", str(path)],
+                                   capture_output=True, text=True)
+                if r.returncode:
+                    sys.exit(f"the {kind} run of {n} frames failed:\n{r.stderr[-3000:]}")
+                run = json.loads(r.stdout.strip().splitlines()[-1])
+                print(f"{kind} {n} frames: {run}", file=sys.stderr)
+            finally:
+                for f in folder.iterdir():
+                    f.unlink()
+                folder.rmdir()
+            rec_rows.append([kind, n, f1(size, 2), f1(write_s, 0), run["tracked"], f1(run["seconds"], 0),
+                             f1(n / run["seconds"]), f1(run["base_mb"], 0), f1(run["end_forward_mb"], 0),
+                             f1(run["peak_mb"], 0), f1(run["slope_mb_per_1000"], 1), ", ".join(run["left"])])
+        print("\nPart 4: tracking a recording file of the looped clip through track_job (read_sequence), one "
+              "process per row\n")
+        print(table(["file", "frames", "size (GB)", "written in (s)", "tracked", "s", "frames/s (both passes)",
+                     "RSS before (MB)", "RSS end of forward (MB)", "peak RSS (MB)",
+                     "RSS growth in the forward pass (MB / 1000 frames)", "left in the output folder"], rec_rows))
     for run in runs:
         if run["grew"]:
             print(f"\n{run['frames']} frames, grew most over the forward pass (tracemalloc):")

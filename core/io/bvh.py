@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
-from .files import write_text_atomic
+from .files import write_atomic
 
 # Largest magnitude accepted for a motion value or OFFSET (file units or degrees): 10 km in mm, or
 # thousands of turns. Larger values are damage, and would overflow forward kinematics.
@@ -477,8 +477,16 @@ def write_bvh(path: str | Path, names, parents, offsets, channels, motion, frame
     data = motion[:, cols]
     text += ["MOTION", f"Frames: {len(data)}", f"Frame Time: {frame_time:.10g}"]
     row = " ".join(["%.6f"] * data.shape[1])
-    text += [row % tuple(r) for r in data]
-    return write_text_atomic(path, "\n".join(text).replace("-0.000000", "0.000000") + "\n")
+
+    def write(tmp: Path) -> None:
+        # the motion a row at a time (a 10-minute track's text is ~15 MB, several times that as
+        # Python strings); "-0.000000" never spans a line, so replacing it per line is the same
+        with open(tmp, "w", encoding="utf-8") as f:
+            f.write("\n".join(text).replace("-0.000000", "0.000000") + "\n")
+            for r in data:
+                f.write((row % tuple(r)).replace("-0.000000", "0.000000") + "\n")
+
+    return write_atomic(path, write)
 
 
 def write_motion(path: str | Path, motion: Motion) -> Path:
