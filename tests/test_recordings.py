@@ -428,22 +428,31 @@ def test_the_sample_sequence_as_a_bag_and_an_mkv_reads_as_the_png_folder(tmp_pat
             np.testing.assert_array_equal(rec.frame(i), png.frame(i))
 
 
-def test_a_frame_recorded_through_a_lens_unprojects_like_the_pinhole_frame(tmp_path):
-    """A sample frame as a lens with strong barrel distortion records it (each raw pixel takes the
-    pinhole image's depth where its ray lands), written into a bag with the lens in camera_info:
-    read back, the frame is the pinhole image again, its points where the sample's are."""
+def _through_barrel_lens(png: Sequence, frames) -> tuple[Camera, np.ndarray]:
+    """A lens with strong barrel distortion on the sample's camera, and the sample's `frames` as
+    it records them (F, H, W) uint16 mm: each raw pixel takes the depth where its ray lands in the
+    pinhole image (nearest pixel; 0 where it lands outside)."""
     from dataclasses import replace
 
-    png = _sample()
     cam = png.camera
     lens = replace(cam, distortion="brown-conrady", coeffs=(-0.28, 0.08, 1e-3, -5e-4, 0.0))
     rays = lens.rays()
     u = np.rint(lens.fx * rays[..., 0] + lens.cx).astype(int)
     v = np.rint(lens.fy * rays[..., 1] + lens.cy).astype(int)
     seen = (u >= 0) & (u < cam.width) & (v >= 0) & (v < cam.height)
+    raw = [np.where(seen, np.rint(png.frame(i) * 1000)[v.clip(0, cam.height - 1), u.clip(0, cam.width - 1)], 0)
+           for i in frames]
+    return lens, np.stack(raw).astype(np.uint16)
+
+
+def test_a_frame_recorded_through_a_lens_unprojects_like_the_pinhole_frame(tmp_path):
+    """A sample frame as a lens with strong barrel distortion records it (each raw pixel takes the
+    pinhole image's depth where its ray lands), written into a bag with the lens in camera_info:
+    read back, the frame is the pinhole image again, its points where the sample's are."""
+    png = _sample()
+    cam = png.camera
+    lens, raw = _through_barrel_lens(png, (0, 60))
     ideal = [png.frame(i) for i in (0, 60)]
-    raw = np.stack([np.where(seen, np.rint(f * 1000)[v.clip(0, cam.height - 1), u.clip(0, cam.width - 1)], 0)
-                    for f in ideal]).astype(np.uint16)
     for model in ("plumb_bob", "Brown Conrady"):       # ROS's name, and librealsense's
         seq = read_sequence(write_realsense_bag(tmp_path / f"{model[0]}.bag", raw, png.timestamps[:2], lens,
                                                 lens_model=model))
@@ -556,3 +565,35 @@ def test_a_camera_preset_does_not_replace_a_recordings_own_calibration(tmp_path)
     prepared = prepare_track(TrackRequest(sequence=plain, camera="kinect1", shape=np.zeros(1), use_posedb=False))
     assert prepared.intrinsics == "preset:kinect1"
     assert (prepared.sequence.camera.fx, prepared.sequence.camera.depth_scale) == (PRESETS["kinect1"]["fx"], 0.0002)
+
+
+@pytest.mark.slow
+def test_a_recording_through_a_lens_tracks_like_the_pinhole_frames(tmp_path):
+    """`track` on a bag of sample frames recorded through a barrel lens (its coefficients in
+    camera_info) follows the person as on the pinhole PNG frames; the same bag with the lens left
+    out of camera_info does not."""
+    import shutil
+
+    from core.app.cli import main
+
+    png = _sample()
+    n = 6
+    folder = tmp_path / "png"
+    folder.mkdir()
+    for i in range(n):
+        shutil.copy(png.frames[i], folder / png.frames[i].name)
+    shutil.copy(SEQUENCE / "intrinsics.json", folder)
+    (folder / "timestamps.txt").write_text("".join(f"{t!r}\n" for t in png.timestamps[:n]))
+    lens, raw = _through_barrel_lens(png, range(n))
+    person = _zero_person(tmp_path / "person")
+    joints = {}
+    for name, seq in (("png", folder), ("lens", write_realsense_bag(tmp_path / "lens.bag", raw, png.timestamps[:n], lens)),
+                      ("ignored", write_realsense_bag(tmp_path / "flat.bag", raw, png.timestamps[:n], png.camera))):
+        assert main(["track", "--sequence", str(seq), "--person", str(person), "--out", str(tmp_path / name)]) == 0
+        doc = json.loads((tmp_path / name / "track.json").read_text())
+        joints[name] = np.array([[f["joints"][b] for b in doc["bone_names"]] for f in doc["frames"]])
+    off = {k: np.linalg.norm(joints[k] - joints["png"], axis=-1) for k in ("lens", "ignored")}
+    # measured: through the lens mean 10.9 mm, max 31 mm from the PNG track, which is the tracker's
+    # own spread (the PNG frames with +-1 mm noise: mean 8.5 mm, max 26 mm); lens ignored: mean 31 mm
+    assert off["lens"].mean() < 0.02
+    assert off["ignored"].mean() > off["lens"].mean() + 0.01
