@@ -329,6 +329,44 @@ def test_ros2_bag_folder(tmp_path):
     np.testing.assert_array_equal(seq.frame(2), depth[2] * 0.001)
 
 
+def test_a_ros2_bag_opens_from_its_database_not_its_images(tmp_path, monkeypatch):
+    """A ROS 2 bag in SQLite storage: opening reads each depth message's header stamp (12 bytes
+    of its row) and deserializes one image (the first: size, encoding), not all 30; the stamps
+    and frames are those written, and the same as when every message is read."""
+    from rosbags.rosbag2 import Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    import core.io.bag as bag
+
+    ts = get_typestore(Stores.ROS2_HUMBLE)
+    W, H, F = 32, 24, 30
+    cam = Camera(W, H, 30.0, 30.0, 15.5, 11.5)
+    depth = _depth_frames(F, W, H)
+    times = 1700000000.0 + np.arange(F) / 30 + 0.0001 * np.arange(F) ** 2
+    with Writer(tmp_path / "bag2", version=8) as w:
+        img = w.add_connection("/camera/depth/image_raw", "sensor_msgs/msg/Image", typestore=ts)
+        col = w.add_connection("/camera/color/image_raw", "sensor_msgs/msg/Image", typestore=ts)
+        info = w.add_connection("/camera/depth/camera_info", "sensor_msgs/msg/CameraInfo", typestore=ts)
+        w.write(info, 1, ts.serialize_cdr(_camera_info(ts, cam), "sensor_msgs/msg/CameraInfo"))
+        for k in range(F):
+            t_bag = 1000 + k * 33_000_000
+            w.write(col, t_bag, ts.serialize_cdr(_image(ts, times[k], np.zeros((4, 6, 3), np.uint8), "rgb8"),
+                                                 "sensor_msgs/msg/Image"))
+            w.write(img, t_bag, ts.serialize_cdr(_image(ts, times[k], depth[k], "16UC1"), "sensor_msgs/msg/Image"))
+    seen = _count_image_reads(monkeypatch)
+    seq = read_sequence(tmp_path / "bag2")
+    assert seen.count("sensor_msgs/msg/Image") == 1           # before: 30, one per frame
+    assert len(seq) == F and seq.camera == Camera(W, H, 30.0, 30.0, 15.5, 11.5, 0.001)
+    np.testing.assert_allclose(seq.timestamps, times, rtol=0, atol=1e-6)
+    for i in (F - 1, 0, 17):
+        np.testing.assert_array_equal(seq.frame(i), depth[i] * 0.001)
+    monkeypatch.setattr(bag, "_stamps_from_sqlite", lambda reader, conns: None)
+    slow = read_sequence(tmp_path / "bag2")
+    assert seen.count("sensor_msgs/msg/Image") > F
+    np.testing.assert_array_equal(slow.timestamps, seq.timestamps)
+    np.testing.assert_array_equal(slow.frame(17), seq.frame(17))
+
+
 def test_damaged_bags_say_what_is_wrong(tmp_path):
     W, H = 64, 48
     cam = Camera(W, H, 38.4, 38.5, 31.7, 23.2)

@@ -17,8 +17,10 @@ Opening a ROS 1 bag with uncompressed chunks (RealSense's recorder writes them) 
 bag's index (rosbags: the connections, their message counts and each message's bag time and
 place), the first depth message (its size and encoding) and each depth message's header stamp
 (a few bytes at its place), never the images; `frame(i)` reads message i from the bag (by its
-bag time) and checks it against the first. Compressed ROS 1 bags and ROS 2 bags are indexed by
-reading every depth message once.
+bag time) and checks it against the first. A ROS 2 bag in SQLite storage (rosbag2's default)
+is opened the same way from its messages table (`_stamps_from_sqlite`: 12 bytes of each depth
+message). Compressed ROS 1 bags, ROS 2 bags in MCAP storage and ROS 2 bags compressed per
+message are indexed by reading every depth message once.
 """
 from __future__ import annotations
 
@@ -216,6 +218,52 @@ def _stamps_from_index(reader, conns) -> tuple[list, list] | None:
     return times, stamps
 
 
+def _stamps_from_sqlite(reader, conns) -> tuple[list, list] | None:
+    """(bag times ns, header stamps s) of the messages on `conns` of a ROS 2 bag stored in SQLite
+    (rosbag2's default) without per-message compression, in the order rosbags reads them (file by
+    file, by time). A ROS 2 message is CDR: a 4-byte encapsulation header (its second byte 1 for
+    little-endian), then the std_msgs/Header's stamp (sec int32, nanosec uint32), so 12 bytes of
+    each message's data are read through SQLite's incremental blob I/O, not the image. None when
+    this does not apply (ROS 1, MCAP storage, per-message compression, no sqlite3 module)."""
+    import struct
+
+    try:
+        import sqlite3
+
+        from rosbags.rosbag2.reader import DirectoryReader
+        from rosbags.rosbag2.storage_sqlite3 import Sqlite3Reader
+    except ImportError:
+        return None
+    if not getattr(reader, "is2", False) or len(reader.readers) != 1:
+        return None
+    storage = getattr(reader.readers[0], "storage", None)
+    if not isinstance(storage, DirectoryReader) or storage.metadata.compression_mode == "message" \
+            or not hasattr(sqlite3.Connection, "blobopen") \
+            or not all(isinstance(s, Sqlite3Reader) for s in storage.storages):
+        return None
+    wanted = {(c.topic, c.msgtype) for c in conns}
+    times, stamps = [], []
+    for part in storage.storages:
+        ids = [x.id for x in part.connections if (x.topic, x.msgtype) in wanted]
+        if not ids:
+            continue
+        db = sqlite3.connect(f"file:{Path(part.path).resolve().as_posix()}?mode=ro", uri=True)
+        try:
+            rows = db.execute(f"SELECT id, timestamp FROM messages WHERE topic_id IN ({','.join('?' * len(ids))}) "
+                              f"ORDER BY timestamp", ids).fetchall()
+            for rowid, t in rows:
+                with db.blobopen("messages", "data", rowid, readonly=True) as blob:
+                    head = blob.read(12)
+                if len(head) < 12:
+                    raise ValueError(f"the message at bag time {t} has {len(head)} bytes: no header")
+                sec, nsec = struct.unpack("<iI" if head[1] == 1 else ">iI", head[4:12])
+                times.append(int(t))
+                stamps.append(sec + nsec * 1e-9)
+        finally:
+            db.close()
+    return times, stamps
+
+
 def read_bag(path: Path, camera: Camera | None = None) -> Recording:
     """Index the depth frames of a RealSense .bag, a ROS 1 .bag or a ROS 2 bag folder (see the
     module docstring). `camera` replaces the recorded intrinsics (the depth units stay the bag's).
@@ -257,7 +305,7 @@ def read_bag(path: Path, camera: Camera | None = None) -> Recording:
         times, stamps, rank, shape, encoding = [], [], [], None, None
         first = None
         try:
-            indexed = _stamps_from_index(reader, conns)
+            indexed = _stamps_from_index(reader, conns) if not reader.is2 else _stamps_from_sqlite(reader, conns)
         except InputError:
             raise
         except Exception as e:
