@@ -300,7 +300,8 @@ def _undistort(model: str, coeffs: tuple, max_radius: float, xy_d: np.ndarray) -
     return xy.reshape(xy_d.shape)
 
 
-@lru_cache(maxsize=8)
+# two cameras' tables at a time (a WFOV unbinned one is 16 MB of rays, 35 MB of resampling map)
+@lru_cache(maxsize=2)
 def _ray_table(camera: Camera) -> np.ndarray:
     u, v = np.meshgrid(np.arange(camera.width, dtype=np.float64), np.arange(camera.height, dtype=np.float64))
     xy_d = np.stack([(u - camera.cx) / camera.fx, (v - camera.cy) / camera.fy], axis=-1)
@@ -315,7 +316,7 @@ def _ray_table(camera: Camera) -> np.ndarray:
 EDGE_FRACTION = 0.02
 
 
-@lru_cache(maxsize=8)
+@lru_cache(maxsize=2)
 def _resample_map(camera: Camera) -> tuple:
     """For each pixel of the ideal pinhole image: the raw pixel it sees (the distorted place of its
     ray), as the flat index of the top-left of the 2x2 raw neighbourhood, the bilinear weights, the
