@@ -318,9 +318,11 @@ EDGE_FRACTION = 0.02
 
 @lru_cache(maxsize=2)
 def _resample_map(camera: Camera) -> tuple:
-    """For each pixel of the ideal pinhole image: the raw pixel it sees (the distorted place of its
-    ray), as the flat index of the top-left of the 2x2 raw neighbourhood, the bilinear weights, the
-    flat index of the nearest raw pixel, and whether the place lies inside the raw image."""
+    """For each pixel of the ideal pinhole image, where its ray lands on the raw image: the flat
+    indices (int32) of the 2x2 raw neighbourhood around that place (top-left, top-right,
+    bottom-left, bottom-right), the bilinear weights along x and y (float32), and the flat index of
+    the nearest raw pixel. A ray that lands outside the raw image (or past max_radius) points every
+    index at H * W, one past the image, where `undistort_depth` keeps a 0 (no reading)."""
     W, H = camera.width, camera.height
     u, v = np.meshgrid(np.arange(W, dtype=np.float64), np.arange(H, dtype=np.float64))
     xy = np.stack([(u - camera.cx) / camera.fx, (v - camera.cy) / camera.fy], axis=-1).reshape(-1, 2)
@@ -333,35 +335,41 @@ def _resample_map(camera: Camera) -> tuple:
     ud, vd = np.where(ok, ud, 0.0), np.where(ok, vd, 0.0)
     i0 = np.clip(np.floor(ud), 0, W - 2).astype(np.int64)
     j0 = np.clip(np.floor(vd), 0, H - 2).astype(np.int64)
-    wx, wy = np.clip(ud - i0, 0, 1), np.clip(vd - j0, 0, 1)
+    wx, wy = np.clip(ud - i0, 0, 1).astype(np.float32), np.clip(vd - j0, 0, 1).astype(np.float32)
     nearest = np.clip(np.rint(vd), 0, H - 1).astype(np.int64) * W + np.clip(np.rint(ud), 0, W - 1).astype(np.int64)
-    out = (j0 * W + i0, wx, wy, nearest, ok)
+    top_left = j0 * W + i0
+    out = tuple(np.where(ok, a, H * W).astype(np.int32)
+                for a in (top_left, top_left + 1, top_left + W, top_left + W + 1, nearest)) + (wx, wy)
     for a in out:
         a.setflags(write=False)
     return out
 
 
 def undistort_depth(camera: Camera, depth_m: np.ndarray) -> np.ndarray:
-    """The depth image (H, W) metres a pinhole camera (`camera.pinhole()`) would record, from one
-    recorded through `camera`'s lens (H, W) metres (0 = no reading). Depth is z along the optical
-    axis, so each ideal pixel takes the raw depth where its ray lands: bilinear among the 4 raw
-    neighbours when all have a reading within EDGE_FRACTION of each other, else the nearest raw
-    pixel's. Ideal pixels whose ray falls outside the raw image (or past max_radius) get 0."""
+    """The depth image (H, W) float64 metres a pinhole camera (`camera.pinhole()`) would record,
+    from one recorded through `camera`'s lens (H, W) metres (0 = no reading). Depth is z along the
+    optical axis, so each ideal pixel takes the raw depth where its ray lands: bilinear among the
+    4 raw neighbours when all have a reading within EDGE_FRACTION of each other, else the nearest
+    raw pixel's. Ideal pixels whose ray falls outside the raw image (or past max_radius) get 0.
+    Computed in float32 (0.24 um steps at 2 m) through a map made once per camera (`_resample_map`)."""
     if not camera.distorted:
         return depth_m
     H, W = depth_m.shape
     if (W, H) != (camera.width, camera.height):
         raise ValueError(f"depth image is {W}x{H}, the intrinsics are {camera.width}x{camera.height}")
-    top_left, wx, wy, nearest, ok = _resample_map(camera)
-    flat = np.where(np.isfinite(depth_m) & (depth_m > 0), depth_m, 0.0).ravel()
-    d00, d01 = flat[top_left], flat[top_left + 1]
-    d10, d11 = flat[top_left + W], flat[top_left + W + 1]
+    i00, i01, i10, i11, nearest, wx, wy = _resample_map(camera)
+    flat = np.zeros(H * W + 1, dtype=np.float32)           # the last: "outside the raw image"
+    flat[:-1] = depth_m.ravel()
+    if not np.all(np.isfinite(flat)) or np.any(flat < 0):
+        flat = np.where(np.isfinite(flat) & (flat > 0), flat, np.float32(0))
+    d00, d01, d10, d11 = (np.take(flat, i) for i in (i00, i01, i10, i11))
     lo = np.minimum(np.minimum(d00, d01), np.minimum(d10, d11))
     hi = np.maximum(np.maximum(d00, d01), np.maximum(d10, d11))
-    smooth = (lo > 0) & (hi - lo <= EDGE_FRACTION * lo)
-    bilinear = (d00 * (1 - wx) + d01 * wx) * (1 - wy) + (d10 * (1 - wx) + d11 * wx) * wy
-    out = np.where(smooth, bilinear, flat[nearest])
-    return np.where(ok, out, 0.0).reshape(H, W)
+    smooth = (lo > 0) & (hi - lo <= np.float32(EDGE_FRACTION) * lo)
+    # a + (b - a) w: exactly a where the neighbours are equal (a flat surface stays flat)
+    d0 = d00 + (d01 - d00) * wx
+    d1 = d10 + (d11 - d10) * wx
+    return np.where(smooth, d0 + (d1 - d0) * wy, np.take(flat, nearest)).astype(np.float64).reshape(H, W)
 
 
 def load_intrinsics(path: str | Path) -> Camera:
