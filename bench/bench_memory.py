@@ -21,9 +21,10 @@ tracking; part 3 (`--npz N`) the resident memory while reading every frame of an
 .npz stack of N 640x576 frames. Part 4 (`--recording mkv bag --recording-frames N`) writes the
 looped clip into a real recording file of N frames, each with its format's library (an Azure
 Kinect .mkv with ebmlite's element encoder, one cluster at a time, its calibration.json with one
-unit's Brown-Conrady lens, so every frame is also undistorted; a RealSense .bag with rosbags'
-writer, uncompressed as librealsense writes it), and tracks it through `track_job` reading the
-file (`read_sequence`) in a fresh process, as in part 1. The file (~2.9 GB at 4000 frames) is
+unit's Brown-Conrady lens, the clip's frames as that lens records them, so every frame is also
+undistorted; a RealSense .bag with rosbags' writer, uncompressed as librealsense writes it), and tracks it through `track_job` reading the
+file (`read_sequence`) in a fresh process, as in part 1 (`mkv-pinhole`: the .mkv with the lens
+coefficients 0, the baseline of what undistorting costs). The file (~2.9 GB at 4000 frames) is
 written before the child starts and removed after.
 
     .venv/bin/python bench/bench_memory.py                       # 500, 1000, 2000 frames; part 2
@@ -111,23 +112,34 @@ AZURE_DEPTH = [0.5122698, 0.4945123, 0.4921168, 0.4921667, 0.5479398, -0.0209714
                0.0861302, -0.0139104, 0.0, 0.0, -7.2104158e-5, 2.0557534e-5]
 
 
-def _looped_mm(clip: Path, n: int):
-    """The looped clip's frames 0..n-1 as (576, 640) uint16 millimetres, one at a time."""
+def _looped_mm(clip: Path, n: int, lens=None):
+    """The looped clip's frames 0..n-1 as (576, 640) uint16 millimetres, one at a time; with
+    `lens` (a distorted Camera of the clip's intrinsics) as that lens records them: each raw pixel
+    takes the clip's depth where its ray lands in the clip's pinhole image (nearest pixel; 0 where
+    it lands outside), so undistorting gives the clip back."""
     from core.io.sequence import read_sequence
 
     source = LoopedSource(read_sequence(clip), n)
+    if lens is not None:
+        rays = lens.rays()
+        u = np.rint(lens.fx * np.nan_to_num(rays[..., 0], nan=-1e3) + lens.cx).astype(np.int64)
+        v = np.rint(lens.fy * np.nan_to_num(rays[..., 1], nan=-1e3) + lens.cy).astype(np.int64)
+        seen = (u >= 0) & (u < lens.width) & (v >= 0) & (v < lens.height)
+        u, v = u.clip(0, lens.width - 1), v.clip(0, lens.height - 1)
     cache = {}
     for i in range(n):
         j = source._source_index(i)
         if j not in cache:
-            cache[j] = np.rint(source.base.frame(j) * 1000).astype(np.uint16)
+            mm = np.rint(source.base.frame(j) * 1000).astype(np.uint16)
+            cache[j] = mm if lens is None else np.where(seen, mm[v, u], 0).astype(np.uint16)
         yield cache[j]
 
 
-def write_long_mkv(path: Path, clip: Path, n: int) -> Path:
+def write_long_mkv(path: Path, clip: Path, n: int, lens: bool = True) -> Path:
     """An Azure Kinect-style .mkv of n looped clip frames at 30 fps (the layout of k4arecorder: a
-    DEPTH track of b16g frames, a cluster per frame, calibration.json attached), written with
-    ebmlite's element encoder one cluster at a time (the Segment's size patched in at the end)."""
+    DEPTH track of b16g frames, a cluster per frame, calibration.json attached, with AZURE_DEPTH's
+    lens, or `lens` False: its coefficients 0), written with ebmlite's element encoder one cluster
+    at a time (the Segment's size patched in at the end)."""
     import struct
 
     import ebmlite
@@ -139,7 +151,7 @@ def write_long_mkv(path: Path, clip: Path, n: int) -> Path:
     calibration = {"CalibrationInformation": {"Cameras": [{
         "Location": "CALIBRATION_CameraLocationD0", "Purpose": "CALIBRATION_CameraPurposeDepth",
         "Intrinsics": {"ModelType": "CALIBRATION_LensDistortionModelBrownConrady", "ModelParameterCount": 14,
-                       "ModelParameters": AZURE_DEPTH},
+                       "ModelParameters": AZURE_DEPTH if lens else AZURE_DEPTH[:4] + [0.0] * 10},
         "SensorWidth": 1024, "SensorHeight": 1024, "MetricRadius": 1.74,
         "Rt": {"Rotation": [1, 0, 0, 0, 1, 0, 0, 0, 1], "Translation": [0, 0, 0]}}]}}
     with open(path, "wb") as f:
@@ -155,7 +167,10 @@ def write_long_mkv(path: Path, clip: Path, n: int) -> Path:
         f.write(schema["Attachments"].encode({"AttachedFile": [{
             "FileName": "calibration.json", "FileMimeType": "application/octet-stream",
             "FileData": json.dumps(calibration).encode(), "FileUID": 77}]}))
-        for k, mm in enumerate(_looped_mm(clip, n)):
+        from core.io.mkv import depth_intrinsics
+
+        cam = depth_intrinsics(calibration, W, H, path)
+        for k, mm in enumerate(_looped_mm(clip, n, cam if cam.distorted else None)):
             block = b"\x81" + struct.pack(">hB", 0, 0x80) + mm.astype(">u2").tobytes()
             f.write(schema["Cluster"].encode({"Timecode": int(round(k / 30 * 1e6)), "SimpleBlock": [block]}))
         end = f.tell()
@@ -360,8 +375,8 @@ def main() -> None:
     ap.add_argument("--results", type=int, nargs="*", default=[1000, 18000],
                     help="frame counts of part 2 (the per-frame results)")
     ap.add_argument("--npz", type=int, metavar="N", help="part 3: read an uncompressed .npz stack of N frames")
-    ap.add_argument("--recording", nargs="*", choices=("mkv", "bag"), default=[],
-                    help="part 4: track a long .mkv / .bag recording file")
+    ap.add_argument("--recording", nargs="*", choices=("mkv", "mkv-pinhole", "bag"), default=[],
+                    help="part 4: track a long .mkv (with a lens, or mkv-pinhole: without) / .bag file")
     ap.add_argument("--recording-frames", type=int, default=4000, help="frames of each part-4 recording")
     ap.add_argument("--child", type=int, help=argparse.SUPPRESS)
     ap.add_argument("--child-recording", help=argparse.SUPPRESS)
@@ -411,7 +426,9 @@ def main() -> None:
             n = args.recording_frames
             try:
                 t0 = time.perf_counter()
-                path = (write_long_mkv if kind == "mkv" else write_long_bag)(folder / f"long.{kind}", clip, n)
+                suffix = kind.split("-")[0]
+                path = write_long_bag(folder / "long.bag", clip, n) if kind == "bag" else \
+                    write_long_mkv(folder / f"long.{suffix}", clip, n, lens=kind == "mkv")
                 write_s = time.perf_counter() - t0
                 size = path.stat().st_size / 2 ** 30
                 r = subprocess.run([sys.executable, __file__, "--child", str(n), "--child-recording", str(path)],
