@@ -190,9 +190,9 @@ class Camera:
         """Pixel coordinates (N, 2) (u, v) of camera-frame points (N, 3) with z > 0, through the
         lens distortion when there is one."""
         z = points[:, 2]
-        x, y = points[:, 0] / z, points[:, 1] / z
-        if self.distorted:
-            x, y = self.distort(np.stack([x, y], axis=1)).T
+        if not self.distorted:
+            return np.stack([self.fx * points[:, 0] / z + self.cx, self.fy * points[:, 1] / z + self.cy], axis=1)
+        x, y = self.distort(np.stack([points[:, 0] / z, points[:, 1] / z], axis=1)).T
         return np.stack([self.fx * x + self.cx, self.fy * y + self.cy], axis=1)
 
     def to_json(self) -> str:
