@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from core.errors import InputError
-from core.io.camera import PRESETS, Camera, load_intrinsics
+from core.io.camera import PRESETS, Camera, load_intrinsics, undistort_depth
 from core.io.frames import FrameSource
 from core.io.sequence import Sequence, read_sequence
 from support import REPO
@@ -106,9 +106,13 @@ def test_mkv_reads_back_frames_intrinsics_and_times(tmp_path):
     cx, cy, fx, fy = AZURE_NORMALISED
     # the SDK's NFOV 2x2 binned mode: 512 px binned sensor, crop (96, 90), pixel centres at 0
     assert seq.camera == Camera(W, H, fx * 512, fy * 512, cx * 512 - 96 - 0.5, cy * 512 - 90 - 0.5, 0.001)
+    # the lens: calibration.json's k1..k6 and p2, p1 (the SDK's order) as OpenCV's k1, k2, p1, p2, k3..k6
+    assert seq.lens == Camera(W, H, seq.camera.fx, seq.camera.fy, seq.camera.cx, seq.camera.cy, 0.001,
+                              "brown-conrady", (3.13, 2.32, 8.1e-5, -5.1e-5, 0.13, 3.46, 3.35, 0.66), 1.74)
     for i, t, d in seq.iter_frames():
-        np.testing.assert_array_equal(d, depth[i] * 0.001)
-    np.testing.assert_array_equal(seq.frame(-1), depth[-1] * 0.001)
+        np.testing.assert_array_equal(seq.reader.raw(i), depth[i])
+        np.testing.assert_array_equal(d, undistort_depth(seq.lens, depth[i] * 0.001))
+    np.testing.assert_array_equal(seq.frame(-1), undistort_depth(seq.lens, depth[-1] * 0.001))
 
 
 def test_mkv_calibration_gives_the_preset_of_each_depth_mode(tmp_path):
@@ -172,11 +176,12 @@ def _image(ts, t: float, depth: np.ndarray, encoding: str = "mono16"):
                                              is_bigendian=0, step=data.size // H, data=data)
 
 
-def _camera_info(ts, cam: Camera):
+def _camera_info(ts, cam: Camera, model: str = "plumb_bob"):
     CameraInfo, Roi = ts.types["sensor_msgs/msg/CameraInfo"], ts.types["sensor_msgs/msg/RegionOfInterest"]
     K = np.array([cam.fx, 0, cam.cx, 0, cam.fy, cam.cy, 0, 0, 1.0])
-    kw = dict(header=_header(ts, 0.0), height=cam.height, width=cam.width, distortion_model="plumb_bob")
-    mats = dict(d=np.zeros(5), k=K, r=np.eye(3).reshape(-1), p=np.zeros(12))
+    kw = dict(header=_header(ts, 0.0), height=cam.height, width=cam.width, distortion_model=model)
+    d = np.array(cam.coeffs) if cam.coeffs else np.zeros(5)
+    mats = dict(d=d, k=K, r=np.eye(3).reshape(-1), p=np.zeros(12))
     lower = "k" in CameraInfo.__dataclass_fields__                  # ROS 2 field names
     kw.update(mats if lower else {k.upper(): v for k, v in mats.items()})
     return CameraInfo(**kw, binning_x=0, binning_y=0,
@@ -188,7 +193,8 @@ REALSENSE = "/device_0/sensor_0/Depth_0"
 
 def write_realsense_bag(path: Path, depth: np.ndarray, times: np.ndarray, cam: Camera | None, *,
                         units: float | None = 0.001, encoding: str = "mono16", topic: str = REALSENSE + "/image/data",
-                        raw: np.ndarray | None = None, compression: str | None = None) -> Path:
+                        raw: np.ndarray | None = None, compression: str | None = None,
+                        lens_model: str = "plumb_bob") -> Path:
     """A RealSense-style ROS 1 bag: depth (F, H, W) on `topic` (header stamps `times` s; bag times
     from 0), camera_info, the Depth Units option; a colour topic alongside. `raw`: frames as
     stored when not `depth` (e.g. 0.1 mm units; or a list of frames of any sizes); compression:
@@ -206,7 +212,7 @@ def write_realsense_bag(path: Path, depth: np.ndarray, times: np.ndarray, cam: C
         if cam is not None:
             info = w.add_connection(topic.rsplit("/image/data", 1)[0] + "/info/camera_info",
                                     "sensor_msgs/msg/CameraInfo", typestore=ts)
-            w.write(info, 0, ts.serialize_ros1(_camera_info(ts, cam), "sensor_msgs/msg/CameraInfo"))
+            w.write(info, 0, ts.serialize_ros1(_camera_info(ts, cam, lens_model), "sensor_msgs/msg/CameraInfo"))
         if units is not None:
             unit = w.add_connection("/device_0/sensor_0/option/Depth Units/value", "std_msgs/msg/Float32", typestore=ts)
             w.write(unit, 0, ts.serialize_ros1(ts.types["std_msgs/msg/Float32"](data=units), "std_msgs/msg/Float32"))
@@ -323,6 +329,44 @@ def test_ros2_bag_folder(tmp_path):
     np.testing.assert_array_equal(seq.frame(2), depth[2] * 0.001)
 
 
+def test_a_ros2_bag_opens_from_its_database_not_its_images(tmp_path, monkeypatch):
+    """A ROS 2 bag in SQLite storage: opening reads each depth message's header stamp (12 bytes
+    of its row) and deserializes one image (the first: size, encoding), not all 30; the stamps
+    and frames are those written, and the same as when every message is read."""
+    from rosbags.rosbag2 import Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    import core.io.bag as bag
+
+    ts = get_typestore(Stores.ROS2_HUMBLE)
+    W, H, F = 32, 24, 30
+    cam = Camera(W, H, 30.0, 30.0, 15.5, 11.5)
+    depth = _depth_frames(F, W, H)
+    times = 1700000000.0 + np.arange(F) / 30 + 0.0001 * np.arange(F) ** 2
+    with Writer(tmp_path / "bag2", version=8) as w:
+        img = w.add_connection("/camera/depth/image_raw", "sensor_msgs/msg/Image", typestore=ts)
+        col = w.add_connection("/camera/color/image_raw", "sensor_msgs/msg/Image", typestore=ts)
+        info = w.add_connection("/camera/depth/camera_info", "sensor_msgs/msg/CameraInfo", typestore=ts)
+        w.write(info, 1, ts.serialize_cdr(_camera_info(ts, cam), "sensor_msgs/msg/CameraInfo"))
+        for k in range(F):
+            t_bag = 1000 + k * 33_000_000
+            w.write(col, t_bag, ts.serialize_cdr(_image(ts, times[k], np.zeros((4, 6, 3), np.uint8), "rgb8"),
+                                                 "sensor_msgs/msg/Image"))
+            w.write(img, t_bag, ts.serialize_cdr(_image(ts, times[k], depth[k], "16UC1"), "sensor_msgs/msg/Image"))
+    seen = _count_image_reads(monkeypatch)
+    seq = read_sequence(tmp_path / "bag2")
+    assert seen.count("sensor_msgs/msg/Image") == 1           # before: 30, one per frame
+    assert len(seq) == F and seq.camera == Camera(W, H, 30.0, 30.0, 15.5, 11.5, 0.001)
+    np.testing.assert_allclose(seq.timestamps, times, rtol=0, atol=1e-6)
+    for i in (F - 1, 0, 17):
+        np.testing.assert_array_equal(seq.frame(i), depth[i] * 0.001)
+    monkeypatch.setattr(bag, "_stamps_from_sqlite", lambda reader, conns: None)
+    slow = read_sequence(tmp_path / "bag2")
+    assert seen.count("sensor_msgs/msg/Image") > F
+    np.testing.assert_array_equal(slow.timestamps, seq.timestamps)
+    np.testing.assert_array_equal(slow.frame(17), seq.frame(17))
+
+
 def test_damaged_bags_say_what_is_wrong(tmp_path):
     W, H = 64, 48
     cam = Camera(W, H, 38.4, 38.5, 31.7, 23.2)
@@ -422,6 +466,56 @@ def test_the_sample_sequence_as_a_bag_and_an_mkv_reads_as_the_png_folder(tmp_pat
             np.testing.assert_array_equal(rec.frame(i), png.frame(i))
 
 
+def _through_barrel_lens(png: Sequence, frames) -> tuple[Camera, np.ndarray]:
+    """A lens with strong barrel distortion on the sample's camera, and the sample's `frames` as
+    it records them (F, H, W) uint16 mm: each raw pixel takes the depth where its ray lands in the
+    pinhole image (nearest pixel; 0 where it lands outside)."""
+    from dataclasses import replace
+
+    cam = png.camera
+    lens = replace(cam, distortion="brown-conrady", coeffs=(-0.28, 0.08, 1e-3, -5e-4, 0.0))
+    rays = lens.rays()
+    u = np.rint(lens.fx * rays[..., 0] + lens.cx).astype(int)
+    v = np.rint(lens.fy * rays[..., 1] + lens.cy).astype(int)
+    seen = (u >= 0) & (u < cam.width) & (v >= 0) & (v < cam.height)
+    raw = [np.where(seen, np.rint(png.frame(i) * 1000)[v.clip(0, cam.height - 1), u.clip(0, cam.width - 1)], 0)
+           for i in frames]
+    return lens, np.stack(raw).astype(np.uint16)
+
+
+def test_a_frame_recorded_through_a_lens_unprojects_like_the_pinhole_frame(tmp_path):
+    """A sample frame as a lens with strong barrel distortion records it (each raw pixel takes the
+    pinhole image's depth where its ray lands), written into a bag with the lens in camera_info:
+    read back, the frame is the pinhole image again, its points where the sample's are."""
+    png = _sample()
+    cam = png.camera
+    lens, raw = _through_barrel_lens(png, (0, 60))
+    ideal = [png.frame(i) for i in (0, 60)]
+    for model in ("plumb_bob", "Brown Conrady"):       # ROS's name, and librealsense's
+        seq = read_sequence(write_realsense_bag(tmp_path / f"{model[0]}.bag", raw, png.timestamps[:2], lens,
+                                                lens_model=model))
+        assert seq.lens == lens and seq.camera == cam
+        assert any("lens distortion (brown-conrady) removed" in n for n in seq.notes)
+        for k, truth in enumerate(ideal):
+            got = seq.frame(k)
+            both = (got > 0) & (truth > 0)
+            assert both.sum() > 0.95 * (truth > 0).sum()          # measured 0.984
+            err = np.linalg.norm(cam.unproject(got) - cam.unproject(truth), axis=-1)[both]
+            # measured: median 0.5 mm on both frames; the raw frame read as pinhole: 123 and 126 mm
+            assert np.median(err) < 0.005
+            flat = raw[k] * 0.001
+            off = (flat > 0) & (truth > 0)
+            assert np.median(np.linalg.norm(cam.unproject(flat) - cam.unproject(truth), axis=-1)[off]) > 0.02
+
+
+def test_mkv_with_another_lens_model_is_read_as_pinhole_with_a_note(tmp_path):
+    cal = _calibration()
+    cal["CalibrationInformation"]["Cameras"][0]["Intrinsics"]["ModelType"] = "CALIBRATION_LensDistortionModelRational6KT"
+    seq = read_sequence(write_mkv(tmp_path / "r.mkv", _depth_frames(2, 320, 288), np.array([0.0, 0.1]), calibration=cal))
+    assert seq.lens is None and not seq.camera.distorted
+    assert any("Rational6KT is not Brown-Conrady" in n for n in seq.notes)
+
+
 def _zero_person(folder: Path) -> Path:
     """A valid person.json of the shipped model (zero shape, no fit needed)."""
     from core.body.model import DEFAULT_MODEL, load_model
@@ -509,3 +603,35 @@ def test_a_camera_preset_does_not_replace_a_recordings_own_calibration(tmp_path)
     prepared = prepare_track(TrackRequest(sequence=plain, camera="kinect1", shape=np.zeros(1), use_posedb=False))
     assert prepared.intrinsics == "preset:kinect1"
     assert (prepared.sequence.camera.fx, prepared.sequence.camera.depth_scale) == (PRESETS["kinect1"]["fx"], 0.0002)
+
+
+@pytest.mark.slow
+def test_a_recording_through_a_lens_tracks_like_the_pinhole_frames(tmp_path):
+    """`track` on a bag of sample frames recorded through a barrel lens (its coefficients in
+    camera_info) follows the person as on the pinhole PNG frames; the same bag with the lens left
+    out of camera_info does not."""
+    import shutil
+
+    from core.app.cli import main
+
+    png = _sample()
+    n = 6
+    folder = tmp_path / "png"
+    folder.mkdir()
+    for i in range(n):
+        shutil.copy(png.frames[i], folder / png.frames[i].name)
+    shutil.copy(SEQUENCE / "intrinsics.json", folder)
+    (folder / "timestamps.txt").write_text("".join(f"{t!r}\n" for t in png.timestamps[:n]))
+    lens, raw = _through_barrel_lens(png, range(n))
+    person = _zero_person(tmp_path / "person")
+    joints = {}
+    for name, seq in (("png", folder), ("lens", write_realsense_bag(tmp_path / "lens.bag", raw, png.timestamps[:n], lens)),
+                      ("ignored", write_realsense_bag(tmp_path / "flat.bag", raw, png.timestamps[:n], png.camera))):
+        assert main(["track", "--sequence", str(seq), "--person", str(person), "--out", str(tmp_path / name)]) == 0
+        doc = json.loads((tmp_path / name / "track.json").read_text())
+        joints[name] = np.array([[f["joints"][b] for b in doc["bone_names"]] for f in doc["frames"]])
+    off = {k: np.linalg.norm(joints[k] - joints["png"], axis=-1) for k in ("lens", "ignored")}
+    # measured: through the lens mean 10.9 mm, max 31 mm from the PNG track, which is the tracker's
+    # own spread (the PNG frames with +-1 mm noise: mean 8.5 mm, max 26 mm); lens ignored: mean 31 mm
+    assert off["lens"].mean() < 0.02
+    assert off["ignored"].mean() > off["lens"].mean() + 0.01

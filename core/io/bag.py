@@ -9,19 +9,23 @@ message definitions stored in the bag). The depth stream is a sensor_msgs/Image 
 - any other ROS camera driver: an image topic with "depth" in its name, encoding 16UC1 or mono16
   (millimetres) or 32FC1 (metres), the intrinsics on the `camera_info` topic beside it.
 Timestamps are the images' header stamps (the sensor's clock) in seconds; where those are not
-increasing (or all zero) the bag's receive times are used and a note says so. Distortion
-coefficients are not applied (pinhole intrinsics).
+increasing (or all zero) the bag's receive times are used and a note says so. The camera_info's
+lens distortion (`lens_model`) goes into the camera; `read_sequence` then resamples each frame
+into the ideal pinhole image.
 
 Opening a ROS 1 bag with uncompressed chunks (RealSense's recorder writes them) reads only the
 bag's index (rosbags: the connections, their message counts and each message's bag time and
 place), the first depth message (its size and encoding) and each depth message's header stamp
 (a few bytes at its place), never the images; `frame(i)` reads message i from the bag (by its
-bag time) and checks it against the first. Compressed ROS 1 bags and ROS 2 bags are indexed by
-reading every depth message once.
+bag time) and checks it against the first. A ROS 2 bag in SQLite storage (rosbag2's default)
+is opened the same way from its messages table (`_stamps_from_sqlite`: 12 bytes of each depth
+message). Compressed ROS 1 bags, ROS 2 bags in MCAP storage and ROS 2 bags compressed per
+message are indexed by reading every depth message once.
 """
 from __future__ import annotations
 
 import re
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -37,6 +41,32 @@ REALSENSE_UNITS = re.compile(r"/sensor_\d+/option/Depth[ _]Units/value$")
 # encodings of depth images: numpy dtype and whether values are metres (else depth units)
 ENCODINGS = {"16UC1": ("u2", False), "mono16": ("u2", False), "32FC1": ("f4", True)}
 _INSTALL = "reading .bag recordings needs rosbags (the 'recordings' extra: pip install rosbags==0.11.9)"
+
+
+# CameraInfo distortion_model names (ROS's, and librealsense's rs2_distortion names as its recorder
+# writes them), squeezed to lower-case letters, and the core.io.camera model each one is
+LENS_MODELS = {"plumbbob": "brown-conrady", "rationalpolynomial": "brown-conrady", "brownconrady": "brown-conrady",
+               "modifiedbrownconrady": "modified-brown-conrady", "inversebrownconrady": "modified-brown-conrady"}
+
+
+def lens_model(name: str, d: np.ndarray, notes: list) -> tuple[str, tuple]:
+    """The core.io.camera distortion (model, coefficients) of a CameraInfo's distortion_model and
+    D. All-zero coefficients (RealSense D400 depth streams are rectified on the device) or an
+    empty D give a pinhole camera. A model not handled (equidistant, F-theta, Kannala-Brandt) is
+    not applied and a line is added to `notes`. Coefficient order is OpenCV's (k1, k2, p1, p2, k3,
+    k4, k5, k6), which is also librealsense's for its five."""
+    d = [float(x) for x in d]
+    if not any(d):
+        return "none", ()
+    key = re.sub(r"[^a-z]", "", name.lower())
+    model = LENS_MODELS.get(key)
+    if model == "brown-conrady" and len(d) in (4, 5, 8):
+        return model, tuple(d)
+    if model == "modified-brown-conrady" and len(d) >= 5:
+        return model, tuple(d[:5])
+    notes.append(f"lens distortion not applied: camera_info's model {name!r} with {len(d)} coefficients "
+                 f"is not one this reader handles (plumb_bob, rational_polynomial, RealSense Brown Conrady)")
+    return "none", ()
 
 
 def _ros1_index_pos(path: Path) -> int | None:
@@ -188,6 +218,52 @@ def _stamps_from_index(reader, conns) -> tuple[list, list] | None:
     return times, stamps
 
 
+def _stamps_from_sqlite(reader, conns) -> tuple[list, list] | None:
+    """(bag times ns, header stamps s) of the messages on `conns` of a ROS 2 bag stored in SQLite
+    (rosbag2's default) without per-message compression, in the order rosbags reads them (file by
+    file, by time). A ROS 2 message is CDR: a 4-byte encapsulation header (its second byte 1 for
+    little-endian), then the std_msgs/Header's stamp (sec int32, nanosec uint32), so 12 bytes of
+    each message's data are read through SQLite's incremental blob I/O, not the image. None when
+    this does not apply (ROS 1, MCAP storage, per-message compression, no sqlite3 module)."""
+    import struct
+
+    try:
+        import sqlite3
+
+        from rosbags.rosbag2.reader import DirectoryReader
+        from rosbags.rosbag2.storage_sqlite3 import Sqlite3Reader
+    except ImportError:
+        return None
+    if not getattr(reader, "is2", False) or len(reader.readers) != 1:
+        return None
+    storage = getattr(reader.readers[0], "storage", None)
+    if not isinstance(storage, DirectoryReader) or storage.metadata.compression_mode == "message" \
+            or not hasattr(sqlite3.Connection, "blobopen") \
+            or not all(isinstance(s, Sqlite3Reader) for s in storage.storages):
+        return None
+    wanted = {(c.topic, c.msgtype) for c in conns}
+    times, stamps = [], []
+    for part in storage.storages:
+        ids = [x.id for x in part.connections if (x.topic, x.msgtype) in wanted]
+        if not ids:
+            continue
+        db = sqlite3.connect(f"file:{Path(part.path).resolve().as_posix()}?mode=ro", uri=True)
+        try:
+            rows = db.execute(f"SELECT id, timestamp FROM messages WHERE topic_id IN ({','.join('?' * len(ids))}) "
+                              f"ORDER BY timestamp", ids).fetchall()
+            for rowid, t in rows:
+                with db.blobopen("messages", "data", rowid, readonly=True) as blob:
+                    head = blob.read(12)
+                if len(head) < 12:
+                    raise ValueError(f"the message at bag time {t} has {len(head)} bytes: no header")
+                sec, nsec = struct.unpack("<iI" if head[1] == 1 else ">iI", head[4:12])
+                times.append(int(t))
+                stamps.append(sec + nsec * 1e-9)
+        finally:
+            db.close()
+    return times, stamps
+
+
 def read_bag(path: Path, camera: Camera | None = None) -> Recording:
     """Index the depth frames of a RealSense .bag, a ROS 1 .bag or a ROS 2 bag folder (see the
     module docstring). `camera` replaces the recorded intrinsics (the depth units stay the bag's).
@@ -229,7 +305,7 @@ def read_bag(path: Path, camera: Camera | None = None) -> Recording:
         times, stamps, rank, shape, encoding = [], [], [], None, None
         first = None
         try:
-            indexed = _stamps_from_index(reader, conns)
+            indexed = _stamps_from_index(reader, conns) if not reader.is2 else _stamps_from_sqlite(reader, conns)
         except InputError:
             raise
         except Exception as e:
@@ -283,12 +359,15 @@ def read_bag(path: Path, camera: Camera | None = None) -> Recording:
                 raise InputError(path, f"no intrinsics: no sensor_msgs/CameraInfo on {base} for the depth topic "
                                        f"{topic}; pass an intrinsics file (--intrinsics)")
             K = np.asarray(_field(msg, "K", "k"), dtype=np.float64)
+            distortion, coeffs = lens_model(str(getattr(msg, "distortion_model", "") or ""),
+                                            np.asarray(_field(msg, "D", "d"), dtype=np.float64), notes)
             try:
-                camera = Camera(int(msg.width), int(msg.height), float(K[0]), float(K[4]), float(K[2]), float(K[5]))
+                camera = Camera(int(msg.width), int(msg.height), float(K[0]), float(K[4]), float(K[2]), float(K[5]),
+                                0.001, distortion, coeffs)
             except (ValueError, IndexError) as e:
                 raise InputError(path, f"unusable intrinsics on {base}: {e}") from e
         try:
-            camera = Camera(camera.width, camera.height, camera.fx, camera.fy, camera.cx, camera.cy, scale)
+            camera = replace(camera, depth_scale=scale)
         except ValueError as e:
             raise InputError(path, f"depth units {scale} m are not plausible: {e}") from e
         if (camera.width, camera.height) != (shape[1], shape[0]):
