@@ -151,10 +151,20 @@ LIMB_SIGMA = 0.5
 
 # A full scan shows the whole surface: the fit can then trade a rotation of the clavicles against
 # the shape of the shoulders and upper arms (the clavicles and arms turn back a few degrees to
-# make up for shoulder shape). A tighter prior on them settles it. From two depth views it is not
-# used: there the clavicle also absorbs what the views do not show, and the prior makes the fits
-# worse.
+# make up for shoulder shape). A tighter prior on them settles it.
 SCAN_EXTRA_SIGMA = {"LeftShoulder": 0.2, "RightShoulder": 0.2}
+
+# Two depth views trade pose against shape the same way, and more: from the true poses held fixed
+# the shape of the bench's held-out pairs fits to 5.3 mm, with the poses free to 7.3 mm, most of
+# it the hands' place in the rest mesh (4.0 against 8.9 mm), which the clavicles and the upper
+# arms' turn make up for. A tighter prior on the clavicles (docs/experiments.md, session 15)
+# takes part of that back; on the upper arms it does not (their prior follows the arms read
+# from the data, which are a few degrees off).
+DEPTH_EXTRA_SIGMA = {"LeftShoulder": 0.15, "RightShoulder": 0.15}
+
+# The segmentation removes the points within 2.5 cm of the floor plane (`segment_person`'s
+# floor_tol) with the floor; a centimetre more covers the plane's own noise.
+FLOOR_BAND = 0.035
 
 
 def scan_pose_sigma(model: BodyModel, extra: dict | None = None) -> np.ndarray:
@@ -216,12 +226,19 @@ def visible_vertices(model: BodyModel, vertices: np.ndarray, normals: np.ndarray
 
 
 def correspondences(vertices: np.ndarray, normals: np.ndarray, visible: np.ndarray, view: ViewData,
-                    samples: int, gate: float, rng, min_cos: float = 0.2) -> Correspondences:
+                    samples: int, gate: float, rng, min_cos: float = 0.2,
+                    floor_band: float = 0.0) -> Correspondences:
     """Model -> data and data -> model pairs (vertex, target, model normal) within `gate` metres
     whose normals agree (cos > `min_cos` when the data has normals); at most `samples` of each,
     drawn at random. Model -> data pairs of vertices seen at grazing angles are kept, though depth
-    cameras lose pixels there: the silhouette carries the body's width."""
-    vis = visible if len(visible) <= samples else rng.choice(visible, samples, replace=False)
+    cameras lose pixels there: the silhouette carries the body's width. Visible vertices less than
+    `floor_band` metres above the view's floor plane (when it has one) get no model -> data pair:
+    the segmentation removed the points there with the floor, so their nearest points lie higher
+    up the foot and would pull the soles up."""
+    src = visible
+    if floor_band > 0 and view.floor is not None:
+        src = visible[vertices[visible] @ view.floor[:3] + view.floor[3] >= floor_band]
+    vis = src if len(src) <= samples else rng.choice(src, samples, replace=False)
     d1, j1 = view.tree.query(vertices[vis], distance_upper_bound=gate)
     ok1 = np.isfinite(d1)
     pairs_v, pairs_t = [vis[ok1]], [view.points[j1[ok1]]]
@@ -312,14 +329,17 @@ def personalize(model: BodyModel, views: list[ViewData], poses0: list[np.ndarray
                 progress=None, shape0=None, placement: float = 0.1, pose_prior: float = 0.1,
                 floor_weight: float = 5.0, arm_candidates=ARM_CANDIDATES, point_weight: float = 0.2,
                 one_sided_floor: bool = True, min_cos: float = 0.2,
-                pose_sigma: np.ndarray | None = None, arm_init: str = "data") -> PersonFit:
+                pose_sigma: np.ndarray | None = None, arm_init: str = "data",
+                floor_band: float = FLOOR_BAND) -> PersonFit:
     """Fit one shape and a pose per view. progress(fraction, message) may return True to cancel.
 
     stages: the coarse-to-fine schedule (None: `DEFAULT_STAGES`); point_weight, normal_weight:
     the weights of d_point and d_normal; one_sided_floor: `floor_contacts` instead of pulling
     every sole vertex onto the floor (`floor_terms`); min_cos: the normal-compatibility threshold
     of the correspondences; pose_sigma (D,): the pose prior's standard deviations (rad; None:
-    `scan_pose_sigma(model)`).
+    `scan_pose_sigma(model, DEPTH_EXTRA_SIGMA)` when every view has a camera, else
+    `scan_pose_sigma(model)`); floor_band (m): no model -> data pairs for vertices this close to a
+    view's floor (`correspondences`).
 
     People do not all hold their arms like the model's rest pose, and ICP alone does not swing an
     arm 40 degrees. arm_init "data": each view's arms start at the abduction read from its points
@@ -330,9 +350,11 @@ def personalize(model: BodyModel, views: list[ViewData], poses0: list[np.ndarray
     if arm_init not in ("data", "fixed"):
         raise ValueError(f"arm_init must be 'data' or 'fixed', not {arm_init!r}")
     stages = DEFAULT_STAGES if stages is None else stages
+    if pose_sigma is None and views and all(v.camera is not None for v in views):
+        pose_sigma = scan_pose_sigma(model, DEPTH_EXTRA_SIGMA)
     kw = dict(normal_weight=normal_weight, seed=seed, placement=placement, pose_prior=pose_prior, pose_sigma=pose_sigma,
               floor_weight=floor_weight, point_weight=point_weight,
-              one_sided_floor=one_sided_floor, min_cos=min_cos)
+              one_sided_floor=one_sided_floor, min_cos=min_cos, floor_band=floor_band)
     if (arm_init == "data" and arm_candidates and stages and not stages[0].fit_shape
             and all(v.camera is not None for v in views)):
         return _fit_from_data_arms(model, views, poses0, stages, shape0, progress, kw)
@@ -418,7 +440,7 @@ def _run_stages(model: BodyModel, views, poses0, stages, normal_weight, seed, pr
                 shape0=None, placement=0.1, pose_prior=0.1, floor_weight=5.0, pose_mean=None,
                 statistics: bool = True, point_weight: float = 0.2,
                 one_sided_floor: bool = True, min_cos: float = 0.2,
-                pose_sigma: np.ndarray | None = None) -> PersonFit:
+                pose_sigma: np.ndarray | None = None, floor_band: float = 0.0) -> PersonFit:
     t0 = time.perf_counter()
     rng = np.random.default_rng(seed)
     shape = np.zeros(model.n_components) if shape0 is None else np.asarray(shape0, float)
@@ -436,7 +458,7 @@ def _run_stages(model: BodyModel, views, poses0, stages, normal_weight, seed, pr
                 normals = mesh_normals(model, posed.vertices)
                 vis = visible_vertices(model, posed.vertices, normals, view)
                 corr = correspondences(posed.vertices, normals, vis, view, stage.samples, stage.gate, rng,
-                                       min_cos=min_cos)
+                                       min_cos=min_cos, floor_band=floor_band)
                 fit_views.append(View(corr, point_weight=point_weight, normal_weight=normal_weight))
                 if view.floor is not None and floor_weight > 0:
                     fc = (floor_contacts(soles, posed.vertices[soles], view.floor, feet) if one_sided_floor

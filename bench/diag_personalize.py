@@ -1,0 +1,208 @@
+"""Where the personalization's vertex error comes from, on the bench's held-out synthetic pairs.
+
+Renders bench_personalize.py's depth pairs once into --cache (same keys, distances, seeds), then
+fits each pair in several ways and prints, per way, the mean vertex error (centroid aligned, as the
+bench) split by body region, beside the oracle's:
+
+- ``fit``: `personalize_depth` as shipped (or with --option overrides);
+- ``true-pose``: the views expressed in the true model frame (truth.json's camera_from_model), the
+  fit started from the true poses and the best in-span shape is *not* given (mean shape start);
+- ``true-pose-fixed``: as true-pose with the poses held at the truth (shape only);
+- ``true-shape``: started from the in-span truth (`model.project`) and the true poses, both free.
+
+Usage::
+
+    PYTHONPATH=. .venv/bin/python bench/diag_personalize.py --bodies 20 --modes fit true-pose
+"""
+from __future__ import annotations
+
+from common import REPO, f1, pin_one_cpu, table  # noqa: F401  first: pins BLAS threads
+
+import argparse  # noqa: E402
+import json  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+from core.body.model import load_model  # noqa: E402
+from core.io.camera import Camera  # noqa: E402
+from core.io.mesh import read_mesh  # noqa: E402
+from core.fit import personalize as P  # noqa: E402
+from core.synth.pair import synth_command  # noqa: E402
+
+REGIONS = ("head", "hands", "feet", "arms", "legs", "trunk")
+
+
+def vertex_regions(model) -> np.ndarray:
+    """Region index (into REGIONS) of each vertex, from its dominant skin bone."""
+    names = model.bone_names
+    def region(n):
+        if n in ("Neck", "Neck1", "Head"):
+            return 0
+        if any(k in n for k in ("Hand", "Thumb", "Finger")):
+            return 1
+        if "Foot" in n or "Toe" in n:
+            return 2
+        if "Arm" in n and "UpLeg" not in n:
+            return 3
+        if "Leg" in n:
+            return 4
+        return 5
+    bone_region = np.array([region(n) for n in names])
+    return bone_region[np.asarray(model.weights.argmax(axis=1)).ravel()]
+
+
+def aligned_errors(fit_rest, true_rest) -> np.ndarray:
+    return 1000 * np.linalg.norm(fit_rest + (true_rest.mean(0) - fit_rest.mean(0)) - true_rest, axis=1)
+
+
+def ensure_pairs(model, keys, distances, cache: Path, seed=0, noise="kinect1"):
+    from core.body.makehuman import BodySampler
+
+    sampler = None
+    for key, dist in zip(keys, distances):
+        d = cache / f"depth_{key}"
+        if (d / "truth.json").exists():
+            continue
+        sampler = sampler or BodySampler()
+        synth_command(key, "both", "scan", "kinect1", float(dist), noise, d, seed, 1.0,
+                      model=model, sampler=sampler)
+
+
+def truth_views(model, d: Path, camera):
+    """The two views in the true model frame, and the true poses."""
+    from core.io.views import read_view
+    from core.fit.segment import segment_person
+
+    truth = json.loads((d / "truth.json").read_text())
+    views, poses = [], []
+    for name in ("front", "back"):
+        t = truth["views"][name]
+        frame = np.asarray(t["camera_from_model"])
+        grid = read_view(d / f"{name}.png", camera, None)
+        seg = segment_person(grid.points, grid.valid, grid.camera, source=d)
+        v, _ = P.view_from_segmentation(model, seg, grid.camera, name, np.asarray(t["pose"]), frame=frame)
+        views.append(v)
+        poses.append(np.asarray(t["pose"]))
+    return views, poses, np.asarray(truth["shape"])
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--bodies", type=int, default=20)
+    ap.add_argument("--first-key", type=int, default=100)
+    ap.add_argument("--cache", default="/tmp/fitacc/pairs")
+    ap.add_argument("--modes", nargs="+", default=["fit"])
+    ap.add_argument("--option", action="append", default=[], help="personalize kwarg NAME=VALUE (python literal)")
+    ap.add_argument("--json", default=None)
+    ap.add_argument("--noise", default="kinect1")
+    args = ap.parse_args(argv)
+    pin_one_cpu()
+    model = load_model()
+    keys = list(range(args.first_key, args.first_key + args.bodies))
+    distances = np.random.default_rng([0, 0]).uniform(2.0, 3.0, 100)[: len(keys)]
+    cache = Path(args.cache) if args.noise == "kinect1" else Path(args.cache + "_" + args.noise)
+    ensure_pairs(model, keys, distances, cache, noise=args.noise)
+    camera = Camera.preset("kinect1")
+    kw = {}
+    for o in args.option:
+        k, v = o.split("=", 1)
+        kw[k] = eval(v, {"np": np, "P": P, "model": model})
+    reg = vertex_regions(model)
+    out = {m: [] for m in args.modes}
+    for key in keys:
+        d = cache / f"depth_{key}"
+        true_rest, _ = read_mesh(d / "truth_rest.obj")
+        oracle_shape = model.project(true_rest)
+        for mode in args.modes:
+            t = time.process_time()
+            if mode == "fit":
+                fit = P.personalize_depth(model, d / "front.png", d / "back.png", camera, **kw)
+            else:
+                views, poses, _ = truth_views(model, d, camera)
+                if mode == "true-pose":
+                    fit = P.personalize(model, views, poses, arm_candidates=None, **kw)
+                elif mode == "true-pose-fixed":
+                    stages = tuple(P.Stage(**{**s.__dict__}) for s in P.DEFAULT_STAGES[1:])
+                    fit = _shape_only(model, views, poses, None, kw)
+                elif mode == "true-shape-fixed":
+                    fit = _shape_only(model, views, poses, oracle_shape, kw)
+                elif mode == "true-shape":
+                    fit = P.personalize(model, views, poses, arm_candidates=None, shape0=oracle_shape,
+                                        stages=P.DEFAULT_STAGES[1:], **kw)
+                else:
+                    raise SystemExit(f"unknown mode {mode}")
+            cpu = time.process_time() - t
+            e = aligned_errors(model.rest_vertices(fit.shape), true_rest)
+            o = aligned_errors(model.rest_vertices(oracle_shape), true_rest)
+            row = {"key": key, "mean": float(e.mean()), "oracle": float(o.mean()), "cpu": cpu,
+                   "height_err": 1000 * (model.height(fit.shape) - float(np.ptp(true_rest[:, 2]))),
+                   "dshape": (np.asarray(fit.shape) - oracle_shape).tolist()}
+            for i, r in enumerate(REGIONS):
+                row[r] = float(e[reg == i].mean())
+                row["o_" + r] = float(o[reg == i].mean())
+                row["s_" + r] = float(e[reg == i].sum() / len(e))     # share of the mean
+            if mode != "fit":      # posed error in the true frame, per region, both views
+                truth = json.loads((d / "truth.json").read_text())
+                ep = []
+                for k, name in enumerate(("front", "back")):
+                    Vt = model.pose_mesh(true_rest, np.asarray(truth["views"][name]["pose"])).vertices
+                    Vf = model.pose(fit.shape, fit.poses[k]).vertices
+                    ep.append(1000 * np.linalg.norm(Vf - Vt, axis=1))
+                ep = np.mean(ep, axis=0)
+                for i, r in enumerate(REGIONS):
+                    row["p_" + r] = float(ep[reg == i].mean())
+            out[mode].append(row)
+            print(f"{key} {mode}: {row['mean']:.2f} (oracle {row['oracle']:.2f}) "
+                  + " ".join(f"{r} {row[r]:.1f}" for r in REGIONS) + f" h {row['height_err']:+.1f} cpu {cpu:.2f}",
+                  file=sys.stderr, flush=True)
+    counts = [int((reg == i).sum()) for i in range(len(REGIONS))]
+    print(f"vertices per region: " + ", ".join(f"{r} {c}" for r, c in zip(REGIONS, counts)) + "\n")
+    hdr = ["mode", "mean (mm)", "oracle"] + [f"{r} (share)" for r in REGIONS] + ["|height err|", "median CPU s"]
+    rows = []
+    for mode, rs in out.items():
+        rows.append([mode, f1(np.mean([r["mean"] for r in rs]), 2), f1(np.mean([r["oracle"] for r in rs]), 2)]
+                    + [f"{np.mean([r[x] for r in rs]):.1f} ({np.mean([r['s_' + x] for r in rs]):.2f})" for x in REGIONS]
+                    + [f1(np.mean([abs(r['height_err']) for r in rs]), 1), f1(np.median([r['cpu'] for r in rs]), 2)])
+    for mode, rs in out.items():
+        if "p_head" in rs[0]:
+            rows.append([mode + " POSED", "", ""] + [f"{np.mean([r['p_' + x] for r in rs]):.1f}" for x in REGIONS] + ["", ""])
+    rows.append(["oracle", "", ""] + [f"{np.mean([r['o_' + x] for r in rs]):.1f}" for x in REGIONS] + ["", ""])
+    print(table(hdr, rows))
+    if args.json:
+        Path(args.json).write_text(json.dumps(out))
+
+
+def _shape_only(model, views, poses, shape0, kw):
+    """The default schedule's shape stages with the poses held fixed."""
+    from core.fit.problem import Priors, View, fit as lm_fit
+    from core.fit.solver import SolverOptions
+    from core.body.poses import sole_vertices
+
+    rng = np.random.default_rng(0)
+    shape = np.zeros(model.n_components) if shape0 is None else shape0
+    soles = sole_vertices(model)
+    feet = np.sign(model.mean[soles, 0])
+    for stage in P.DEFAULT_STAGES[1:]:
+        for _ in range(stage.iterations):
+            fv = []
+            for k, (view, pose) in enumerate(zip(views, poses)):
+                posed = model.pose(shape, pose)
+                nrm = P.mesh_normals(model, posed.vertices)
+                vis = P.visible_vertices(model, posed.vertices, nrm, view)
+                corr = P.correspondences(posed.vertices, nrm, vis, view, stage.samples, stage.gate, rng)
+                fv.append(View(corr, point_weight=0.2, normal_weight=3.0, pose_of=k))
+                if view.floor is not None:
+                    fc = P.floor_contacts(soles, posed.vertices[soles], view.floor, feet)
+                    fv.append(View(fc, point_weight=0.0, normal_weight=5.0, pose_of=k, robust=False))
+            priors = Priors(shape=np.full(model.n_components, stage.shape_prior))
+            opts = SolverOptions(max_iterations=stage.lm_steps, rel_tol=1e-6, robust="geman-mcclure",
+                                 robust_scale=stage.robust)
+            shape, _, _ = lm_fit(model, fv, shape, poses, fit_shape=True, fit_pose=False, priors=priors, options=opts)
+    return P.PersonFit(shape=shape, poses=poses, views=views, stats={})
+
+
+if __name__ == "__main__":
+    main()
