@@ -1,18 +1,28 @@
 """Where the personalization's vertex error comes from, on the bench's held-out synthetic pairs.
 
-Renders bench_personalize.py's depth pairs once into --cache (same keys, distances, seeds), then
-fits each pair in several ways and prints, per way, the mean vertex error (centroid aligned, as the
-bench) split by body region, beside the oracle's:
+Renders bench_personalize.py's depth pairs once into --cache (same keys, distances and seeds as
+its defaults; a second --noise gets its own folder), then fits each pair in the ways --modes names
+and prints, per way, the mean vertex error (centroid aligned, as the bench) split by body region
+(the dominant skin bone of each vertex: head, hands, feet, arms, legs, trunk), with each region's
+share of the mean, beside the oracle's (the true rest mesh projected onto the shape space):
 
-- ``fit``: `personalize_depth` as shipped (or with --option overrides);
-- ``true-pose``: the views expressed in the true model frame (truth.json's camera_from_model), the
-  fit started from the true poses and the best in-span shape is *not* given (mean shape start);
-- ``true-pose-fixed``: as true-pose with the poses held at the truth (shape only);
-- ``true-shape``: started from the in-span truth (`model.project`) and the true poses, both free.
+- ``fit``: `personalize_depth` as shipped (with --option overrides);
+- ``true-pose``: the views in the true model frame (truth.json's camera_from_model), the fit
+  started from the true poses and the *mean* shape (no stature start: compare with care);
+- ``true-pose-fixed``: the shape stages from the mean shape with the poses held at the truth;
+- ``true-shape``: started from the in-span truth (`model.project`) and the true poses, the
+  default schedule after its pose-only stage, everything free: where the energy's minimum is;
+- ``true-shape-fixed``: the same with the poses held at the truth (shape only).
+
+The true-* modes also print the posed error per region in the true frame ("POSED" rows).
+--option NAME=EXPR passes a keyword to `personalize` (EXPR a Python expression with np, P =
+core.fit.personalize and model in scope): a developer's tool, e.g.
+``--option floor_band=0.0 --option "pose_sigma=P.scan_pose_sigma(model)"`` (the settings before
+session 15).
 
 Usage::
 
-    PYTHONPATH=. .venv/bin/python bench/diag_personalize.py --bodies 20 --modes fit true-pose
+    PYTHONPATH=. .venv/bin/python bench/diag_personalize.py --bodies 20 --modes fit true-shape true-shape-fixed
 """
 from __future__ import annotations
 
