@@ -156,10 +156,11 @@ SCAN_EXTRA_SIGMA = {"LeftShoulder": 0.2, "RightShoulder": 0.2}
 
 # Two depth views trade pose against shape the same way, and more: from the true poses held fixed
 # the shape of the bench's held-out pairs fits to 5.3 mm, with the poses free to 7.3 mm, most of
-# it the hands' place in the rest mesh (4.0 against 8.9 mm), which the clavicles and the upper
-# arms' turn make up for. A tighter prior on the clavicles (docs/experiments.md, session 15)
-# takes part of that back; on the upper arms it does not (their prior follows the arms read
-# from the data, which are a few degrees off).
+# it the hands' place in the rest mesh (4.0 against 8.9 mm): from the truth the clavicles drop
+# about 3 deg and the upper arms rise 4.5 deg to make up for the shoulders' shape. A tighter
+# prior on the clavicles (docs/experiments.md, session 15) takes part of that back; on the upper
+# arms' abduction it does not (its prior is centred on the angle read from the data, a few
+# degrees off).
 DEPTH_EXTRA_SIGMA = {"LeftShoulder": 0.15, "RightShoulder": 0.15}
 
 # The segmentation removes the points within 2.5 cm of the floor plane (`segment_person`'s
