@@ -26,7 +26,7 @@ Usage::
 """
 from __future__ import annotations
 
-from common import REPO, f1, pin_one_cpu, table  # noqa: F401  first: pins BLAS threads
+from common import f1, pin_one_cpu, table  # first: pins BLAS threads before numpy loads
 
 import argparse  # noqa: E402
 import json  # noqa: E402
@@ -135,7 +135,6 @@ def main(argv=None):
                 if mode == "true-pose":
                     fit = P.personalize(model, views, poses, arm_candidates=None, **kw)
                 elif mode == "true-pose-fixed":
-                    stages = tuple(P.Stage(**{**s.__dict__}) for s in P.DEFAULT_STAGES[1:])
                     fit = _shape_only(model, views, poses, None, kw)
                 elif mode == "true-shape-fixed":
                     fit = _shape_only(model, views, poses, oracle_shape, kw)
@@ -169,7 +168,7 @@ def main(argv=None):
                   + " ".join(f"{r} {row[r]:.1f}" for r in REGIONS) + f" h {row['height_err']:+.1f} cpu {cpu:.2f}",
                   file=sys.stderr, flush=True)
     counts = [int((reg == i).sum()) for i in range(len(REGIONS))]
-    print(f"vertices per region: " + ", ".join(f"{r} {c}" for r, c in zip(REGIONS, counts)) + "\n")
+    print("vertices per region: " + ", ".join(f"{r} {c}" for r, c in zip(REGIONS, counts)) + "\n")
     hdr = ["mode", "mean (mm)", "oracle"] + [f"{r} (share)" for r in REGIONS] + ["|height err|", "median CPU s"]
     rows = []
     for mode, rs in out.items():
