@@ -27,7 +27,7 @@ from ..body.poses import sole_vertices, yaw_index
 from ..body.skinning import vertex_normals
 from ..fit.personalize import align_view
 from ..io.camera import Camera, invert, plane_in_model, transform
-from . import search
+from . import limbs, search
 from .kernels import PoseKernel, select_kernels
 from .posedb import PoseDB
 from .search import LIMBS, hypothesis_poses
@@ -40,6 +40,8 @@ _DEBUG = bool(__import__("os").environ.get("SCAN_TO_RIG_TRACK_DEBUG"))
 # Hands and toes are a few pixels at 320x240: their angles are held near neutral
 WEAK_BONES = ("LeftHand", "RightHand", "LeftToeBase", "RightToeBase")
 BEHIND = 0.06             # m: a vertex this far behind the person's depth at its pixel is hidden
+HOLD_PRIOR = 100.0        # per rad^2 (m^2): the data terms are ~0.01-1 per rad^2 (normalised by the pairs)
+HISTORY = 30              # poses kept for the arm check's past arms (`TrackerSettings.arm_history`)
 NEAR_MARGIN = 40          # px round the person's box where the free-space term knows the silhouette
 
 
@@ -238,7 +240,7 @@ class Tracker:
 
     # --- the local fit ----------------------------------------------------------------------
     def icp(self, pose: np.ndarray, data: FrameData, schedule=None, ref: np.ndarray | None = None,
-            cap: float = 0.15, anchors=None, coarse: bool = False) -> tuple[np.ndarray, tuple]:
+            cap: float = 0.15, anchors=None, coarse: bool = False, hold=None) -> tuple[np.ndarray, tuple]:
         """Pose-only ICP: per (gate, robust scale) of `schedule` (default TRACK_SCHEDULE) one Gauss-Newton step on fresh correspondences (model ->
         data and data -> model within the gate, normals agreeing), robust Geman-McClure weights,
         a pull towards `ref` (the prediction), hands and toes held near neutral, the soles kept
@@ -246,7 +248,8 @@ class Tracker:
         `search.anchors`, each `tip_kernel` row pulled onto its target in the first
         anchor_iterations iterations: the pull brings a limb the gated correspondences cannot
         reach back to where the depth has it. coarse: on the screening level (`coarse_kernel`
-        and as many of the frame's points).
+        and as many of the frame's points). hold: optional (3 + D,) bool, DOFs held at `ref` by a
+        stiff prior (a limb refitted with the rest of the body fixed: `core.track.limbs`).
 
         Returns the pose and the fit statistics of the last iteration's correspondences (see
         `stats`; they describe the pose before that last, small, step)."""
@@ -258,6 +261,8 @@ class Tracker:
         pose = np.array(pose, dtype=np.float64)
         ref = pose.copy() if ref is None else ref
         prior = s.temporal / self.sigma_t ** 2 + np.where(self.weak, s.weak_prior, 0.0)
+        if hold is not None:
+            prior = prior + np.where(hold, HOLD_PRIOR, 0.0)
         target = np.where(self.weak, 0.0, ref)         # the weak bones are pulled to neutral
         stats = (np.inf, {}, 1.0)
         J = None
@@ -387,6 +392,7 @@ class Tracker:
         # a jump to another hypothesis is no motion: the velocity restarts from it
         st.before = st.previous if name == "previous" else None
         st.previous = pose
+        st.history = (st.history + [pose])[-HISTORY:]
         joints = transform(st.cam_from_model, self.kernel.joints(pose))
         return TrackFrame(index, t, pose, joints, score, name, time.perf_counter() - t0)
 
@@ -445,6 +451,12 @@ class Tracker:
             if s.backoff:
                 st.wait = s.cooldown if name != "previous" else min(2 * st.wait, s.max_cooldown)
             st.bad_in_vain = bad and name == "previous"
+        if s.arm_every and self.posedb is not None and index % s.arm_every == 0:
+            sc, arm, q = limbs.arm_check(self, pose, data)
+            if _DEBUG:
+                print(f"   arm check: {arm} {sc * 1000:.0f}")
+            if arm is not None:
+                score, name, pose = sc, f"{name}+{arm}" if name != "previous" else arm, q
         if self.posedb is not None and s.relocalize is not None and score > s.relocalize \
                 and index - st.last_global >= s.relocalize_every:
             # lost from the start (the first frame's search found nothing near), the fit is poor

@@ -138,6 +138,11 @@ class TrackerSettings:
     free_space_px: float = 2.0
     free_space_ahead: float = 0.05
     follow_join_depth: bool = False
+    arm_every: int = 0
+    arm_margin: float = 0.97
+    arm_keep: int = 1
+    arm_gain: float = 0.01
+    arm_history: tuple = (5, 15)
 
     def __post_init__(self):
         if self.backend not in BACKENDS:

@@ -42,6 +42,7 @@ class TrackerState:
     before: np.ndarray | None = None
     last_centroid: np.ndarray | None = None
     scores: list[float] = field(default_factory=list)
+    history: list = field(default_factory=list)
     last_lookup: int = NEVER
     last_global: int = NEVER
     bad_in_vain: bool = False
