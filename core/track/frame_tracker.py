@@ -385,6 +385,7 @@ class Tracker:
             score, name, pose = search.database_only(self, data)
         elif st.previous is None:
             score, name, pose = search.first_frame(self, data)
+            score, name, pose = self._arm_check(score, name, pose, data, s.arm_first)
         else:
             score, name, pose = self._local(index, data)
         st.scores.append(score)
@@ -451,12 +452,8 @@ class Tracker:
             if s.backoff:
                 st.wait = s.cooldown if name != "previous" else min(2 * st.wait, s.max_cooldown)
             st.bad_in_vain = bad and name == "previous"
-        if s.arm_every and self.posedb is not None and index % s.arm_every == 0:
-            sc, arm, q = limbs.arm_check(self, pose, data)
-            if _DEBUG:
-                print(f"   arm check: {arm} {sc * 1000:.0f}")
-            if arm is not None:
-                score, name, pose = sc, f"{name}+{arm}" if name != "previous" else arm, q
+        score, name, pose = self._arm_check(score, name, pose, data, (s.arm_every and index % s.arm_every == 0)
+                                            or (s.arm_suspect and st.suspect))
         if self.posedb is not None and s.relocalize is not None and score > s.relocalize \
                 and index - st.last_global >= s.relocalize_every:
             # lost from the start (the first frame's search found nothing near), the fit is poor
@@ -467,8 +464,20 @@ class Tracker:
             if _DEBUG:
                 print(f"   relocalize: {g[1]} {g[0] * 1000:.0f} against {score * 1000:.0f}")
             if g[0] < score * s.switch_margin:
-                score, name, pose = g[0], f"global:{g[1]}", g[2]
+                score, name, pose = self._arm_check(g[0], f"global:{g[1]}", g[2], data, s.arm_first)
         return score, name, pose
+
+    def _arm_check(self, score: float, name: str, pose: np.ndarray, data: FrameData, due) -> tuple:
+        """(score, name, pose) after `limbs.arm_check` when `due` (and a database is there), the
+        winning arms' names added to the hypothesis's."""
+        if not due or self.posedb is None:
+            return score, name, pose
+        sc, arm, q = limbs.arm_check(self, pose, data)
+        if _DEBUG:
+            print(f"   arm check: {arm} {sc * 1000:.0f}")
+        if arm is None:
+            return score, name, pose
+        return sc, arm if name == "previous" else f"{name}+{arm}", q
 
     def revisit(self, frame: TrackFrame, seg, later: np.ndarray, before: np.ndarray | None) -> TrackFrame | None:
         """The backward pass's step (`core.track.tracker.track_sequence`): `frame` again, from
@@ -488,6 +497,11 @@ class Tracker:
             refined_score = self.evaluate(refined, data)[0]
             if refined_score < score:
                 pose, score, name = refined, refined_score, "refined"
+        if self.settings.arm_backward and frame.index % self.settings.arm_backward == 0:
+            best = (score, name, pose) if score < forward else (forward, "forward", frame.pose)
+            sc, checked, q = self._arm_check(*best, data, True)
+            if checked != best[1]:
+                pose, score, name = q, sc, checked
         if not score < forward:
             return None
         joints = transform(self.state.cam_from_model, self.kernel.joints(pose))
