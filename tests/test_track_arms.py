@@ -63,3 +63,46 @@ def test_an_arm_left_hanging_while_it_is_raised_is_brought_back_with_the_body_he
     assert hand_error(pose) < 60.0
     assert np.abs(pose[rest_dofs] - hanging[rest_dofs]).max() < 0.02
     assert tracker.evaluate(pose, data)[2] < tracker.evaluate(hanging, data)[2]
+
+
+@pytest.fixture(scope="module")
+def side_on_jacks(model, sampler, tmp_path_factory):
+    """Two jumping jacks (`core.body.motions.jumping_jacks`, 61 frames at 30 fps) of held-out body
+    3, turned 90 deg (facing the image's right: the left arm is the far one), rendered by the
+    project's renderer at 320x240 with Kinect v1 noise, 2.5 m away."""
+    from core.body.motions import jumping_jacks
+    from core.io.sequence import read_sequence, read_truth
+    from core.synth.sequence import synth_sequence_command
+
+    out = tmp_path_factory.mktemp("jacks")
+    synth_sequence_command(poses=jumping_jacks(model), shape_seed=3, width=320, height=240, turn=90.0,
+                           out_dir=out, model=model, sampler=sampler)
+    _, verts = sampler.heldout(3)
+    return read_sequence(out), read_truth(out)["joints"], model.project(verts[: model.n_vertices])
+
+
+def test_the_far_arm_of_side_on_jumping_jacks_stays_near_the_truth(model, side_on_jacks):
+    """Seen side-on, the far arm is behind the trunk when down and behind the near arm when up:
+    the depth shows little of it, and a tracker that leaves it hanging is never told otherwise by
+    its fit. With the arm check (first frame, every arm_every frames forward, every frame of the
+    backward pass) the far hand's mean error is 95 mm, against 579 mm without it (measured; its
+    worst frame is still 658 mm, at the top of a jack). The near arm is tracked either way."""
+    from core.track.tracker import track_sequence
+
+    seq, truth, shape = side_on_jacks
+    db = load_posedb(model=model)
+    names = ["LeftHand", "LeftForeArm", "RightHand"]
+    idx = [model.bone_index(n) for n in names]
+
+    def errors(**options):
+        frames, _ = track_sequence(model, shape, seq, posedb=db, **options)
+        assert len(frames) == len(seq)
+        return np.array([1000 * np.linalg.norm(f.joints[idx] - truth[f.index][idx], axis=1) for f in frames])
+
+    new, old = errors(), errors(**NO_ARM_CHECK)
+    print("mean errors (mm) of", names, "with the arm check:", np.round(new.mean(axis=0)),
+          "without:", np.round(old.mean(axis=0)), "; frames with the far hand within 150 mm:",
+          f"{np.mean(new[:, 0] < 150):.0%} against {np.mean(old[:, 0] < 150):.0%}")
+    assert old[:, 0].mean() > 300.0                  # without it the far arm is lost (579 mm)
+    assert new[:, 0].mean() < 150.0                  # 95 mm measured
+    assert new[:, 2].mean() < 60.0                   # the near hand: 16 mm measured

@@ -392,6 +392,13 @@ class Tracker:
         st.last_centroid = data.centroid
         # a jump to another hypothesis is no motion: the velocity restarts from it
         st.before = st.previous if name == "previous" else None
+        if name.startswith("previous+"):
+            # the local fit with an arm re-initialized: the body's velocity goes on, the arm's
+            # restarts from where it was put
+            st.before = st.previous.copy()
+            for limb in limbs.ARMS:
+                if limb.replace(" ", "-") in name:
+                    st.before[self.limb_dofs[limb]] = pose[self.limb_dofs[limb]]
         st.previous = pose
         st.history = (st.history + [pose])[-HISTORY:]
         joints = transform(st.cam_from_model, self.kernel.joints(pose))
@@ -477,7 +484,7 @@ class Tracker:
             print(f"   arm check: {arm} {sc * 1000:.0f}")
         if arm is None:
             return score, name, pose
-        return sc, arm if name == "previous" else f"{name}+{arm}", q
+        return sc, f"{name}+{arm}", q
 
     def revisit(self, frame: TrackFrame, seg, later: np.ndarray, before: np.ndarray | None) -> TrackFrame | None:
         """The backward pass's step (`core.track.tracker.track_sequence`): `frame` again, from

@@ -138,10 +138,10 @@ class TrackerSettings:
     free_space_px: float = 2.0
     free_space_ahead: float = 0.05
     follow_join_depth: bool = False
-    arm_every: int = 0
+    arm_every: int = 10
     arm_suspect: bool = False
-    arm_first: bool = False
-    arm_backward: int = 0
+    arm_first: bool = True
+    arm_backward: int = 1
     arm_margin: float = 0.97
     arm_keep: int = 1
     arm_gain: float = 0.01
