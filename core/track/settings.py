@@ -90,6 +90,19 @@ class TrackerSettings:
     by default: on the held-out training renders it made the error worse (docs/experiments.md,
     "Held-out tracking (session 14)").
 
+    Arm re-initialization (`core.track.limbs.arm_check`, with a database only): each arm in turn
+    is tried as the other arm mirrored, a relaxed arm, the database poses' arms, a reset onto a
+    free extremum and the arm of arm_history frames ago, fitted with the rest of the body held;
+    one replaces the arm when its score is below arm_margin times the current one's and it leaves
+    at least arm_gain (a share of the sampled points) less of the depth unexplained (an arm moved
+    where the camera cannot see it drops its residuals from the score, so the score alone would
+    hide arms). The best arm_keep after the screening are scored. It runs every arm_every frames
+    of the forward pass (0: never; each check costs about four local fits), on every suspect
+    frame with arm_suspect (most frames of a far-away person: too slow), after the first frame's
+    and a later search with arm_first, and on every arm_backward-th frame of the backward pass
+    (0: never). The defaults keep the forward pass near its speed and put the per-frame checks in
+    the offline backward pass (docs/experiments.md, "Arms and hands (session 15)").
+
     database_only: no local tracking, every frame from the database alone (the benchmark's
     second baseline). backend: the kernels, "numba" (compiled), "numpy" (the reference, the same
     results to rounding) or "auto" (numba when it can be imported)."""
