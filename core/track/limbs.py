@@ -81,8 +81,10 @@ def arm_check(tracker: "Tracker", pose: np.ndarray, data: "FrameData") -> tuple[
             if _DEBUG:
                 print(f"     {name}: {sc * 1000:.1f} un {un:.3f} against {cur_score * 1000:.1f} un {cur_un:.3f}")
             # an arm moved where the camera cannot see it drops its residuals from the score:
-            # the alternative must also explain more of the depth
-            if sc < cur_score * s.arm_margin and un < cur_un - s.arm_gain:
+            # the alternative must also explain more of the depth; one that explains much more
+            # (an arm raised behind the near one) needs a smaller gain in the score
+            if (sc < cur_score * s.arm_margin and un < cur_un - s.arm_gain) or \
+                    (sc < cur_score * s.arm_margin_explained and un < cur_un - s.arm_gain_explained):
                 cur, cur_score, cur_un = q, sc, un
                 names.append(name)
                 break

@@ -155,9 +155,11 @@ class TrackerSettings:
     arm_suspect: bool = False
     arm_first: bool = True
     arm_backward: int = 1
-    arm_margin: float = 0.97
+    arm_margin: float = 0.95
     arm_keep: int = 1
     arm_gain: float = 0.01
+    arm_margin_explained: float = 0.99
+    arm_gain_explained: float = 0.03
     arm_history: tuple = (5, 15)
 
     def __post_init__(self):
