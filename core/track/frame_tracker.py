@@ -11,7 +11,8 @@ Visibility is judged against the depth itself: a vertex counts as seen when it f
 projects inside the image and is not behind the person's depth there. The fit is then checked
 (a limb over free space, much of the depth unexplained, a fit much worse than usual) and the
 database asked (`core.track.search.recover`); the first frame, and a later one whose fit is poor
-in absolute terms, are searched from scratch (`core.track.search.first_frame`).
+in absolute terms, are searched from scratch (`core.track.search.first_frame`). Every few frames,
+and after such a search, each arm is re-initialized on its own (`core.track.limbs.arm_check`).
 
 The kernels (numpy or numba, `core.track.kernels`) are chosen once, when the tracker is made."""
 from __future__ import annotations
@@ -492,8 +493,9 @@ class Tracker:
         `before` (the one after that, None: no velocity) and placed on the person's points,
         refined by the local fit. With revisit_refine, the frame's own pose is also refined by
         the same iterations (hypothesis "refined"). Each pose and the frame's own are scored on
-        the same fresh sample of the frame's points; the revisited frame with the best one when
-        that is not the frame's own, else None."""
+        the same fresh sample of the frame's points; every arm_backward-th frame the best of them
+        also gets the arm check (`core.track.limbs.arm_check`). Returns the revisited frame with
+        the best pose when that is not the frame's own, else None."""
         data = self.frame_data(seg)
         pred = self.place(self.extrapolate(later, before), data)
         pose, _ = self.icp(pred, data, self.revisit_schedule, ref=pred)

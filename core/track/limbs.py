@@ -7,7 +7,8 @@ person carrying something), a relaxed hanging arm, the arm of the database poses
 frame's geodesic extrema, the arm reset onto a free extremum, and the arm of a few frames ago
 (before it drifted). Each is fitted a few iterations on the screening level with only its own
 DOFs free; the best is scored on the full level against the current pose, and replaces it when
-it explains the depth better by `TrackerSettings.arm_margin`.
+its score is lower by `TrackerSettings.arm_margin` and it leaves arm_gain more of the depth
+explained (or by arm_margin_explained and arm_gain_explained).
 
 Every function takes the `core.track.frame_tracker.Tracker` it works for and a frame's
 `FrameData`; poses are (3 + D,)."""
