@@ -11,7 +11,8 @@ Visibility is judged against the depth itself: a vertex counts as seen when it f
 projects inside the image and is not behind the person's depth there. The fit is then checked
 (a limb over free space, much of the depth unexplained, a fit much worse than usual) and the
 database asked (`core.track.search.recover`); the first frame, and a later one whose fit is poor
-in absolute terms, are searched from scratch (`core.track.search.first_frame`).
+in absolute terms, are searched from scratch (`core.track.search.first_frame`). Every few frames,
+and after such a search, each arm is re-initialized on its own (`core.track.limbs.arm_check`).
 
 The kernels (numpy or numba, `core.track.kernels`) are chosen once, when the tracker is made."""
 from __future__ import annotations
@@ -27,7 +28,7 @@ from ..body.poses import sole_vertices, yaw_index
 from ..body.skinning import vertex_normals
 from ..fit.personalize import align_view
 from ..io.camera import Camera, invert, plane_in_model, transform
-from . import search
+from . import limbs, search
 from .kernels import PoseKernel, select_kernels
 from .posedb import PoseDB
 from .search import LIMBS, hypothesis_poses
@@ -40,6 +41,8 @@ _DEBUG = bool(__import__("os").environ.get("SCAN_TO_RIG_TRACK_DEBUG"))
 # Hands and toes are a few pixels at 320x240: their angles are held near neutral
 WEAK_BONES = ("LeftHand", "RightHand", "LeftToeBase", "RightToeBase")
 BEHIND = 0.06             # m: a vertex this far behind the person's depth at its pixel is hidden
+HOLD_PRIOR = 100.0        # per rad^2 (m^2): the data terms are ~0.01-1 per rad^2 (normalised by the pairs)
+HISTORY = 30              # poses kept for the arm check's past arms (`TrackerSettings.arm_history`)
 NEAR_MARGIN = 40          # px round the person's box where the free-space term knows the silhouette
 
 
@@ -238,7 +241,7 @@ class Tracker:
 
     # --- the local fit ----------------------------------------------------------------------
     def icp(self, pose: np.ndarray, data: FrameData, schedule=None, ref: np.ndarray | None = None,
-            cap: float = 0.15, anchors=None, coarse: bool = False) -> tuple[np.ndarray, tuple]:
+            cap: float = 0.15, anchors=None, coarse: bool = False, hold=None) -> tuple[np.ndarray, tuple]:
         """Pose-only ICP: per (gate, robust scale) of `schedule` (default TRACK_SCHEDULE) one Gauss-Newton step on fresh correspondences (model ->
         data and data -> model within the gate, normals agreeing), robust Geman-McClure weights,
         a pull towards `ref` (the prediction), hands and toes held near neutral, the soles kept
@@ -246,7 +249,8 @@ class Tracker:
         `search.anchors`, each `tip_kernel` row pulled onto its target in the first
         anchor_iterations iterations: the pull brings a limb the gated correspondences cannot
         reach back to where the depth has it. coarse: on the screening level (`coarse_kernel`
-        and as many of the frame's points).
+        and as many of the frame's points). hold: optional (3 + D,) bool, DOFs held at `ref` by a
+        stiff prior (a limb refitted with the rest of the body fixed: `core.track.limbs`).
 
         Returns the pose and the fit statistics of the last iteration's correspondences (see
         `stats`; they describe the pose before that last, small, step)."""
@@ -258,6 +262,8 @@ class Tracker:
         pose = np.array(pose, dtype=np.float64)
         ref = pose.copy() if ref is None else ref
         prior = s.temporal / self.sigma_t ** 2 + np.where(self.weak, s.weak_prior, 0.0)
+        if hold is not None:
+            prior = prior + np.where(hold, HOLD_PRIOR, 0.0)
         target = np.where(self.weak, 0.0, ref)         # the weak bones are pulled to neutral
         stats = (np.inf, {}, 1.0)
         J = None
@@ -380,13 +386,22 @@ class Tracker:
             score, name, pose = search.database_only(self, data)
         elif st.previous is None:
             score, name, pose = search.first_frame(self, data)
+            score, name, pose = self._arm_check(score, name, pose, data, s.arm_first)
         else:
             score, name, pose = self._local(index, data)
         st.scores.append(score)
         st.last_centroid = data.centroid
         # a jump to another hypothesis is no motion: the velocity restarts from it
         st.before = st.previous if name == "previous" else None
+        if name.startswith("previous+"):
+            # the local fit with an arm re-initialized: the body's velocity goes on, the arm's
+            # restarts from where it was put
+            st.before = st.previous.copy()
+            for limb in limbs.ARMS:
+                if limb.replace(" ", "-") in name:
+                    st.before[self.limb_dofs[limb]] = pose[self.limb_dofs[limb]]
         st.previous = pose
+        st.history = (st.history + [pose])[-HISTORY:]
         joints = transform(st.cam_from_model, self.kernel.joints(pose))
         return TrackFrame(index, t, pose, joints, score, name, time.perf_counter() - t0)
 
@@ -445,6 +460,8 @@ class Tracker:
             if s.backoff:
                 st.wait = s.cooldown if name != "previous" else min(2 * st.wait, s.max_cooldown)
             st.bad_in_vain = bad and name == "previous"
+        score, name, pose = self._arm_check(score, name, pose, data, (s.arm_every and index % s.arm_every == 0)
+                                            or (s.arm_suspect and st.suspect))
         if self.posedb is not None and s.relocalize is not None and score > s.relocalize \
                 and index - st.last_global >= s.relocalize_every:
             # lost from the start (the first frame's search found nothing near), the fit is poor
@@ -455,8 +472,20 @@ class Tracker:
             if _DEBUG:
                 print(f"   relocalize: {g[1]} {g[0] * 1000:.0f} against {score * 1000:.0f}")
             if g[0] < score * s.switch_margin:
-                score, name, pose = g[0], f"global:{g[1]}", g[2]
+                score, name, pose = self._arm_check(g[0], f"global:{g[1]}", g[2], data, s.arm_first)
         return score, name, pose
+
+    def _arm_check(self, score: float, name: str, pose: np.ndarray, data: FrameData, due) -> tuple:
+        """(score, name, pose) after `limbs.arm_check` when `due` (and a database is there), the
+        winning arms' names added to the hypothesis's."""
+        if not due or self.posedb is None:
+            return score, name, pose
+        sc, arm, q = limbs.arm_check(self, pose, data)
+        if _DEBUG:
+            print(f"   arm check: {arm} {sc * 1000:.0f}")
+        if arm is None:
+            return score, name, pose
+        return sc, f"{name}+{arm}", q
 
     def revisit(self, frame: TrackFrame, seg, later: np.ndarray, before: np.ndarray | None) -> TrackFrame | None:
         """The backward pass's step (`core.track.tracker.track_sequence`): `frame` again, from
@@ -464,8 +493,9 @@ class Tracker:
         `before` (the one after that, None: no velocity) and placed on the person's points,
         refined by the local fit. With revisit_refine, the frame's own pose is also refined by
         the same iterations (hypothesis "refined"). Each pose and the frame's own are scored on
-        the same fresh sample of the frame's points; the revisited frame with the best one when
-        that is not the frame's own, else None."""
+        the same fresh sample of the frame's points; every arm_backward-th frame the best of them
+        also gets the arm check (`core.track.limbs.arm_check`). Returns the revisited frame with
+        the best pose when that is not the frame's own, else None."""
         data = self.frame_data(seg)
         pred = self.place(self.extrapolate(later, before), data)
         pose, _ = self.icp(pred, data, self.revisit_schedule, ref=pred)
@@ -476,6 +506,11 @@ class Tracker:
             refined_score = self.evaluate(refined, data)[0]
             if refined_score < score:
                 pose, score, name = refined, refined_score, "refined"
+        if self.settings.arm_backward and frame.index % self.settings.arm_backward == 0:
+            best = (score, name, pose) if score < forward else (forward, "forward", frame.pose)
+            sc, checked, q = self._arm_check(*best, data, True)
+            if checked != best[1]:
+                pose, score, name = q, sc, checked
         if not score < forward:
             return None
         joints = transform(self.state.cam_from_model, self.kernel.joints(pose))
