@@ -134,7 +134,9 @@ def variants(posedb, args) -> list[tuple[str, object, dict]]:
     """(label, pose database, settings changed) of each tracker run per sequence: the shipped
     tracker, then the baseline of `--baseline` (today: the tracker before session 14's changes,
     `TODAY`; local: `posedb=None`)."""
-    out = [("tracker", posedb, {})]
+    out = [("tracker", posedb, dict(getattr(args, "option", None) or []))]
+    if args.baseline == "shipped":
+        out.append(("shipped", posedb, {}))
     if args.baseline == "today":
         out.append(("today", posedb, TODAY))
     elif args.baseline == "local":
@@ -253,7 +255,9 @@ def report(rows: list[dict], args) -> None:
     B = args.baseline
     what = {"today": "today = the tracker before session 14 (`TODAY`: no flying-pixel rejection, no "
                      "depth-joined following, no free-space term), same database",
-            "local": "local = `posedb=None`", "none": "no baseline"}[B]
+            "local": "local = `posedb=None`", "none": "no baseline",
+            "shipped": "shipped = the shipped defaults; tracker = with --option " + " ".join(
+                f"{k}={v}" for k, v in (args.option or []))}[B]
     print(f"Scores over the 21 body joints ({', '.join(BODY21)}); within = 100 mm. tracker = the "
           f"shipped defaults with the shipped pose database; {what}. Size {args.size}, at most "
           f"{args.frames} frames at 30 fps{'' if args.track_frames is None else f' (tracked: at most {args.track_frames})'}"
@@ -317,6 +321,22 @@ def report(rows: list[dict], args) -> None:
         print()
 
 
+def _option(text: str) -> tuple[str, object]:
+    """NAME=VALUE of --option: true/false, none, an int or a float, else the string."""
+    name, _, value = text.partition("=")
+    low = value.strip().lower()
+    if low in ("true", "false"):
+        return name, low == "true"
+    if low == "none":
+        return name, None
+    for kind in (int, float):
+        try:
+            return name, kind(value)
+        except ValueError:
+            pass
+    return name, value
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--clips", nargs="+", default=list(HELDOUT))
@@ -326,8 +346,11 @@ def main(argv=None) -> int:
                     "(a shorter loop over the same cache; --frames changes the renders)")
     ap.add_argument("--track-sensors", nargs="+", help="track only these of the rendered --sensors "
                     "(a cache keeps its renders only when --sensors matches it)")
-    ap.add_argument("--baseline", choices=("today", "local", "none"), default="today",
-                    help="the second run per sequence: today's tracker (`TODAY`), local only, or none")
+    ap.add_argument("--baseline", choices=("today", "local", "none", "shipped"), default="today",
+                    help="the second run per sequence: today's tracker (`TODAY`), local only, none, or the "
+                         "shipped defaults (to compare --option against)")
+    ap.add_argument("--option", action="append", type=_option, metavar="NAME=VALUE",
+                    help="a TrackerSettings field of the tracked run (true/false, numbers, none), repeatable")
     ap.add_argument("--size", default="320x240")
     ap.add_argument("--cache", default=str(DEFAULT_CACHE), help="rendered sequences (kept and reused)")
     ap.add_argument("--seed", type=int, default=0, help="seed of the bodies, scenes and noise")

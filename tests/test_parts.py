@@ -178,3 +178,63 @@ def test_proposals_from_true_labels_sit_inside_their_parts(frames):
         pts = np.stack([(c - cam.cx) / cam.fx * z, (r - cam.cy) / cam.fy * z, z], 1)
         # the mode of the part's own points, 39 mm behind them
         assert np.min(np.linalg.norm(pts - prop[k], axis=1)) < 0.039 + 0.02, P.PART_NAMES[k]
+
+
+def test_part_compatible_pairs_are_the_nearest_compatible_ones_on_both_backends(model):
+    """With parts (core/track/part_pairs.py) a vertex pairs with the nearest data point of its own
+    or a neighbouring part: the numpy search equals a brute-force search, the compiled one the
+    numpy one, and the two backends' ICP terms agree; the statistics' pairs do not change."""
+    from types import SimpleNamespace
+
+    from scipy.spatial import cKDTree
+
+    from core.track.kernels import PoseKernel
+    from core.track.part_pairs import UNKNOWN, nearest_compatible, part_neighbours, vertex_compat
+    from core.track.subset import surface_subset
+
+    nb = part_neighbours(model)
+    assert np.array_equal(nb, nb.T) and nb.all(axis=1).sum() == 0
+    hl, fl, hr = (P.PART_NAMES.index(n) for n in ("hand_left", "forearm_left", "hand_right"))
+    assert nb[hl, fl] and not nb[hl, hr]
+    rng = np.random.default_rng(5)
+    shape = np.zeros(model.n_components)
+    index = surface_subset(model, shape, 300)
+    ok = vertex_compat(model, index, nb)
+    kernels = {b: PoseKernel(model, shape, index, b) for b in ("numpy", "numba")
+               if b == "numpy" or parts_numba.AVAILABLE}
+    fk = kernels["numpy"].fk(model.zero_pose())
+    V, N = kernels["numpy"].skin(fk)
+    pts = V[rng.integers(0, len(V), 500)] + rng.normal(0, 0.03, (500, 3))
+    lab = rng.integers(0, UNKNOWN + 1, 500).astype(np.int64)
+    d1, j1, d2, j2 = nearest_compatible(V, ok, pts, lab, 0.15)
+    D = np.linalg.norm(V[:, None] - pts[None], axis=2)
+    D[~ok[:, lab]] = np.inf
+    for d, j, M, other in ((d1, j1, D, len(pts)), (d2, j2, D.T, len(V))):
+        best = M.min(axis=1)
+        assert np.array_equal(np.isinf(d), ~(best < 0.15))
+        assert np.array_equal(j, np.where(best < 0.15, np.argmin(M, axis=1), other))
+        assert np.allclose(d[np.isfinite(d)], best[best < 0.15], atol=1e-12)
+    seen = np.ones(len(V), bool)
+    seen[::3] = False
+    fac, vis = np.arange(len(V)), np.flatnonzero(seen)
+    data = SimpleNamespace(points=pts, normals=np.zeros_like(pts), labels=lab, tree=cKDTree(pts))
+    out = {}
+    for b, k in kernels.items():
+        k.part_ok = ok
+        out[b] = k.backend.icp_terms(k, fk, V, N, seen, vis, fac, data, 0.1, 0.05, 0.15, k.jacobian(fk), 0.2)
+    plain = kernels["numpy"].backend.icp_terms(kernels["numpy"], fk, V, N, seen, vis, fac,
+                                               SimpleNamespace(**{**data.__dict__, "labels": None}), 0.1, 0.05,
+                                               0.15, kernels["numpy"].jacobian(fk), 0.2)
+    assert 0 < out["numpy"][2] < plain[2]              # fewer pairs: the incompatible ones are gone
+    for x, y in zip(out["numpy"][3:], plain[3:]):      # the statistics' pairs are the unrestricted ones
+        assert np.array_equal(x, y)
+    if "numba" in out:
+        from core.track.kernels_numba import nearest_pairs_parts
+
+        e1, k1, e2, k2 = nearest_pairs_parts(V, pts, 0.15, ok, lab)
+        assert np.array_equal(k1, j1) and np.array_equal(k2, j2)
+        a, b = out["numpy"], out["numba"]
+        assert a[2] == b[2]
+        assert np.abs(a[0] - b[0]).max() < 1e-9 * np.abs(a[0]).max() and np.abs(a[1] - b[1]).max() < 1e-12
+        for x, y in zip(a[3:], b[3:]):
+            assert np.array_equal(np.isinf(x), np.isinf(y)) and np.allclose(x[np.isfinite(x)], y[np.isfinite(y)])

@@ -57,6 +57,7 @@ class FrameData:
     seg: object = None
     extrema: np.ndarray | None = None      # geodesic extrema (5, 3), model frame, when computed
     coarse: "FrameData | None" = None      # the first n of the (random) sample, for `screen`
+    labels: np.ndarray | None = None       # (n,) int64 part of each point (`core.track.part_pairs`)
     _tree: cKDTree | None = field(default=None, repr=False)
     _nearest: tuple | None = field(default=None, repr=False)
 
@@ -89,7 +90,8 @@ class FrameData:
         if len(self.points) <= n:
             return self
         if self.coarse is None or len(self.coarse.points) != n:
-            self.coarse = FrameData(self.points[:n], self.normals[:n], self.zimg, self.centroid, self.seg)
+            self.coarse = FrameData(self.points[:n], self.normals[:n], self.zimg, self.centroid, self.seg,
+                                    labels=None if self.labels is None else self.labels[:n])
             self.coarse._nearest = self._nearest
         return self.coarse
 
@@ -114,6 +116,10 @@ class Tracker:
         self.schedule, self.revisit_schedule = s.schedule, s.revisit_schedule
         self._kernels_and_levels()
         self._limb_tables()
+        if s.parts:
+            from .part_pairs import attach
+
+            attach(self)
 
     def _kernels_and_levels(self) -> None:
         """The vertex subsets and their kernels: the fitted level, the screening level, the soles."""
@@ -216,6 +222,7 @@ class Tracker:
         zimg = np.zeros((self.camera.height, self.camera.width))
         if seg.pixels is not None:
             zimg[seg.pixels[:, 1], seg.pixels[:, 0]] = points_cam[:, 2]
+        pick = None
         if len(points_cam) > self.settings.n_points:
             pick = st.rng.choice(len(points_cam), self.settings.n_points, replace=False)
             points_cam, normals_cam = points_cam[pick], normals_cam[pick]
@@ -224,7 +231,12 @@ class Tracker:
                 px = seg.pixels[pick]
                 normals_cam = self.kernels.pixel_normals(zimg, self.camera, px[:, 0], px[:, 1])
         P = points_cam @ M[:3, :3].T + M[:3, 3]
-        return FrameData(P, normals_cam @ M[:3, :3].T, zimg, P.mean(axis=0), seg)
+        labels = None
+        if self.settings.parts and seg.pixels is not None:
+            from .part_pairs import sample_labels
+
+            labels = sample_labels(self, zimg, seg.pixels if pick is None else seg.pixels[pick])
+        return FrameData(P, normals_cam @ M[:3, :3].T, zimg, P.mean(axis=0), seg, labels=labels)
 
     def visible(self, V, N, data: FrameData):
         """Visibility of posed subset vertices V (n, 3) with normals N against the frame's depth:

@@ -28,6 +28,7 @@ import tempfile
 import numpy as np
 
 from ..fit.segment import NORMAL_JUMP
+from .part_pairs import part_tables
 
 
 def _cache_dir() -> str:
@@ -350,6 +351,62 @@ def nearest_pairs(A, P, bound):
 
 
 @_compiled
+def nearest_pairs_parts(A, P, bound, okA, labP):
+    """`nearest_pairs` among compatible pairs only: A's row i may pair with P's row j when
+    okA[i, labP[j]] (okA (a, L) bool, labP (p,) int64 in [0, L)): the nearest compatible
+    neighbours both ways within `bound`, inf and the other set's size where there is none."""
+    na, npn = A.shape[0], P.shape[0]
+    b2 = bound * bound
+    oa = np.argsort(A[:, 2])
+    op = np.argsort(P[:, 2])
+    # P copied in z order, coordinate by coordinate: the inner loop reads memory in sequence
+    px, py, pz = np.empty(npn), np.empty(npn), np.empty(npn)
+    lz = np.empty(npn, np.int64)
+    for j in range(npn):
+        q = op[j]
+        px[j], py[j], pz[j] = P[q, 0], P[q, 1], P[q, 2]
+        lz[j] = labP[q]
+    dPs = np.full(npn, b2)          # squared, in z order; -1: no A within bound
+    jPs = np.full(npn, -1)
+    dA = np.full(na, np.inf)
+    jA = np.full(na, npn)
+    lo = 0
+    for ii in range(na):
+        i = oa[ii]
+        ax, ay, az = A[i, 0], A[i, 1], A[i, 2]
+        while lo < npn and pz[lo] <= az - bound:
+            lo += 1
+        hi = lo
+        while hi < npn and pz[hi] < az + bound:
+            hi += 1
+        best = b2
+        bj = -1
+        for jj in range(lo, hi):
+            if not okA[i, lz[jj]]:
+                continue
+            dx = px[jj] - ax
+            dy = py[jj] - ay
+            dz = pz[jj] - az
+            d2 = dx * dx + dy * dy + dz * dz
+            if d2 < best:
+                best = d2
+                bj = jj
+            if d2 < dPs[jj]:
+                dPs[jj] = d2
+                jPs[jj] = i
+        if bj >= 0:
+            dA[i] = np.sqrt(best)
+            jA[i] = op[bj]
+    dP = np.full(npn, np.inf)
+    jP = np.full(npn, na)
+    for jj in range(npn):
+        if jPs[jj] >= 0:
+            dP[op[jj]] = np.sqrt(dPs[jj])
+            jP[op[jj]] = jPs[jj]
+    return dA, jA, dP, jP
+
+
+@_compiled
 def visibility(V, N, T, fx, fy, cx, cy, zimg, centre, behind):
     """seen, facing (n,) bool and gap (n,) m of posed vertices V (n, 3) with normals N against
     a depth image zimg (H, W) m, as `Kernels.visibility`: T (4, 4) camera from model, (fx, fy, cx,
@@ -381,30 +438,42 @@ def visibility(V, N, T, fx, fy, cx, cy, zimg, centre, behind):
 
 
 @_compiled
-def icp_terms(V, N, seen, fac, points, pnormals, gate, c, bound, J, cols, ncol, point_w):
+def icp_terms(V, N, seen, fac, points, pnormals, gate, c, bound, J, cols, ncol, point_w, vok, plab, use_parts):
     """One ICP iteration's Gauss-Newton terms, as `NumpyKernels.icp_terms` with
     `NumpyKernels.normal_equations`: correspondences both ways within `bound` (`nearest_pairs`:
     each seen vertex's nearest data point, each data point's nearest facing vertex fac (k,)),
     those nearer than `gate` whose normals agree (model and data normal dot > 0.2, or no data
     normal), Geman-McClure weights (c^2 / (c^2 + d^2))^2 divided by their count, point-to-plane
     (model normal) plus point_w point-to-point. Returns H (n, n), g (n,), the count, and for
-    `Kernels.fit_stats` d1, j1 (per seen vertex, in index order), d2, j2 (per data point, j2 into fac)."""
+    `Kernels.fit_stats` d1, j1 (per seen vertex, in index order), d2, j2 (per data point, j2 into fac).
+    use_parts: the Gauss-Newton pairs are the nearest compatible ones instead (`nearest_pairs_parts`,
+    vertex v may pair with a data point of label l when vok[v, l]; plab (p,) the points' labels),
+    while the returned pairs stay the unrestricted ones (the fit statistics do not change)."""
     Nv = V.shape[0]
     A = np.empty((fac.shape[0], 3))
     for a in range(fac.shape[0]):
         A[a] = V[fac[a]]
     dA, jA, d2, j2 = nearest_pairs(A, points, bound)
+    gA, gjA, g2, gj2 = dA, jA, d2, j2
+    if use_parts:
+        okA = np.empty((fac.shape[0], vok.shape[1]), np.bool_)
+        for a in range(fac.shape[0]):
+            okA[a] = vok[fac[a]]
+        gA, gjA, g2, gj2 = nearest_pairs_parts(A, points, bound, okA, plab)
     nvis = 0
     for a in range(fac.shape[0]):
         if seen[fac[a]]:
             nvis += 1
     d1 = np.empty(nvis)
     j1 = np.empty(nvis, np.int64)
+    e1 = np.empty(nvis)
+    k1 = np.empty(nvis, np.int64)
     vis = np.empty(nvis, np.int64)
     t = 0
     for a in range(fac.shape[0]):
         if seen[fac[a]]:
             d1[t], j1[t], vis[t] = dA[a], jA[a], fac[a]
+            e1[t], k1[t] = gA[a], gjA[a]
             t += 1
     M = np.zeros((Nv, 3, 3))
     r = np.zeros((Nv, 3))
@@ -414,11 +483,11 @@ def icp_terms(V, N, seen, fac, points, pnormals, gate, c, bound, J, cols, ncol, 
     npts = points.shape[0]
     for e in range(nvis + npts):
         if e < nvis:
-            dist, v, p = d1[e], vis[e], j1[e]
+            dist, v, p = e1[e], vis[e], k1[e]
         else:
             p = e - nvis
-            dist = d2[p]
-            v = fac[j2[p]] if dist < gate else -1
+            dist = g2[p]
+            v = fac[gj2[p]] if dist < gate else -1
         if not dist < gate:
             continue
         pn0, pn1, pn2 = pnormals[p, 0], pnormals[p, 1], pnormals[p, 2]
@@ -700,6 +769,10 @@ def free_space_targets(V, facing, gap, T, fx, fy, cx, cy, depth, near, near_dist
     return rows[:k], out[:k]
 
 
+# the arguments of `icp_terms` without parts (use_parts False)
+_NO_PARTS = (np.ones((1, 1), np.bool_), np.zeros(0, np.int64))
+
+
 def warm_up() -> float:
     """Compile (or load from numba's cache) every kernel with the argument types the tracker
     passes, on tiny inputs, so that no compilation lands inside a timed or interactive run;
@@ -745,7 +818,10 @@ def _compile_all() -> None:
                            np.zeros(n), np.ones(n))
     nearest_pairs(X, X.copy(), 0.1)
     seen, facing, gap = visibility(V, N, np.eye(4), 1.0, 1.0, 1.0, 1.0, np.ones((3, 3)), np.zeros(3), 0.06)
-    icp_terms(V, N, seen, np.flatnonzero(facing), X.copy(), N.copy(), 0.1, 0.05, 0.15, J, cols, ncol, 0.2)
+    icp_terms(V, N, seen, np.flatnonzero(facing), X.copy(), N.copy(), 0.1, 0.05, 0.15, J, cols, ncol, 0.2,
+              *_NO_PARTS, False)
+    icp_terms(V, N, seen, np.flatnonzero(facing), X.copy(), N.copy(), 0.1, 0.05, 0.15, J, cols, ncol, 0.2,
+              np.ones((n, 2), np.bool_), np.zeros(n, i8), True)
     d = np.ones(n)
     fit_stats(V, N, np.arange(n, dtype=i8), np.arange(n, dtype=i8), d, np.arange(n, dtype=i8), d.copy(),
               np.arange(n, dtype=i8), d.copy(), X.copy(), 0.15, 0.06, np.ones((2, n), np.bool_))
@@ -816,7 +892,11 @@ class NumbaKernels:
         return dA[inner], jA[inner], d2, j2
 
     def icp_terms(self, k, f, V, N, seen, vis, fac, data, gate, c, bound, J, point_weight):
-        return icp_terms(V, N, seen, fac, data.points, data.normals, gate, c, bound, J, k.cols, k.ncol, point_weight)
+        vok, plab = part_tables(k, data)
+        if vok is None:
+            vok, plab = _NO_PARTS
+        return icp_terms(V, N, seen, fac, data.points, data.normals, gate, c, bound, J, k.cols, k.ncol, point_weight,
+                         vok, plab, plab.shape[0] == data.points.shape[0])
 
     def fit_stats(self, V, N, vis, fac, d1, j1, d2, j2, gap, points, cap, lost_m, limbs):
         return fit_stats(V, N, vis, fac, d1, j1, d2, j2, gap, points, cap, lost_m, limbs)

@@ -19,6 +19,7 @@ from scipy.spatial import cKDTree
 
 from ..fit.segment import pixel_normals
 from .features import geodesic_extrema
+from .part_pairs import nearest_compatible, part_tables
 
 
 def free_space_targets(V, facing, gap, T, fx, fy, cx, cy, depth, near, near_dist, origin, min_px, ahead, max_push):
@@ -222,10 +223,18 @@ class NumpyKernels:
     def icp_terms(self, k, fk, V, N, seen, vis, fac, data, gate: float, c: float, bound: float, J,
                   point_weight: float):
         d1, j1, d2, j2 = self.pairs(V, seen, fac, data, bound)
-        ok1, ok2 = d1 < gate, d2 < gate
-        vertex = np.concatenate([vis[ok1], fac[j2[ok2]]])
-        source = np.concatenate([j1[ok1], np.flatnonzero(ok2)])         # data point of each pair
-        dist = np.concatenate([d1[ok1], d2[ok2]])
+        e1, k1, e2, k2 = d1, j1, d2, j2
+        vok, plab = part_tables(k, data)
+        if vok is not None:
+            # the Gauss-Newton pairs: the nearest compatible ones (core.track.part_pairs); the
+            # statistics keep the unrestricted ones
+            a1, b1, e2, k2 = nearest_compatible(V[fac], vok[fac], data.points, plab, bound)
+            inner = seen[fac]              # the seen vertices are facing ones, in index order
+            e1, k1 = a1[inner], b1[inner]
+        ok1, ok2 = e1 < gate, e2 < gate
+        vertex = np.concatenate([vis[ok1], fac[k2[ok2]]])
+        source = np.concatenate([k1[ok1], np.flatnonzero(ok2)])         # data point of each pair
+        dist = np.concatenate([e1[ok1], e2[ok2]])
         nm = N[vertex]
         dn = data.normals[source]
         agree = (np.einsum("ij,ij->i", nm, dn) > 0.2) | ~np.any(dn, axis=1)

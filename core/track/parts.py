@@ -345,23 +345,31 @@ class PartLabels:
     probs: np.ndarray
 
 
-def predict_parts(forest: Forest, depth: np.ndarray, mask: np.ndarray, camera, backend: str = "auto") -> PartLabels:
-    """Label the person pixels (mask & depth > 0) of a depth image (H, W) m seen by `camera`
-    (a `core.io.camera.Camera`). backend: "numba", "numpy" or "auto" (numba when available);
-    both give the same labels up to float rounding at thresholds."""
+def predict_pixels(forest: Forest, dp: np.ndarray, rows: np.ndarray, cols: np.ndarray, camera,
+                   backend: str = "auto") -> np.ndarray:
+    """Part probabilities (n, P) float32 of the pixels (rows, cols) (n,) of a person depth dp (H, W)
+    (`person_depth`) seen by `camera`: only these pixels descend the trees (the tracker labels
+    its sample of the person, not every pixel). backend as `predict_parts`."""
     from . import parts_numba
 
-    dp = person_depth(depth, mask, forest.background)
-    rows, cols = np.nonzero(dp < forest.background)
-    rows, cols = rows.astype(np.int64), cols.astype(np.int64)
     if backend not in ("auto", "numba", "numpy"):
         raise ValueError(f"backend must be 'auto', 'numba' or 'numpy', got {backend!r}")
     if backend == "numba" and not parts_numba.AVAILABLE:
         raise ValueError("numba is not available for the part forest")
+    rows, cols = np.asarray(rows, dtype=np.int64), np.asarray(cols, dtype=np.int64)
     if backend == "numpy" or not parts_numba.AVAILABLE:
-        probs = _predict_numpy(forest, dp, rows, cols, camera.fx, camera.fy)
-    else:
-        probs = parts_numba.predict(forest, dp, rows, cols, camera.fx, camera.fy)
+        return _predict_numpy(forest, dp, rows, cols, camera.fx, camera.fy)
+    return parts_numba.predict(forest, dp, rows, cols, camera.fx, camera.fy)
+
+
+def predict_parts(forest: Forest, depth: np.ndarray, mask: np.ndarray, camera, backend: str = "auto") -> PartLabels:
+    """Label the person pixels (mask & depth > 0) of a depth image (H, W) m seen by `camera`
+    (a `core.io.camera.Camera`). backend: "numba", "numpy" or "auto" (numba when available);
+    both give the same labels up to float rounding at thresholds."""
+    dp = person_depth(depth, mask, forest.background)
+    rows, cols = np.nonzero(dp < forest.background)
+    rows, cols = rows.astype(np.int64), cols.astype(np.int64)
+    probs = predict_pixels(forest, dp, rows, cols, camera, backend)
     labels = np.full(dp.shape, -1, dtype=np.int16)
     if len(rows):
         labels[rows, cols] = np.argmax(probs, axis=1)

@@ -90,6 +90,11 @@ class TrackerSettings:
     by default: on the held-out training renders it made the error worse (docs/experiments.md,
     "Held-out tracking (session 14)").
 
+    Body parts (`core.track.part_pairs`). parts: label the frame's sampled points with the part
+    forest (`core.track.parts`) and pair each fitted vertex, in the Gauss-Newton terms, only with
+    points of its own part or a neighbouring one; parts_min_prob: points whose most probable part
+    is less likely than this pair with any vertex.
+
     database_only: no local tracking, every frame from the database alone (the benchmark's
     second baseline). backend: the kernels, "numba" (compiled), "numpy" (the reference, the same
     results to rounding) or "auto" (numba when it can be imported)."""
@@ -138,6 +143,8 @@ class TrackerSettings:
     free_space_px: float = 2.0
     free_space_ahead: float = 0.05
     follow_join_depth: bool = False
+    parts: bool = False
+    parts_min_prob: float = 0.0
 
     def __post_init__(self):
         if self.backend not in BACKENDS:

@@ -1,0 +1,106 @@
+"""Body parts in the tracker's correspondences: which data labels a model vertex may pair with.
+
+With `TrackerSettings.parts` the frame's sampled points carry the part forest's labels
+(`FrameData.labels`, `core.track.parts`), and each fitted vertex the part of its dominant bone
+(`core.track.parts.vertex_parts`). A vertex then pairs, in the Gauss-Newton terms of
+`Kernels.icp_terms`, only with the nearest data point whose label is its own part or a part
+next to it on the body (`part_neighbours`: the parts sharing a triangle of the model's mesh), or
+a point the forest is unsure of. The fit statistics keep the unrestricted pairs, so the checks
+and hypothesis scores are those of the tracker without parts.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .parts import N_PARTS, model_triangle_parts, vertex_parts
+
+UNKNOWN = N_PARTS            # the label column of a point without a confident label
+
+
+def part_neighbours(model) -> np.ndarray:
+    """(P, P) bool: parts p and q are the same or share a triangle of the model's mesh."""
+    vp = vertex_parts(model.weights, model.bone_names, model.mean[:, 0])
+    tri = vp[np.asarray(model.triangles, dtype=np.int64)]
+    out = np.eye(N_PARTS, dtype=bool)
+    for a in range(tri.shape[1]):
+        for b in range(tri.shape[1]):
+            out[tri[:, a], tri[:, b]] = True
+    return out
+
+
+def vertex_compat(model, index: np.ndarray, neighbours: np.ndarray | None = None) -> np.ndarray:
+    """(N, P + 1) bool, C-contiguous: per model vertex of `index` (N,), the data labels it may
+    pair with (its own part, the parts next to it, and `UNKNOWN`)."""
+    nb = part_neighbours(model) if neighbours is None else neighbours
+    vp = vertex_parts(model.weights, model.bone_names, model.mean[:, 0])[np.asarray(index, dtype=np.int64)]
+    out = np.ones((len(vp), N_PARTS + 1), dtype=bool)
+    out[:, :N_PARTS] = nb[vp]
+    return np.ascontiguousarray(out)
+
+
+def point_labels(probs: np.ndarray, min_prob: float) -> np.ndarray:
+    """Labels (n,) int64 of points with part probabilities (n, P): the most probable part, or
+    `UNKNOWN` where its probability is below min_prob."""
+    if len(probs) == 0:
+        return np.zeros(0, dtype=np.int64)
+    lab = np.argmax(probs, axis=1).astype(np.int64)
+    return np.where(probs[np.arange(len(lab)), lab] >= min_prob, lab, UNKNOWN)
+
+
+def part_tables(kernel, data):
+    """(vertex compat (N, P + 1) bool, point labels (p,) int64) when both the kernel (its
+    `part_ok`) and the frame (its `labels`) have parts, else (None, None)."""
+    ok = getattr(kernel, "part_ok", None)
+    lab = getattr(data, "labels", None)
+    if ok is None or lab is None or len(lab) != len(data.points):
+        return None, None
+    return ok, lab
+
+
+def nearest_compatible(V: np.ndarray, vok: np.ndarray, P: np.ndarray, labP: np.ndarray, bound: float):
+    """Nearest neighbours both ways between vertices V (a, 3) and points P (p, 3) with labels labP
+    (p,) among compatible pairs only (vok (a, L) bool: vertex i may pair with point j when
+    vok[i, labP[j]]), within `bound` m: (d1 (a,), j1 (a,)) each vertex's nearest point, (d2 (p,),
+    j2 (p,)) each point's nearest vertex; inf and the other set's size where there is none (as
+    cKDTree.query with distance_upper_bound). One k-d tree per label present."""
+    from scipy.spatial import cKDTree
+
+    d1, j1 = np.full(len(V), np.inf), np.full(len(V), len(P), dtype=np.int64)
+    d2, j2 = np.full(len(P), np.inf), np.full(len(P), len(V), dtype=np.int64)
+    for lab in np.unique(labP):
+        pts = np.flatnonzero(labP == lab)
+        verts = np.flatnonzero(vok[:, lab])
+        if not len(verts):
+            continue
+        dd, jj = cKDTree(P[pts]).query(V[verts], distance_upper_bound=bound)
+        better = dd < d1[verts]
+        d1[verts[better]] = dd[better]
+        j1[verts[better]] = pts[jj[better]]
+        dd, jj = cKDTree(V[verts]).query(P[pts], distance_upper_bound=bound)
+        hit = np.isfinite(dd)
+        d2[pts[hit]] = dd[hit]
+        j2[pts[hit]] = verts[jj[hit]]
+    return d1, j1, d2, j2
+
+
+def attach(tracker) -> None:
+    """Give the tracker's fitted and screening kernels their vertices' compatible labels
+    (`part_ok`) and the tracker the forest (`part_forest`)."""
+    from .parts import load_forest
+
+    nb = part_neighbours(tracker.model)
+    for k in {id(tracker.kernel): tracker.kernel, id(tracker.coarse_kernel): tracker.coarse_kernel}.values():
+        k.part_ok = vertex_compat(tracker.model, k.index, nb)
+    tracker.part_forest = load_forest()
+
+
+def sample_labels(tracker, zimg: np.ndarray, pixels: np.ndarray) -> np.ndarray:
+    """Labels (n,) int64 of the sampled person pixels (n, 2) (u, v) of a frame whose person depth
+    is zimg (H, W) m (0 off the person): the forest's most probable part, or `UNKNOWN`."""
+    from .parts import person_depth, predict_pixels
+
+    forest = tracker.part_forest
+    dp = person_depth(zimg, zimg > 0, forest.background)
+    backend = "numpy" if tracker.settings.backend == "numpy" else "auto"
+    probs = predict_pixels(forest, dp, pixels[:, 1], pixels[:, 0], tracker.camera, backend)
+    return point_labels(probs, tracker.settings.parts_min_prob)
