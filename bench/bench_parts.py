@@ -148,6 +148,9 @@ def main(argv=None) -> int:
     ap.add_argument("--own", type=int, default=64, help="frames of the project's own renderer")
     ap.add_argument("--repeats", type=int, default=7, help="timing runs per frame (median)")
     ap.add_argument("--no-render", action="store_true", help="only use renders already in --cache")
+    ap.add_argument("--sample", type=int, default=800,
+                    help="pixels of the sampled timing rows (the tracker's n_points)")
+    ap.add_argument("--own-seed", type=int, default=1000, help="seed of the project renderer's frames")
     ap.add_argument("--clips", nargs="+", default=list(HELDOUT),
                     help="Blender-rendered clips (default: the held-out ones; tuning used the training clips "
                          "131_01 75_17 74_06 in a cache of their own)")
@@ -162,7 +165,7 @@ def main(argv=None) -> int:
     groups: dict[str, Score] = {}
     timing_frames = []
     for src in (heldout_frames(Path(args.cache), args.seeds, args.frames, args.step, not args.no_render, args.clips),
-                own_frames(args.own, seed=1000, clips=args.clips)):
+                own_frames(args.own, seed=args.own_seed, clips=args.clips)):
         for label, sensor, depth, mask, truth, joints, camera in src:
             key = ("blender " if label != "own" else "own ") + sensor
             pred = P.predict_parts(forest, depth, mask, camera)
@@ -194,23 +197,36 @@ def main(argv=None) -> int:
     from core.track import parts_numba
 
     backends = ["numpy"] + (["numba"] if parts_numba.AVAILABLE else [])
-    res = {b: [] for b in backends}
-    best = {b: [] for b in backends}
+    # "sample": only the tracker's sample of the person (TrackerSettings.n_points pixels, as
+    # core.track.part_pairs.sample_labels labels them), the person depth made as it does
+    runs = [(b, False) for b in backends] + [(b, True) for b in backends]
+    res = {r: [] for r in runs}
+    best = {r: [] for r in runs}
     npx = []
+    rng = np.random.default_rng(3)
     for depth, mask, camera in timing_frames:
         npx.append(int(mask.sum()))
-        for b in backends:
-            P.predict_parts(forest, depth, mask, camera, backend=b)         # compile / warm up
+        r, c = np.nonzero(mask)
+        pick = rng.choice(len(r), min(args.sample, len(r)), replace=False)
+        for b, sample in runs:
+            def once():
+                if sample:
+                    P.predict_pixels(forest, P.person_depth(depth, mask), r[pick], c[pick], camera, backend=b)
+                else:
+                    P.predict_parts(forest, depth, mask, camera, backend=b)
+            once()                                                          # compile / warm up
             ts = []
             for _ in range(args.repeats):
                 t0 = time.perf_counter()
-                P.predict_parts(forest, depth, mask, camera, backend=b)
+                once()
                 ts.append(time.perf_counter() - t0)
-            res[b].append(1000 * float(np.median(ts)))
-            best[b].append(1000 * float(np.min(ts)))
-    base = float(np.median(res["numpy"])) if res["numpy"] else float("nan")
-    rows = [[b, f1(float(np.median(res[b])), 2), f1(float(np.median(best[b])), 2),
-             f1(1000 / float(np.median(res[b])), 0), f1(base / float(np.median(res[b])), 2)] for b in backends]
+            res[(b, sample)].append(1000 * float(np.median(ts)))
+            best[(b, sample)].append(1000 * float(np.min(ts)))
+    base = float(np.median(res[("numpy", False)])) if res[("numpy", False)] else float("nan")
+    rows = [[b + (f", {args.sample} sampled pixels" if sample else ", every person pixel"),
+             f1(float(np.median(res[(b, sample)])), 2), f1(float(np.median(best[(b, sample)])), 2),
+             f1(1000 / float(np.median(res[(b, sample)])), 0), f1(base / float(np.median(res[(b, sample)])), 2)]
+            for b, sample in runs]
     print(table(["backend", "ms per frame (median)", "ms (fastest run)", "frames/s", "speed-up vs numpy"], rows))
     print(f"\nperson pixels per timed frame: median {int(np.median(npx)) if npx else 0}; "
           f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores: the machine is shared, so times are "

@@ -290,7 +290,7 @@ def cmd_train_parts(args) -> int:
     from ..track.parts_train import TINY, TrainConfig, train_parts_command
 
     config = TrainConfig(**TINY) if args.tiny else TrainConfig()
-    changes = {k: getattr(args, k) for k in ("frames", "trees", "depth", "seed") if getattr(args, k) is not None}
+    changes = {k: getattr(args, k) for k in ("frames", "trees", "depth", "seed", "pixels") if getattr(args, k) is not None}
     config = replace(config, **changes)
     cmu = None
     if not args.tiny:                       # the tiny forest uses the project's own motions only
@@ -306,7 +306,8 @@ def cmd_train_parts(args) -> int:
         model = load_model(args.model)
     bar, progress = _progress_bar("train-parts")
     try:
-        summary = train_parts_command(args.out, config, model=model, cmu_dir=cmu, progress=progress)
+        summary = train_parts_command(args.out, config, model=model, cmu_dir=cmu, progress=progress,
+                                      cache=args.cache)
     finally:
         bar.close()
     print(json.dumps(summary, indent=2))
@@ -509,6 +510,9 @@ def build_parser() -> argparse.ArgumentParser:
     tp.add_argument("--trees", type=int, help="trees (default 3)")
     tp.add_argument("--depth", type=int, help="tree depth in levels (default 20)")
     tp.add_argument("--seed", type=int, help="seed of everything (default 0)")
+    tp.add_argument("--pixels", type=int, help="person pixels sampled per frame")
+    tp.add_argument("--cache", metavar="DIR", help="keep the rendered frames in this folder and reuse them on the "
+                                                   "next run with the same scene settings")
     tp.add_argument("--tiny", action="store_true", help="a tiny forest in seconds (for tests)")
     tp.add_argument("--model", metavar="M", help="body model file (default: the shipped model)")
     tp.set_defaults(func=cmd_train_parts)

@@ -52,6 +52,7 @@ class TrainConfig:
     max_features: int = 40
     min_leaf: int = 5
     balanced: bool = True
+    pixel_balance: float = 0.0
     bodies: int = 60
     fps: float = 10.0
     shape_scale: float = 1.2
@@ -168,39 +169,100 @@ def offset_pool(n: int, max_offset: float, rng: np.random.Generator) -> np.ndarr
     return out.astype(np.float32)
 
 
-def make_training_set(model, config: TrainConfig, cmu_dir=None, progress=None):
-    """(X (N, K) float32 features, y (N,) int16 parts, offset pool (K, 4), info) from
-    `config.frames` rendered frames."""
-    from ..io.camera import Camera
+def _frame_key(config: TrainConfig, cmu_dir) -> str:
+    """Name of the cache folder of the rendered frames: a hash of every setting they depend on."""
+    import hashlib
 
-    rng = np.random.default_rng([config.seed, 21])
+    keys = ("seed", "bodies", "fps", "shape_scale", "width", "height", "clips")
+    doc = {k: getattr(config, k) for k in keys}
+    doc.update(cmu=cmu_dir is not None, version=2)
+    return hashlib.sha1(json.dumps(doc, sort_keys=True, default=list).encode()).hexdigest()[:12]
+
+
+def rendered_frames(model, config: TrainConfig, cmu_dir=None, cache=None, progress=None):
+    """Yield (frame index, noisy depth (H, W) float32 m, labels (H, W) int16, -1 off the person)
+    of the training frames. Frame i draws everything from its own generator ([seed, 21, i]), so a
+    frame is the same whatever the frame count; with `cache` (a folder) each frame is kept there
+    as a compressed .npz and read back on the next run of the same settings."""
+    from ..io.camera import Camera
+    from ..io.files import atomic_path
+
     camera = Camera.preset("kinect1", config.width, config.height)
-    tri_parts = model_triangle_parts(model)
-    pool = offset_pool(config.n_features, config.max_offset, rng)
-    poses, sources = pose_pool(model, config.fps, cmu_dir, config.clips)
-    sd = np.sqrt(model.variances) * config.shape_scale
-    shapes = np.clip(rng.standard_normal((config.bodies, len(sd))), -2.5, 2.5) * sd
-    rests = [model.rest_vertices(s) for s in shapes]
-    X, y, n_person = [], [], []
-    t0 = time.perf_counter()
+    folder = Path(cache) / _frame_key(config, cmu_dir) if cache is not None else None
+    state = {}
+
+    def setup():                                 # the model's bodies and poses, only when a frame is rendered
+        if not state:
+            sd = np.sqrt(model.variances) * config.shape_scale
+            shapes = np.clip(np.random.default_rng([config.seed, 22]).standard_normal((config.bodies, len(sd))),
+                             -2.5, 2.5) * sd
+            state["rests"] = [model.rest_vertices(s) for s in shapes]
+            state["poses"], state["sources"] = pose_pool(model, config.fps, cmu_dir, config.clips)
+            state["tri_parts"] = model_triangle_parts(model)
+        return state
+
     for i in range(config.frames):
-        sensor = SENSORS[i % len(SENSORS)]
-        depth, mask, labels, _info = render_frame(model, rests[rng.integers(len(rests))],
-                                                  poses[rng.integers(len(poses))], camera, rng, tri_parts, sensor)
-        rows, cols = np.nonzero(mask)
-        n_person.append(len(rows))
-        if len(rows) == 0:
-            continue
-        pick = rng.choice(len(rows), size=min(config.pixels, len(rows)), replace=False)
-        rows, cols = rows[pick], cols[pick]
-        X.append(features(person_depth(depth, mask), rows, cols, pool, camera.fx, camera.fy))
-        y.append(labels[rows, cols])
+        path = folder / f"frame{i:05d}.npz" if folder is not None else None
+        if path is not None and path.is_file():
+            with np.load(path, allow_pickle=False) as z:
+                depth, labels = z["depth"], z["labels"].astype(np.int16)
+        else:
+            st = setup()
+            rng = np.random.default_rng([config.seed, 21, i])
+            sensor = SENSORS[i % len(SENSORS)]
+            rest = st["rests"][rng.integers(len(st["rests"]))]
+            pose = st["poses"][rng.integers(len(st["poses"]))]
+            depth, _mask, labels, _info = render_frame(model, rest, pose, camera, rng, st["tri_parts"], sensor)
+            depth = depth.astype(np.float32)
+            if path is not None:
+                path.parent.mkdir(parents=True, exist_ok=True)
+                with atomic_path(path, suffix=".npz") as tmp:
+                    with open(tmp, "wb") as f:
+                        np.savez_compressed(f, depth=depth, labels=labels.astype(np.int8))
         if progress is not None:
             progress((i + 1) / config.frames, f"frame {i + 1}/{config.frames}")
+        yield i, depth, labels
+
+
+def sample_pixels(labels: np.ndarray, n: int, balance: float, rng: np.random.Generator):
+    """Rows, cols of up to n person pixels (labels >= 0) drawn without replacement, each with
+    weight (its part's pixel count in the frame)^-balance: 0 is uniform (Shotton et al.), 1 gives
+    every visible part the same share, so small parts (hands) are seen in more poses."""
+    rows, cols = np.nonzero(labels >= 0)
+    if len(rows) <= n:
+        return rows, cols
+    lab = labels[rows, cols]
+    w = np.bincount(lab, minlength=N_PARTS)[lab].astype(np.float64) ** -balance
+    pick = rng.choice(len(rows), size=n, replace=False, p=w / w.sum())
+    return rows[pick], cols[pick]
+
+
+def make_training_set(model, config: TrainConfig, cmu_dir=None, progress=None, cache=None):
+    """(X (N, K) float32 features, y (N,) int16 parts, offset pool (K, 4), info) from
+    `config.frames` rendered frames (`rendered_frames`; `cache` a folder to keep them in)."""
+    from ..io.camera import Camera
+
+    camera = Camera.preset("kinect1", config.width, config.height)
+    pool = offset_pool(config.n_features, config.max_offset, np.random.default_rng([config.seed, 23]))
+    X = np.empty((config.frames * config.pixels, len(pool)), dtype=np.float32)
+    y = np.empty(config.frames * config.pixels, dtype=np.int16)
+    n, n_person = 0, []
+    t0 = time.perf_counter()
+    for i, depth, labels in rendered_frames(model, config, cmu_dir, cache, progress):
+        mask = labels >= 0
+        n_person.append(int(mask.sum()))
+        rows, cols = sample_pixels(labels, config.pixels, config.pixel_balance,
+                                   np.random.default_rng([config.seed, 24, i]))
+        if len(rows) == 0:
+            continue
+        X[n:n + len(rows)] = features(person_depth(depth, mask), rows, cols, pool, camera.fx, camera.fy)
+        y[n:n + len(rows)] = labels[rows, cols]
+        n += len(rows)
+    poses, sources = pose_pool(model, config.fps, cmu_dir, config.clips)
     info = {"poses": len(poses), "pose_sources": sources, "frames": config.frames,
             "person_pixels_median": int(np.median(n_person)) if n_person else 0,
             "render_seconds": round(time.perf_counter() - t0, 1)}
-    return np.concatenate(X), np.concatenate(y).astype(np.int16), pool, info
+    return X[:n], y[:n], pool, info
 
 
 def _sklearn():
@@ -253,7 +315,8 @@ def train_forest(X: np.ndarray, y: np.ndarray, pool: np.ndarray, config: TrainCo
                   provenance=provenance or {})
 
 
-def train_parts_command(out, config: TrainConfig | None = None, model=None, cmu_dir=None, progress=None) -> dict:
+def train_parts_command(out, config: TrainConfig | None = None, model=None, cmu_dir=None, progress=None,
+                        cache=None) -> dict:
     """`python -m core train-parts`: render the training set, grow the forest, write it to `out`
     (atomically). Returns a JSON-able summary."""
     from ..body.model import load_model
@@ -264,7 +327,7 @@ def train_parts_command(out, config: TrainConfig | None = None, model=None, cmu_
         raise InputError(None, f"frames, trees, pixels must be >= 1 and depth >= 2, got {config}")
     model = model or load_model()
     t0 = time.perf_counter()
-    X, y, pool, info = make_training_set(model, config, cmu_dir, progress)
+    X, y, pool, info = make_training_set(model, config, cmu_dir, progress, cache)
     t1 = time.perf_counter()
     _log(f"train-parts: {len(y)} pixels from {config.frames} frames in {t1 - t0:.1f} s; growing {config.trees} trees")
     provenance = {"source": "core.track.parts_train", "config": {k: (list(v) if isinstance(v, tuple) else v)
