@@ -17,10 +17,14 @@ from core.track import parts_numba
 from core.track.parts_train import TINY, TrainConfig, pose_pool, render_frame, train_parts_command
 
 # Measured with the shipped forest on these FRAMES frames of the project's renderer: per-pixel
-# accuracy 0.674 (frames 0.72, 0.67, 0.54, 0.67; always the commonest part, thigh_left at 11.9 % of
+# accuracy 0.695 (frames 0.72, 0.80, 0.50, 0.68; always the commonest part, thigh_left at 11.9 % of
 # the training pixels, would give about 0.12).
 # The held-out numbers are bench/bench_parts.py's (docs/parts.md).
-PIXEL_ACCURACY = 0.60
+PIXEL_ACCURACY = 0.62
+# The side-on jumping jacks of the tracker test, measured: mean joint error 78.8 mm without parts,
+# 26.7 mm with them (ratio 0.34); the worst frame with parts 44.3 mm (without: 246 mm).
+PARTS_RATIO = 0.6
+PARTS_MAX_MM = 80.0
 FRAMES = 4
 
 
@@ -238,3 +242,41 @@ def test_part_compatible_pairs_are_the_nearest_compatible_ones_on_both_backends(
         assert np.abs(a[0] - b[0]).max() < 1e-9 * np.abs(a[0]).max() and np.abs(a[1] - b[1]).max() < 1e-12
         for x, y in zip(a[3:], b[3:]):
             assert np.array_equal(np.isinf(x), np.isinf(y)) and np.allclose(x[np.isfinite(x)], y[np.isfinite(y)])
+
+
+def test_tracker_with_parts_beats_the_tracker_without_on_side_on_jumping_jacks(model):
+    """The project's renderer: a held-out body doing the project's jumping jacks turned 34 deg
+    from the camera (the far arm half hidden), 20 frames at 15 fps, 320x240 Kinect v1 noise,
+    tracked with the shipped pose database from a searched first frame. With parts the mean
+    joint error is far below the tracker's without them."""
+    from core.body import motions
+    from core.body.makehuman import BodySampler
+    from core.body.poses import yaw_index
+    from core.fit.segment import segment_person
+    from core.io.depth import normals_from_depth
+    from core.synth.pair import synthesize
+    from core.track.posedb import load_posedb
+    from core.track.tracker import Tracker
+
+    cam = Camera.preset("kinect1").resized(320, 240)
+    _, verts = BodySampler().heldout(3)
+    rest = verts[: model.n_vertices]
+    shape = model.project(rest)
+    poses = motions.jumping_jacks(model, fps=15.0)[:20].copy()
+    poses[:, yaw_index(model)] += 0.6
+    frames = []
+    for i, pose in enumerate(poses):
+        view = synthesize(model, rest, pose, None, cam, 3.0, 1.0, "kinect1", np.random.default_rng(i))["views"]["front"]
+        points, valid = cam.unproject(view["depth"]), view["depth"] > 0
+        frames.append((view, segment_person(points, valid, cam, normals=normals_from_depth(points, valid))))
+    db = load_posedb(model=model)
+    errors = {}
+    for parts in (False, True):
+        tracker = Tracker(model, shape, cam, db, parts=parts, cam_from_model=frames[0][0]["camera_from_model"])
+        errors[parts] = [1000 * np.linalg.norm(tracker.step(i, i / 15, seg).joints - view["joints"], axis=1).mean()
+                         for i, (view, seg) in enumerate(frames)]
+    mean = {k: float(np.mean(v)) for k, v in errors.items()}
+    print("mean joint error (mm) without / with parts:", round(mean[False], 1), round(mean[True], 1),
+          "worst frame with parts:", round(max(errors[True]), 1))
+    assert mean[True] < PARTS_RATIO * mean[False]
+    assert max(errors[True]) < PARTS_MAX_MM

@@ -506,7 +506,7 @@ def build_parser() -> argparse.ArgumentParser:
                     metavar="FILE.npz", help="forest file to write (default: the shipped core/data/parts_forest.npz)")
     tp.add_argument("--cmu", metavar="DIR", help="folder with the training CMU clips 131_01, 75_17, 74_06 (.bvh) "
                                                  "(default ../shared/data/cmu beside the repository)")
-    tp.add_argument("--frames", type=int, help="rendered frames (default 2000)")
+    tp.add_argument("--frames", type=int, help="rendered frames (default 4000)")
     tp.add_argument("--trees", type=int, help="trees (default 3)")
     tp.add_argument("--depth", type=int, help="tree depth in levels (default 20)")
     tp.add_argument("--seed", type=int, help="seed of everything (default 0)")

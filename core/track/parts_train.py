@@ -40,10 +40,12 @@ class TrainConfig:
     scaled), `pixels` person pixels sampled per frame, `n_features` candidate offset pairs of at
     most `max_offset` m (half of them unary: v = 0), `trees` trees of at most `depth` levels,
     `max_features` candidates tried per split, leaves of at least `min_leaf` samples (`balanced`:
-    every part weighted by the inverse of its pixel count, as if all parts were as common), `bodies`
+    every part weighted by the inverse of its pixel count, as if all parts were as common;
+    `pixel_balance`: a frame's pixels drawn with weight (their part's count)^-pixel_balance, see
+    `sample_pixels`), `bodies`
     distinct bodies, poses at `fps` from the motions, `seed` for everything."""
 
-    frames: int = 2000
+    frames: int = 4000
     pixels: int = 250
     n_features: int = 400
     max_offset: float = 0.5
@@ -52,7 +54,7 @@ class TrainConfig:
     max_features: int = 40
     min_leaf: int = 5
     balanced: bool = True
-    pixel_balance: float = 0.0
+    pixel_balance: float = 1.0
     bodies: int = 60
     fps: float = 10.0
     shape_scale: float = 1.2
