@@ -228,7 +228,9 @@ class NumpyKernels:
         if vok is not None:
             # the Gauss-Newton pairs: the nearest compatible ones (core.track.part_pairs); the
             # statistics keep the unrestricted ones
-            a1, b1, e2, k2 = nearest_compatible(V[fac], vok[fac], data.points, plab, bound)
+            if getattr(data, "_label_trees", None) is None:
+                data._label_trees = {}              # the points' trees, for every iteration on this frame
+            a1, b1, e2, k2 = nearest_compatible(V[fac], vok[fac], data.points, plab, bound, data._label_trees)
             inner = seen[fac]              # the seen vertices are facing ones, in index order
             e1, k1 = a1[inner], b1[inner]
         ok1, ok2 = e1 < gate, e2 < gate

@@ -57,22 +57,28 @@ def part_tables(kernel, data):
     return ok, lab
 
 
-def nearest_compatible(V: np.ndarray, vok: np.ndarray, P: np.ndarray, labP: np.ndarray, bound: float):
+def nearest_compatible(V: np.ndarray, vok: np.ndarray, P: np.ndarray, labP: np.ndarray, bound: float,
+                       trees: dict | None = None):
     """Nearest neighbours both ways between vertices V (a, 3) and points P (p, 3) with labels labP
     (p,) among compatible pairs only (vok (a, L) bool: vertex i may pair with point j when
     vok[i, labP[j]]), within `bound` m: (d1 (a,), j1 (a,)) each vertex's nearest point, (d2 (p,),
     j2 (p,)) each point's nearest vertex; inf and the other set's size where there is none (as
-    cKDTree.query with distance_upper_bound). One k-d tree per label present."""
+    cKDTree.query with distance_upper_bound). One k-d tree per label present; `trees`, a dict
+    kept with the points, caches the points' trees (label -> (indices, tree)) across calls."""
     from scipy.spatial import cKDTree
 
     d1, j1 = np.full(len(V), np.inf), np.full(len(V), len(P), dtype=np.int64)
     d2, j2 = np.full(len(P), np.inf), np.full(len(P), len(V), dtype=np.int64)
-    for lab in np.unique(labP):
-        pts = np.flatnonzero(labP == lab)
+    trees = {} if trees is None else trees
+    if not trees:
+        for lab in np.unique(labP):
+            pts = np.flatnonzero(labP == lab)
+            trees[int(lab)] = (pts, cKDTree(P[pts]))
+    for lab, (pts, tree) in trees.items():
         verts = np.flatnonzero(vok[:, lab])
         if not len(verts):
             continue
-        dd, jj = cKDTree(P[pts]).query(V[verts], distance_upper_bound=bound)
+        dd, jj = tree.query(V[verts], distance_upper_bound=bound)
         better = dd < d1[verts]
         d1[verts[better]] = dd[better]
         j1[verts[better]] = pts[jj[better]]
