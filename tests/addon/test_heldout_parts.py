@@ -25,10 +25,10 @@ from core.io.camera import load_intrinsics  # noqa: E402
 from core.io.depth import read_depth  # noqa: E402
 from core.track import parts as P  # noqa: E402
 
-# Measured on these two frames with the shipped forest: per-pixel accuracy 0.367 (0.41, 0.33; a
+# Measured on these two frames with the shipped forest: per-pixel accuracy 0.412 (0.44, 0.39; a
 # person side-on, arms and legs crossing); always the commonest part (thigh_left, 11.9 % of the
 # training pixels) would give about 0.12.
-PIXEL_ACCURACY = 0.30
+PIXEL_ACCURACY = 0.34
 
 
 @pytest.fixture(scope="module")
