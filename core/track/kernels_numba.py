@@ -28,7 +28,6 @@ import tempfile
 import numpy as np
 
 from ..fit.segment import NORMAL_JUMP
-from .part_pairs import part_tables
 
 
 def _cache_dir() -> str:
@@ -892,11 +891,14 @@ class NumbaKernels:
         return dA[inner], jA[inner], d2, j2
 
     def icp_terms(self, k, f, V, N, seen, vis, fac, data, gate, c, bound, J, point_weight):
-        vok, plab = part_tables(k, data)
-        if vok is None:
+        # core.track.part_pairs.part_tables, inline: importing it would close an import circle
+        # (part_pairs -> parts -> parts_numba -> this module)
+        vok, plab = getattr(k, "part_ok", None), getattr(data, "labels", None)
+        use = vok is not None and plab is not None and len(plab) == len(data.points)
+        if not use:
             vok, plab = _NO_PARTS
         return icp_terms(V, N, seen, fac, data.points, data.normals, gate, c, bound, J, k.cols, k.ncol, point_weight,
-                         vok, plab, plab.shape[0] == data.points.shape[0])
+                         vok, plab, use)
 
     def fit_stats(self, V, N, vis, fac, d1, j1, d2, j2, gap, points, cap, lost_m, limbs):
         return fit_stats(V, N, vis, fac, d1, j1, d2, j2, gap, points, cap, lost_m, limbs)

@@ -93,7 +93,8 @@ class TrackerSettings:
     Body parts (`core.track.part_pairs`). parts: label the frame's sampled points with the part
     forest (`core.track.parts`) and pair each fitted vertex, in the Gauss-Newton terms, only with
     points of its own part or a neighbouring one; parts_min_prob: points whose most probable part
-    is less likely than this pair with any vertex.
+    is less likely than this pair with any vertex. Off by default: it helped on the training and
+    held-out clips but made the project's own bench worse at 320x240 (docs/parts.md).
 
     database_only: no local tracking, every frame from the database alone (the benchmark's
     second baseline). backend: the kernels, "numba" (compiled), "numpy" (the reference, the same
