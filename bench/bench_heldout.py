@@ -10,7 +10,7 @@ For every clip (``--clips``, default: the held-out clips of bench/heldout/README
    ``python -m core personalize`` runs); the tracker never sees the true shape.
 3. Each sequence is tracked with the shipped defaults, ``track_sequence(model, shape, seq,
    posedb=load_posedb())``, and in the same run by a baseline (``--baseline``): ``today``, the
-   tracker as it was before session 14 (``TODAY``: its additions switched off), or ``local``
+   tracker as it was before session 15 (``TODAY``: its additions switched off), or ``local``
    (``posedb=None``: frame-to-frame refinement from the previous pose, no pose database). The first frame's
    person pixel is given (the depth pixel nearest the projected true Spine1 joint), as in
    bench_track.py. Only the longest run of frames with 90 % of the true joints in view is
@@ -80,7 +80,8 @@ CLIP_LABEL = {"131_01": "walk", "09_01": "run", "75_17": "sit", "131_03": "hop",
 PROJECT_TURN = {"09_01": 90.0}
 # today's tracker before session 14 (the baseline beside the shipped one): the same pose database,
 # the tracker's session-14 additions off
-TODAY = {"reject_mixed": False, "follow_join_depth": False, "free_space": 0.0}
+# the tracker at the start of session 15 (c6be09b): the per-arm re-initialization switched off
+TODAY = {"arm_every": 0, "arm_first": False, "arm_backward": 0, "parts": False}
 WITHIN_MM = 100.0
 IN_VIEW = 0.9
 DEFAULT_CACHE = Path("/tmp/heldout-cache")
@@ -153,7 +154,9 @@ def variants(posedb, args) -> list[tuple[str, object, dict]]:
     """(label, pose database, settings changed) of each tracker run per sequence: the shipped
     tracker, then the baseline of `--baseline` (today: the tracker before session 14's changes,
     `TODAY`; local: `posedb=None`)."""
-    out = [("tracker", posedb, {})]
+    out = [("tracker", posedb, dict(getattr(args, "option", None) or []))]
+    if args.baseline == "shipped":
+        out.append(("shipped", posedb, {}))
     if args.baseline == "today":
         out.append(("today", posedb, TODAY))
     elif args.baseline == "local":
@@ -329,9 +332,11 @@ def _share(k: int, n: int) -> str:
 def report(rows: list[dict], args) -> None:
     print("## Held-out evaluation (Blender renders) and the project's renderer\n")
     B = args.baseline
-    what = {"today": "today = the tracker before session 14 (`TODAY`: no flying-pixel rejection, no "
-                     "depth-joined following, no free-space term), same database",
-            "local": "local = `posedb=None`", "none": "no baseline"}[B]
+    what = {"today": "today = the tracker before session 15 (`TODAY`: no per-arm re-initialization), "
+                     "same database and personalized shape",
+            "local": "local = `posedb=None`", "none": "no baseline",
+            "shipped": "shipped = the shipped defaults; tracker = with --option " + " ".join(
+                f"{k}={v}" for k, v in (args.option or []))}[B]
     print(f"Scores over the 21 body joints ({', '.join(BODY21)}); within = 100 mm. tracker = the "
           f"shipped defaults with the shipped pose database; {what}. Size {args.size}, at most "
           f"{args.frames} frames at 30 fps{'' if args.track_frames is None else f' (tracked: at most {args.track_frames})'}"
@@ -445,6 +450,22 @@ def report(rows: list[dict], args) -> None:
         print()
 
 
+def _option(text: str) -> tuple[str, object]:
+    """NAME=VALUE of --option: true/false, none, an int or a float, else the string."""
+    name, _, value = text.partition("=")
+    low = value.strip().lower()
+    if low in ("true", "false"):
+        return name, low == "true"
+    if low == "none":
+        return name, None
+    for kind in (int, float):
+        try:
+            return name, kind(value)
+        except ValueError:
+            pass
+    return name, value
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--clips", nargs="+", default=list(HELDOUT))
@@ -454,8 +475,11 @@ def main(argv=None) -> int:
                     "(a shorter loop over the same cache; --frames changes the renders)")
     ap.add_argument("--track-sensors", nargs="+", help="track only these of the rendered --sensors "
                     "(a cache keeps its renders only when --sensors matches it)")
-    ap.add_argument("--baseline", choices=("today", "local", "none"), default="today",
-                    help="the second run per sequence: today's tracker (`TODAY`), local only, or none")
+    ap.add_argument("--baseline", choices=("today", "local", "none", "shipped"), default="today",
+                    help="the second run per sequence: today's tracker (`TODAY`), local only, none, or the "
+                         "shipped defaults (to compare --option against)")
+    ap.add_argument("--option", action="append", type=_option, metavar="NAME=VALUE",
+                    help="a TrackerSettings field of the tracked run (true/false, numbers, none), repeatable")
     ap.add_argument("--size", default="320x240")
     ap.add_argument("--cache", help=f"rendered sequences, kept and reused (default {DEFAULT_CACHE}, "
                     f"{DEFAULT_CACHE_WIDE} with --scenes wide)")

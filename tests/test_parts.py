@@ -17,10 +17,14 @@ from core.track import parts_numba
 from core.track.parts_train import TINY, TrainConfig, pose_pool, render_frame, train_parts_command
 
 # Measured with the shipped forest on these FRAMES frames of the project's renderer: per-pixel
-# accuracy 0.674 (frames 0.72, 0.67, 0.54, 0.67; always the commonest part, thigh_left at 11.9 % of
+# accuracy 0.695 (frames 0.72, 0.80, 0.50, 0.68; always the commonest part, thigh_left at 11.9 % of
 # the training pixels, would give about 0.12).
 # The held-out numbers are bench/bench_parts.py's (docs/parts.md).
-PIXEL_ACCURACY = 0.60
+PIXEL_ACCURACY = 0.62
+# The side-on jumping jacks of the tracker test, measured: mean joint error 78.8 mm without parts,
+# 26.7 mm with them (ratio 0.34); the worst frame with parts 44.3 mm (without: 246 mm).
+PARTS_RATIO = 0.6
+PARTS_MAX_MM = 80.0
 FRAMES = 4
 
 
@@ -178,3 +182,101 @@ def test_proposals_from_true_labels_sit_inside_their_parts(frames):
         pts = np.stack([(c - cam.cx) / cam.fx * z, (r - cam.cy) / cam.fy * z, z], 1)
         # the mode of the part's own points, 39 mm behind them
         assert np.min(np.linalg.norm(pts - prop[k], axis=1)) < 0.039 + 0.02, P.PART_NAMES[k]
+
+
+def test_part_compatible_pairs_are_the_nearest_compatible_ones_on_both_backends(model):
+    """With parts (core/track/part_pairs.py) a vertex pairs with the nearest data point of its own
+    or a neighbouring part: the numpy search equals a brute-force search, the compiled one the
+    numpy one, and the two backends' ICP terms agree; the statistics' pairs do not change."""
+    from types import SimpleNamespace
+
+    from scipy.spatial import cKDTree
+
+    from core.track.kernels import PoseKernel
+    from core.track.part_pairs import UNKNOWN, nearest_compatible, part_neighbours, vertex_compat
+    from core.track.subset import surface_subset
+
+    nb = part_neighbours(model)
+    assert np.array_equal(nb, nb.T) and nb.all(axis=1).sum() == 0
+    hl, fl, hr = (P.PART_NAMES.index(n) for n in ("hand_left", "forearm_left", "hand_right"))
+    assert nb[hl, fl] and not nb[hl, hr]
+    rng = np.random.default_rng(5)
+    shape = np.zeros(model.n_components)
+    index = surface_subset(model, shape, 300)
+    ok = vertex_compat(model, index, nb)
+    kernels = {b: PoseKernel(model, shape, index, b) for b in ("numpy", "numba")
+               if b == "numpy" or parts_numba.AVAILABLE}
+    fk = kernels["numpy"].fk(model.zero_pose())
+    V, N = kernels["numpy"].skin(fk)
+    pts = V[rng.integers(0, len(V), 500)] + rng.normal(0, 0.03, (500, 3))
+    lab = rng.integers(0, UNKNOWN + 1, 500).astype(np.int64)
+    d1, j1, d2, j2 = nearest_compatible(V, ok, pts, lab, 0.15)
+    D = np.linalg.norm(V[:, None] - pts[None], axis=2)
+    D[~ok[:, lab]] = np.inf
+    for d, j, M, other in ((d1, j1, D, len(pts)), (d2, j2, D.T, len(V))):
+        best = M.min(axis=1)
+        assert np.array_equal(np.isinf(d), ~(best < 0.15))
+        assert np.array_equal(j, np.where(best < 0.15, np.argmin(M, axis=1), other))
+        assert np.allclose(d[np.isfinite(d)], best[best < 0.15], atol=1e-12)
+    seen = np.ones(len(V), bool)
+    seen[::3] = False
+    fac, vis = np.arange(len(V)), np.flatnonzero(seen)
+    data = SimpleNamespace(points=pts, normals=np.zeros_like(pts), labels=lab, tree=cKDTree(pts))
+    out = {}
+    for b, k in kernels.items():
+        k.part_ok = ok
+        out[b] = k.backend.icp_terms(k, fk, V, N, seen, vis, fac, data, 0.1, 0.05, 0.15, k.jacobian(fk), 0.2)
+    plain = kernels["numpy"].backend.icp_terms(kernels["numpy"], fk, V, N, seen, vis, fac,
+                                               SimpleNamespace(**{**data.__dict__, "labels": None}), 0.1, 0.05,
+                                               0.15, kernels["numpy"].jacobian(fk), 0.2)
+    assert 0 < out["numpy"][2] < plain[2]              # fewer pairs: the incompatible ones are gone
+    for x, y in zip(out["numpy"][3:], plain[3:]):      # the statistics' pairs are the unrestricted ones
+        assert np.array_equal(x, y)
+    if "numba" in out:
+        from core.track.kernels_numba import nearest_pairs_parts
+
+        e1, k1, e2, k2 = nearest_pairs_parts(V, pts, 0.15, ok, lab)
+        assert np.array_equal(k1, j1) and np.array_equal(k2, j2)
+        a, b = out["numpy"], out["numba"]
+        assert a[2] == b[2]
+        assert np.abs(a[0] - b[0]).max() < 1e-9 * np.abs(a[0]).max() and np.abs(a[1] - b[1]).max() < 1e-12
+        for x, y in zip(a[3:], b[3:]):
+            assert np.array_equal(np.isinf(x), np.isinf(y)) and np.allclose(x[np.isfinite(x)], y[np.isfinite(y)])
+
+
+def test_tracker_with_parts_beats_the_tracker_without_on_side_on_jumping_jacks(model):
+    """The project's renderer: a held-out body doing the project's jumping jacks turned 34 deg
+    from the camera (the far arm half hidden), 20 frames at 15 fps, 320x240 Kinect v1 noise,
+    tracked with the shipped pose database from a searched first frame. With parts the mean
+    joint error is far below the tracker's without them."""
+    from core.body import motions
+    from core.body.makehuman import BodySampler
+    from core.body.poses import yaw_index
+    from core.fit.segment import segment_person
+    from core.io.depth import normals_from_depth
+    from core.synth.pair import synthesize
+    from core.track.posedb import load_posedb
+    from core.track.tracker import Tracker
+
+    cam = Camera.preset("kinect1").resized(320, 240)
+    _, verts = BodySampler().heldout(3)
+    rest = verts[: model.n_vertices]
+    shape = model.project(rest)
+    poses = motions.jumping_jacks(model, fps=15.0)[:20].copy()
+    poses[:, yaw_index(model)] += 0.6
+    frames = []
+    for i, pose in enumerate(poses):
+        view = synthesize(model, rest, pose, None, cam, 3.0, 1.0, "kinect1", np.random.default_rng(i))["views"]["front"]
+        points, valid = cam.unproject(view["depth"]), view["depth"] > 0
+        frames.append((view, segment_person(points, valid, cam, normals=normals_from_depth(points, valid))))
+    db = load_posedb(model=model)
+    errors = {}
+    for parts in (False, True):
+        tracker = Tracker(model, shape, cam, db, parts=parts, cam_from_model=frames[0][0]["camera_from_model"])
+        errors[parts] = [1000 * np.linalg.norm(tracker.step(i, i / 15, seg).joints - view["joints"], axis=1).mean()
+                         for i, (view, seg) in enumerate(frames)]
+    mean = {k: float(np.mean(v)) for k, v in errors.items()}
+    print("mean joint error (mm) without / with parts:", round(mean[False], 1), round(mean[True], 1),
+          "worst frame with parts:", round(max(errors[True]), 1))
+    assert mean[True] < PARTS_RATIO * mean[False]
+    assert max(errors[True]) < PARTS_MAX_MM

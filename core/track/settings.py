@@ -103,6 +103,12 @@ class TrackerSettings:
     (0: never). The defaults keep the forward pass near its speed and put the per-frame checks in
     the offline backward pass (docs/experiments.md, "Arms and hands (session 15)").
 
+    Body parts (`core.track.part_pairs`). parts: label the frame's sampled points with the part
+    forest (`core.track.parts`) and pair each fitted vertex, in the Gauss-Newton terms, only with
+    points of its own part or a neighbouring one; parts_min_prob: points whose most probable part
+    is less likely than this pair with any vertex. Off by default: it helped on the training and
+    held-out clips but made the project's own bench worse at 320x240 (docs/parts.md).
+
     database_only: no local tracking, every frame from the database alone (the benchmark's
     second baseline). backend: the kernels, "numba" (compiled), "numpy" (the reference, the same
     results to rounding) or "auto" (numba when it can be imported)."""
@@ -161,6 +167,8 @@ class TrackerSettings:
     arm_margin_explained: float = 0.99
     arm_gain_explained: float = 0.03
     arm_history: tuple = (5, 15)
+    parts: bool = False
+    parts_min_prob: float = 0.0
 
     def __post_init__(self):
         if self.backend not in BACKENDS:
