@@ -14,7 +14,7 @@ import pytest
 from core.app import batch, cli
 from core.app.pipeline import (NEGATED_FLAGS, Cancelled, PersonalizeRequest, TrackRequest, load_model_cached,
                                personalize_job, read_track_result, request_fields, track_job)
-from core.errors import InputError
+from core.errors import InputError, ScanToRigError
 from core.io.camera import PRESETS
 from support import REPO
 
@@ -71,10 +71,11 @@ def test_cli_options_reach_the_requests():
     args = cli.build_parser().parse_args(
         ["track", "--sequence", "s", "--person", "p.json", "--posedb", "db.npz", "--no-posedb", "--intrinsics", "i.json",
          "--camera", "kinect2", "--pixel", "3", "4", "--no-backward", "--backward-iterations", "2", "--smooth", "0",
-         "--model", "m.npz", "--out", "o"])
+         "--model", "m.npz", "--out", "o", "--set", "parts=True", "--set", "arm_history=(3, 9)"])
     assert cli.request_from_args(TrackRequest, args) == TrackRequest(
         sequence="s", person="p.json", posedb="db.npz", use_posedb=False, intrinsics="i.json", camera="kinect2",
-        pixel=(3, 4), backward=False, backward_iterations=2, smooth=0.0, model="m.npz", out="o")
+        pixel=(3, 4), backward=False, backward_iterations=2, smooth=0.0, model="m.npz", out="o",
+        settings=(("parts", True), ("arm_history", (3, 9))))
     defaults = cli.request_from_args(TrackRequest, cli.build_parser().parse_args(
         ["track", "--sequence", "s", "--person", "p.json", "--out", "o"]))
     assert defaults == TrackRequest(sequence="s", person="p.json", out="o")
@@ -90,12 +91,13 @@ def test_batch_options_reach_each_inputs_request(tmp_path):
     batch.add_batch_parser(parser.add_subparsers(dest="command"))
     args = parser.parse_args(["batch", "--inputs", "in", "--out", "out", "--kind", "track", "--camera", "kinect2",
                               "--no-posedb", "--no-backward", "--backward-iterations", "3", "--smooth", "1.5",
-                              "--model", str(tmp_path / "m.npz")])
+                              "--model", str(tmp_path / "m.npz"), "--set", "arm_backward=0"])
     settings = batch.settings_from_args(args)
     seq = batch.BatchInput("a/seq", "sequence", {"sequence": "/in/a/seq", "person": "/in/a/person.json"}, "/out/a/seq")
     assert batch.track_request(seq, settings) == TrackRequest(
         sequence="/in/a/seq", person="/in/a/person.json", camera="kinect2", use_posedb=False, backward=False,
-        backward_iterations=3, smooth=1.5, model=str(tmp_path / "m.npz"), out="/out/a/seq")
+        backward_iterations=3, smooth=1.5, model=str(tmp_path / "m.npz"), out="/out/a/seq",
+        settings={"arm_backward": 0})
     pair = batch.BatchInput("p", "pair", {"front": "/in/p/front.png"}, "/out/p")
     assert batch.personalize_request(pair, settings) == PersonalizeRequest(
         front="/in/p/front.png", camera="kinect2", model=str(tmp_path / "m.npz"), out="/out/p")
@@ -185,6 +187,23 @@ def short_sequence(tmp_path_factory):
     for f in sorted(SEQUENCE.glob("frame_*.png"))[:4] + [SEQUENCE / "intrinsics.json"]:
         shutil.copy(f, d)
     return d
+
+
+def test_tracker_settings_reach_the_track_and_a_wrong_one_is_refused(person_json, short_sequence, tmp_path):
+    """`track --set NAME=VALUE` is recorded in track.json; an unknown name or a bad value stops the
+    command before anything is read or written."""
+    for settings, problem in (({"no_such": 1}, "no tracker setting 'no_such'"), ({"backend": "gpu"}, "backend")):
+        with pytest.raises(ScanToRigError, match=problem):
+            track_job(TrackRequest(sequence=short_sequence, person=person_json, out=tmp_path / "bad",
+                                   settings=settings))
+        assert not (tmp_path / "bad").exists()
+    result = track_job(TrackRequest(sequence=short_sequence, person=person_json, use_posedb=False, backward=False,
+                                    out=tmp_path / "ok", settings=(("n_points", 400), ("backend", "numpy"))))
+    doc = json.loads(result.track_json.read_text())
+    assert doc["inputs"]["settings"] == {"backend": "numpy", "n_points": 400}
+    rc = cli.main(["track", "--sequence", str(short_sequence), "--person", str(person_json), "--out",
+                   str(tmp_path / "cli"), "--set", "n_point=400"])
+    assert rc == 2 and not (tmp_path / "cli").exists()
 
 
 def test_a_stopped_track_writes_nothing_or_keeps_the_frames_done(person_json, short_sequence, tmp_path):

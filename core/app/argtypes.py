@@ -28,6 +28,20 @@ def non_negative(text: str) -> float:
     return value
 
 
+def setting(text: str) -> tuple[str, object]:
+    """NAME=VALUE: a (name, value) pair, the value a Python literal where it reads as one
+    (5, 0.1, True, None, (5, 15)), else the text itself."""
+    import ast
+
+    name, eq, value = text.partition("=")
+    if not eq or not name.isidentifier():
+        raise argparse.ArgumentTypeError(f"expected NAME=VALUE, got {text!r}")
+    try:
+        return name, ast.literal_eval(value)
+    except (ValueError, SyntaxError):
+        return name, value
+
+
 def camera_presets() -> str:
     """The camera preset names (core.io.camera.PRESETS), for help texts."""
     from ..io.camera import PRESETS

@@ -85,7 +85,7 @@ from typing import Callable
 
 from ..errors import InputError, ScanToRigError
 from ..io.files import check_writable_folder, write_text_atomic
-from .argtypes import camera_presets, non_negative, positive_int
+from .argtypes import camera_presets, non_negative, positive_int, setting
 from ..io.sequence import npz_has
 from ..io.views import DEFAULT_PRESET, VIEW_CLOUD_SUFFIXES
 
@@ -212,7 +212,8 @@ class BatchSettings:
     ones of the worker's checkout); camera: preset name for inputs without intrinsics.json (None:
     kinect1 for depth pairs and a camera chosen from the cloud for point-cloud pairs, and sequences
     then need their own intrinsics); no_posedb, no_backward,
-    backward_iterations, smooth: as `track`'s options of those names."""
+    backward_iterations, smooth: as `track`'s options of those names; settings: track's --set,
+    ((name, value), ...) of TrackerSettings."""
 
     kind: str = "personalize"
     model: str | None = None
@@ -222,6 +223,7 @@ class BatchSettings:
     no_backward: bool = False
     backward_iterations: int | None = None
     smooth: float | None = None
+    settings: tuple = ()
 
 
 class Interrupted(Exception):
@@ -374,7 +376,8 @@ def track_request(inp: BatchInput, settings: BatchSettings):
     return TrackRequest(sequence=f["sequence"], person=f["person"], camera=settings.camera,
                         posedb=settings.posedb, use_posedb=not settings.no_posedb,
                         backward=not settings.no_backward, backward_iterations=settings.backward_iterations,
-                        smooth=settings.smooth, model=settings.model, out=inp.out)
+                        smooth=settings.smooth, model=settings.model, out=inp.out,
+                        settings=dict(settings.settings) or None)
 
 
 def _personalize(inp: BatchInput, settings: BatchSettings, log) -> dict:
@@ -817,7 +820,8 @@ def settings_from_args(args) -> BatchSettings:
     return BatchSettings(kind=args.kind, model=str(Path(args.model).resolve()) if args.model else None,
                          camera=args.camera, posedb=str(Path(args.posedb).resolve()) if args.posedb else None,
                          no_posedb=args.no_posedb, no_backward=args.no_backward,
-                         backward_iterations=args.backward_iterations, smooth=args.smooth)
+                         backward_iterations=args.backward_iterations, smooth=args.smooth,
+                         settings=tuple(args.settings or ()))
 
 
 def cmd_batch(args) -> int:
@@ -871,6 +875,8 @@ def add_batch_parser(sub) -> argparse.ArgumentParser:
     ba.add_argument("--smooth", type=non_negative, metavar="FRAMES",
                     help="track: sigma in frames of the temporal smoothing after the backward pass (default: "
                          "the tracker's; 0: not)")
+    ba.add_argument("--set", dest="settings", type=setting, action="append", metavar="NAME=VALUE",
+                    help="track: a tracker setting (a TrackerSettings field, core/track/settings.py), repeatable")
     ba.add_argument("--retry-failed", action="store_true", help="run again the inputs that failed earlier")
     ba.add_argument("--no-progress", action="store_true", help="no progress bar")
     ba.set_defaults(func=cmd_batch)

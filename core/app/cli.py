@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError, ScanToRigError
-from .argtypes import camera_presets, non_negative, positive_int
+from .argtypes import camera_presets, non_negative, positive_int, setting
 
 
 def _log(msg: str) -> None:
@@ -477,6 +477,10 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--smooth", type=non_negative, metavar="FRAMES",
                     help="after the backward pass, smooth the poses over time by a Gaussian of this many "
                          "frames (default: the tracker's, core.track.tracker.SMOOTH_SIGMA; 0: not)")
+    tr.add_argument("--set", dest="settings", type=setting, action="append", metavar="NAME=VALUE",
+                    help="a tracker setting (a field of TrackerSettings, core/track/settings.py), repeatable: "
+                         "e.g. --set parts=True (pair points by body part), --set arm_backward=0 (no per-arm "
+                         "re-initialization in the backward pass: faster)")
     tr.add_argument("--model", metavar="M", help="body model file the person was fitted with (default: the shipped model)")
     tr.add_argument("--out", required=True, metavar="DIR", help="folder for track.json and track.bvh (created)")
     tr.set_defaults(func=cmd_track)

@@ -331,7 +331,9 @@ class TrackRequest:
     backward_iterations: ICP iterations per frame of that pass (None: the tracker's default);
     smooth: sigma in frames of the temporal smoothing after it (None: the tracker's default; 0:
     none); model: body model file (None: the shipped one); out: folder for track.json and
-    track.bvh (None: not written)."""
+    track.bvh (None: not written); settings: tracker settings of
+    `core.track.settings.TrackerSettings`, {name: value} or ((name, value), ...) (e.g.
+    {"parts": True, "arm_backward": 0})."""
 
     sequence: str | Path | None = None
     person: str | Path | None = None
@@ -346,9 +348,24 @@ class TrackRequest:
     model: str | Path | None = None
     out: str | Path | None = None
     shape: np.ndarray | None = field(default=None, repr=False)
+    settings: dict | tuple | None = None
 
     def check(self) -> None:
         """Cheap checks before anything is read."""
+        if self.settings:
+            from dataclasses import replace
+
+            from ..track.settings import TrackerSettings
+
+            settings = dict(self.settings)
+            unknown = sorted(set(settings) - set(TrackerSettings.names()))
+            if unknown:
+                raise ScanToRigError(f"no tracker setting {', '.join(map(repr, unknown))} "
+                                     f"(the settings are the fields of core/track/settings.py TrackerSettings)")
+            try:
+                replace(TrackerSettings(), **settings)
+            except (TypeError, ValueError) as e:
+                raise ScanToRigError(f"tracker settings {settings}: {e}") from e
         if not self.sequence:
             raise InputError(None, "no depth sequence given (a folder of depth PNGs, an .npz stack or a recording)")
         if self.person in (None, "") and self.shape is None:
@@ -471,7 +488,7 @@ def track_job(request: TrackRequest | PreparedTrack, progress=None, cancel=None,
     prepared = request if isinstance(request, PreparedTrack) else prepare_track(request)
     req, seq = prepared.request, prepared.sequence
     stop = _Stop(progress, cancel)
-    options = {}
+    options = dict(req.settings or ())
     if req.backward_iterations is not None:
         options["revisit_iterations"] = req.backward_iterations
     if req.smooth is not None:
@@ -496,6 +513,9 @@ def track_job(request: TrackRequest | PreparedTrack, progress=None, cancel=None,
                   "posedb": (str(req.posedb) if req.posedb else "shipped") if req.use_posedb else None,
                   "intrinsics": prepared.intrinsics,
                   "pixel": [int(x) for x in req.pixel] if req.pixel else None}
+        if req.settings:
+            inputs["settings"] = {k: v if isinstance(v, (bool, int, float, str, type(None))) else repr(v)
+                                  for k, v in sorted(dict(req.settings).items())}
         track_json = track_bvh = None
         if out is not None:
             track_json, track_bvh = write_track(out, prepared.model, prepared.shape, frames, tracker, seq.fps,
@@ -523,7 +543,8 @@ def _track_identity(prepared: PreparedTrack) -> dict:
             "model": file_identity(Path(_path(req.model) or DEFAULT_MODEL).resolve()),
             "posedb": file_identity(Path(_path(req.posedb) or DEFAULT_POSEDB).resolve()) if req.use_posedb else None,
             "intrinsics": prepared.intrinsics, "pixel": [int(x) for x in req.pixel] if req.pixel else None,
-            "backward": bool(req.backward), "backward_iterations": req.backward_iterations, "smooth": req.smooth}
+            "backward": bool(req.backward), "backward_iterations": req.backward_iterations, "smooth": req.smooth,
+            "settings": {k: repr(v) for k, v in sorted(dict(req.settings or ()).items())}}
 
 
 def read_track_result(path, model) -> TrackResult:
