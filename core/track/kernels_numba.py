@@ -354,6 +354,8 @@ def nearest_pairs_parts(A, P, bound, okA, labP):
     """`nearest_pairs` among compatible pairs only: A's row i may pair with P's row j when
     okA[i, labP[j]] (okA (a, L) bool, labP (p,) int64 in [0, L)): the nearest compatible
     neighbours both ways within `bound`, inf and the other set's size where there is none."""
+    # nearest_pairs' loop again with the compatibility test, not one function for both: the test
+    # in the inner loop makes the unrestricted search (every frame's) about 15 % slower
     na, npn = A.shape[0], P.shape[0]
     b2 = bound * bound
     oa = np.argsort(A[:, 2])
