@@ -152,15 +152,16 @@ def personalize(model, folder: Path, camera: Camera) -> tuple[np.ndarray, float]
 
 def variants(posedb, args) -> list[tuple[str, object, dict]]:
     """(label, pose database, settings changed) of each tracker run per sequence: the shipped
-    tracker, then the baseline of `--baseline` (today: the tracker before session 14's changes,
-    `TODAY`; local: `posedb=None`)."""
-    out = [("tracker", posedb, dict(getattr(args, "option", None) or []))]
+    tracker, then the baseline of `--baseline` (today: the tracker before session 15's changes,
+    `TODAY`; local: `posedb=None`), every one with the tracker seed `--track-seed`."""
+    seed = {"seed": getattr(args, "track_seed", 0)}
+    out = [("tracker", posedb, seed | dict(getattr(args, "option", None) or []))]
     if args.baseline == "shipped":
-        out.append(("shipped", posedb, {}))
+        out.append(("shipped", posedb, seed))
     if args.baseline == "today":
-        out.append(("today", posedb, TODAY))
+        out.append(("today", posedb, seed | TODAY))
     elif args.baseline == "local":
-        out.append(("local", None, {}))
+        out.append(("local", None, seed))
     return out
 
 
@@ -340,7 +341,7 @@ def report(rows: list[dict], args) -> None:
     print(f"Scores over the 21 body joints ({', '.join(BODY21)}); within = 100 mm. tracker = the "
           f"shipped defaults with the shipped pose database; {what}. Size {args.size}, at most "
           f"{args.frames} frames at 30 fps{'' if args.track_frames is None else f' (tracked: at most {args.track_frames})'}"
-          f", render seed {args.seed}, scene set {args.scenes}.\n")
+          f", render seed {args.seed}, tracker seed {getattr(args, 'track_seed', 0)}, scene set {args.scenes}.\n")
     head = ["clip", "data", "frames", "mean mm: tracker", B, "all 21 within: tracker", B,
             "instances within: tracker", B, "worst joint (mean mm): tracker", B]
     body = []
@@ -475,6 +476,8 @@ def main(argv=None) -> int:
                     "(a shorter loop over the same cache; --frames changes the renders)")
     ap.add_argument("--track-sensors", nargs="+", help="track only these of the rendered --sensors "
                     "(a cache keeps its renders only when --sensors matches it)")
+    ap.add_argument("--track-seed", type=int, default=0,
+                    help="the tracker's seed (its vertex subsets and point samples) in every run")
     ap.add_argument("--baseline", choices=("today", "local", "none", "shipped"), default="today",
                     help="the second run per sequence: today's tracker (`TODAY`), local only, none, or the "
                          "shipped defaults (to compare --option against)")
