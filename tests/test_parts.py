@@ -244,6 +244,23 @@ def test_part_compatible_pairs_are_the_nearest_compatible_ones_on_both_backends(
             assert np.array_equal(np.isinf(x), np.isinf(y)) and np.allclose(x[np.isfinite(x)], y[np.isfinite(y)])
 
 
+def test_arms_only_restricts_the_arm_vertices_alone(model):
+    """parts_arms_only: an arm vertex keeps its part's compatible labels, every other vertex
+    may pair with any label."""
+    from core.track.part_pairs import ARM_PARTS, part_neighbours, vertex_compat
+
+    nb = part_neighbours(model)
+    index = np.arange(model.n_vertices)
+    full, arms = vertex_compat(model, index, nb), vertex_compat(model, index, nb, arms_only=True)
+    vp = P.vertex_parts(model.weights, model.bone_names, model.mean[:, 0])
+    arm = np.isin(vp, ARM_PARTS)
+    assert {P.PART_NAMES[p] for p in ARM_PARTS} == {f"{a}_{s}" for a in ("upper_arm", "forearm", "hand")
+                                                    for s in ("left", "right")}
+    assert arm.any() and (~arm).any()
+    assert np.array_equal(arms[arm], full[arm]) and arms[~arm].all()
+    assert not full[~arm].all()                # without arms_only the trunk and legs are restricted too
+
+
 def test_tracker_with_parts_beats_the_tracker_without_on_side_on_jumping_jacks(model):
     """The project's renderer: a held-out body doing the project's jumping jacks turned 34 deg
     from the camera (the far arm half hidden), 20 frames at 15 fps, 320x240 Kinect v1 noise,

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .parts import N_PARTS, model_triangle_parts, vertex_parts
+from .parts import N_PARTS, PART_NAMES, model_triangle_parts, vertex_parts
 
 UNKNOWN = N_PARTS            # the label column of a point without a confident label
 
@@ -28,13 +28,22 @@ def part_neighbours(model) -> np.ndarray:
     return out
 
 
-def vertex_compat(model, index: np.ndarray, neighbours: np.ndarray | None = None) -> np.ndarray:
+ARM_PARTS = tuple(PART_NAMES.index(f"{p}_{side}") for side in ("left", "right")
+                  for p in ("upper_arm", "forearm", "hand"))
+
+
+def vertex_compat(model, index: np.ndarray, neighbours: np.ndarray | None = None,
+                  arms_only: bool = False) -> np.ndarray:
     """(N, P + 1) bool, C-contiguous: per model vertex of `index` (N,), the data labels it may
-    pair with (its own part, the parts next to it, and `UNKNOWN`)."""
+    pair with (its own part, the parts next to it, and `UNKNOWN`). arms_only: only the vertices
+    of the upper arms, forearms and hands (`ARM_PARTS`) are restricted; every other vertex may
+    pair with any label."""
     nb = part_neighbours(model) if neighbours is None else neighbours
     vp = vertex_parts(model.weights, model.bone_names, model.mean[:, 0])[np.asarray(index, dtype=np.int64)]
     out = np.ones((len(vp), N_PARTS + 1), dtype=bool)
     out[:, :N_PARTS] = nb[vp]
+    if arms_only:
+        out[~np.isin(vp, ARM_PARTS)] = True
     return np.ascontiguousarray(out)
 
 
@@ -96,7 +105,7 @@ def attach(tracker) -> None:
 
     nb = part_neighbours(tracker.model)
     for k in {id(tracker.kernel): tracker.kernel, id(tracker.coarse_kernel): tracker.coarse_kernel}.values():
-        k.part_ok = vertex_compat(tracker.model, k.index, nb)
+        k.part_ok = vertex_compat(tracker.model, k.index, nb, tracker.settings.parts_arms_only)
     tracker.part_forest = load_forest()
 
 

@@ -106,7 +106,8 @@ class TrackerSettings:
     Body parts (`core.track.part_pairs`). parts: label the frame's sampled points with the part
     forest (`core.track.parts`) and pair each fitted vertex, in the Gauss-Newton terms, only with
     points of its own part or a neighbouring one; parts_min_prob: points whose most probable part
-    is less likely than this pair with any vertex. Off by default: it helped on the training and
+    is less likely than this pair with any vertex; parts_arms_only: restrict only the vertices of
+    the upper arms, forearms and hands (the trunk and legs pair as without parts). Off by default: it helped on the training and
     held-out clips but made the project's own bench worse at 320x240 (docs/parts.md).
 
     database_only: no local tracking, every frame from the database alone (the benchmark's
@@ -169,6 +170,7 @@ class TrackerSettings:
     arm_history: tuple = (5, 15)
     parts: bool = False
     parts_min_prob: float = 0.0
+    parts_arms_only: bool = False
 
     def __post_init__(self):
         if self.backend not in BACKENDS:
