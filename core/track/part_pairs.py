@@ -72,21 +72,28 @@ def nearest_compatible(V: np.ndarray, vok: np.ndarray, P: np.ndarray, labP: np.n
     (p,) among compatible pairs only (vok (a, L) bool: vertex i may pair with point j when
     vok[i, labP[j]]), within `bound` m: (d1 (a,), j1 (a,)) each vertex's nearest point, (d2 (p,),
     j2 (p,)) each point's nearest vertex; inf and the other set's size where there is none (as
-    cKDTree.query with distance_upper_bound). One k-d tree per label present; `trees`, a dict
-    kept with the points, caches the points' trees (label -> (indices, tree)) across calls."""
+    cKDTree.query with distance_upper_bound). The labels present are grouped by their column of
+    vok (labels the same vertices may pair with: most of them with `parts_arms_only`), with one
+    k-d tree per group over its points and one over its vertices; `trees`, a dict kept with the
+    points, caches the points' trees (tuple of labels -> (indices, tree)) across calls."""
     from scipy.spatial import cKDTree
 
     d1, j1 = np.full(len(V), np.inf), np.full(len(V), len(P), dtype=np.int64)
     d2, j2 = np.full(len(P), np.inf), np.full(len(P), len(V), dtype=np.int64)
     trees = {} if trees is None else trees
-    if not trees:
-        for lab in np.unique(labP):
-            pts = np.flatnonzero(labP == lab)
-            trees[int(lab)] = (pts, cKDTree(P[pts]))
-    for lab, (pts, tree) in trees.items():
-        verts = np.flatnonzero(vok[:, lab])
+    labs = np.unique(labP)
+    if not len(labs) or not len(V):
+        return d1, j1, d2, j2
+    cols, group = np.unique(np.asarray(vok[:, labs]).T, axis=0, return_inverse=True)
+    for g, col in enumerate(cols):
+        verts = np.flatnonzero(col)
         if not len(verts):
             continue
+        key = tuple(int(x) for x in labs[np.ravel(group) == g])
+        if key not in trees:
+            pts = np.flatnonzero(np.isin(labP, key))
+            trees[key] = (pts, cKDTree(P[pts]))
+        pts, tree = trees[key]
         dd, jj = tree.query(V[verts], distance_upper_bound=bound)
         better = dd < d1[verts]
         d1[verts[better]] = dd[better]
