@@ -107,8 +107,11 @@ class TrackerSettings:
     forest (`core.track.parts`) and pair each fitted vertex, in the Gauss-Newton terms, only with
     points of its own part or a neighbouring one; parts_min_prob: points whose most probable part
     is less likely than this pair with any vertex; parts_arms_only: restrict only the vertices of
-    the upper arms, forearms and hands (the trunk and legs pair as without parts). Off by default: it helped on the training and
-    held-out clips but made the project's own bench worse at 320x240 (docs/parts.md).
+    the upper arms, forearms and hands (the trunk and legs pair as without parts). Both off by
+    default: with the arm check, parts with arms_only helped on the training clips and the
+    project's bench, but it loses the hidden far arm of side-on jumping jacks that the arm check
+    alone keeps, and costs 0.64-0.77x of the numba and 0.35x of the numpy forward pass
+    (docs/parts.md).
 
     database_only: no local tracking, every frame from the database alone (the benchmark's
     second baseline). backend: the kernels, "numba" (compiled), "numpy" (the reference, the same
