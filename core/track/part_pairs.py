@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .parts import N_PARTS, model_triangle_parts, vertex_parts
+from .parts import N_PARTS, PART_NAMES, model_triangle_parts, vertex_parts
 
 UNKNOWN = N_PARTS            # the label column of a point without a confident label
 
@@ -28,13 +28,22 @@ def part_neighbours(model) -> np.ndarray:
     return out
 
 
-def vertex_compat(model, index: np.ndarray, neighbours: np.ndarray | None = None) -> np.ndarray:
+ARM_PARTS = tuple(PART_NAMES.index(f"{p}_{side}") for side in ("left", "right")
+                  for p in ("upper_arm", "forearm", "hand"))
+
+
+def vertex_compat(model, index: np.ndarray, neighbours: np.ndarray | None = None,
+                  arms_only: bool = False) -> np.ndarray:
     """(N, P + 1) bool, C-contiguous: per model vertex of `index` (N,), the data labels it may
-    pair with (its own part, the parts next to it, and `UNKNOWN`)."""
+    pair with (its own part, the parts next to it, and `UNKNOWN`). arms_only: only the vertices
+    of the upper arms, forearms and hands (`ARM_PARTS`) are restricted; every other vertex may
+    pair with any label."""
     nb = part_neighbours(model) if neighbours is None else neighbours
     vp = vertex_parts(model.weights, model.bone_names, model.mean[:, 0])[np.asarray(index, dtype=np.int64)]
     out = np.ones((len(vp), N_PARTS + 1), dtype=bool)
     out[:, :N_PARTS] = nb[vp]
+    if arms_only:
+        out[~np.isin(vp, ARM_PARTS)] = True
     return np.ascontiguousarray(out)
 
 
@@ -63,21 +72,28 @@ def nearest_compatible(V: np.ndarray, vok: np.ndarray, P: np.ndarray, labP: np.n
     (p,) among compatible pairs only (vok (a, L) bool: vertex i may pair with point j when
     vok[i, labP[j]]), within `bound` m: (d1 (a,), j1 (a,)) each vertex's nearest point, (d2 (p,),
     j2 (p,)) each point's nearest vertex; inf and the other set's size where there is none (as
-    cKDTree.query with distance_upper_bound). One k-d tree per label present; `trees`, a dict
-    kept with the points, caches the points' trees (label -> (indices, tree)) across calls."""
+    cKDTree.query with distance_upper_bound). The labels present are grouped by their column of
+    vok (labels the same vertices may pair with: most of them with `parts_arms_only`), with one
+    k-d tree per group over its points and one over its vertices; `trees`, a dict kept with the
+    points, caches the points' trees (tuple of labels -> (indices, tree)) across calls."""
     from scipy.spatial import cKDTree
 
     d1, j1 = np.full(len(V), np.inf), np.full(len(V), len(P), dtype=np.int64)
     d2, j2 = np.full(len(P), np.inf), np.full(len(P), len(V), dtype=np.int64)
     trees = {} if trees is None else trees
-    if not trees:
-        for lab in np.unique(labP):
-            pts = np.flatnonzero(labP == lab)
-            trees[int(lab)] = (pts, cKDTree(P[pts]))
-    for lab, (pts, tree) in trees.items():
-        verts = np.flatnonzero(vok[:, lab])
+    labs = np.unique(labP)
+    if not len(labs) or not len(V):
+        return d1, j1, d2, j2
+    cols, group = np.unique(np.asarray(vok[:, labs]).T, axis=0, return_inverse=True)
+    for g, col in enumerate(cols):
+        verts = np.flatnonzero(col)
         if not len(verts):
             continue
+        key = tuple(int(x) for x in labs[np.ravel(group) == g])
+        if key not in trees:
+            pts = np.flatnonzero(np.isin(labP, key))
+            trees[key] = (pts, cKDTree(P[pts]))
+        pts, tree = trees[key]
         dd, jj = tree.query(V[verts], distance_upper_bound=bound)
         better = dd < d1[verts]
         d1[verts[better]] = dd[better]
@@ -96,7 +112,7 @@ def attach(tracker) -> None:
 
     nb = part_neighbours(tracker.model)
     for k in {id(tracker.kernel): tracker.kernel, id(tracker.coarse_kernel): tracker.coarse_kernel}.values():
-        k.part_ok = vertex_compat(tracker.model, k.index, nb)
+        k.part_ok = vertex_compat(tracker.model, k.index, nb, tracker.settings.parts_arms_only)
     tracker.part_forest = load_forest()
 
 
