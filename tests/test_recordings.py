@@ -530,22 +530,28 @@ def _zero_person(folder: Path) -> Path:
     return folder / "person.json"
 
 
-@pytest.mark.slow
-def test_track_command_on_a_bag_tracks_as_on_the_png_folder(tmp_path):
-    """`python -m core track --sequence rec.bag` through the normal path: the same poses as the
-    same frames from a PNG folder (forward and backward pass: the bag is read out of order)."""
+def _png_folder(png, n: int, folder):
+    """The first n frames of the sample sequence `png` copied into a PNG folder with its
+    intrinsics and timestamps (the reference the recordings are tracked against)."""
     import shutil
 
-    from core.app.cli import main
-
-    png = _sample()
-    n = 6
-    folder = tmp_path / "png"
     folder.mkdir()
     for i in range(n):
         shutil.copy(png.frames[i], folder / png.frames[i].name)
     shutil.copy(SEQUENCE / "intrinsics.json", folder)
     (folder / "timestamps.txt").write_text("".join(f"{t!r}\n" for t in png.timestamps[:n]))
+    return folder
+
+
+@pytest.mark.slow
+def test_track_command_on_a_bag_tracks_as_on_the_png_folder(tmp_path):
+    """`python -m core track --sequence rec.bag` through the normal path: the same poses as the
+    same frames from a PNG folder (forward and backward pass: the bag is read out of order)."""
+    from core.app.cli import main
+
+    png = _sample()
+    n = 6
+    folder = _png_folder(png, n, tmp_path / "png")
     raw = np.stack([_raw_mm(png, i) for i in range(n)])
     bag = write_realsense_bag(tmp_path / "rec.bag", raw, png.timestamps[:n], png.camera)
     person = _zero_person(tmp_path / "person")
@@ -610,18 +616,11 @@ def test_a_recording_through_a_lens_tracks_like_the_pinhole_frames(tmp_path):
     """`track` on a bag of sample frames recorded through a barrel lens (its coefficients in
     camera_info) follows the person as on the pinhole PNG frames; the same bag with the lens left
     out of camera_info does not."""
-    import shutil
-
     from core.app.cli import main
 
     png = _sample()
     n = 6
-    folder = tmp_path / "png"
-    folder.mkdir()
-    for i in range(n):
-        shutil.copy(png.frames[i], folder / png.frames[i].name)
-    shutil.copy(SEQUENCE / "intrinsics.json", folder)
-    (folder / "timestamps.txt").write_text("".join(f"{t!r}\n" for t in png.timestamps[:n]))
+    folder = _png_folder(png, n, tmp_path / "png")
     lens, raw = _through_barrel_lens(png, range(n))
     person = _zero_person(tmp_path / "person")
     joints = {}
