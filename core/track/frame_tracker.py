@@ -475,7 +475,7 @@ class Tracker:
         score, name, pose = self._arm_check(score, name, pose, data, (s.arm_every and index % s.arm_every == 0)
                                             or (s.arm_suspect and st.suspect))
         if self.posedb is not None and s.relocalize is not None and score > s.relocalize \
-                and index - st.last_global >= s.relocalize_every:
+                and index - st.last_global >= max(s.relocalize_every, st.global_wait):
             # lost from the start (the first frame's search found nothing near), the fit is poor
             # in absolute terms while its own history calls it typical: search again
             st.last_global = index
@@ -485,6 +485,11 @@ class Tracker:
                 print(f"   relocalize: {g[1]} {g[0] * 1000:.0f} against {score * 1000:.0f}")
             if g[0] < score * s.switch_margin:
                 score, name, pose = self._arm_check(g[0], f"global:{g[1]}", g[2], data, s.arm_first)
+                st.global_wait = s.relocalize_every
+            else:
+                # a far-away person scores above `relocalize` in most frames: after a search that
+                # found nothing better the next one waits twice as long
+                st.global_wait = min(2 * max(st.global_wait, s.relocalize_every), s.relocalize_max_every)
         return score, name, pose
 
     def _arm_check(self, score: float, name: str, pose: np.ndarray, data: FrameData, due) -> tuple:

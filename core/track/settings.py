@@ -62,7 +62,9 @@ class TrackerSettings:
     search_halve: successive halving of those in the first frame / a later search (None: all
     go to the end); first_swaps: the winner is also tried with its arms, and its legs, swapped.
     relocalize (m): a later frame whose local fit scores above this is searched like the first,
-    at most once every relocalize_every frames (None: never; needs a database); search_low:
+    at most once every relocalize_every frames (None: never; needs a database), and after each
+    such search that found nothing better twice as long, up to relocalize_max_every frames (back
+    to relocalize_every when one wins); search_low:
     those searches also try a seated and a crouched pose.
 
     The backward pass (`core.track.backward`). revisit_iterations: ICP iterations of each of its
@@ -154,6 +156,7 @@ class TrackerSettings:
     anchor_gate: float | None = 0.10
     relocalize: float | None = 0.10
     relocalize_every: int = 3
+    relocalize_max_every: int = 24
     search_low: bool = True
     backend: str = "auto"
     reject_mixed: bool | None = None

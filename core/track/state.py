@@ -21,7 +21,8 @@ class TrackerState:
     centroid (model frame, m), scores: the fit scores so far (m).
 
     Look-ups: last_lookup / last_global the frame indices of the last database look-up and the
-    last search like the first frame's, wait: frames between look-ups now, bad_in_vain: the
+    last search like the first frame's, wait: frames between look-ups now, global_wait: frames
+    between such searches now (0: relocalize_every), bad_in_vain: the
     last look-up for a bad fit changed nothing, lost_before: limbs lost in the last frame,
     suspect: the next frame looks for extremum anchors.
 
@@ -45,6 +46,7 @@ class TrackerState:
     history: list = field(default_factory=list)
     last_lookup: int = NEVER
     last_global: int = NEVER
+    global_wait: int = 0
     bad_in_vain: bool = False
     lost_before: set = field(default_factory=set)
     suspect: bool = True
