@@ -78,10 +78,8 @@ from core.track.tracker import track_sequence  # noqa: E402
 CLIP_LABEL = {"131_01": "walk", "09_01": "run", "75_17": "sit", "131_03": "hop", "23_15": "jumping jacks",
               "74_06": "kick", "115_06": "pick-up"}
 PROJECT_TURN = {"09_01": 90.0}
-# today's tracker before session 14 (the baseline beside the shipped one): the same pose database,
-# the tracker's session-14 additions off
-# the tracker at the start of session 15 (c6be09b): no per-arm re-initialization, no search backoff
-TODAY = {"arm_every": 0, "arm_first": False, "arm_backward": 0, "parts": False, "relocalize_max_every": 3}
+# the tracker at the start of session 15 (c6be09b): no per-arm re-initialization
+TODAY = {"arm_every": 0, "arm_first": False, "arm_backward": 0, "parts": False}
 WITHIN_MM = 100.0
 IN_VIEW = 0.9
 DEFAULT_CACHE = Path("/tmp/heldout-cache")
@@ -333,8 +331,7 @@ def _share(k: int, n: int) -> str:
 def report(rows: list[dict], args) -> None:
     print("## Held-out evaluation (Blender renders) and the project's renderer\n")
     B = args.baseline
-    what = {"today": "today = the tracker before session 15 (`TODAY`: no per-arm re-initialization, no "
-                     "search backoff), "
+    what = {"today": "today = the tracker before session 15 (`TODAY`: no per-arm re-initialization), "
                      "same database and personalized shape",
             "local": "local = `posedb=None`", "none": "no baseline",
             "shipped": "shipped = the shipped defaults; tracker = with --option " + " ".join(

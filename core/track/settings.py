@@ -64,7 +64,9 @@ class TrackerSettings:
     relocalize (m): a later frame whose local fit scores above this is searched like the first,
     at most once every relocalize_every frames (None: never; needs a database), and after each
     such search that found nothing better twice as long, up to relocalize_max_every frames (back
-    to relocalize_every when one wins); search_low:
+    to relocalize_every when one wins; off by default: equal on the training clips and 1.7x
+    faster on a far-away walker, but trackers lost on held-out clips then stayed lost,
+    docs/experiments.md "Search backoff"); search_low:
     those searches also try a seated and a crouched pose.
 
     The backward pass (`core.track.backward`). revisit_iterations: ICP iterations of each of its
@@ -156,7 +158,7 @@ class TrackerSettings:
     anchor_gate: float | None = 0.10
     relocalize: float | None = 0.10
     relocalize_every: int = 3
-    relocalize_max_every: int = 24
+    relocalize_max_every: int = 3
     search_low: bool = True
     backend: str = "auto"
     reject_mixed: bool | None = None
