@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from core.errors import InputError
-from core.io.camera import PRESETS, Camera, load_intrinsics, undistort_depth
+from core.io.camera import PRESETS, Camera, undistort_depth
 from core.io.frames import FrameSource
 from core.io.sequence import Sequence, read_sequence
 from support import REPO

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .parts import N_PARTS, PART_NAMES, model_triangle_parts, vertex_parts
+from .parts import N_PARTS, PART_NAMES, vertex_parts
 
 UNKNOWN = N_PARTS            # the label column of a point without a confident label
 
