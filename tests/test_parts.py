@@ -261,6 +261,7 @@ def test_arms_only_restricts_the_arm_vertices_alone(model):
     assert not full[~arm].all()                # without arms_only the trunk and legs are restricted too
 
 
+@pytest.mark.slow
 def test_tracker_with_parts_beats_the_tracker_without_on_side_on_jumping_jacks(model):
     """The project's renderer: a held-out body doing the project's jumping jacks turned 34 deg
     from the camera (the far arm half hidden), 20 frames at 15 fps, 320x240 Kinect v1 noise,

@@ -81,6 +81,7 @@ def side_on_jacks(model, sampler, tmp_path_factory):
     return read_sequence(out), read_truth(out)["joints"], model.project(verts[: model.n_vertices])
 
 
+@pytest.mark.slow
 def test_the_far_arm_of_side_on_jumping_jacks_stays_near_the_truth(model, side_on_jacks):
     """Seen side-on, the far arm is behind the trunk when down and behind the near arm when up:
     the depth shows little of it, and a tracker that leaves it hanging is never told otherwise by
