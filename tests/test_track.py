@@ -319,9 +319,13 @@ def test_track_command_writes_track_json_and_bvh(model, sampler, tmp_path, capsy
     assert track["backward_pass"]["smoothing_sigma_frames"] == 0.7
     assert track["backward_pass"]["iterations"] == TrackerSettings.revisit_iterations == 12
     assert all(f["hypothesis"] not in ("backward", "refined") for f in forward["frames"])
-    # a quicker backward pass on request; a count below 1 is refused before anything runs
+    # a quicker backward pass on request; a count below 1 is refused before anything runs. Here
+    # without timestamps.txt: what the reader assumed is said on the console
+    (seq / "timestamps.txt").unlink()
+    capsys.readouterr()
     assert main(["track", "--sequence", str(seq), "--person", person, "--backward-iterations", "3",
                  "--out", str(tmp_path / "quick")]) == 0
+    assert f"note: {seq}: no timestamps.txt: 30 fps assumed" in capsys.readouterr().err
     assert json.loads((tmp_path / "quick" / "track.json").read_text())["backward_pass"]["iterations"] == 3
     capsys.readouterr()
     with pytest.raises(SystemExit) as stop:

@@ -275,6 +275,8 @@ def cmd_track(args) -> int:
         result = track_job(request, progress=progress)
     finally:
         bar.close()
+    for note in result.sequence.notes if result.sequence is not None else ():
+        _log(f"note: {request.sequence}: {note}")       # what the reader assumed (fps, lens, units)
     _log(f"wrote {result.track_json} and {result.track_bvh}: {len(result.frames)} frames, "
          f"{result.frames_per_second:.1f} frames/s (forward pass; the backward pass revised "
          f"{result.frames_revised} in {result.backward_seconds:.1f} s)")
