@@ -21,7 +21,10 @@ that need them skip.
 extra: up to 4 worker processes, each test file on one worker so that a file's fixtures are made
 once). The numpy-2 run leaves out the tests marked `slow` (tests/addon is bpy's, which needs
 numpy < 2): those are end-to-end runs of process handling (a Dask cluster, Ctrl-C, a killed
-worker) over the same personalize and track calls that the other tests run there.
+worker, a killed `track`) over the same personalize and track calls that the other tests run
+there, and the longest tracking runs whose code paths shorter tests cover there. Before each run
+the tracker's numba kernels are compiled once into their cache (`warm_kernels`), so that the
+workers load them rather than each compiling them.
 """
 from __future__ import annotations
 
@@ -104,20 +107,32 @@ def ensure_env(venv: Path = VENV, numpy2: bool = False, log=None) -> Path:
     return py
 
 
-class _InBackground:
-    """ensure_env(venv, numpy2) in a thread, its output kept in a temporary file until `wait()`
-    (so it does not run through the test output beside it)."""
+def warm_kernels(py: Path, env: dict, log=None) -> None:
+    """Compile the tracker's numba kernels once into their cache on disk (core/track/__pycache__,
+    one folder per numpy version) before the test workers start: each worker would otherwise
+    compile them itself on a fresh clone (about 30 s of CPU each). A failure here is left to the
+    tests to report."""
+    subprocess.run([py, "-c", "from core.track import kernels_numba; kernels_numba.warm_up()"], cwd=ROOT,
+                   env=env, stdout=log or subprocess.DEVNULL, stderr=subprocess.STDOUT)
 
-    def __init__(self, venv: Path, numpy2: bool):
+
+class _InBackground:
+    """ensure_env(venv, numpy2) in a thread, then `warm_kernels` there (with `env`), its output
+    kept in a temporary file until `wait()` (so it does not run through the test output beside it)."""
+
+    def __init__(self, venv: Path, numpy2: bool, env: dict | None = None):
         self._log = tempfile.TemporaryFile("w+")
         self.py: Path | None = None
         self.error: BaseException | None = None
-        self._thread = threading.Thread(target=self._work, args=(venv, numpy2), daemon=True)
+        self._thread = threading.Thread(target=self._work, args=(venv, numpy2, env), daemon=True)
         self._thread.start()
 
-    def _work(self, venv, numpy2):
+    def _work(self, venv, numpy2, env):
         try:
             self.py = ensure_env(venv, numpy2, log=self._log)
+            if env is not None:
+                self._log.flush()
+                warm_kernels(self.py, env, log=self._log)
         except BaseException as e:               # handed to wait(), in the main thread
             self.error = e
 
@@ -144,7 +159,8 @@ def _workers(py: Path) -> list[str]:
 def run_tests(py: Path, env: dict) -> int:
     """The whole suite in .venv, then the core tests (no tests/addon, no `slow`) on numpy 2 in
     .venv-numpy2, which is installed while the first run goes on. Returns the exit status."""
-    numpy2 = _InBackground(VENV_NP2, numpy2=True)
+    numpy2 = _InBackground(VENV_NP2, numpy2=True, env=env)
+    warm_kernels(py, env)
     code = subprocess.run([py, "-m", "pytest", *_workers(py)], cwd=ROOT, env=env).returncode
     print("\n== the core again, on numpy 2 (.venv-numpy2, no bpy, not the tests marked slow) ==",
           file=sys.stderr, flush=True)

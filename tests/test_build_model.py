@@ -136,13 +136,17 @@ def _cli(*args):
     return subprocess.run([sys.executable, "-m", "core", *args], cwd=REPO, capture_output=True, text=True)
 
 
-def test_cli_lists_commands_and_each_has_help():
-    top = _cli("--help")
+def test_cli_lists_commands_and_each_has_help(capsys):
+    top = _cli("--help")                 # as a user runs it; each command's help then in-process
     assert top.returncode == 0
+    from core.app.cli import main
+
     for command in ("build-model", "info", "synth", "personalize", "synth-sequence", "build-posedb", "track", "main"):
         assert command in top.stdout
-        r = _cli(command, "--help")
-        assert r.returncode == 0 and "usage" in r.stdout, command
+        capsys.readouterr()
+        with pytest.raises(SystemExit) as done:
+            main([command, "--help"])
+        assert done.value.code == 0 and "usage" in capsys.readouterr().out, command
 
 
 def test_cli_info_prints_one_json_object():

@@ -40,6 +40,7 @@ def _track(person, out):
                             stdout=subprocess.DEVNULL, text=True, bufsize=1)
 
 
+@pytest.mark.slow
 def test_killing_track_mid_sequence_leaves_the_old_file(person, tmp_path):
     out = tmp_path / "out"
     out.mkdir()

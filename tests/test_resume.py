@@ -194,6 +194,7 @@ track_job(TrackRequest(sequence=seq, person=person, out=out), progress=progress,
 """
 
 
+@pytest.mark.slow
 def test_a_killed_process_resumes_to_the_unbroken_track(inputs, unbroken, tmp_path):
     """A real `kill -9` of a tracking process after its first checkpoint (frame 8): the same
     request run again resumes and gives the unbroken track."""

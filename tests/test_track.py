@@ -581,10 +581,14 @@ def _errors(frames, true_joints) -> np.ndarray:
 
 
 @pytest.mark.shared_data
+@pytest.mark.parametrize("backend", ["numba", pytest.param("numpy", marks=pytest.mark.slow)])
 def test_tracker_follows_a_cmu_walk(model, walk, backend):
     """With the shipped database, the walk is followed: after the first few frames (the first
     frame starts from scratch) the mean joint error stays low, every frame is tracked, and the
-    fast path segments the frames after the first."""
+    fast path segments the frames after the first. (The numpy kernels' run is `slow`: left out of
+    the numpy-2 run, where the next tests but one track the walk with both backends to the same
+    joints.)"""
+    _needs_numba(backend)
     seq, truth, shape = walk
     frames, tracker = track_sequence(model, shape, _subsequence(seq, range(24)), posedb=load_posedb(model=model),
                                      backend=backend)
