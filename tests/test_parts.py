@@ -235,13 +235,29 @@ def test_part_compatible_pairs_are_the_nearest_compatible_ones_on_both_backends(
     if "numba" in out:
         from core.track.kernels_numba import nearest_pairs_parts
 
-        e1, k1, e2, k2 = nearest_pairs_parts(V, pts, 0.15, ok, lab)
-        assert np.array_equal(k1, j1) and np.array_equal(k2, j2)
+        both = nearest_pairs_parts(V, pts, 0.15, ok, lab)
+        assert np.array_equal(both[5], j1) and np.array_equal(both[7], j2)
+        from core.track.kernels_numba import nearest_pairs
+        for x, y in zip(both[:4], nearest_pairs(V, pts, 0.15)):    # the unrestricted pairs as without parts
+            assert np.array_equal(x, y)
         a, b = out["numpy"], out["numba"]
         assert a[2] == b[2]
         assert np.abs(a[0] - b[0]).max() < 1e-9 * np.abs(a[0]).max() and np.abs(a[1] - b[1]).max() < 1e-12
         for x, y in zip(a[3:], b[3:]):
             assert np.array_equal(np.isinf(x), np.isinf(y)) and np.allclose(x[np.isfinite(x)], y[np.isfinite(y)])
+    # parts_fallback: a vertex or point without a compatible pair within the gate takes its
+    # unrestricted one; more pairs than restricted, at most as many as unrestricted, the same on both
+    for b, k in kernels.items():
+        k.part_fallback = True
+        out[b] = k.backend.icp_terms(k, fk, V, N, seen, vis, fac, data, 0.1, 0.05, 0.15, k.jacobian(fk), 0.2)
+        k.part_fallback = False
+    restricted = kernels["numpy"].backend.icp_terms(kernels["numpy"], fk, V, N, seen, vis, fac, data, 0.1, 0.05,
+                                                    0.15, kernels["numpy"].jacobian(fk), 0.2)
+    assert restricted[2] < out["numpy"][2] <= plain[2]
+    if "numba" in out:
+        a, b = out["numpy"], out["numba"]
+        assert a[2] == b[2]
+        assert np.abs(a[0] - b[0]).max() < 1e-9 * np.abs(a[0]).max() and np.abs(a[1] - b[1]).max() < 1e-12
 
 
 def test_arms_only_restricts_the_arm_vertices_alone(model):

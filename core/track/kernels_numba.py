@@ -351,11 +351,13 @@ def nearest_pairs(A, P, bound):
 
 @_compiled
 def nearest_pairs_parts(A, P, bound, okA, labP):
-    """`nearest_pairs` among compatible pairs only: A's row i may pair with P's row j when
-    okA[i, labP[j]] (okA (a, L) bool, labP (p,) int64 in [0, L)): the nearest compatible
-    neighbours both ways within `bound`, inf and the other set's size where there is none."""
-    # nearest_pairs' loop again with the compatibility test, not one function for both: the test
-    # in the inner loop makes the unrestricted search (every frame's) about 15 % slower
+    """`nearest_pairs` and the same among compatible pairs only, in one sweep: A's row i may pair
+    with P's row j when okA[i, labP[j]] (okA (a, L) bool, labP (p,) int64 in [0, L)). Returns
+    (dA, jA, dP, jP) as `nearest_pairs` and (gA, gjA, gP, gjP) the nearest compatible neighbours
+    both ways within `bound`, inf and the other set's size where there is none."""
+    # nearest_pairs' loop again with the compatibility test added, not nearest_pairs itself: the
+    # test in the inner loop would make the unrestricted search (every frame's without parts)
+    # about 15 % slower; with parts the one sweep serves both
     na, npn = A.shape[0], P.shape[0]
     b2 = bound * bound
     oa = np.argsort(A[:, 2])
@@ -369,8 +371,12 @@ def nearest_pairs_parts(A, P, bound, okA, labP):
         lz[j] = labP[q]
     dPs = np.full(npn, b2)          # squared, in z order; -1: no A within bound
     jPs = np.full(npn, -1)
+    cPs = np.full(npn, b2)          # the same among compatible pairs
+    kPs = np.full(npn, -1)
     dA = np.full(na, np.inf)
     jA = np.full(na, npn)
+    gA = np.full(na, np.inf)
+    gjA = np.full(na, npn)
     lo = 0
     for ii in range(na):
         i = oa[ii]
@@ -382,9 +388,9 @@ def nearest_pairs_parts(A, P, bound, okA, labP):
             hi += 1
         best = b2
         bj = -1
+        bestc = b2
+        bc = -1
         for jj in range(lo, hi):
-            if not okA[i, lz[jj]]:
-                continue
             dx = px[jj] - ax
             dy = py[jj] - ay
             dz = pz[jj] - az
@@ -395,16 +401,31 @@ def nearest_pairs_parts(A, P, bound, okA, labP):
             if d2 < dPs[jj]:
                 dPs[jj] = d2
                 jPs[jj] = i
+            if d2 < b2 and okA[i, lz[jj]]:
+                if d2 < bestc:
+                    bestc = d2
+                    bc = jj
+                if d2 < cPs[jj]:
+                    cPs[jj] = d2
+                    kPs[jj] = i
         if bj >= 0:
             dA[i] = np.sqrt(best)
             jA[i] = op[bj]
+        if bc >= 0:
+            gA[i] = np.sqrt(bestc)
+            gjA[i] = op[bc]
     dP = np.full(npn, np.inf)
     jP = np.full(npn, na)
+    gP = np.full(npn, np.inf)
+    gjP = np.full(npn, na)
     for jj in range(npn):
         if jPs[jj] >= 0:
             dP[op[jj]] = np.sqrt(dPs[jj])
             jP[op[jj]] = jPs[jj]
-    return dA, jA, dP, jP
+        if kPs[jj] >= 0:
+            gP[op[jj]] = np.sqrt(cPs[jj])
+            gjP[op[jj]] = kPs[jj]
+    return dA, jA, dP, jP, gA, gjA, gP, gjP
 
 
 @_compiled
@@ -439,7 +460,8 @@ def visibility(V, N, T, fx, fy, cx, cy, zimg, centre, behind):
 
 
 @_compiled
-def icp_terms(V, N, seen, fac, points, pnormals, gate, c, bound, J, cols, ncol, point_w, vok, plab, use_parts):
+def icp_terms(V, N, seen, fac, points, pnormals, gate, c, bound, J, cols, ncol, point_w, vok, plab, use_parts,
+              fallback):
     """One ICP iteration's Gauss-Newton terms, as `NumpyKernels.icp_terms` with
     `NumpyKernels.normal_equations`: correspondences both ways within `bound` (`nearest_pairs`:
     each seen vertex's nearest data point, each data point's nearest facing vertex fac (k,)),
@@ -449,18 +471,27 @@ def icp_terms(V, N, seen, fac, points, pnormals, gate, c, bound, J, cols, ncol, 
     `Kernels.fit_stats` d1, j1 (per seen vertex, in index order), d2, j2 (per data point, j2 into fac).
     use_parts: the Gauss-Newton pairs are the nearest compatible ones instead (`nearest_pairs_parts`,
     vertex v may pair with a data point of label l when vok[v, l]; plab (p,) the points' labels),
-    while the returned pairs stay the unrestricted ones (the fit statistics do not change)."""
+    while the returned pairs stay the unrestricted ones (the fit statistics do not change);
+    fallback: a vertex or point without a compatible pair within `gate` takes its unrestricted one."""
     Nv = V.shape[0]
     A = np.empty((fac.shape[0], 3))
     for a in range(fac.shape[0]):
         A[a] = V[fac[a]]
-    dA, jA, d2, j2 = nearest_pairs(A, points, bound)
-    gA, gjA, g2, gj2 = dA, jA, d2, j2
     if use_parts:
         okA = np.empty((fac.shape[0], vok.shape[1]), np.bool_)
         for a in range(fac.shape[0]):
             okA[a] = vok[fac[a]]
-        gA, gjA, g2, gj2 = nearest_pairs_parts(A, points, bound, okA, plab)
+        dA, jA, d2, j2, gA, gjA, g2, gj2 = nearest_pairs_parts(A, points, bound, okA, plab)
+        if fallback:
+            for a in range(fac.shape[0]):
+                if not gA[a] < gate:
+                    gA[a], gjA[a] = dA[a], jA[a]
+            for p in range(points.shape[0]):
+                if not g2[p] < gate:
+                    g2[p], gj2[p] = d2[p], j2[p]
+    else:
+        dA, jA, d2, j2 = nearest_pairs(A, points, bound)
+        gA, gjA, g2, gj2 = dA, jA, d2, j2
     nvis = 0
     for a in range(fac.shape[0]):
         if seen[fac[a]]:
@@ -820,9 +851,9 @@ def _compile_all() -> None:
     nearest_pairs(X, X.copy(), 0.1)
     seen, facing, gap = visibility(V, N, np.eye(4), 1.0, 1.0, 1.0, 1.0, np.ones((3, 3)), np.zeros(3), 0.06)
     icp_terms(V, N, seen, np.flatnonzero(facing), X.copy(), N.copy(), 0.1, 0.05, 0.15, J, cols, ncol, 0.2,
-              *_NO_PARTS, False)
+              *_NO_PARTS, False, False)
     icp_terms(V, N, seen, np.flatnonzero(facing), X.copy(), N.copy(), 0.1, 0.05, 0.15, J, cols, ncol, 0.2,
-              np.ones((n, 2), np.bool_), np.zeros(n, i8), True)
+              np.ones((n, 2), np.bool_), np.zeros(n, i8), True, True)
     d = np.ones(n)
     fit_stats(V, N, np.arange(n, dtype=i8), np.arange(n, dtype=i8), d, np.arange(n, dtype=i8), d.copy(),
               np.arange(n, dtype=i8), d.copy(), X.copy(), 0.15, 0.06, np.ones((2, n), np.bool_))
@@ -900,7 +931,7 @@ class NumbaKernels:
         if not use:
             vok, plab = _NO_PARTS
         return icp_terms(V, N, seen, fac, data.points, data.normals, gate, c, bound, J, k.cols, k.ncol, point_weight,
-                         vok, plab, use)
+                         vok, plab, use, bool(getattr(k, "part_fallback", False)))
 
     def fit_stats(self, V, N, vis, fac, d1, j1, d2, j2, gap, points, cap, lost_m, limbs):
         return fit_stats(V, N, vis, fac, d1, j1, d2, j2, gap, points, cap, lost_m, limbs)

@@ -228,11 +228,14 @@ class NumpyKernels:
         if vok is not None:
             # the Gauss-Newton pairs: the nearest compatible ones (core.track.part_pairs); the
             # statistics keep the unrestricted ones
-            if getattr(data, "_label_trees", None) is None:
-                data._label_trees = {}              # the points' trees, for every iteration on this frame
-            a1, b1, e2, k2 = nearest_compatible(V[fac], vok[fac], data.points, plab, bound, data._label_trees)
+            a1, b1, e2, k2 = nearest_compatible(V[fac], vok[fac], data.points, plab, bound, {"points": data.tree})
             inner = seen[fac]              # the seen vertices are facing ones, in index order
             e1, k1 = a1[inner], b1[inner]
+            if getattr(k, "part_fallback", False):
+                # no compatible pair within the gate: the unrestricted one
+                m1, m2 = ~(e1 < gate), ~(e2 < gate)
+                e1, k1 = np.where(m1, d1, e1), np.where(m1, j1, k1)
+                e2, k2 = np.where(m2, d2, e2), np.where(m2, j2, k2)
         ok1, ok2 = e1 < gate, e2 < gate
         vertex = np.concatenate([vis[ok1], fac[k2[ok2]]])
         source = np.concatenate([k1[ok1], np.flatnonzero(ok2)])         # data point of each pair

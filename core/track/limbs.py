@@ -15,6 +15,7 @@ Every function takes the `core.track.frame_tracker.Tracker` it works for and a f
 from __future__ import annotations
 
 import os
+from dataclasses import replace
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -66,6 +67,11 @@ def arm_check(tracker: "Tracker", pose: np.ndarray, data: "FrameData") -> tuple[
     db = database_poses(tracker, data, root_yaw(tracker.model, cur), s.candidates)
     history = [(k, st.history[-k]) for k in s.arm_history if len(st.history) >= k]
     names = []
+    if not s.parts_arm_check and data.labels is not None:
+        # the limb refits pair without the part labels: the far arm of a person seen side-on has
+        # few points of its own, and the near arm's points the forest calls the far arm's drag it
+        # there (docs/experiments.md, "Body parts on, with the arm check (session 16)")
+        data = replace(data, labels=None, coarse=None)
     for limb in ARMS:
         dofs = tracker.limb_dofs[limb]
         hold = np.ones(len(cur), bool)

@@ -66,42 +66,60 @@ def part_tables(kernel, data):
     return ok, lab
 
 
+# neighbours a k-d tree query returns per vertex or point: the nearest compatible one is the first
+# compatible among them; a row with none among them and all of them within reach is searched in full
+K_NEAR = 8
+
+
+def _first_compatible(tree, Q, n_other: int, ok_of, bound: float, other: np.ndarray, ok_rows):
+    """Per query row of Q (m, 3): (distance (m,), index (m,)) of its nearest row of `other` (the
+    n_other points of `tree`) that ok_of(rows (m,), candidates (m, k)) -> (m, k) bool allows,
+    within bound (inf and n_other where none); ok_rows(rows) -> (r, n_other) bool for the full
+    search."""
+    m = len(Q)
+    d, j = np.full(m, np.inf), np.full(m, n_other, dtype=np.int64)
+    if not m or not n_other:
+        return d, j
+    k = min(K_NEAR, n_other)
+    dd, jj = tree.query(Q, k=k, distance_upper_bound=bound)
+    dd, jj = dd.reshape(m, k), jj.reshape(m, k)
+    valid = jj < n_other
+    comp = valid & ok_of(np.arange(m), np.minimum(jj, n_other - 1))
+    has = comp.any(axis=1)
+    first = comp.argmax(axis=1)
+    rows = np.flatnonzero(has)
+    d[rows], j[rows] = dd[rows, first[rows]], jj[rows, first[rows]]
+    rest = np.flatnonzero(~has & valid[:, -1])         # k within reach, none compatible: the full search
+    for lo in range(0, len(rest), 256):
+        r = rest[lo:lo + 256]
+        D = np.linalg.norm(Q[r, None, :] - other[None], axis=2)
+        D[~ok_rows(r) | ~(D < bound)] = np.inf
+        best = np.argmin(D, axis=1)
+        db = D[np.arange(len(r)), best]
+        hit = np.isfinite(db)
+        d[r[hit]], j[r[hit]] = db[hit], best[hit]
+    return d, j
+
+
 def nearest_compatible(V: np.ndarray, vok: np.ndarray, P: np.ndarray, labP: np.ndarray, bound: float,
                        trees: dict | None = None):
     """Nearest neighbours both ways between vertices V (a, 3) and points P (p, 3) with labels labP
     (p,) among compatible pairs only (vok (a, L) bool: vertex i may pair with point j when
     vok[i, labP[j]]), within `bound` m: (d1 (a,), j1 (a,)) each vertex's nearest point, (d2 (p,),
     j2 (p,)) each point's nearest vertex; inf and the other set's size where there is none (as
-    cKDTree.query with distance_upper_bound). The labels present are grouped by their column of
-    vok (labels the same vertices may pair with: most of them with `parts_arms_only`), with one
-    k-d tree per group over its points and one over its vertices; `trees`, a dict kept with the
-    points, caches the points' trees (tuple of labels -> (indices, tree)) across calls."""
+    cKDTree.query with distance_upper_bound). Each side's K_NEAR nearest of the other from one
+    k-d tree, the first compatible of them; rows with none compatible among them, all within
+    bound, are searched in full. `trees`, a dict kept with the points, caches their tree."""
     from scipy.spatial import cKDTree
 
-    d1, j1 = np.full(len(V), np.inf), np.full(len(V), len(P), dtype=np.int64)
-    d2, j2 = np.full(len(P), np.inf), np.full(len(P), len(V), dtype=np.int64)
     trees = {} if trees is None else trees
-    labs = np.unique(labP)
-    if not len(labs) or not len(V):
-        return d1, j1, d2, j2
-    cols, group = np.unique(np.asarray(vok[:, labs]).T, axis=0, return_inverse=True)
-    for g, col in enumerate(cols):
-        verts = np.flatnonzero(col)
-        if not len(verts):
-            continue
-        key = tuple(int(x) for x in labs[np.ravel(group) == g])
-        if key not in trees:
-            pts = np.flatnonzero(np.isin(labP, key))
-            trees[key] = (pts, cKDTree(P[pts]))
-        pts, tree = trees[key]
-        dd, jj = tree.query(V[verts], distance_upper_bound=bound)
-        better = dd < d1[verts]
-        d1[verts[better]] = dd[better]
-        j1[verts[better]] = pts[jj[better]]
-        dd, jj = cKDTree(V[verts]).query(P[pts], distance_upper_bound=bound)
-        hit = np.isfinite(dd)
-        d2[pts[hit]] = dd[hit]
-        j2[pts[hit]] = verts[jj[hit]]
+    labP = np.asarray(labP, dtype=np.int64)
+    if "points" not in trees:
+        trees["points"] = cKDTree(P) if len(P) else None
+    d1, j1 = _first_compatible(trees["points"], V, len(P), lambda i, c: vok[i[:, None], labP[c]], bound, P,
+                               lambda r: vok[r][:, labP])
+    d2, j2 = _first_compatible(cKDTree(V) if len(V) else None, P, len(V), lambda i, c: vok[c, labP[i][:, None]],
+                               bound, V, lambda r: vok[:, labP[r]].T)
     return d1, j1, d2, j2
 
 
@@ -113,6 +131,7 @@ def attach(tracker) -> None:
     nb = part_neighbours(tracker.model)
     for k in {id(tracker.kernel): tracker.kernel, id(tracker.coarse_kernel): tracker.coarse_kernel}.values():
         k.part_ok = vertex_compat(tracker.model, k.index, nb, tracker.settings.parts_arms_only)
+        k.part_fallback = tracker.settings.parts_fallback
     tracker.part_forest = load_forest()
 
 

@@ -111,11 +111,12 @@ class TrackerSettings:
     forest (`core.track.parts`) and pair each fitted vertex, in the Gauss-Newton terms, only with
     points of its own part or a neighbouring one; parts_min_prob: points whose most probable part
     is less likely than this pair with any vertex; parts_arms_only: restrict only the vertices of
-    the upper arms, forearms and hands (the trunk and legs pair as without parts). Both off by
-    default: with the arm check, parts with arms_only helped on the training clips and the
-    project's bench, but it loses the hidden far arm of side-on jumping jacks that the arm check
-    alone keeps, and costs 0.64-0.77x of the numba and 0.35x of the numpy forward pass
-    (docs/parts.md).
+    the upper arms, forearms and hands (the trunk and legs pair as without parts);
+    parts_arm_check: the arm check's limb refits (`core.track.limbs`) pair with the restriction
+    too (False: without it; with it a far arm seen side-on, with few points of its own, is
+    dragged onto the near arm's points the forest calls the far arm's); parts_fallback: a vertex
+    or point without a compatible pair within the gate takes its unrestricted nearest one.
+    (docs/parts.md.)
 
     database_only: no local tracking, every frame from the database alone (the benchmark's
     second baseline). backend: the kernels, "numba" (compiled), "numpy" (the reference, the same
@@ -179,6 +180,8 @@ class TrackerSettings:
     parts: bool = False
     parts_min_prob: float = 0.0
     parts_arms_only: bool = False
+    parts_arm_check: bool = True
+    parts_fallback: bool = False
 
     def __post_init__(self):
         if self.backend not in BACKENDS:
