@@ -235,11 +235,8 @@ def test_part_compatible_pairs_are_the_nearest_compatible_ones_on_both_backends(
     if "numba" in out:
         from core.track.kernels_numba import nearest_pairs_parts
 
-        both = nearest_pairs_parts(V, pts, 0.15, ok, lab)
-        assert np.array_equal(both[5], j1) and np.array_equal(both[7], j2)
-        from core.track.kernels_numba import nearest_pairs
-        for x, y in zip(both[:4], nearest_pairs(V, pts, 0.15)):    # the unrestricted pairs as without parts
-            assert np.array_equal(x, y)
+        e1, k1, e2, k2 = nearest_pairs_parts(V, pts, 0.15, ok, lab)
+        assert np.array_equal(k1, j1) and np.array_equal(k2, j2)
         a, b = out["numpy"], out["numba"]
         assert a[2] == b[2]
         assert np.abs(a[0] - b[0]).max() < 1e-9 * np.abs(a[0]).max() and np.abs(a[1] - b[1]).max() < 1e-12

@@ -351,13 +351,11 @@ def nearest_pairs(A, P, bound):
 
 @_compiled
 def nearest_pairs_parts(A, P, bound, okA, labP):
-    """`nearest_pairs` and the same among compatible pairs only, in one sweep: A's row i may pair
-    with P's row j when okA[i, labP[j]] (okA (a, L) bool, labP (p,) int64 in [0, L)). Returns
-    (dA, jA, dP, jP) as `nearest_pairs` and (gA, gjA, gP, gjP) the nearest compatible neighbours
-    both ways within `bound`, inf and the other set's size where there is none."""
-    # nearest_pairs' loop again with the compatibility test added, not nearest_pairs itself: the
-    # test in the inner loop would make the unrestricted search (every frame's without parts)
-    # about 15 % slower; with parts the one sweep serves both
+    """`nearest_pairs` among compatible pairs only: A's row i may pair with P's row j when
+    okA[i, labP[j]] (okA (a, L) bool, labP (p,) int64 in [0, L)): the nearest compatible
+    neighbours both ways within `bound`, inf and the other set's size where there is none."""
+    # nearest_pairs' loop again with the compatibility test, not one function for both: the test
+    # in the inner loop makes the unrestricted search (every frame's) about 15 % slower
     na, npn = A.shape[0], P.shape[0]
     b2 = bound * bound
     oa = np.argsort(A[:, 2])
@@ -371,12 +369,8 @@ def nearest_pairs_parts(A, P, bound, okA, labP):
         lz[j] = labP[q]
     dPs = np.full(npn, b2)          # squared, in z order; -1: no A within bound
     jPs = np.full(npn, -1)
-    cPs = np.full(npn, b2)          # the same among compatible pairs
-    kPs = np.full(npn, -1)
     dA = np.full(na, np.inf)
     jA = np.full(na, npn)
-    gA = np.full(na, np.inf)
-    gjA = np.full(na, npn)
     lo = 0
     for ii in range(na):
         i = oa[ii]
@@ -388,9 +382,9 @@ def nearest_pairs_parts(A, P, bound, okA, labP):
             hi += 1
         best = b2
         bj = -1
-        bestc = b2
-        bc = -1
         for jj in range(lo, hi):
+            if not okA[i, lz[jj]]:
+                continue
             dx = px[jj] - ax
             dy = py[jj] - ay
             dz = pz[jj] - az
@@ -401,31 +395,16 @@ def nearest_pairs_parts(A, P, bound, okA, labP):
             if d2 < dPs[jj]:
                 dPs[jj] = d2
                 jPs[jj] = i
-            if d2 < b2 and okA[i, lz[jj]]:
-                if d2 < bestc:
-                    bestc = d2
-                    bc = jj
-                if d2 < cPs[jj]:
-                    cPs[jj] = d2
-                    kPs[jj] = i
         if bj >= 0:
             dA[i] = np.sqrt(best)
             jA[i] = op[bj]
-        if bc >= 0:
-            gA[i] = np.sqrt(bestc)
-            gjA[i] = op[bc]
     dP = np.full(npn, np.inf)
     jP = np.full(npn, na)
-    gP = np.full(npn, np.inf)
-    gjP = np.full(npn, na)
     for jj in range(npn):
         if jPs[jj] >= 0:
             dP[op[jj]] = np.sqrt(dPs[jj])
             jP[op[jj]] = jPs[jj]
-        if kPs[jj] >= 0:
-            gP[op[jj]] = np.sqrt(cPs[jj])
-            gjP[op[jj]] = kPs[jj]
-    return dA, jA, dP, jP, gA, gjA, gP, gjP
+    return dA, jA, dP, jP
 
 
 @_compiled
@@ -477,11 +456,13 @@ def icp_terms(V, N, seen, fac, points, pnormals, gate, c, bound, J, cols, ncol, 
     A = np.empty((fac.shape[0], 3))
     for a in range(fac.shape[0]):
         A[a] = V[fac[a]]
+    dA, jA, d2, j2 = nearest_pairs(A, points, bound)
+    gA, gjA, g2, gj2 = dA, jA, d2, j2
     if use_parts:
         okA = np.empty((fac.shape[0], vok.shape[1]), np.bool_)
         for a in range(fac.shape[0]):
             okA[a] = vok[fac[a]]
-        dA, jA, d2, j2, gA, gjA, g2, gj2 = nearest_pairs_parts(A, points, bound, okA, plab)
+        gA, gjA, g2, gj2 = nearest_pairs_parts(A, points, bound, okA, plab)
         if fallback:
             for a in range(fac.shape[0]):
                 if not gA[a] < gate:
@@ -489,9 +470,6 @@ def icp_terms(V, N, seen, fac, points, pnormals, gate, c, bound, J, cols, ncol, 
             for p in range(points.shape[0]):
                 if not g2[p] < gate:
                     g2[p], gj2[p] = d2[p], j2[p]
-    else:
-        dA, jA, d2, j2 = nearest_pairs(A, points, bound)
-        gA, gjA, g2, gj2 = dA, jA, d2, j2
     nvis = 0
     for a in range(fac.shape[0]):
         if seen[fac[a]]:
