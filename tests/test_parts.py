@@ -22,7 +22,8 @@ from core.track.parts_train import TINY, TrainConfig, pose_pool, render_frame, t
 # The held-out numbers are bench/bench_parts.py's (docs/parts.md).
 PIXEL_ACCURACY = 0.62
 # The side-on jumping jacks of the tracker test, measured: mean joint error 78.8 mm without parts,
-# 26.7 mm with them (ratio 0.34); the worst frame with parts 44.3 mm (without: 246 mm).
+# 26.7 mm with them (ratio 0.34); the worst frame with parts 44.3 mm (without: 246 mm). With the
+# arms alone restricted (the default): 26.8 mm, worst frame 40.2 mm.
 PARTS_RATIO = 0.6
 PARTS_MAX_MM = 80.0
 FRAMES = 4

@@ -305,7 +305,10 @@ def test_track_command_writes_track_json_and_bvh(model, sampler, tmp_path, capsy
     # the backward pass is recorded; --no-backward leaves the forward pass's poses
     done = json.loads(r.stdout)
     assert track["backward_pass"]["frames_revised"] == done["frames_revised"]
-    assert sum(f["hypothesis"] in ("backward", "refined") for f in track["frames"]) == done["frames_revised"]
+    # a revised frame is named by the backward pass: "backward", "refined", or either of them or
+    # "forward" (the forward pose) with the arm check's winner after a "+"
+    assert sum(f["hypothesis"].split("+")[0] in ("backward", "refined", "forward")
+               for f in track["frames"]) == done["frames_revised"]
     # the further options through the same entry point in this process: a subprocess each would
     # repeat the start-up (imports, model, pose database) that the run above has covered
     from core.app.cli import main

@@ -177,10 +177,10 @@ class TrackerSettings:
     arm_margin_explained: float = 0.99
     arm_gain_explained: float = 0.03
     arm_history: tuple = (5, 15)
-    parts: bool = False
+    parts: bool = True
     parts_min_prob: float = 0.0
-    parts_arms_only: bool = False
-    parts_arm_check: bool = True
+    parts_arms_only: bool = True
+    parts_arm_check: bool = False
     parts_fallback: bool = False
 
     def __post_init__(self):
