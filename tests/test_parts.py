@@ -234,9 +234,9 @@ def test_part_compatible_pairs_are_the_nearest_compatible_ones_on_both_backends(
     for x, y in zip(out["numpy"][3:], plain[3:]):      # the statistics' pairs are the unrestricted ones
         assert np.array_equal(x, y)
     if "numba" in out:
-        from core.track.kernels_numba import nearest_pairs_parts
+        from core.track.kernels_numba import nearest_pairs, nearest_pairs_parts
 
-        e1, k1, e2, k2 = nearest_pairs_parts(V, pts, 0.15, ok, lab)
+        e1, k1, e2, k2 = nearest_pairs_parts(V, pts, 0.15, ok, lab, *nearest_pairs(V, pts, 0.15))
         assert np.array_equal(k1, j1) and np.array_equal(k2, j2)
         a, b = out["numpy"], out["numba"]
         assert a[2] == b[2]

@@ -479,7 +479,7 @@ def build_parser() -> argparse.ArgumentParser:
                          "frames (default: the tracker's, core.track.tracker.SMOOTH_SIGMA; 0: not)")
     tr.add_argument("--set", dest="settings", type=setting, action="append", metavar="NAME=VALUE",
                     help="a tracker setting (a field of TrackerSettings, core/track/settings.py), repeatable: "
-                         "e.g. --set parts=True (pair points by body part), --set arm_backward=0 (no per-arm "
+                         "e.g. --set parts=False (no pairing by body part: faster), --set arm_backward=0 (no per-arm "
                          "re-initialization in the backward pass: faster)")
     tr.add_argument("--model", metavar="M", help="body model file the person was fitted with (default: the shipped model)")
     tr.add_argument("--out", required=True, metavar="DIR", help="folder for track.json and track.bvh (created)")

@@ -350,27 +350,37 @@ def nearest_pairs(A, P, bound):
 
 
 @_compiled
-def nearest_pairs_parts(A, P, bound, okA, labP):
+def nearest_pairs_parts(A, P, bound, okA, labP, dA0, jA, dP0, jP):
     """`nearest_pairs` among compatible pairs only: A's row i may pair with P's row j when
     okA[i, labP[j]] (okA (a, L) bool, labP (p,) int64 in [0, L)): the nearest compatible
-    neighbours both ways within `bound`, inf and the other set's size where there is none."""
+    neighbours both ways within `bound`, inf and the other set's size where there is none.
+    (dA0, jA, dP0, jP): `nearest_pairs`' result, the unrestricted nearest neighbours; a row whose
+    unrestricted nearest is compatible (or that has none) keeps it, and only the pairs where one
+    side is still searching are measured."""
     # nearest_pairs' loop again with the compatibility test, not one function for both: the test
-    # in the inner loop makes the unrestricted search (every frame's) about 15 % slower
+    # in the inner loop makes the unrestricted search (every frame's) about 15 % slower. Most
+    # rows' unrestricted nearest is compatible (with parts_arms_only every trunk and leg vertex's):
+    # their pairs are skipped
     na, npn = A.shape[0], P.shape[0]
     b2 = bound * bound
     oa = np.argsort(A[:, 2])
     op = np.argsort(P[:, 2])
+    needA = np.zeros(na, np.bool_)
+    for i in range(na):
+        needA[i] = jA[i] < npn and not okA[i, labP[jA[i]]]
     # P copied in z order, coordinate by coordinate: the inner loop reads memory in sequence
     px, py, pz = np.empty(npn), np.empty(npn), np.empty(npn)
     lz = np.empty(npn, np.int64)
+    needP = np.zeros(npn, np.bool_)
     for j in range(npn):
         q = op[j]
         px[j], py[j], pz[j] = P[q, 0], P[q, 1], P[q, 2]
         lz[j] = labP[q]
+        needP[j] = jP[q] < na and not okA[jP[q], labP[q]]
     dPs = np.full(npn, b2)          # squared, in z order; -1: no A within bound
     jPs = np.full(npn, -1)
     dA = np.full(na, np.inf)
-    jA = np.full(na, npn)
+    jA2 = np.full(na, npn)
     lo = 0
     for ii in range(na):
         i = oa[ii]
@@ -382,8 +392,9 @@ def nearest_pairs_parts(A, P, bound, okA, labP):
             hi += 1
         best = b2
         bj = -1
+        ni = needA[i]
         for jj in range(lo, hi):
-            if not okA[i, lz[jj]]:
+            if not (ni or needP[jj]) or not okA[i, lz[jj]]:
                 continue
             dx = px[jj] - ax
             dy = py[jj] - ay
@@ -397,14 +408,20 @@ def nearest_pairs_parts(A, P, bound, okA, labP):
                 jPs[jj] = i
         if bj >= 0:
             dA[i] = np.sqrt(best)
-            jA[i] = op[bj]
+            jA2[i] = op[bj]
+    for i in range(na):
+        if not needA[i]:
+            dA[i], jA2[i] = dA0[i], jA[i]
     dP = np.full(npn, np.inf)
-    jP = np.full(npn, na)
+    jP2 = np.full(npn, na)
     for jj in range(npn):
-        if jPs[jj] >= 0:
-            dP[op[jj]] = np.sqrt(dPs[jj])
-            jP[op[jj]] = jPs[jj]
-    return dA, jA, dP, jP
+        q = op[jj]
+        if not needP[jj]:
+            dP[q], jP2[q] = dP0[q], jP[q]
+        elif jPs[jj] >= 0:
+            dP[q] = np.sqrt(dPs[jj])
+            jP2[q] = jPs[jj]
+    return dA, jA2, dP, jP2
 
 
 @_compiled
@@ -462,7 +479,7 @@ def icp_terms(V, N, seen, fac, points, pnormals, gate, c, bound, J, cols, ncol, 
         okA = np.empty((fac.shape[0], vok.shape[1]), np.bool_)
         for a in range(fac.shape[0]):
             okA[a] = vok[fac[a]]
-        gA, gjA, g2, gj2 = nearest_pairs_parts(A, points, bound, okA, plab)
+        gA, gjA, g2, gj2 = nearest_pairs_parts(A, points, bound, okA, plab, dA, jA, d2, j2)
         if fallback:
             for a in range(fac.shape[0]):
                 if not gA[a] < gate:
