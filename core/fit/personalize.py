@@ -88,12 +88,14 @@ class Stage:
 
 # Robust scales sit above the noise of a Kinect v1 at 2-3 m (about 1 cm axial, plus disparity
 # quantisation): a Geman-McClure scale at the noise level treats good points as half outliers,
-# which both slows the fit and biases it.
+# which both slows the fit and biases it. The last stage is where the shape still improves from
+# one outer iteration to the next (new correspondences), not within one: 5 iterations of 2 LM
+# steps fit the bench's bodies closer than 3 of 4 (docs/experiments.md, session 16).
 DEFAULT_STAGES = (
     Stage(iterations=2, samples=600, gate=0.25, robust=0.05, shape_prior=3e-2, fit_shape=False),
     Stage(iterations=3, samples=800, gate=0.12, robust=0.05, shape_prior=1e-2, lm_steps=3),
     Stage(iterations=3, samples=1200, gate=0.08, robust=0.04, shape_prior=3e-3, lm_steps=3),
-    Stage(iterations=3, samples=1500, gate=0.06, robust=0.03, shape_prior=1.5e-3),
+    Stage(iterations=5, samples=1500, gate=0.06, robust=0.03, shape_prior=1.5e-3, lm_steps=2),
 )
 
 
