@@ -56,7 +56,7 @@ def test_noise_free_pair_recovers_shape_height_and_joints(model, pairs):
     joint_err = 1000 * np.linalg.norm(joints - true_joints, axis=1).mean()
     print(f"noise-free: rest vertex error {err:.1f} mm, height error {height_err:.1f} mm, "
           f"front joints {joint_err:.1f} mm, residual {result.stats['residual_median_mm']} mm")
-    # measured 5.5 mm, 5.9 mm, 6.5 mm, 1.7 mm (session 15; 5.7, 11.3, 5.8, 1.7 before)
+    # measured 5.3 mm, 5.7 mm, 6.3 mm, 1.6 mm (session 16; 5.5, 5.9, 6.5, 1.7 in session 15)
     assert err < 10.5 and height_err < 20.0 and joint_err < 15.0
     assert result.stats["residual_median_mm"] < 3.0
 
@@ -66,8 +66,8 @@ def test_noisy_heldout_pair_meets_a_stated_accuracy(model, pairs):
     result = _fit(model, d)
     err = _rest_error_mm(model, result.shape, truth)
     print(f"Kinect v1 noise: rest vertex error {err:.1f} mm, residual {result.stats['residual_median_mm']} mm")
-    assert err < 11.0                                   # measured 6.9 mm (7.9 before session 15)
-    assert result.stats["residual_median_mm"] < 8.0    # measured 5.3 mm
+    assert err < 11.0                                   # measured 6.8 mm (7.9 before session 15)
+    assert result.stats["residual_median_mm"] < 8.0    # measured 5.2 mm
     # far better than guessing the mean body
     assert err < 0.6 * _rest_error_mm(model, np.zeros(model.n_components), truth)
 
@@ -98,7 +98,8 @@ def test_depth_defaults_place_the_hands_better_than_the_free_clavicles(model, pa
     h_new, h_old = _region_error_mm(model, new.shape, truth, hands), _region_error_mm(model, old.shape, truth, hands)
     print(f"mean vertex error {e_new:.2f} against {e_old:.2f} mm, hands {h_new:.2f} against {h_old:.2f} mm")
     # measured (fit seeds 0, 1, 2): mean 6.91 / 7.58 / 7.50 against 7.89 / 7.94 / 7.75 mm, hands
-    # 9.65 / 11.11 / 10.92 against 11.52 / 12.05 / 12.00 mm; the test runs seed 0
+    # 9.65 / 11.11 / 10.92 against 11.52 / 12.05 / 12.00 mm; the test runs seed 0. With session 16's
+    # last stage (5 x 2 LM steps, both sides): 6.81 against 7.33 mm, hands 9.52 against 10.95
     assert e_new < e_old - 0.4 and h_new < h_old - 1.0
     assert e_new < 7.4
 
