@@ -474,7 +474,7 @@ class Tracker:
             st.bad_in_vain = bad and name == "previous"
         score, name, pose = self._arm_check(score, name, pose, data, (s.arm_every and index % s.arm_every == 0)
                                             or (s.arm_suspect and st.suspect))
-        if self.posedb is not None and s.relocalize is not None and score > s.relocalize \
+        if self.posedb is not None and s.relocalize is not None and score > self._search_mark() \
                 and index - st.last_global >= max(s.relocalize_every, st.global_wait):
             # lost from the start (the first frame's search found nothing near), the fit is poor
             # in absolute terms while its own history calls it typical: search again
@@ -486,11 +486,24 @@ class Tracker:
             if g[0] < score * s.switch_margin:
                 score, name, pose = self._arm_check(g[0], f"global:{g[1]}", g[2], data, s.arm_first)
                 st.global_wait = s.relocalize_every
+                st.search_reference = None
             else:
+                # the fit kept is as good as a search finds here: its score is the reference
+                st.search_reference = score
                 # a far-away person scores above `relocalize` in most frames: after a search that
                 # found nothing better the next one waits twice as long
                 st.global_wait = min(2 * max(st.global_wait, s.relocalize_every), s.relocalize_max_every)
         return score, name, pose
+
+    def _search_mark(self) -> float:
+        """The score (m) above which a later frame is searched from scratch: `relocalize`, or with
+        relocalize_ratio that times the score the last search in vain failed to beat, capped at
+        relocalize_cap (a right fit's score grows with the sensor's noise at the person's
+        distance: a fixed mark searches a far-away person in most frames)."""
+        s, ref = self.settings, self.state.search_reference
+        if s.relocalize_ratio is None or ref is None:
+            return s.relocalize
+        return max(s.relocalize, min(s.relocalize_ratio * ref, s.relocalize_cap))
 
     def _arm_check(self, score: float, name: str, pose: np.ndarray, data: FrameData, due) -> tuple:
         """(score, name, pose) after `limbs.arm_check` when `due` (and a database is there), the

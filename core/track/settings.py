@@ -67,7 +67,12 @@ class TrackerSettings:
     to relocalize_every when one wins; off by default: equal on the training clips and 1.7x
     faster on a far-away walker, but trackers lost on held-out clips then stayed lost,
     docs/experiments.md "Search backoff"); search_low:
-    those searches also try a seated and a crouched pose.
+    those searches also try a seated and a crouched pose. relocalize_ratio: the mark follows the
+    fit's own reference (None: the fixed `relocalize` alone): after a search that found nothing
+    better, the score it failed to beat is what a right fit scores at this distance and sensor
+    (a Kinect v1 person 3.8 m away scores about 0.10 m, a time-of-flight one 0.07 m), and the next
+    search waits for a score above relocalize_ratio times it (and above `relocalize`), though
+    never above relocalize_cap (m); a search that wins puts the fixed mark back.
 
     The backward pass (`core.track.backward`). revisit_iterations: ICP iterations of each of its
     local fits (None: local_iterations); revisit_refine: the frame's own forward pose is refined
@@ -179,6 +184,8 @@ class TrackerSettings:
     parts: bool = False
     parts_min_prob: float = 0.0
     parts_arms_only: bool = False
+    relocalize_ratio: float | None = None
+    relocalize_cap: float = 0.15
 
     def __post_init__(self):
         if self.backend not in BACKENDS:

@@ -24,7 +24,9 @@ class TrackerState:
     last search like the first frame's, wait: frames between look-ups now, global_wait: frames
     between such searches now (0: relocalize_every), bad_in_vain: the
     last look-up for a bad fit changed nothing, lost_before: limbs lost in the last frame,
-    suspect: the next frame looks for extremum anchors.
+    suspect: the next frame looks for extremum anchors. search_reference: the fit score (m) a
+    search from scratch last failed to beat (None: none since the last one that won), the
+    reference of `relocalize_ratio`.
 
     Counters for the track file and the reports: lookups, relocalizations, skipped (frames
     without a person: {"index", "reason"}), and the backward pass's revised (frames changed),
@@ -57,3 +59,4 @@ class TrackerState:
     backward_seconds: float = 0.0
     backward_iterations: int = 0
     smoothed: float = 0.0
+    search_reference: float | None = None
