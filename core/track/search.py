@@ -30,6 +30,7 @@ from scipy.spatial import cKDTree
 from ..body.model import BodyModel
 from ..body.poses import root_yaw
 from ..io.camera import transform
+from . import proposals
 from .settings import INIT_SCHEDULE, RESET_SCHEDULE
 
 if TYPE_CHECKING:        # annotations only: frame_tracker imports this module
@@ -43,6 +44,8 @@ LIMBS = {"left arm": ("LeftShoulder", "LeftArm", "LeftForeArm", "LeftHand"),
 
 
 _HYPOTHESIS_POSES: dict[int, tuple] = {}
+# the first frame's grid of headings (rad), in the order a shorter grid keeps them
+HEADINGS = (0.0, np.pi / 2, -np.pi / 2, np.pi)
 
 
 def hypothesis_poses(model: BodyModel) -> dict[str, np.ndarray]:
@@ -242,15 +245,24 @@ def first_frame(tracker: "Tracker", data: FrameData, low: bool = False) -> tuple
     fitted on to the end of the coarse-to-fine schedule and the one that explains the depth
     best wins, unless the same with its arms or its legs swapped (`swaps`, first_swaps)
     explains it better."""
-    hyps = []
+    s = tracker.settings
     extra = tuple(tracker.search_poses) if low else ()
-    for yaw in (0.0, np.pi / 2, -np.pi / 2, np.pi):
-        for name in (("rest", "relaxed", "walk") if yaw == 0.0 else ("relaxed", "walk")) + extra:
+    seeded = proposals.hypotheses(tracker, data) if s.search_parts else []
+    yaw0 = proposals.frame_heading(tracker, data) if seeded else None
+    if yaw0 is not None and low and s.search_headings is not None:
+        # the part labels give the heading (within 45 deg in 83-100 % of the training frames):
+        # a later search tries its named and database poses at search_headings headings from it
+        grid = tuple(yaw0 + d for d in HEADINGS[:s.search_headings])
+        seeded = [h for h in seeded if h[0].startswith("parts:db")]      # the grid has the rest
+    else:
+        grid = HEADINGS
+    hyps = list(seeded)
+    for yaw in grid:
+        for name in (("rest", "relaxed", "walk") if yaw == grid[0] else ("relaxed", "walk")) + extra:
             p = tracker.named_poses[name].copy()
             p[tracker.k_yaw] += yaw
             hyps.append((name if yaw == 0.0 else f"{name}@{np.degrees(yaw):.0f}", tracker.place(p, data)))
         hyps += [(f"db:{i}", p) for i, p in database_poses(tracker, data, yaw, 1)]
-    s = tracker.settings
     fitted = screen(tracker, hyps, data, INIT_SCHEDULE, keep=s.first_keep, split=s.first_coarse,
                     halve=s.search_halve if low else s.first_halve)
     best = min(((tracker.evaluate(p, data)[0], name, p) for _, name, p in fitted), key=lambda x: x[0])

@@ -73,6 +73,11 @@ class TrackerSettings:
     (a Kinect v1 person 3.8 m away scores about 0.10 m, a time-of-flight one 0.07 m), and the next
     search waits for a score above relocalize_ratio times it (and above `relocalize`), though
     never above relocalize_cap (m); a search that wins puts the fixed mark back.
+    search_parts: the first frame's and the searches' hypotheses also come from the part forest's
+    proposals (`core.track.proposals`: the named poses and the nearest database poses at the
+    heading the left and right parts give); with search_headings (1-4), a later search tries its
+    named and database poses only at that many headings from the parts' one (itself, then
+    +-90 deg, then the opposite) instead of the first frame's four.
 
     The backward pass (`core.track.backward`). revisit_iterations: ICP iterations of each of its
     local fits (None: local_iterations); revisit_refine: the frame's own forward pose is refined
@@ -186,6 +191,8 @@ class TrackerSettings:
     parts_arms_only: bool = False
     relocalize_ratio: float | None = None
     relocalize_cap: float = 0.15
+    search_parts: bool = False
+    search_headings: int | None = None
 
     def __post_init__(self):
         if self.backend not in BACKENDS:

@@ -1,0 +1,122 @@
+"""Search hypotheses seeded by body-part proposals (Shotton et al. 2011 in the tracker's searches).
+
+The part forest (`core.track.parts`) labels a sample of the frame's person pixels; weighted mean
+shift (`core.track.parts.part_proposals`) turns the labels into one 3D point per part. Those
+points give what the geodesic extrema cannot: the side of each part. From them come the
+person's heading (the left parts against the right ones: the person's left is the model's +X)
+and a labelled pose-database query (the head, hands and feet proposals relative to the pelvis
+proposal, turned to that heading), so a search can start from hypotheses facing the right way
+with their left and right limbs on the right side (`hypotheses`).
+
+Positions are in the tracker's model frame (m), poses (3 + D,)."""
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from .parts import PART_NAMES, PartLabels, part_proposals, person_depth, predict_pixels
+
+if TYPE_CHECKING:
+    from .frame_tracker import FrameData, Tracker
+
+# left/right part pairs whose proposals give the heading (the trunk's and the upper limbs' roots:
+# the forest labels them best, and they move least with the pose)
+SIDE_PAIRS = tuple((PART_NAMES.index(f"{p}_left"), PART_NAMES.index(f"{p}_right"))
+                   for p in ("torso_upper", "torso_lower", "shoulder", "thigh"))
+# the pose database's five end effectors (`core.track.posedb.END_EFFECTORS`) as parts
+EFFECTOR_PARTS = tuple(PART_NAMES.index(p) for p in ("head", "hand_left", "hand_right", "foot_left", "foot_right"))
+PELVIS_PARTS = (PART_NAMES.index("torso_lower_left"), PART_NAMES.index("torso_lower_right"))
+MAX_PIXELS = 1500           # person pixels labelled per search (a deterministic stride beyond)
+MEAN_SHIFT = (150, 12)      # points and seeds per part of `part_proposals`
+
+
+def forest(tracker: "Tracker"):
+    """The tracker's part forest (`part_forest`, loaded on first use)."""
+    f = getattr(tracker, "part_forest", None)
+    if f is None:
+        from .parts import load_forest
+
+        f = tracker.part_forest = load_forest()
+    return f
+
+
+def frame_proposals(tracker: "Tracker", data: "FrameData") -> tuple[np.ndarray, np.ndarray] | None:
+    """(proposals (P, 3) model frame m, NaN where the part has none; confidence (P,)) of the frame,
+    computed once per frame (kept on `data`), or None without person pixels."""
+    cached = getattr(data, "_proposals", None)
+    if cached is not None:
+        return cached if len(cached) else None
+    seg = data.seg
+    if seg is None or seg.pixels is None or len(seg.pixels) < 50:
+        data._proposals = ()
+        return None
+    f = forest(tracker)
+    px = seg.pixels
+    if len(px) > MAX_PIXELS:
+        px = px[np.linspace(0, len(px) - 1, MAX_PIXELS).astype(np.int64)]
+    dp = person_depth(data.zimg, data.zimg > 0, f.background)
+    rows, cols = px[:, 1].astype(np.int64), px[:, 0].astype(np.int64)
+    backend = "numpy" if tracker.settings.backend == "numpy" else "auto"
+    probs = predict_pixels(f, dp, rows, cols, tracker.camera, backend)
+    labels = PartLabels(labels=np.zeros(0, np.int16), rows=rows, cols=cols, z=dp[rows, cols].astype(np.float64),
+                        probs=probs)
+    # fewer mean-shift points and seeds than the defaults: the heading and five effectors need
+    # no finer modes, and this runs in every search
+    cam, conf = part_proposals(labels, tracker.camera, max_points=MEAN_SHIFT[0], seeds=MEAN_SHIFT[1])
+    M = tracker.state.model_from_cam
+    data._proposals = (cam @ M[:3, :3].T + M[:3, 3], conf)
+    return data._proposals
+
+
+def heading(props: np.ndarray, conf: np.ndarray) -> float | None:
+    """The person's heading (rad, the yaw DOF's convention: the left side along (cos, sin) in the
+    ground plane) from the left parts' proposals against the right ones' (`SIDE_PAIRS`, weighted
+    by the smaller confidence of each pair), or None when no pair has both sides."""
+    v = np.zeros(2)
+    for a, b in SIDE_PAIRS:
+        if np.isfinite(props[a]).all() and np.isfinite(props[b]).all():
+            d = props[a, :2] - props[b, :2]
+            n = np.linalg.norm(d)
+            if n > 1e-3:
+                v += min(conf[a], conf[b]) * d / n
+    if not np.any(v):
+        return None
+    return float(np.arctan2(v[1], v[0]))
+
+
+def frame_heading(tracker: "Tracker", data: "FrameData") -> float | None:
+    """The frame's heading from its part proposals (`heading`), or None."""
+    fp = frame_proposals(tracker, data)
+    return None if fp is None else heading(*fp)
+
+
+def hypotheses(tracker: "Tracker", data: "FrameData", k: int = 2) -> list[tuple[str, np.ndarray]]:
+    """(name, pose) search hypotheses from the frame's part proposals: the relaxed and walking
+    named poses and the k database poses nearest to the proposals of the head, hands and feet
+    (relative to the pelvis proposal, at the proposals' heading, / the person's height), each
+    turned to that heading and placed on the data. Empty when the parts give no heading."""
+    fp = frame_proposals(tracker, data)
+    if fp is None:
+        return []
+    props, conf = fp
+    yaw = heading(props, conf)
+    if yaw is None:
+        return []
+    out = []
+    for name in ("relaxed", "walk"):
+        p = tracker.named_poses[name].copy()
+        p[tracker.k_yaw] += yaw
+        out.append((f"parts:{name}", tracker.place(p, data)))
+    eff = props[list(EFFECTOR_PARTS)]
+    pel = props[list(PELVIS_PARTS)]
+    pel = pel[np.isfinite(pel).all(axis=1)]
+    if tracker.posedb is not None and np.isfinite(eff).all() and len(pel):
+        c, s = np.cos(-yaw), np.sin(-yaw)
+        Rz = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
+        idx, _ = tracker.posedb.query((eff - pel.mean(axis=0)) @ Rz.T / tracker.height, k)
+        for i in idx:
+            p = tracker.posedb.poses[i].astype(np.float64).copy()
+            p[tracker.k_yaw] = yaw
+            out.append((f"parts:db:{int(i)}", tracker.place(p, data)))
+    return out
