@@ -69,17 +69,25 @@ def frame_proposals(tracker: "Tracker", data: "FrameData") -> tuple[np.ndarray, 
     return data._proposals
 
 
-def heading(props: np.ndarray, conf: np.ndarray) -> float | None:
+def heading(props: np.ndarray, conf: np.ndarray, towards: np.ndarray | None = None) -> float | None:
     """The person's heading (rad, the yaw DOF's convention: the left side along (cos, sin) in the
-    ground plane) from the left parts' proposals against the right ones' (`SIDE_PAIRS`, weighted
-    by the smaller confidence of each pair), or None when no pair has both sides."""
+    ground plane) from the left parts' proposals against the right ones' (`SIDE_PAIRS`): each
+    pair with both sides adds its left-minus-right direction weighted by the smaller confidence,
+    and, with `towards` (2,) the ground-plane direction from the person to the camera, every pair
+    adds that direction times its left confidence minus its right one (side-on, the far side is
+    hidden and its proposal unreliable, but the near side's parts are the ones seen). None when
+    no part of a pair is seen."""
     v = np.zeros(2)
     for a, b in SIDE_PAIRS:
-        if np.isfinite(props[a]).all() and np.isfinite(props[b]).all():
+        ca = conf[a] if np.isfinite(props[a]).all() else 0.0
+        cb = conf[b] if np.isfinite(props[b]).all() else 0.0
+        if ca > 0 and cb > 0:
             d = props[a, :2] - props[b, :2]
             n = np.linalg.norm(d)
             if n > 1e-3:
-                v += min(conf[a], conf[b]) * d / n
+                v += min(ca, cb) * d / n
+        if towards is not None:
+            v += (ca - cb) * towards
     if not np.any(v):
         return None
     return float(np.arctan2(v[1], v[0]))
@@ -88,7 +96,17 @@ def heading(props: np.ndarray, conf: np.ndarray) -> float | None:
 def frame_heading(tracker: "Tracker", data: "FrameData") -> float | None:
     """The frame's heading from its part proposals (`heading`), or None."""
     fp = frame_proposals(tracker, data)
-    return None if fp is None else heading(*fp)
+    return None if fp is None else heading(*fp, _towards(tracker, data))
+
+
+def _towards(tracker: "Tracker", data: "FrameData") -> np.ndarray | None:
+    """The ground-plane unit direction (2,) from the person's points to the camera, or None."""
+    c = tracker.state.camera_centre
+    if c is None:
+        return None
+    d = (np.asarray(c, float) - data.centroid)[:2]
+    n = np.linalg.norm(d)
+    return d / n if n > 1e-6 else None
 
 
 def hypotheses(tracker: "Tracker", data: "FrameData", k: int = 2) -> list[tuple[str, np.ndarray]]:
@@ -100,7 +118,7 @@ def hypotheses(tracker: "Tracker", data: "FrameData", k: int = 2) -> list[tuple[
     if fp is None:
         return []
     props, conf = fp
-    yaw = heading(props, conf)
+    yaw = heading(props, conf, _towards(tracker, data))
     if yaw is None:
         return []
     out = []
