@@ -1,6 +1,7 @@
 """Search hypotheses seeded by body-part proposals (Shotton et al. 2011 in the tracker's searches).
 
-The part forest (`core.track.parts`) labels a sample of the frame's person pixels; weighted mean
+The part forest (`core.track.parts`) labels a sample of the frame's person pixels
+(`TrackerSettings.search_parts_pixels`); weighted mean
 shift (`core.track.parts.part_proposals`) turns the labels into one 3D point per part. Those
 points give what the geodesic extrema cannot: the side of each part. From them come the
 person's heading (the left parts against the right ones: the person's left is the model's +X)
@@ -27,7 +28,6 @@ SIDE_PAIRS = tuple((PART_NAMES.index(f"{p}_left"), PART_NAMES.index(f"{p}_right"
 # the pose database's five end effectors (`core.track.posedb.END_EFFECTORS`) as parts
 EFFECTOR_PARTS = tuple(PART_NAMES.index(p) for p in ("head", "hand_left", "hand_right", "foot_left", "foot_right"))
 PELVIS_PARTS = (PART_NAMES.index("torso_lower_left"), PART_NAMES.index("torso_lower_right"))
-MAX_PIXELS = 1500           # person pixels labelled per search (a deterministic stride beyond)
 MEAN_SHIFT = (150, 12)      # points and seeds per part of `part_proposals`
 
 
@@ -53,8 +53,9 @@ def frame_proposals(tracker: "Tracker", data: "FrameData") -> tuple[np.ndarray, 
         return None
     f = forest(tracker)
     px = seg.pixels
-    if len(px) > MAX_PIXELS:
-        px = px[np.linspace(0, len(px) - 1, MAX_PIXELS).astype(np.int64)]
+    n = tracker.settings.search_parts_pixels
+    if len(px) > n:
+        px = px[np.linspace(0, len(px) - 1, n).astype(np.int64)]
     dp = person_depth(data.zimg, data.zimg > 0, f.background)
     rows, cols = px[:, 1].astype(np.int64), px[:, 0].astype(np.int64)
     backend = "numpy" if tracker.settings.backend == "numpy" else "auto"

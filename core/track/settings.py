@@ -77,7 +77,8 @@ class TrackerSettings:
     proposals (`core.track.proposals`: the named poses and the nearest database poses at the
     heading the left and right parts give); with search_headings (1-4), a later search tries its
     named and database poses only at that many headings from the parts' one (itself, then
-    +-90 deg, then the opposite) instead of the first frame's four.
+    +-90 deg, then the opposite) instead of the first frame's four. search_parts_pixels: person
+    pixels the forest labels per search (a deterministic stride over them).
 
     The backward pass (`core.track.backward`). revisit_iterations: ICP iterations of each of its
     local fits (None: local_iterations); revisit_refine: the frame's own forward pose is refined
@@ -193,6 +194,7 @@ class TrackerSettings:
     relocalize_cap: float = 0.15
     search_parts: bool = False
     search_headings: int | None = None
+    search_parts_pixels: int = 1500
 
     def __post_init__(self):
         if self.backend not in BACKENDS:
