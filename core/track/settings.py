@@ -72,13 +72,15 @@ class TrackerSettings:
     better, the score it failed to beat is what a right fit scores at this distance and sensor
     (a Kinect v1 person 3.8 m away scores about 0.10 m, a time-of-flight one 0.07 m), and the next
     search waits for a score above relocalize_ratio times it (and above `relocalize`), though
-    never above relocalize_cap (m); a search that wins puts the fixed mark back.
-    search_parts: the first frame's and the searches' hypotheses also come from the part forest's
+    never above relocalize_cap (m); a search that wins puts the fixed mark back. search_parts: the first frame's and the searches' hypotheses also come from the part forest's
     proposals (`core.track.proposals`: the named poses and the nearest database poses at the
     heading the left and right parts give); with search_headings (1-4), a later search tries its
     named and database poses only at that many headings from the parts' one (itself, then
     +-90 deg, then the opposite) instead of the first frame's four. search_parts_pixels: person
-    pixels the forest labels per search (a deterministic stride over them).
+    pixels the forest labels per search (a deterministic stride over them). All three off by
+    default: with both, the training clips tracked better (33.7 against 35.8 mm) and the far
+    Kinect v1 walk's forward pass ran 1.4-1.9x faster, but the ToF walk's 0.63-0.87x; the mark
+    alone was faster and 37.0 mm (docs/experiments.md, "Searches and part proposals").
 
     The backward pass (`core.track.backward`). revisit_iterations: ICP iterations of each of its
     local fits (None: local_iterations); revisit_refine: the frame's own forward pose is refined
