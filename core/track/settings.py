@@ -80,7 +80,9 @@ class TrackerSettings:
     pixels the forest labels per search (a deterministic stride over them). All three off by
     default: with both, the training clips tracked better (33.7 against 35.8 mm) and the far
     Kinect v1 walk's forward pass ran 1.4-1.9x faster, but the ToF walk's 0.63-0.87x; the mark
-    alone was faster and 37.0 mm (docs/experiments.md, "Searches and part proposals").
+    alone was faster and 37.0 mm; the project's bench went from 38.2 to 58.0 mm with both (a
+    side-on runner: the forest does not tell a side-on person's sides apart; docs/experiments.md,
+    "Searches and part proposals").
 
     The backward pass (`core.track.backward`). revisit_iterations: ICP iterations of each of its
     local fits (None: local_iterations); revisit_refine: the frame's own forward pose is refined
