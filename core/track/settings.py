@@ -72,7 +72,8 @@ class TrackerSettings:
     better, the score it failed to beat is what a right fit scores at this distance and sensor
     (a Kinect v1 person 3.8 m away scores about 0.10 m, a time-of-flight one 0.07 m), and the next
     search waits for a score above relocalize_ratio times it (and above `relocalize`), though
-    never above relocalize_cap (m); a search that wins puts the fixed mark back. search_parts: the first frame's and the searches' hypotheses also come from the part forest's
+    never above relocalize_cap (m); a search that wins puts the fixed mark back. search_parts:
+    the first frame's and the searches' hypotheses also come from the part forest's
     proposals (`core.track.proposals`: the named poses and the nearest database poses at the
     heading the left and right parts give); with search_headings (1-4), a later search tries its
     named and database poses only at that many headings from the parts' one (itself, then
