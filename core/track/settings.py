@@ -67,7 +67,23 @@ class TrackerSettings:
     to relocalize_every when one wins; off by default: equal on the training clips and 1.7x
     faster on a far-away walker, but trackers lost on held-out clips then stayed lost,
     docs/experiments.md "Search backoff"); search_low:
-    those searches also try a seated and a crouched pose.
+    those searches also try a seated and a crouched pose. relocalize_ratio: the mark follows the
+    fit's own reference (None: the fixed `relocalize` alone): after a search that found nothing
+    better, the score it failed to beat is what a right fit scores at this distance and sensor
+    (a Kinect v1 person 3.8 m away scores about 0.10 m, a time-of-flight one 0.07 m), and the next
+    search waits for a score above relocalize_ratio times it (and above `relocalize`), though
+    never above relocalize_cap (m); a search that wins puts the fixed mark back. search_parts:
+    the first frame's and the searches' hypotheses also come from the part forest's
+    proposals (`core.track.proposals`: the named poses and the nearest database poses at the
+    heading the left and right parts give); with search_headings (1-4), a later search tries its
+    named and database poses only at that many headings from the parts' one (itself, then
+    +-90 deg, then the opposite) instead of the first frame's four. search_parts_pixels: person
+    pixels the forest labels per search (a deterministic stride over them). All three off by
+    default: with both, the training clips tracked better (33.7 against 35.8 mm) and the far
+    Kinect v1 walk's forward pass ran 1.4-1.9x faster, but the ToF walk's 0.63-0.87x; the mark
+    alone was faster and 37.0 mm; the project's bench went from 38.2 to 58.0 mm with both (a
+    side-on runner: the forest does not tell a side-on person's sides apart; docs/experiments.md,
+    "Searches and part proposals").
 
     The backward pass (`core.track.backward`). revisit_iterations: ICP iterations of each of its
     local fits (None: local_iterations); revisit_refine: the frame's own forward pose is refined
@@ -182,6 +198,11 @@ class TrackerSettings:
     parts_arms_only: bool = True
     parts_arm_check: bool = False
     parts_fallback: bool = False
+    relocalize_ratio: float | None = None
+    relocalize_cap: float = 0.15
+    search_parts: bool = False
+    search_headings: int | None = None
+    search_parts_pixels: int = 1500
 
     def __post_init__(self):
         if self.backend not in BACKENDS:
