@@ -10,7 +10,7 @@ For every clip (``--clips``, default: the held-out clips of bench/heldout/README
    ``python -m core personalize`` runs); the tracker never sees the true shape.
 3. Each sequence is tracked with the shipped defaults, ``track_sequence(model, shape, seq,
    posedb=load_posedb())``, and in the same run by a baseline (``--baseline``): ``today``, the
-   tracker as it was before session 15 (``TODAY``: its additions switched off), or ``local``
+   tracker as it was before session 16 (``TODAY``: its additions switched off), or ``local``
    (``posedb=None``: frame-to-frame refinement from the previous pose, no pose database). The first frame's
    person pixel is given (the depth pixel nearest the projected true Spine1 joint), as in
    bench_track.py. Only the longest run of frames with 90 % of the true joints in view is
@@ -78,8 +78,10 @@ from core.track.tracker import track_sequence  # noqa: E402
 CLIP_LABEL = {"131_01": "walk", "09_01": "run", "75_17": "sit", "131_03": "hop", "23_15": "jumping jacks",
               "74_06": "kick", "115_06": "pick-up"}
 PROJECT_TURN = {"09_01": 90.0}
-# the tracker at the start of session 15 (c6be09b): no per-arm re-initialization
-TODAY = {"arm_every": 0, "arm_first": False, "arm_backward": 0, "parts": False}
+# the tracker at the start of session 16 (2480355): no pairing by body part. (The session-15
+# start, c6be09b, was this and no per-arm re-initialization: arm_every=0, arm_first=False,
+# arm_backward=0; give them with --option against `--baseline shipped` to reach it.)
+TODAY = {"parts": False}
 WITHIN_MM = 100.0
 IN_VIEW = 0.9
 DEFAULT_CACHE = Path("/tmp/heldout-cache")
@@ -150,7 +152,7 @@ def personalize(model, folder: Path, camera: Camera) -> tuple[np.ndarray, float]
 
 def variants(posedb, args) -> list[tuple[str, object, dict]]:
     """(label, pose database, settings changed) of each tracker run per sequence: the shipped
-    tracker, then the baseline of `--baseline` (today: the tracker before session 15's changes,
+    tracker, then the baseline of `--baseline` (today: the tracker before session 16's changes,
     `TODAY`; local: `posedb=None`), every one with the tracker seed `--track-seed`."""
     seed = {"seed": getattr(args, "track_seed", 0)}
     out = [("tracker", posedb, seed | dict(getattr(args, "option", None) or []))]
@@ -331,7 +333,7 @@ def _share(k: int, n: int) -> str:
 def report(rows: list[dict], args) -> None:
     print("## Held-out evaluation (Blender renders) and the project's renderer\n")
     B = args.baseline
-    what = {"today": "today = the tracker before session 15 (`TODAY`: no per-arm re-initialization), "
+    what = {"today": "today = the tracker before session 16 (`TODAY`: no pairing by body part), "
                      "same database and personalized shape",
             "local": "local = `posedb=None`", "none": "no baseline",
             "shipped": "shipped = the shipped defaults; tracker = with --option " + " ".join(
