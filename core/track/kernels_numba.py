@@ -61,16 +61,29 @@ if os.environ.get("SCAN_TO_RIG_JIT", "1") != "0":
         # for may raise anything; none of it may take the tracker down
         numba = None
         UNAVAILABLE_REASON = f"numba cannot be imported ({type(e).__name__}: {e})"
-    if numba is not None and not os.environ.get("NUMBA_CACHE_DIR"):
-        # numba's config, not the environment: a child process (the add-on's batch script
-        # imports this file as another module) must pick its own folder
-        numba.config.CACHE_DIR = _cache_dir()
+# this module's cache folder ("" with NUMBA_CACHE_DIR set, which numba then uses as it is)
+_CACHE = _cache_dir() if numba is not None and not os.environ.get("NUMBA_CACHE_DIR") else ""
 
 AVAILABLE = numba is not None
 
 
 def _compiled(f):
-    return numba.njit(cache=True, nogil=True)(f) if AVAILABLE else f
+    """f compiled by numba (cached on disk in this module's folder), or f itself without numba.
+
+    numba reads its global cache folder when a function is decorated. This module may be
+    imported twice in one process under two package names (`core` and the add-on's `scan_to_rig`
+    in the tests): each copy sets the folder for its own decorations only, so that a module
+    decorated later (core.track.parts_numba) never writes entries naming one package into the
+    other's folder, where a process that has only the other package cannot load them."""
+    if not AVAILABLE:
+        return f
+    if not _CACHE:
+        return numba.njit(cache=True, nogil=True)(f)
+    saved, numba.config.CACHE_DIR = numba.config.CACHE_DIR, _CACHE
+    try:
+        return numba.njit(cache=True, nogil=True)(f)
+    finally:
+        numba.config.CACHE_DIR = saved
 
 
 @_compiled
