@@ -225,6 +225,7 @@ def test_default_poses_are_deterministic_and_hold_the_motions(model, pooled):
         default_poses(model, 5, motion_share=1.5)
 
 
+@pytest.mark.slow
 def test_a_motion_database_holds_poses_near_running_and_sitting(model, motions, pooled):
     """`build-posedb --motion-share 1` (here 2500 poses: every motion frame and some varied ones)
     covers running and sitting, which the shipped database of named-pose variations does not."""

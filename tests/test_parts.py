@@ -150,6 +150,7 @@ def test_damaged_forest_is_refused(tmp_path):
     P.load_forest(tmp_path / "ok.npz")
 
 
+@pytest.mark.slow
 def test_train_parts_is_reproducible(tmp_path, model):
     pytest.importorskip("sklearn", reason="training needs the `train` extra (scikit-learn)")
     cfg = TrainConfig(**TINY)

@@ -82,6 +82,7 @@ def _region_error_mm(model, shape, truth, bones) -> float:
     return 1000 * np.linalg.norm(fit[sel] - truth[sel], axis=1).mean()
 
 
+@pytest.mark.slow
 def test_depth_defaults_place_the_hands_better_than_the_free_clavicles(model, pairs):
     """The depth fit's clavicle prior and floor band (core/fit/personalize.py DEPTH_EXTRA_SIGMA,
     FLOOR_BAND) against the settings before them, on the noisy held-out pair: with the

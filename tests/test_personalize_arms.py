@@ -57,7 +57,7 @@ def test_arm_abduction_is_read_from_the_points(model, pairs, degrees):
             assert est[side] is not None and abs(est[side] - degrees) < 16.0, (name, side, est)
 
 
-@pytest.mark.parametrize("degrees", [45.0, 60.0])
+@pytest.mark.parametrize("degrees", [45.0, pytest.param(60.0, marks=pytest.mark.slow)])
 def test_arms_out_fit_on_the_data_with_a_good_verdict(model, pairs, degrees):
     d = pairs(degrees)
     fit = personalize_depth(model, d / "front.png", d / "back.png", Camera.preset("kinect1"))
