@@ -61,6 +61,8 @@ class FrameData:
     extrema: np.ndarray | None = None      # geodesic extrema (5, 3), model frame, when computed
     coarse: "FrameData | None" = None      # the first n of the (random) sample, for `screen`
     labels: np.ndarray | None = None       # (n,) int64 part of each point (`core.track.part_pairs`)
+    # the frame's part proposals once computed (`core.track.proposals.frame_proposals`; () for none)
+    proposals: tuple | None = field(default=None, repr=False)
     _tree: cKDTree | None = field(default=None, repr=False)
     _nearest: tuple | None = field(default=None, repr=False)
 

@@ -44,12 +44,12 @@ def forest(tracker: "Tracker"):
 def frame_proposals(tracker: "Tracker", data: "FrameData") -> tuple[np.ndarray, np.ndarray] | None:
     """(proposals (P, 3) model frame m, NaN where the part has none; confidence (P,)) of the frame,
     computed once per frame (kept on `data`), or None without person pixels."""
-    cached = getattr(data, "_proposals", None)
+    cached = data.proposals
     if cached is not None:
         return cached if len(cached) else None
     seg = data.seg
     if seg is None or seg.pixels is None or len(seg.pixels) < 50:
-        data._proposals = ()
+        data.proposals = ()
         return None
     f = forest(tracker)
     px = seg.pixels
@@ -66,8 +66,8 @@ def frame_proposals(tracker: "Tracker", data: "FrameData") -> tuple[np.ndarray, 
     # no finer modes, and this runs in every search
     cam, conf = part_proposals(labels, tracker.camera, max_points=MEAN_SHIFT[0], seeds=MEAN_SHIFT[1])
     M = tracker.state.model_from_cam
-    data._proposals = (cam @ M[:3, :3].T + M[:3, 3], conf)
-    return data._proposals
+    data.proposals = (cam @ M[:3, :3].T + M[:3, 3], conf)
+    return data.proposals
 
 
 def heading(props: np.ndarray, conf: np.ndarray, towards: np.ndarray | None = None) -> float | None:
