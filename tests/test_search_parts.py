@@ -43,7 +43,7 @@ def test_the_parts_give_the_heading_front_or_back(model, sampler, turn_deg):
     got = proposals.frame_heading(tracker, data)
     print(f"turned {turn_deg} deg: parts' heading {np.degrees(got):.0f}, truth {np.degrees(truth):.0f} deg")
     assert got is not None and _angle(got, truth) < 45.0
-    hyps = proposals.hypotheses(tracker, data)
+    hyps = proposals.hypotheses(tracker, data, got)
     assert len(hyps) >= 3 and any(name.startswith("parts:db:") for name, _ in hyps)
     for name, p in hyps:
         # within a named or database pose's own pelvis turn (the walk's: 5 deg)

@@ -77,9 +77,8 @@ def _compiled(f):
     other's folder, where a process that has only the other package cannot load them."""
     if not AVAILABLE:
         return f
-    if not _CACHE:
-        return numba.njit(cache=True, nogil=True)(f)
-    saved, numba.config.CACHE_DIR = numba.config.CACHE_DIR, _CACHE
+    saved = numba.config.CACHE_DIR
+    numba.config.CACHE_DIR = _CACHE or saved          # NUMBA_CACHE_DIR set: numba's own, unchanged
     try:
         return numba.njit(cache=True, nogil=True)(f)
     finally:

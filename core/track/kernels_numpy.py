@@ -228,7 +228,7 @@ class NumpyKernels:
         if vok is not None:
             # the Gauss-Newton pairs: the nearest compatible ones (core.track.part_pairs); the
             # statistics keep the unrestricted ones
-            a1, b1, e2, k2 = nearest_compatible(V[fac], vok[fac], data.points, plab, bound, {"points": data.tree})
+            a1, b1, e2, k2 = nearest_compatible(V[fac], vok[fac], data.points, plab, bound, data.tree)
             inner = seen[fac]              # the seen vertices are facing ones, in index order
             e1, k1 = a1[inner], b1[inner]
             if getattr(k, "part_fallback", False):

@@ -102,21 +102,20 @@ def _first_compatible(tree, Q, n_other: int, ok_of, bound: float, other: np.ndar
 
 
 def nearest_compatible(V: np.ndarray, vok: np.ndarray, P: np.ndarray, labP: np.ndarray, bound: float,
-                       trees: dict | None = None):
+                       tree=None):
     """Nearest neighbours both ways between vertices V (a, 3) and points P (p, 3) with labels labP
     (p,) among compatible pairs only (vok (a, L) bool: vertex i may pair with point j when
     vok[i, labP[j]]), within `bound` m: (d1 (a,), j1 (a,)) each vertex's nearest point, (d2 (p,),
     j2 (p,)) each point's nearest vertex; inf and the other set's size where there is none (as
     cKDTree.query with distance_upper_bound). Each side's K_NEAR nearest of the other from one
     k-d tree, the first compatible of them; rows with none compatible among them, all within
-    bound, are searched in full. `trees`, a dict kept with the points, caches their tree."""
+    bound, are searched in full. `tree`: a cKDTree over P the caller keeps (made here without)."""
     from scipy.spatial import cKDTree
 
-    trees = {} if trees is None else trees
     labP = np.asarray(labP, dtype=np.int64)
-    if "points" not in trees:
-        trees["points"] = cKDTree(P) if len(P) else None
-    d1, j1 = _first_compatible(trees["points"], V, len(P), lambda i, c: vok[i[:, None], labP[c]], bound, P,
+    if tree is None and len(P):
+        tree = cKDTree(P)
+    d1, j1 = _first_compatible(tree, V, len(P), lambda i, c: vok[i[:, None], labP[c]], bound, P,
                                lambda r: vok[r][:, labP])
     d2, j2 = _first_compatible(cKDTree(V) if len(V) else None, P, len(V), lambda i, c: vok[c, labP[i][:, None]],
                                bound, V, lambda r: vok[:, labP[r]].T)
@@ -135,13 +134,19 @@ def attach(tracker) -> None:
     tracker.part_forest = load_forest()
 
 
+def pixel_probs(tracker, forest, zimg: np.ndarray, pixels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The forest's part probabilities (n, P) float32 at person pixels (n, 2) (u, v) of a frame
+    whose person depth is zimg (H, W) m (0 off the person), on the tracker's backend, and the
+    person depth image (H, W) the forest read (`core.track.parts.person_depth`)."""
+    from .parts import person_depth, predict_pixels
+
+    dp = person_depth(zimg, zimg > 0, forest.background)
+    backend = "numpy" if tracker.settings.backend == "numpy" else "auto"
+    return predict_pixels(forest, dp, pixels[:, 1], pixels[:, 0], tracker.camera, backend), dp
+
+
 def sample_labels(tracker, zimg: np.ndarray, pixels: np.ndarray) -> np.ndarray:
     """Labels (n,) int64 of the sampled person pixels (n, 2) (u, v) of a frame whose person depth
     is zimg (H, W) m (0 off the person): the forest's most probable part, or `UNKNOWN`."""
-    from .parts import person_depth, predict_pixels
-
-    forest = tracker.part_forest
-    dp = person_depth(zimg, zimg > 0, forest.background)
-    backend = "numpy" if tracker.settings.backend == "numpy" else "auto"
-    probs = predict_pixels(forest, dp, pixels[:, 1], pixels[:, 0], tracker.camera, backend)
+    probs, _ = pixel_probs(tracker, tracker.part_forest, zimg, pixels)
     return point_labels(probs, tracker.settings.parts_min_prob)

@@ -16,7 +16,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from .parts import PART_NAMES, PartLabels, part_proposals, person_depth, predict_pixels
+from .part_pairs import pixel_probs
+from .parts import PART_NAMES, PartLabels, part_proposals
 
 if TYPE_CHECKING:
     from .frame_tracker import FrameData, Tracker
@@ -56,10 +57,9 @@ def frame_proposals(tracker: "Tracker", data: "FrameData") -> tuple[np.ndarray, 
     n = tracker.settings.search_parts_pixels
     if len(px) > n:
         px = px[np.linspace(0, len(px) - 1, n).astype(np.int64)]
-    dp = person_depth(data.zimg, data.zimg > 0, f.background)
-    rows, cols = px[:, 1].astype(np.int64), px[:, 0].astype(np.int64)
-    backend = "numpy" if tracker.settings.backend == "numpy" else "auto"
-    probs = predict_pixels(f, dp, rows, cols, tracker.camera, backend)
+    px = px.astype(np.int64)
+    probs, dp = pixel_probs(tracker, f, data.zimg, px)
+    rows, cols = px[:, 1], px[:, 0]
     labels = PartLabels(labels=np.zeros(0, np.int16), rows=rows, cols=cols, z=dp[rows, cols].astype(np.float64),
                         probs=probs)
     # fewer mean-shift points and seeds than the defaults: the heading and five effectors need
@@ -110,18 +110,17 @@ def _towards(tracker: "Tracker", data: "FrameData") -> np.ndarray | None:
     return d / n if n > 1e-6 else None
 
 
-def hypotheses(tracker: "Tracker", data: "FrameData", k: int = 2) -> list[tuple[str, np.ndarray]]:
-    """(name, pose) search hypotheses from the frame's part proposals: the relaxed and walking
-    named poses and the k database poses nearest to the proposals of the head, hands and feet
-    (relative to the pelvis proposal, at the proposals' heading, / the person's height), each
-    turned to that heading and placed on the data. Empty when the parts give no heading."""
-    fp = frame_proposals(tracker, data)
+def hypotheses(tracker: "Tracker", data: "FrameData", yaw: float | None,
+               k: int = 2) -> list[tuple[str, np.ndarray]]:
+    """(name, pose) search hypotheses from the frame's part proposals at their heading `yaw`
+    (`frame_heading`): the relaxed and walking named poses and the k database poses nearest to
+    the proposals of the head, hands and feet (relative to the pelvis proposal, turned by the
+    heading, / the person's height), each turned to that heading and placed on the data. Empty
+    when the parts give no heading (yaw None)."""
+    fp = frame_proposals(tracker, data) if yaw is not None else None
     if fp is None:
         return []
-    props, conf = fp
-    yaw = heading(props, conf, _towards(tracker, data))
-    if yaw is None:
-        return []
+    props, _ = fp
     out = []
     for name in ("relaxed", "walk"):
         p = tracker.named_poses[name].copy()

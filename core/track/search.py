@@ -247,8 +247,8 @@ def first_frame(tracker: "Tracker", data: FrameData, low: bool = False) -> tuple
     explains it better."""
     s = tracker.settings
     extra = tuple(tracker.search_poses) if low else ()
-    seeded = proposals.hypotheses(tracker, data) if s.search_parts else []
-    yaw0 = proposals.frame_heading(tracker, data) if seeded else None
+    yaw0 = proposals.frame_heading(tracker, data) if s.search_parts else None
+    seeded = proposals.hypotheses(tracker, data, yaw0)
     if yaw0 is not None and low and s.search_headings is not None:
         # the part labels give the heading (within 45 deg in 83-100 % of the training frames):
         # a later search tries its named and database poses at search_headings headings from it
