@@ -249,7 +249,7 @@ def cmd_personalize(args) -> dict:
     return {"blend": str(blend), "exports": written, **_summary(arm)}
 
 
-def _view_points(person, person_path: Path, view: str, model_from_cam) -> "np.ndarray":
+def _view_points(person, person_path: Path, view: str, model_from_cam):
     """The person's depth points of `view` (N, 3) in the model frame: the depth image or point
     cloud named in person.json, segmented again (no fit)."""
     from ..core.io.camera import transform

@@ -26,7 +26,6 @@ from common import REPO, f1, pin_one_cpu, table  # first: pins BLAS threads befo
 
 import argparse  # noqa: E402
 import time  # noqa: E402
-from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
 

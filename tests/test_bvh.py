@@ -8,7 +8,7 @@ import time
 import numpy as np
 import pytest
 
-from core.io.bvh import Motion, read_bvh, write_bvh, write_motion
+from core.io.bvh import read_bvh, write_bvh, write_motion
 from core.errors import InputError
 from core.body.retarget import BVH_AXES, pose_to_bvh_motion, retarget
 from support import SHARED_DATA, random_pose

@@ -3,7 +3,6 @@ an InputError that names the file."""
 from __future__ import annotations
 
 import pickle
-import struct
 from pathlib import Path
 
 import numpy as np

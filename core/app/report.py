@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..io.camera import Camera, invert, transform
+from ..io.camera import Camera, transform
 from ..io.views import camera_record, recorded_view_cameras
 from ..errors import InputError
 from ..io.files import atomic_path, read_json, write_text_atomic
