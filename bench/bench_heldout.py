@@ -10,7 +10,8 @@ For every clip (``--clips``, default: the held-out clips of bench/heldout/README
    ``python -m core personalize`` runs); the tracker never sees the true shape.
 3. Each sequence is tracked with the shipped defaults, ``track_sequence(model, shape, seq,
    posedb=load_posedb())``, and in the same run by a baseline (``--baseline``): ``today``, the
-   tracker as it was before session 16 (``TODAY``: its additions switched off), or ``local``
+   tracker as it was at the start of session 17 (``TODAY``: the defaults changed since, set
+   back), or ``local``
    (``posedb=None``: frame-to-frame refinement from the previous pose, no pose database). The first frame's
    person pixel is given (the depth pixel nearest the projected true Spine1 joint), as in
    bench_track.py. Only the longest run of frames with 90 % of the true joints in view is
@@ -81,7 +82,7 @@ PROJECT_TURN = {"09_01": 90.0}
 # the tracker at the start of session 16 (2480355): no pairing by body part. (The session-15
 # start, c6be09b, was this and no per-arm re-initialization: arm_every=0, arm_first=False,
 # arm_backward=0; give them with --option against `--baseline shipped` to reach it.)
-TODAY = {"parts": False}
+TODAY: dict = {}
 WITHIN_MM = 100.0
 IN_VIEW = 0.9
 DEFAULT_CACHE = Path("/tmp/heldout-cache")
@@ -333,7 +334,8 @@ def _share(k: int, n: int) -> str:
 def report(rows: list[dict], args) -> None:
     print("## Held-out evaluation (Blender renders) and the project's renderer\n")
     B = args.baseline
-    what = {"today": "today = the tracker before session 16 (`TODAY`: no pairing by body part), "
+    what = {"today": "today = the tracker at the start of session 17 (`TODAY`: " + (" ".join(
+                         f"{k}={v}" for k, v in TODAY.items()) or "the same defaults") + "), "
                      "same database and personalized shape",
             "local": "local = `posedb=None`", "none": "no baseline",
             "shipped": "shipped = the shipped defaults; tracker = with --option " + " ".join(
