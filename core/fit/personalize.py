@@ -333,7 +333,7 @@ def personalize(model: BodyModel, views: list[ViewData], poses0: list[np.ndarray
                 floor_weight: float = 5.0, arm_candidates=ARM_CANDIDATES, point_weight: float = 0.2,
                 one_sided_floor: bool = True, min_cos: float = 0.2,
                 pose_sigma: np.ndarray | None = None, arm_init: str = "data",
-                floor_band: float = FLOOR_BAND) -> PersonFit:
+                floor_band: float = FLOOR_BAND, hand_weight: float = 0.0) -> PersonFit:
     """Fit one shape and a pose per view. progress(fraction, message) may return True to cancel.
 
     stages: the coarse-to-fine schedule (None: `DEFAULT_STAGES`); point_weight, normal_weight:
@@ -357,7 +357,8 @@ def personalize(model: BodyModel, views: list[ViewData], poses0: list[np.ndarray
         pose_sigma = scan_pose_sigma(model, DEPTH_EXTRA_SIGMA)
     kw = dict(normal_weight=normal_weight, seed=seed, placement=placement, pose_prior=pose_prior, pose_sigma=pose_sigma,
               floor_weight=floor_weight, point_weight=point_weight,
-              one_sided_floor=one_sided_floor, min_cos=min_cos, floor_band=floor_band)
+              one_sided_floor=one_sided_floor, min_cos=min_cos, floor_band=floor_band,
+              hand_weight=hand_weight)
     if (arm_init == "data" and arm_candidates and stages and not stages[0].fit_shape
             and all(v.camera is not None for v in views)):
         return _fit_from_data_arms(model, views, poses0, stages, shape0, progress, kw)
@@ -443,8 +444,12 @@ def _run_stages(model: BodyModel, views, poses0, stages, normal_weight, seed, pr
                 shape0=None, placement=0.1, pose_prior=0.1, floor_weight=5.0, pose_mean=None,
                 statistics: bool = True, point_weight: float = 0.2,
                 one_sided_floor: bool = True, min_cos: float = 0.2,
-                pose_sigma: np.ndarray | None = None, floor_band: float = 0.0) -> PersonFit:
+                pose_sigma: np.ndarray | None = None, floor_band: float = 0.0,
+                hand_weight: float = 0.0) -> PersonFit:
     t0 = time.perf_counter()
+    hand_caches = [{} for _ in views]
+    if hand_weight > 0:
+        from .landmarks import hand_tip_terms
     rng = np.random.default_rng(seed)
     shape = np.zeros(model.n_components) if shape0 is None else np.asarray(shape0, float)
     poses = [np.asarray(p, float).copy() for p in poses0]
@@ -463,11 +468,20 @@ def _run_stages(model: BodyModel, views, poses0, stages, normal_weight, seed, pr
                 corr = correspondences(posed.vertices, normals, vis, view, stage.samples, stage.gate, rng,
                                        min_cos=min_cos, floor_band=floor_band)
                 fit_views.append(View(corr, point_weight=point_weight, normal_weight=normal_weight))
+                terms = []      # plane rows in this view's pose (weight: floor_weight times theirs)
                 if view.floor is not None and floor_weight > 0:
-                    fc = (floor_contacts(soles, posed.vertices[soles], view.floor, feet) if one_sided_floor
-                          else floor_terms(soles, posed.vertices[soles], view.floor))
-                    floors.append(View(fc, point_weight=0.0,
-                                       normal_weight=floor_weight, pose_of=k, robust=False))
+                    terms.append(floor_contacts(soles, posed.vertices[soles], view.floor, feet) if one_sided_floor
+                                 else floor_terms(soles, posed.vertices[soles], view.floor))
+                if hand_weight > 0 and stage.fit_shape and view.camera is not None:
+                    ht = hand_tip_terms(model, shape, posed, vis, view, hand_caches[k], scale=stage.robust)
+                    if ht is not None:
+                        # its own robust weights (`hand_tip_terms`): quadratic rows, as the floor's
+                        scale = hand_weight / (floor_weight if terms else 1.0)
+                        terms.append(Correspondences(ht.vertex, ht.target, ht.normal, scale * ht.weights()))
+                if terms:
+                    floors.append(View(_join(terms), point_weight=0.0, pose_of=k, robust=False,
+                                       normal_weight=floor_weight if view.floor is not None and floor_weight > 0
+                                       else 1.0))
             if min(len(v.corr.vertex) for v in fit_views) < 50:
                 raise RuntimeError("too few correspondences between the body model and the points: "
                                    "is the person in view and upright?")
@@ -488,6 +502,16 @@ def _run_stages(model: BodyModel, views, poses0, stages, normal_weight, seed, pr
     stats = fit_statistics(model, shape, poses, views) if statistics else {}
     stats.update(iterations=total, lm_iterations=lm_iterations, seconds=round(time.perf_counter() - t0, 3))
     return PersonFit(shape=shape, poses=poses, views=views, stats=stats)
+
+
+def _join(terms: list) -> Correspondences:
+    """One `Correspondences` of several with normals (weights None counting as ones)."""
+    if len(terms) == 1:
+        return terms[0]
+    return Correspondences(vertex=np.concatenate([t.vertex for t in terms]),
+                           target=np.concatenate([t.target for t in terms]),
+                           normal=np.concatenate([t.normal for t in terms]),
+                           weight=np.concatenate([t.weights() for t in terms]))
 
 
 _SURFACES: dict = {}      # id(view) -> (model, shape, pose, view, surface): `_view_surface`'s last results
