@@ -2,20 +2,22 @@
 
 Nearest-point and point-to-plane pairs hold the arm's surface but let it slide along its own
 axis: the fit can make an arm shorter in shape and reach the same points by turning the shoulder
-and the elbow (docs/experiments.md, personalization accuracy). The end of the arm is what fixes
-its length. Here, on both sides alike:
+and the elbow (docs/experiments.md, personalization accuracy, sessions 15-17). The end of the arm
+is what fixes its length. It is found the same way on both sides:
 
 - data: the geodesic distance from the chest over a k-nearest-neighbour graph of the view's
-  points (edges at most `MAX_EDGE` long, so that gaps in the depth image are not crossed); the
-  points near the current wrist whose nearest model vertex is on that side's hand or forearm,
-  within `BAND` of the largest distance among them, are the hand's tip; their centroid is the
-  target;
-- model: the same on the rest mesh (its surface geodesic from the chest, which barely changes
-  with the pose), over the vertices the view's camera sees near the posed wrist.
+  points (thinned to one per VOXEL; edges at most MAX_EDGE long, so that gaps in the image are
+  not crossed). Of the points within RADIUS of the current wrist whose nearest visible model
+  vertex lies on that side's forearm or hand (not on the thigh it may touch), those within BAND
+  of the largest distance are the hand's tip; their centroid is the target;
+- model: the surface geodesic from the chest on the mean rest mesh (pose barely changes it, so
+  it is made once), over the vertices the view's camera sees near the posed wrist, the same band.
 
-The model's tip vertices are then pulled, as one rigid set, by the offset between the two
-centroids (`hand_tip_terms`), with a robust weight: a hand held against the thigh or out of view
-gives a wrong or no target, and the robust kernel lets the surface terms win there.
+At the true shape and pose of synthetic Kinect v1 views the two centroids differ by 9.5 mm rms
+across the camera ray, without bias (6 bodies x 2 views x 2 hands); in 3-D (a 3 cm band) they
+differ by 13.4 mm rms, the data's tip 4.7 mm deeper on average (the finger's end is seen at
+grazing angles, where depth is noisiest). So only the offset across the ray is a target:
+`hand_tip_terms` moves the model's tip vertices, as one rigid set, by it.
 """
 from __future__ import annotations
 

@@ -20,7 +20,10 @@ The method (Helten et al. 2013, sect. 3.2, with the seed's derivatives), and wha
    - the soles on the floor plane (when one was found), one-sided (`floor_contacts`): the
      lowest sole vertices of each foot stand on it and none goes below it. The feet are often
      cut off or merged with the floor, and without it the legs' length drifts;
-   - the back view's root near the front view's (the person turns on the spot).
+   - the back view's root near the front view's (the person turns on the spot);
+   - in the shape stages, each hand's tip in each view (`core.fit.landmarks`, the end of the arm
+     as a geodesic extremum of the points and of the mesh), across the camera ray: surface pairs
+     alone let an arm slide along its own axis and trade its length against the joint angles.
    d_normal (point to plane) carries most of the weight (normal_weight 3, point_weight 0.2):
    nearest-neighbour point-to-point pairs hold surfaces from sliding along each other, so with
    equal weights the fit converges far more slowly (docs/experiments.md, Personalization).
@@ -168,6 +171,13 @@ DEPTH_EXTRA_SIGMA = {"LeftShoulder": 0.15, "RightShoulder": 0.15}
 # The segmentation removes the points within 2.5 cm of the floor plane (`segment_person`'s
 # floor_tol) with the floor; a centimetre more covers the plane's own noise.
 FLOOR_BAND = 0.035
+
+# Surface pairs let an arm slide along its own axis, so the shape can shorten an arm that the
+# shoulder and elbow then stretch back over the same points; the hands' tips, each view's
+# geodesic extremum (`core.fit.landmarks`), fix where the arm ends. The weight of one hand's tip
+# in a view, against 0.2 and 3 per surface pair: on the bench's 20 held-out pairs 7.60 / 7.54 ->
+# 6.80 / 6.79 mm (fit seeds 0 / 1); 10 to 100 fit about alike (docs/experiments.md, session 17).
+HAND_WEIGHT = 30.0
 
 
 def scan_pose_sigma(model: BodyModel, extra: dict | None = None) -> np.ndarray:
@@ -333,7 +343,7 @@ def personalize(model: BodyModel, views: list[ViewData], poses0: list[np.ndarray
                 floor_weight: float = 5.0, arm_candidates=ARM_CANDIDATES, point_weight: float = 0.2,
                 one_sided_floor: bool = True, min_cos: float = 0.2,
                 pose_sigma: np.ndarray | None = None, arm_init: str = "data",
-                floor_band: float = FLOOR_BAND, hand_weight: float = 0.0) -> PersonFit:
+                floor_band: float = FLOOR_BAND, hand_weight: float = HAND_WEIGHT) -> PersonFit:
     """Fit one shape and a pose per view. progress(fraction, message) may return True to cancel.
 
     stages: the coarse-to-fine schedule (None: `DEFAULT_STAGES`); point_weight, normal_weight:
@@ -342,7 +352,8 @@ def personalize(model: BodyModel, views: list[ViewData], poses0: list[np.ndarray
     of the correspondences; pose_sigma (D,): the pose prior's standard deviations (rad; None:
     `scan_pose_sigma(model, DEPTH_EXTRA_SIGMA)` when every view has a camera, else
     `scan_pose_sigma(model)`); floor_band (m): no model -> data pairs for vertices this close to a
-    view's floor (`correspondences`).
+    view's floor (`correspondences`); hand_weight: the weight of each hand's tip target per view
+    in the shape stages (`core.fit.landmarks.hand_tip_terms`; 0: none).
 
     People do not all hold their arms like the model's rest pose, and ICP alone does not swing an
     arm 40 degrees. arm_init "data": each view's arms start at the abduction read from its points
