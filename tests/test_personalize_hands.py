@@ -14,6 +14,7 @@ from core.io.camera import Camera
 from core.io.mesh import read_mesh
 from core.io.views import read_view
 from core.fit.segment import segment_person
+from core.io.camera import load_intrinsics
 from core.synth.pair import synth_command
 
 
@@ -82,3 +83,29 @@ def test_hand_tip_terms_pull_a_hand_held_wrong_back_to_the_data(model, front):
         cos = o @ moved / (np.linalg.norm(o) * np.linalg.norm(moved))
         print(f"side {s}: offset {1000 * np.linalg.norm(o):.0f} mm, cos to the way back {cos:.2f}")
         assert np.linalg.norm(o) > np.linalg.norm(at_truth[s]) + 0.02 and cos > 0.7
+
+
+@pytest.mark.slow
+def test_hand_tips_place_the_hands_in_the_rest_mesh(model, sampler, tmp_path):
+    """A noisy held-out pair fitted with the hands' tip targets (the default) and without
+    (hand_weight 0): the tips fix the arm's length, which the surface pairs leave to trade against
+    the shoulder and elbow angles."""
+    synth_command(8, "both", "scan", "kinect1", 2.5, "kinect1", tmp_path, seed=1, model=model, sampler=sampler)
+    truth, _ = read_mesh(tmp_path / "truth_rest.obj")
+    cam = load_intrinsics(tmp_path / "intrinsics.json")
+    names = np.array(model.bone_names)[np.asarray(model.weights.argmax(axis=1)).ravel()]
+    hands = np.array([any(b in n for b in ("Hand", "Thumb", "Finger")) for n in names])
+
+    def errors(shape):
+        fit = model.rest_vertices(shape)
+        e = 1000 * np.linalg.norm(fit - fit.mean(0) + truth.mean(0) - truth, axis=1)
+        return e.mean(), e[hands].mean()
+
+    with_tips = P.personalize_depth(model, tmp_path / "front.png", tmp_path / "back.png", cam)
+    without = P.personalize_depth(model, tmp_path / "front.png", tmp_path / "back.png", cam, hand_weight=0.0)
+    (e1, h1), (e0, h0) = errors(with_tips.shape), errors(without.shape)
+    print(f"mean vertex error {e1:.2f} against {e0:.2f} mm, hands {h1:.2f} against {h0:.2f} mm")
+    # measured (fit seeds 0 / 1 / 2): mean 6.11 / 5.92 / 5.75 against 6.81 / 7.39 / 7.11 mm, hands
+    # 5.76 / 5.30 / 5.55 against 9.52 / 10.40 / 10.56 mm; the test runs seed 0
+    assert e1 < e0 - 0.3 and h1 < h0 - 2.0
+    assert with_tips.quality["verdict"] == "good"
