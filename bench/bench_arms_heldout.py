@@ -2,8 +2,9 @@
 rendered by Blender (bench/heldout/render.py: the full MakeHuman mesh, Blender's armature
 deformation, ray-cast depth, Kinect v1 640x480 with bench.heldout.noise's Kinect v1 noise, a level
 camera 2.8 m away, floor and a wall behind), the arms held --arms degrees out, each pair fitted
-with ``personalize_depth`` from the fixed arm starts and from the arms read from the data, in the
-same process. Nothing here was made by the code under test.
+with ``personalize_depth`` in each of --modes, in the same process: from the fixed arm starts
+("fixed"), from the arms read from the data ("data", the shipped fit), or the same without the
+hands' tip targets ("data-notips", hand_weight 0). Nothing here was made by the code under test.
 
 Per pair: the mean vertex error of the fitted rest body against the true skin (centroid aligned,
 as bench_personalize.py), the height error, the share of the points off the model (> 40 mm) in the
@@ -52,12 +53,18 @@ def render_pairs(sampler, seeds, arms, work: Path) -> list[dict]:
     return out
 
 
+# the personalize_depth keywords of each --modes name
+MODES = {"fixed": {"arm_init": "fixed"}, "data": {"arm_init": "data"},
+         "data-notips": {"arm_init": "data", "hand_weight": 0.0}}
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--bodies", type=int, default=2, help="held-out bodies (default 2)")
     ap.add_argument("--first-seed", type=int, default=0)
     ap.add_argument("--arms", type=float, nargs="+", default=[10.0, 45.0, 60.0], help="arm angles (deg)")
-    ap.add_argument("--modes", nargs="+", default=["fixed", "data"], choices=("fixed", "data"))
+    ap.add_argument("--modes", nargs="+", default=["fixed", "data"], choices=tuple(MODES),
+                    help="arm starts: fixed, data (the shipped fit), data-notips (data, no hand-tip targets)")
     args = ap.parse_args(argv)
     affinity = pin_one_cpu()
     from core.body.makehuman import BodySampler
@@ -75,7 +82,7 @@ def main(argv=None) -> int:
             for mode in args.modes:
                 c = time.process_time()
                 fit = personalize_depth(model, p["folder"] / "front.png", p["folder"] / "back.png", cam,
-                                        arm_init=mode)
+                                        **MODES[mode])
                 cpu = time.process_time() - c
                 e = vertex_errors(model, fit.shape, true_rest)
                 q = fit.quality
