@@ -28,7 +28,7 @@ from scipy.spatial import cKDTree
 
 from .energies import Correspondences
 
-SIDES = (("LeftHand", "LeftForeArm"), ("RightHand", "RightForeArm"))
+HANDS = ("LeftHand", "RightHand")
 VOXEL = 0.012              # m: the data points are thinned to one per voxel for the geodesic graph
 NEIGHBOURS = 8
 MAX_EDGE = 0.05            # m: longer kNN edges are dropped (gaps in the image are not crossed)
@@ -104,7 +104,7 @@ def hand_tip_terms(model, shape, posed, visible: np.ndarray, view, cache: dict,
     mgeo = mesh_geodesic(model)
     dominant = dominant_bones(model)
     V = posed.vertices
-    wrists = [joints[model.bone_index(hand)] for hand, _ in SIDES]
+    wrists = [joints[model.bone_index(hand)] for hand in HANDS]
     # the visible vertices near either wrist, and the data points near either wrist
     vnear = visible[np.min([np.linalg.norm(V[visible] - w, axis=1) for w in wrists], axis=0) < RADIUS]
     if len(vnear) < MIN_TIP:
@@ -114,7 +114,7 @@ def hand_tip_terms(model, shape, posed, visible: np.ndarray, view, cache: dict,
         return None
     _, nv = cKDTree(V[vnear]).query(pts[pnear])
     verts, targets, normals, weights = [], [], [], []
-    for (hand, _), wrist in zip(SIDES, wrists):
+    for hand, wrist in zip(HANDS, wrists):
         # only points whose nearest visible vertex lies on this hand or forearm (not the thigh)
         near = pnear[_arm_bone(model, dominant[vnear[nv]], hand)
                      & (np.linalg.norm(pts[pnear] - wrist, axis=1) < RADIUS)]
