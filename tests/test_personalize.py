@@ -56,7 +56,7 @@ def test_noise_free_pair_recovers_shape_height_and_joints(model, pairs):
     joint_err = 1000 * np.linalg.norm(joints - true_joints, axis=1).mean()
     print(f"noise-free: rest vertex error {err:.1f} mm, height error {height_err:.1f} mm, "
           f"front joints {joint_err:.1f} mm, residual {result.stats['residual_median_mm']} mm")
-    # measured 5.3 mm, 5.7 mm, 6.3 mm, 1.6 mm (session 16; 5.5, 5.9, 6.5, 1.7 in session 15)
+    # measured 5.4 mm, 6.0 mm, 6.4 mm, 1.7 mm (session 17; 5.3, 5.7, 6.3, 1.6 in session 16)
     assert err < 10.5 and height_err < 20.0 and joint_err < 15.0
     assert result.stats["residual_median_mm"] < 3.0
 
@@ -66,7 +66,7 @@ def test_noisy_heldout_pair_meets_a_stated_accuracy(model, pairs):
     result = _fit(model, d)
     err = _rest_error_mm(model, result.shape, truth)
     print(f"Kinect v1 noise: rest vertex error {err:.1f} mm, residual {result.stats['residual_median_mm']} mm")
-    assert err < 11.0                                   # measured 6.3 mm (6.8 before session 17, 7.9 before 15)
+    assert err < 11.0                                   # measured 6.1 mm (6.8 before session 17, 7.9 before 15)
     assert result.stats["residual_median_mm"] < 8.0    # measured 5.2 mm
     # far better than guessing the mean body
     assert err < 0.6 * _rest_error_mm(model, np.zeros(model.n_components), truth)
@@ -283,6 +283,6 @@ def test_real_kinect_frame_one_view_fit(model):
     print(f"real frame: residual median {stats['residual_median_mm']} mm, model->data median "
           f"{stats['model_to_data_median_mm']} mm, height {model.height(result.shape):.3f} m, "
           f"arms {stats.get('initial_arm_abduction_deg')} deg")
-    # measured 9.7 mm and 7.4 mm (fit seed 1: 9.7 and 7.3)
+    # measured 9.6 mm and 7.4 mm (session 17, with the hand tips; 9.7 and 7.4 before)
     assert stats["residual_median_mm"] < 14.0 and stats["model_to_data_median_mm"] < 12.0
     assert 1.5 < model.height(result.shape) < 1.95
