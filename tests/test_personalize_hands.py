@@ -109,3 +109,25 @@ def test_hand_tips_place_the_hands_in_the_rest_mesh(model, sampler, tmp_path):
     # 5.76 / 5.30 / 5.55 against 9.52 / 10.40 / 10.56 mm; the test runs seed 0
     assert e1 < e0 - 0.3 and h1 < h0 - 2.0
     assert with_tips.quality["verdict"] == "good"
+
+
+def test_a_hand_cut_by_the_image_border_gives_no_target(model, front):
+    """The image cut through one hand (a narrower image ending just past that wrist): that hand
+    has no tip target, since its data extremum is where the image ends; the other hand keeps its."""
+    import dataclasses
+
+    from core.io.camera import transform
+
+    view, rest, pose = front
+    joints = model.posed_joints(model.project(rest), pose)
+    wrists = {s: joints[model.bone_index(h)] for s, h in ((1, "LeftHand"), (-1, "RightHand"))}
+    u = {s: float(view.camera.project(transform(view.cam_from_model, w[None]))[0, 0]) for s, w in wrists.items()}
+    cut_side = max(u, key=u.get)                            # the hand at the larger u
+    width = int(u[cut_side]) + 6
+    camera = dataclasses.replace(view.camera, width=width)
+    uv = camera.project(transform(view.cam_from_model, view.points))
+    keep = uv[:, 0] < width - 0.5
+    cut = P.ViewData("front", view.points[keep], view.normals[keep], view.cam_from_model, camera, view.floor)
+    off = _tips(model, cut, rest, pose)
+    print(f"cut at u = {width} (wrist at {u[cut_side]:.0f}): hands with targets {sorted(off)}")
+    assert -cut_side in off and cut_side not in off

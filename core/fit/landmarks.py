@@ -26,6 +26,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import dijkstra
 from scipy.spatial import cKDTree
 
+from ..io.camera import transform
 from .energies import Correspondences
 
 HANDS = ("LeftHand", "RightHand")
@@ -36,6 +37,7 @@ RADIUS = 0.25              # m around the posed wrist: the hand and the end of t
 BAND = 0.045               # m of geodesic distance below the extremum that count as the tip
 MAX_TIP_VERTICES = 40      # model tip vertices per hand in the rows
 MIN_TIP = 3                # fewer tip points or vertices: no target for that hand
+BORDER_PX = 3              # a data tip this close to the image border is where the image cuts the hand
 
 _MESH_GEO: dict = {}       # id(model) -> (model, (V,) geodesic distance on the rest mean mesh)
 
@@ -91,7 +93,7 @@ def hand_tip_terms(model, shape, posed, visible: np.ndarray, view, cache: dict,
     end is the noisiest part of a depth image; the surface terms hold the depth). Each hand's
     weights sum to its Geman-McClure weight (c^2 / (c^2 + |offset|^2))^2, c = `scale` (m), fixed
     here, so the rows can stay quadratic: a target far off counts little. None when no hand's tip
-    is found (out of view, too few points).
+    is found (out of view, too few points, or cut by the image border: `_at_border`).
 
     posed: the `Posed` model (all vertices) in this view's pose, shape (R,) its shape; visible:
     the vertex indices the camera sees; cache: a dict kept over one fit for this view (it holds
@@ -123,7 +125,7 @@ def hand_tip_terms(model, shape, posed, visible: np.ndarray, view, cache: dict,
             continue
         tip = near[geo[near] >= geo[near].max() - BAND]
         mtip = mv[mgeo[mv] >= mgeo[mv].max() - BAND]
-        if len(tip) < MIN_TIP:
+        if len(tip) < MIN_TIP or _at_border(view, pts[tip]):
             continue
         centre = pts[tip].mean(0)
         ray = centre - view.camera_centre
@@ -147,6 +149,15 @@ def hand_tip_terms(model, shape, posed, visible: np.ndarray, view, cache: dict,
         return None
     return Correspondences(vertex=np.concatenate(verts), target=np.concatenate(targets),
                            normal=np.concatenate(normals), weight=np.concatenate(weights))
+
+
+def _at_border(view, points: np.ndarray) -> bool:
+    """Whether any of the points (n, 3, this view's model frame) projects within BORDER_PX of the
+    view's image border: there the image, not the hand, ends (no target then)."""
+    cam = view.camera
+    uv = cam.project(transform(view.cam_from_model, points))
+    return bool(np.any((uv[:, 0] < BORDER_PX) | (uv[:, 0] > cam.width - 1 - BORDER_PX)
+                       | (uv[:, 1] < BORDER_PX) | (uv[:, 1] > cam.height - 1 - BORDER_PX)))
 
 
 _ARM_BONES: dict = {}
