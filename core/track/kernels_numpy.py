@@ -19,7 +19,7 @@ from scipy.spatial import cKDTree
 
 from ..fit.segment import pixel_normals
 from .features import geodesic_extrema
-from .part_pairs import nearest_compatible, part_tables
+from .part_pairs import compatible_pairs, part_tables
 
 
 def free_space_targets(V, facing, gap, T, fx, fy, cx, cy, depth, near, near_dist, origin, min_px, ahead, max_push):
@@ -222,15 +222,14 @@ class NumpyKernels:
 
     def icp_terms(self, k, fk, V, N, seen, vis, fac, data, gate: float, c: float, bound: float, J,
                   point_weight: float):
-        d1, j1, d2, j2 = self.pairs(V, seen, fac, data, bound)
-        e1, k1, e2, k2 = d1, j1, d2, j2
         vok, plab = part_tables(k, data)
-        if vok is not None:
+        if vok is None:
+            d1, j1, d2, j2 = self.pairs(V, seen, fac, data, bound)
+            e1, k1, e2, k2 = d1, j1, d2, j2
+        else:
             # the Gauss-Newton pairs: the nearest compatible ones (core.track.part_pairs); the
             # statistics keep the unrestricted ones
-            a1, b1, e2, k2 = nearest_compatible(V[fac], vok[fac], data.points, plab, bound, data.tree)
-            inner = seen[fac]              # the seen vertices are facing ones, in index order
-            e1, k1 = a1[inner], b1[inner]
+            d1, j1, d2, j2, e1, k1, e2, k2 = compatible_pairs(V, seen, fac, vok, data.points, plab, bound, data.tree)
             if getattr(k, "part_fallback", False):
                 # no compatible pair within the gate: the unrestricted one
                 m1, m2 = ~(e1 < gate), ~(e2 < gate)

@@ -67,8 +67,10 @@ def part_tables(kernel, data):
 
 
 # neighbours a k-d tree query returns per vertex or point: the nearest compatible one is the first
-# compatible among them; a row with none among them and all of them within reach is searched in full
+# compatible among them; a row with none among them and all of them within reach asks for K_WIDE
+# (an arm vertex in the trunk's points: the 8 nearest are all trunk), then is searched in full
 K_NEAR = 8
+K_WIDE = 64
 
 
 def _first_compatible(tree, Q, n_other: int, ok_of, bound: float, other: np.ndarray, ok_rows):
@@ -80,16 +82,21 @@ def _first_compatible(tree, Q, n_other: int, ok_of, bound: float, other: np.ndar
     d, j = np.full(m, np.inf), np.full(m, n_other, dtype=np.int64)
     if not m or not n_other:
         return d, j
-    k = min(K_NEAR, n_other)
-    dd, jj = tree.query(Q, k=k, distance_upper_bound=bound)
-    dd, jj = dd.reshape(m, k), jj.reshape(m, k)
-    valid = jj < n_other
-    comp = valid & ok_of(np.arange(m), np.minimum(jj, n_other - 1))
-    has = comp.any(axis=1)
-    first = comp.argmax(axis=1)
-    rows = np.flatnonzero(has)
-    d[rows], j[rows] = dd[rows, first[rows]], jj[rows, first[rows]]
-    rest = np.flatnonzero(~has & valid[:, -1])         # k within reach, none compatible: the full search
+    rest = np.arange(m)
+    for k in sorted({min(K_NEAR, n_other), min(K_WIDE, n_other)}):
+        # the k nearest in order of distance: the first compatible one among them is the nearest
+        dd, jj = tree.query(Q[rest], k=k, distance_upper_bound=bound)
+        dd, jj = dd.reshape(len(rest), k), jj.reshape(len(rest), k)
+        valid = jj < n_other
+        comp = valid & ok_of(rest, np.minimum(jj, n_other - 1))
+        has = comp.any(axis=1)
+        first = comp.argmax(axis=1)
+        rows = np.flatnonzero(has)
+        d[rest[rows]], j[rest[rows]] = dd[rows, first[rows]], jj[rows, first[rows]]
+        # k within reach and none compatible: look farther (with all of them, there is none)
+        rest = rest[~has & valid[:, -1]] if k < n_other else rest[:0]
+        if not len(rest):
+            break
     for lo in range(0, len(rest), 256):
         r = rest[lo:lo + 256]
         D = np.linalg.norm(Q[r, None, :] - other[None], axis=2)
@@ -120,6 +127,42 @@ def nearest_compatible(V: np.ndarray, vok: np.ndarray, P: np.ndarray, labP: np.n
     d2, j2 = _first_compatible(cKDTree(V) if len(V) else None, P, len(V), lambda i, c: vok[c, labP[i][:, None]],
                                bound, V, lambda r: vok[:, labP[r]].T)
     return d1, j1, d2, j2
+
+
+def compatible_pairs(V: np.ndarray, seen: np.ndarray, fac: np.ndarray, vok: np.ndarray, P: np.ndarray,
+                     labP: np.ndarray, bound: float, tree):
+    """The unrestricted and the compatible nearest pairs of one ICP iteration in one go: (d1, j1,
+    d2, j2) as `Kernels.pairs` (each seen vertex's nearest point of P (p, 3), in the order of
+    np.flatnonzero(seen); each point's nearest facing vertex, index into fac) and (e1, k1, e2, k2)
+    the same among compatible pairs only (`nearest_compatible`: vertex i may pair with point j
+    when vok[i, labP[j]]), within `bound` m; `tree` a cKDTree over P. A row whose unrestricted
+    nearest is compatible (or that has none) keeps it; only the others search their K_NEAR
+    nearest (with parts_arms_only every trunk and leg vertex allows every label, so that is the
+    arms' few rows and the points nearest to them). The same pairs as `nearest_compatible` on
+    V[fac] up to ties, with one k-d tree over the facing vertices and one nearest query each way
+    instead of two trees and a K_NEAR query each way."""
+    from scipy.spatial import cKDTree
+
+    labP = np.asarray(labP, dtype=np.int64)
+    nP, nF = len(P), len(fac)
+    vis = np.flatnonzero(seen)
+    Vf = V[fac]
+    d1, j1 = tree.query(V[vis], distance_upper_bound=bound)
+    ftree = cKDTree(Vf)
+    d2, j2 = ftree.query(P, distance_upper_bound=bound)
+    e1, k1 = d1.copy(), j1.copy()
+    need = np.flatnonzero((j1 < nP) & ~vok[vis, labP[np.minimum(j1, nP - 1)]])
+    if len(need):
+        rows = vis[need]
+        e1[need], k1[need] = _first_compatible(tree, V[rows], nP, lambda i, c: vok[rows[i][:, None], labP[c]], bound,
+                                               P, lambda r: vok[rows[r]][:, labP])
+    e2, k2 = d2.copy(), j2.copy()
+    need = np.flatnonzero((j2 < nF) & ~vok[fac[np.minimum(j2, nF - 1)], labP])
+    if len(need):
+        vf = vok[fac]
+        e2[need], k2[need] = _first_compatible(ftree, P[need], nF, lambda i, c: vf[c, labP[need[i]][:, None]], bound,
+                                               Vf, lambda r: vf[:, labP[need[r]]].T)
+    return d1, j1, d2, j2, e1, k1, e2, k2
 
 
 def attach(tracker) -> None:
