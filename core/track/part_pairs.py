@@ -168,13 +168,13 @@ def compatible_pairs(V: np.ndarray, seen: np.ndarray, fac: np.ndarray, vok: np.n
 def attach(tracker) -> None:
     """Give the tracker's fitted and screening kernels their vertices' compatible labels
     (`part_ok`) and the tracker the forest (`part_forest`)."""
-    from .parts import load_forest
+    from .parts import shipped_forest
 
     nb = part_neighbours(tracker.model)
     for k in {id(tracker.kernel): tracker.kernel, id(tracker.coarse_kernel): tracker.coarse_kernel}.values():
         k.part_ok = vertex_compat(tracker.model, k.index, nb, tracker.settings.parts_arms_only)
         k.part_fallback = tracker.settings.parts_fallback
-    tracker.part_forest = load_forest()
+    tracker.part_forest = shipped_forest()
 
 
 def pixel_probs(tracker, forest, zimg: np.ndarray, pixels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

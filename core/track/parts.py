@@ -298,38 +298,68 @@ def load_forest(path=None) -> Forest:
                   distributions=np.ascontiguousarray(dist, dtype=np.float32), provenance=provenance)
 
 
+_SHIPPED: dict = {}
+
+
+def shipped_forest() -> Forest:
+    """The shipped forest (`load_forest()`), read once per process while its file stays the same
+    (path, size and modification time): each tracker needs it, and reading it costs about 70 ms,
+    a tenth of a short clip's forward pass. The arrays are shared: read them, never write them."""
+    st = DEFAULT_FOREST.stat() if DEFAULT_FOREST.is_file() else None
+    key = None if st is None else (st.st_size, st.st_mtime_ns)
+    hit = _SHIPPED.get("forest")
+    if hit is None or key is None or hit[0] != key:
+        _SHIPPED["forest"] = hit = (key, load_forest())
+    return hit[1]
+
+
 # --------------------------------------------------------------------------------------------
 # inference
+
+
+def _descent_tables(forest: Forest) -> tuple:
+    """(left, right) (N,) int32 with each leaf its own child (a pixel at a leaf stays there), and
+    each node's offsets split as (u_x, u_y, v_x, v_y) (N,) float32 arrays: computed once per
+    forest, for `_predict_numpy`."""
+    if "_descent" not in forest.__dict__:
+        leaf = forest.left < 0
+        self_idx = np.arange(len(forest.left), dtype=np.int32)
+        tables = (np.where(leaf, self_idx, forest.left), np.where(leaf, self_idx, forest.right),
+                  *(np.ascontiguousarray(forest.offsets[:, i]) for i in range(4)))
+        object.__setattr__(forest, "_descent", tables)
+    return forest.__dict__["_descent"]
 
 
 def _predict_numpy(forest: Forest, dp: np.ndarray, rows: np.ndarray, cols: np.ndarray, fx: float,
                    fy: float) -> np.ndarray:
     """Part probabilities (n, P) float32 of pixels (rows, cols): all pixels descend one level
-    of every tree per step (a leaf is its own child), as many steps as the deepest tree."""
+    of all trees at once per step (n x T descents side by side; a leaf is its own child), as
+    many steps as the deepest tree. The image gets a one-pixel border reading `background`, and
+    every probe is clamped onto it: a probe outside the image reads the background, as in the
+    numba kernel."""
     H, W = dp.shape
-    n = len(rows)
-    d = dp[rows, cols].astype(np.float32)
-    leaf = forest.left < 0
-    self_idx = np.arange(len(forest.left), dtype=np.int32)
-    left = np.where(leaf, self_idx, forest.left)
-    right = np.where(leaf, self_idx, forest.right)
-    fxd, fyd = np.float32(fx) / d, np.float32(fy) / d
-    acc = np.zeros((n, forest.n_parts), dtype=np.float32)
-    flat = dp.ravel()
+    n, T = len(rows), forest.n_trees
+    left, right, ux, uy, vx, vy = _descent_tables(forest)
     bg = np.float32(forest.background)
-    depth = forest.depth()
-    for root in forest.roots:
-        node = np.full(n, root, dtype=np.int32)
-        for _ in range(depth - 1):
-            o = forest.offsets[node]
-            vals = []
-            for a, b in ((0, 1), (2, 3)):
-                c = cols + np.rint(o[:, a] * fxd).astype(np.int64)
-                r = rows + np.rint(o[:, b] * fyd).astype(np.int64)
-                inside = (r >= 0) & (r < H) & (c >= 0) & (c < W)
-                vals.append(np.where(inside, flat[np.where(inside, r * W + c, 0)], bg))
-            node = np.where(vals[0] - vals[1] <= forest.thresholds[node], left[node], right[node])
-        acc += forest.distributions[forest.leaf[node]]
+    padded = np.full((H + 2, W + 2), bg, dtype=np.float32)
+    padded[1:-1, 1:-1] = dp
+    flat = padded.ravel()
+    d = dp[rows, cols].astype(np.float32)
+    # each pixel once per tree, tree-major: descent t * n + i is pixel i in tree t
+    fxd, fyd = np.tile(np.float32(fx) / d, T), np.tile(np.float32(fy) / d, T)
+    r0, c0 = np.tile(rows + 1, T), np.tile(cols + 1, T)          # in the padded image
+    node = np.repeat(forest.roots, n).astype(np.int32)
+    for _ in range(forest.depth() - 1):
+        vals = []
+        for ox, oy in ((ux, uy), (vx, vy)):
+            c = np.clip(c0 + np.rint(ox[node] * fxd).astype(np.int64), 0, W + 1)
+            r = np.clip(r0 + np.rint(oy[node] * fyd).astype(np.int64), 0, H + 1)
+            vals.append(flat[r * (W + 2) + c])
+        node = np.where(vals[0] - vals[1] <= forest.thresholds[node], left[node], right[node])
+    leaves = forest.leaf[node].reshape(T, n)
+    acc = np.zeros((n, forest.n_parts), dtype=np.float32)
+    for t in range(T):                               # the trees in order, as the numba kernel adds them
+        acc += forest.distributions[leaves[t]]
     return acc * (np.float32(1.0) / np.float32(forest.n_trees))     # as the numba kernel: the same bits
 
 

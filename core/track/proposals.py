@@ -36,9 +36,9 @@ def forest(tracker: "Tracker"):
     """The tracker's part forest (`part_forest`, loaded on first use)."""
     f = getattr(tracker, "part_forest", None)
     if f is None:
-        from .parts import load_forest
+        from .parts import shipped_forest
 
-        f = tracker.part_forest = load_forest()
+        f = tracker.part_forest = shipped_forest()
     return f
 
 
