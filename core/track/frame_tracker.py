@@ -482,7 +482,7 @@ class Tracker:
             # in absolute terms while its own history calls it typical: search again
             st.last_global = index
             st.relocalizations += 1
-            g = search.first_frame(self, data, low=True)
+            g = search.first_frame(self, data, low=True, current=pose)
             if _DEBUG:
                 print(f"   relocalize: {g[1]} {g[0] * 1000:.0f} against {score * 1000:.0f}")
             if g[0] < score * s.switch_margin:

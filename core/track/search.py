@@ -190,13 +190,32 @@ def database_poses(tracker: "Tracker", data: FrameData, yaw: float, k: int) -> l
     return out
 
 
+def coarse_score(tracker: "Tracker", pose: np.ndarray, data: FrameData, cap: float = 0.15) -> float:
+    """The score (m, `Tracker.stats`) of a pose on the screening level (`coarse_kernel` and the
+    first n_coarse of the frame's points), without fitting: what `screen`'s first iterations
+    measure their hypotheses with."""
+    s = tracker.settings
+    k, limbs = tracker.kernel, tracker.limb_masks
+    if s.n_coarse is not None:
+        k, limbs, data = tracker.coarse_kernel, tracker.coarse_limb_masks, data.head(s.n_coarse)
+    V, N = k.skin(k.fk(pose))
+    seen, facing, gap = tracker.visible(V, N, data)
+    vis, fac = np.flatnonzero(seen), np.flatnonzero(facing)
+    if len(vis) < 10:
+        return np.inf
+    d1, j1, d2, j2 = tracker.kernels.pairs(V, seen, fac, data, cap)
+    return tracker.stats(V, N, vis, fac, d1, j1, d2, j2, gap, data, cap, limbs)[0]
+
+
 def screen(tracker: "Tracker", hyps: list[tuple[str, np.ndarray]], data: FrameData, schedule, keep: int = 1,
-           split: int = 2, halve: int | None = None) -> list[tuple[float, str, np.ndarray]]:
+           split: int = 2, halve: int | None = None,
+           abort: float | None = None) -> list[tuple[float, str, np.ndarray]]:
     """Early rejection: every hypothesis (name, pose) gets the first `split` iterations of
     `schedule` (their last one scores it, at no extra cost: the correspondences are there),
     only the `keep` best get the rest (with `halve`, only the better half of those after
     `halve` more iterations). Returns (score, name, pose) of those, best first
-    (scores of the last iteration's correspondences, m)."""
+    (scores of the last iteration's correspondences, m); empty when no hypothesis scores
+    below `abort` (m) after the first iterations."""
     first = []
     for name, p in hyps:
         # the screening iterations are coarse: they rank far-apart hypotheses, which fewer
@@ -204,6 +223,8 @@ def screen(tracker: "Tracker", hyps: list[tuple[str, np.ndarray]], data: FrameDa
         q, (sc, _, _) = tracker.icp(p, data, schedule[:split], ref=p, coarse=len(schedule) > split)
         first.append((sc, name, q, p))
     first.sort(key=lambda x: x[0])
+    if abort is not None and first and not first[0][0] < abort:
+        return []
     kept, rest = first[:keep], schedule[split:]
     if halve is not None and len(kept) > 1 and 0 < halve < len(rest):
         # successive halving: after `halve` more iterations only the better half goes on
@@ -238,13 +259,16 @@ def limb_alternatives(tracker: "Tracker", pose: np.ndarray, data: FrameData, lim
     return out
 
 
-def first_frame(tracker: "Tracker", data: FrameData, low: bool = False) -> tuple[float, str, np.ndarray]:
+def first_frame(tracker: "Tracker", data: FrameData, low: bool = False,
+                current: np.ndarray | None = None) -> tuple[float, str, np.ndarray]:
     """The first frame (and, with low, a later one searched again: `TrackerSettings.relocalize`): named
     poses (with low, `search_poses` too) at four headings and database poses, screened after
     a short coarse fit (`screen`: `first_coarse` iterations); the `first_keep` best are
     fitted on to the end of the coarse-to-fine schedule and the one that explains the depth
     best wins, unless the same with its arms or its legs swapped (`swaps`, first_swaps)
-    explains it better."""
+    explains it better. current: with low and search_abort, the current fit's pose (3 + D,): when
+    no screened hypothesis beats search_abort times its coarse score the search stops there and
+    returns (inf, "aborted", current)."""
     s = tracker.settings
     extra = tuple(tracker.search_poses) if low else ()
     yaw0 = proposals.frame_heading(tracker, data) if s.search_parts else None
@@ -263,8 +287,15 @@ def first_frame(tracker: "Tracker", data: FrameData, low: bool = False) -> tuple
             p[tracker.k_yaw] += yaw
             hyps.append((name if yaw == 0.0 else f"{name}@{np.degrees(yaw):.0f}", tracker.place(p, data)))
         hyps += [(f"db:{i}", p) for i, p in database_poses(tracker, data, yaw, 1)]
+    abort = None
+    if low and current is not None and s.search_abort is not None:
+        # the screening ranks the hypotheses on the coarse level; one that cannot beat the
+        # current fit there has never won in the end on the training clips
+        abort = s.search_abort * coarse_score(tracker, current, data)
     fitted = screen(tracker, hyps, data, INIT_SCHEDULE, keep=s.first_keep, split=s.first_coarse,
-                    halve=s.search_halve if low else s.first_halve)
+                    halve=s.search_halve if low else s.first_halve, abort=abort)
+    if not fitted:
+        return np.inf, "aborted", np.array(current, dtype=np.float64)
     best = min(((tracker.evaluate(p, data)[0], name, p) for _, name, p in fitted), key=lambda x: x[0])
     if s.first_swaps:
         # a swapped limb starts up to a limb's length off the depth: the reset schedule's coarse

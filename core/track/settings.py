@@ -136,7 +136,13 @@ class TrackerSettings:
 
     database_only: no local tracking, every frame from the database alone (the benchmark's
     second baseline). backend: the kernels, "numba" (compiled), "numpy" (the reference, the same
-    results to rounding) or "auto" (numba when it can be imported)."""
+    results to rounding) or "auto" (numba when it can be imported).
+
+    search_abort: a later search (`search.first_frame` with low) stops after its screening when
+    no screened hypothesis scores below search_abort times the current fit's score on the same
+    coarse level (`search.coarse_score`): a search whose hypotheses cannot beat the fit is not
+    fitted to the end (None: every search runs to the end; docs/experiments.md, "Forward-pass
+    speed (session 17)")."""
 
     n_vertices: int = 800
     n_points: int = 800
@@ -203,6 +209,7 @@ class TrackerSettings:
     search_parts: bool = False
     search_headings: int | None = None
     search_parts_pixels: int = 1500
+    search_abort: float | None = None
 
     def __post_init__(self):
         if self.backend not in BACKENDS:
