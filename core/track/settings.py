@@ -143,7 +143,8 @@ class TrackerSettings:
     coarse level (`search.coarse_score`): a search whose hypotheses cannot beat the fit is not
     fitted to the end (None: every search runs to the end). Off by default: 1.0 made the far
     Kinect v1 walk's forward pass 1.17x faster and left the training clips' accuracy as it was,
-    but on the wide scene set fewer drops were recovered (14 against 16 of 18, seed 0;
+    but on the wide scene set fewer drops were recovered (14 against 16 of 18, seed 0) and the
+    project's side-on runner was lost (seeds 1-2 of bench_track.py: 48.4 against 37.8 mm;
     docs/experiments.md, "Forward-pass speed (session 17)")."""
 
     n_vertices: int = 800
