@@ -43,6 +43,7 @@ WEAK_BONES = ("LeftHand", "RightHand", "LeftToeBase", "RightToeBase")
 BEHIND = 0.06             # m: a vertex this far behind the person's depth at its pixel is hidden
 HOLD_PRIOR = 100.0        # per rad^2 (m^2): the data terms are ~0.01-1 per rad^2 (normalised by the pairs)
 HISTORY = 30              # poses kept for the arm check's past arms (`TrackerSettings.arm_history`)
+ARM_ROWS = [list(LIMBS).index(limb) for limb in limbs.ARMS]   # the arms' rows of the limb masks
 NEAR_MARGIN = 40          # px round the person's box where the free-space term knows the silhouette
 
 
@@ -253,9 +254,30 @@ class Tracker:
         return self.kernels.visibility(V, N, self.state.cam_from_model, self.camera, data.zimg,
                                        self.state.camera_centre, BEHIND)
 
+    def hidden_arms(self, pose: np.ndarray, data: FrameData) -> np.ndarray | None:
+        """The hidden-arm prior of the local fit from `pose` (the prediction): (3 + D,) per-DOF
+        pulls (per rad^2) of `hidden_prior` on the DOFs of each arm of which fewer than
+        hidden_share of its fitted vertices are seen in `pose` against the frame's depth (see
+        `visible`), else 0; None when no arm is hidden or the prior is off. An arm behind the
+        trunk has no depth of its own, and the unrestricted pairs pull it onto the near arm's
+        points: it is held near where it was going instead (Ganapathi et al. 2012)."""
+        s = self.settings
+        if s.hidden_prior <= 0:
+            return None
+        V, N = self.kernel.skin(self.kernel.fk(pose))
+        seen = self.visible(V, N, data)[0]
+        out = None
+        for row, limb in zip(ARM_ROWS, limbs.ARMS):
+            mask = self.limb_masks[row]
+            if mask.any() and np.count_nonzero(seen & mask) < s.hidden_share * np.count_nonzero(mask):
+                out = np.zeros(len(pose)) if out is None else out
+                out[self.limb_dofs[limb]] = s.hidden_prior
+        return out
+
     # --- the local fit ----------------------------------------------------------------------
     def icp(self, pose: np.ndarray, data: FrameData, schedule=None, ref: np.ndarray | None = None,
-            cap: float = 0.15, anchors=None, coarse: bool = False, hold=None) -> tuple[np.ndarray, tuple]:
+            cap: float = 0.15, anchors=None, coarse: bool = False, hold=None,
+            stiff=None) -> tuple[np.ndarray, tuple]:
         """Pose-only ICP: per (gate, robust scale) of `schedule` (default TRACK_SCHEDULE) one Gauss-Newton step on fresh correspondences (model ->
         data and data -> model within the gate, normals agreeing), robust Geman-McClure weights,
         a pull towards `ref` (the prediction), hands and toes held near neutral, the soles kept
@@ -265,6 +287,8 @@ class Tracker:
         reach back to where the depth has it. coarse: on the screening level (`coarse_kernel`
         and as many of the frame's points). hold: optional (3 + D,) bool, DOFs held at `ref` by a
         stiff prior (a limb refitted with the rest of the body fixed: `core.track.limbs`).
+        stiff: optional (3 + D,) float, a pull towards `ref` added per DOF (per rad^2, relative
+        to the mean squared residual like `temporal`): a hidden arm's (`hidden_arms`).
 
         Returns the pose and the fit statistics of the last iteration's correspondences (see
         `stats`; they describe the pose before that last, small, step)."""
@@ -278,6 +302,8 @@ class Tracker:
         prior = s.temporal / self.sigma_t ** 2 + np.where(self.weak, s.weak_prior, 0.0)
         if hold is not None:
             prior = prior + np.where(hold, HOLD_PRIOR, 0.0)
+        if stiff is not None:
+            prior = prior + stiff
         target = np.where(self.weak, 0.0, ref)         # the weak bones are pulled to neutral
         stats = (np.inf, {}, 1.0)
         J = None
@@ -311,6 +337,10 @@ class Tracker:
                 rows, goal = kern.free_space_targets(V, facing, gap, st.cam_from_model, self.camera, data.seg.depth,
                                                      *data.nearest,
                                                      s.free_space_px, s.free_space_ahead, 0.1)
+                if s.free_space_arms and len(rows):
+                    # only the arms: on the whole body the term made the held-out error worse
+                    keep = limbs[ARM_ROWS].any(axis=0)[rows]
+                    rows, goal = rows[keep], goal[keep]
                 if len(rows):
                     Hs, gs, _ = kern.normal_equations(k, fk, V, rows, goal, np.zeros_like(goal),
                                                       np.full(len(rows), s.free_space / n), plane=0.0, point=1.0,
@@ -444,7 +474,8 @@ class Tracker:
             and (s.anchor_gate is None or st.suspect) else None
         if _DEBUG and anchors is not None:
             print(f"   anchors on tip-kernel rows {anchors[0]}")
-        pose, (score, shares, unexplained) = self.icp(pred, data, self.schedule, ref=pred, anchors=anchors)
+        pose, (score, shares, unexplained) = self.icp(pred, data, self.schedule, ref=pred, anchors=anchors,
+                                                      stiff=self.hidden_arms(pred, data))
         name = "previous"
         typical = float(np.median(st.scores[-30:])) if st.scores else score
         # a limb counts as lost in its second frame running: one bad frame is often noise
@@ -530,11 +561,12 @@ class Tracker:
         the best pose when that is not the frame's own, else None."""
         data = self.frame_data(seg)
         pred = self.place(self.extrapolate(later, before), data)
-        pose, _ = self.icp(pred, data, self.revisit_schedule, ref=pred)
+        pose, _ = self.icp(pred, data, self.revisit_schedule, ref=pred, stiff=self.hidden_arms(pred, data))
         score, name = self.evaluate(pose, data)[0], "backward"
         forward = self.evaluate(frame.pose, data)[0]
         if self.settings.revisit_refine:
-            refined, _ = self.icp(frame.pose, data, self.revisit_schedule, ref=frame.pose)
+            refined, _ = self.icp(frame.pose, data, self.revisit_schedule, ref=frame.pose,
+                                  stiff=self.hidden_arms(frame.pose, data))
             refined_score = self.evaluate(refined, data)[0]
             if refined_score < score:
                 pose, score, name = refined, refined_score, "refined"

@@ -20,7 +20,10 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from scipy.spatial import cKDTree
+
 from ..body.poses import root_yaw
+from .parts import PART_NAMES
 from .search import database_poses, ik_hypotheses
 from .settings import RESET_SCHEDULE
 
@@ -57,6 +60,75 @@ def arm_hypotheses(tracker: "Tracker", pose: np.ndarray, data: "FrameData", limb
     return out
 
 
+# the forest's arm parts of each side (the person's left, right), and how near (m) a labelled point
+# must be to an arm's vertex to vote on which arm it is
+_SIDE_PARTS = tuple(tuple(PART_NAMES.index(f"{p}_{side}") for p in ("upper_arm", "forearm", "hand"))
+                    for side in ("left", "right"))
+VOTE_M = 0.06
+
+
+def side_votes(tracker: "Tracker", pose: np.ndarray, data: "FrameData") -> tuple[int, int]:
+    """(agree, disagree): of the frame's sampled points labelled as an arm part (left or right)
+    whose nearest fitted arm vertex of `pose` is within VOTE_M, those labelled as the side of
+    that vertex's arm, and those labelled as the other side."""
+    from .frame_tracker import ARM_ROWS
+
+    if data.labels is None:
+        return 0, 0
+    V = tracker.kernel.skin(tracker.kernel.fk(pose))[0]
+    side = np.full(len(V), -1)
+    for k, row in enumerate(ARM_ROWS):
+        side[tracker.limb_masks[row]] = k
+    arm_v = np.flatnonzero(side >= 0)
+    lab_side = np.full(len(data.labels), -1)
+    for k, parts in enumerate(_SIDE_PARTS):
+        lab_side[np.isin(data.labels, parts)] = k
+    pts = np.flatnonzero(lab_side >= 0)
+    if len(arm_v) == 0 or len(pts) == 0:
+        return 0, 0
+    d, j = cKDTree(V[arm_v]).query(data.points[pts], distance_upper_bound=VOTE_M)
+    near = np.isfinite(d)
+    same = side[arm_v[j[near]]] == lab_side[pts[near]]
+    return int(np.count_nonzero(same)), int(np.count_nonzero(~same))
+
+
+def arm_swap(tracker: "Tracker", pose: np.ndarray, data: "FrameData", score: float
+             ) -> tuple[float, np.ndarray] | None:
+    """The arms of `pose` swapped for each other's mirror images and refitted with the rest of the
+    body held, when both arms are seen (a person facing the camera: side-on the forest confuses
+    the sides), the part labels near the arms say the other side (their votes for the swapped
+    arms exceed the current arms' by `arm_swap_votes` of the voting points) and the refit scores
+    below arm_swap_margin times `score`. Returns (score, pose) of the swap, or None."""
+    from ..body.motions import mirror_poses
+    from .frame_tracker import ARM_ROWS
+
+    s = tracker.settings
+    V, N = tracker.kernel.skin(tracker.kernel.fk(pose))
+    seen = tracker.visible(V, N, data)[0]
+    for row in ARM_ROWS:
+        mask = tracker.limb_masks[row]
+        if np.count_nonzero(seen & mask) < s.hidden_share * np.count_nonzero(mask):
+            return None
+    agree, disagree = side_votes(tracker, pose, data)
+    if _DEBUG:
+        print(f"     arm votes {agree}/{disagree}")
+    if disagree - agree < s.arm_swap_votes * (agree + disagree) or disagree < 10:
+        return None
+    dofs = np.concatenate([tracker.limb_dofs[limb] for limb in ARMS])
+    q = pose.copy()
+    q[dofs] = mirror_poses(tracker.model, pose)[dofs]
+    hold = np.ones(len(q), bool)
+    hold[dofs] = False
+    q, _ = tracker.icp(q, data, RESET_SCHEDULE + RESET_SCHEDULE[-1:], ref=q, hold=hold)
+    a2, d2 = side_votes(tracker, q, data)
+    sc = tracker.evaluate(q, data)[0]
+    if _DEBUG:
+        print(f"     arm swap: votes {agree}/{disagree} -> {a2}/{d2}, score {score * 1000:.1f} -> {sc * 1000:.1f}")
+    if a2 - d2 > agree - disagree and sc < score * s.arm_swap_margin:
+        return sc, q
+    return None
+
+
 def arm_check(tracker: "Tracker", pose: np.ndarray, data: "FrameData") -> tuple[float, str | None, np.ndarray]:
     """Each arm of `pose` re-initialized in turn (see the module docstring), the other arm's
     result kept. Returns (full-level score of the result (m), the winning alternatives' names
@@ -67,6 +139,12 @@ def arm_check(tracker: "Tracker", pose: np.ndarray, data: "FrameData") -> tuple[
     db = database_poses(tracker, data, root_yaw(tracker.model, cur), s.candidates)
     history = [(k, st.history[-k]) for k in s.arm_history if len(st.history) >= k]
     names = []
+    if s.arm_swap:
+        swapped = arm_swap(tracker, cur, data, cur_score)
+        if swapped is not None:
+            cur_score, cur = swapped
+            cur_un = tracker.evaluate(cur, data)[2]
+            names.append("swap:left-arm:right-arm")
     if not s.parts_arm_check and data.labels is not None:
         # the limb refits pair without the part labels: the far arm of a person seen side-on has
         # few points of its own, and the near arm's points the forest calls the far arm's drag it

@@ -134,6 +134,16 @@ class TrackerSettings:
     or point without a compatible pair within the gate takes its unrestricted nearest one.
     (docs/parts.md.)
 
+    Hidden arms (`Tracker.hidden_arms`). hidden_prior: in the local fits (forward and backward),
+    the DOFs of an arm of which fewer than hidden_share of its fitted vertices are seen from the
+    prediction (behind the trunk, seen side-on) are pulled towards the prediction by this much
+    more (per rad^2; 0: off). free_space_arms: the free-space term (`free_space` > 0) acts on
+    the arms' vertices only. arm_swap: the arm check (`core.track.limbs.arm_swap`) first tries
+    both arms swapped for each other's mirror images when both arms are seen and the part labels
+    near the arms say the other side by arm_swap_votes (a share of the voting points) or more;
+    the swap is kept when it scores below arm_swap_margin times the current pose and the labels
+    agree with it better.
+
     database_only: no local tracking, every frame from the database alone (the benchmark's
     second baseline). backend: the kernels, "numba" (compiled), "numpy" (the reference, the same
     results to rounding) or "auto" (numba when it can be imported)."""
@@ -203,6 +213,12 @@ class TrackerSettings:
     search_parts: bool = False
     search_headings: int | None = None
     search_parts_pixels: int = 1500
+    hidden_prior: float = 0.0
+    hidden_share: float = 0.15
+    free_space_arms: bool = False
+    arm_swap: bool = False
+    arm_swap_votes: float = 0.2
+    arm_swap_margin: float = 1.0
 
     def __post_init__(self):
         if self.backend not in BACKENDS:
