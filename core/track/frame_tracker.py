@@ -264,15 +264,28 @@ class Tracker:
         s = self.settings
         if s.hidden_prior <= 0:
             return None
+        out = None
+        for limb in self.hidden_limbs(pose, data):
+            out = np.zeros(len(pose)) if out is None else out
+            out[self.limb_dofs[limb]] = s.hidden_prior
+        return out
+
+    def hidden_limbs(self, pose: np.ndarray, data: FrameData) -> list[str]:
+        """The arms (`limbs.ARMS` names) of which fewer than hidden_share of the fitted vertices
+        are seen in `pose` against the frame's depth (see `visible`)."""
         V, N = self.kernel.skin(self.kernel.fk(pose))
         seen = self.visible(V, N, data)[0]
-        out = None
-        for row, limb in zip(ARM_ROWS, limbs.ARMS):
-            mask = self.limb_masks[row]
-            if mask.any() and np.count_nonzero(seen & mask) < s.hidden_share * np.count_nonzero(mask):
-                out = np.zeros(len(pose)) if out is None else out
-                out[self.limb_dofs[limb]] = s.hidden_prior
-        return out
+        share = self.settings.hidden_share
+        return [limb for row, limb in zip(ARM_ROWS, limbs.ARMS)
+                if np.count_nonzero(seen & self.limb_masks[row]) < share * np.count_nonzero(self.limb_masks[row])]
+
+    def side_on_labels(self, pose: np.ndarray, data: FrameData) -> FrameData:
+        """`data` without its part labels when `parts_hidden_off` and an arm of `pose` (the
+        prediction) is hidden (`hidden_limbs`): a person seen side-on, whose near and far sides
+        the forest labels alike; else `data` itself."""
+        if not self.settings.parts_hidden_off or data.labels is None or not self.hidden_limbs(pose, data):
+            return data
+        return replace(data, labels=None, coarse=None)
 
     # --- the local fit ----------------------------------------------------------------------
     def icp(self, pose: np.ndarray, data: FrameData, schedule=None, ref: np.ndarray | None = None,
@@ -468,6 +481,7 @@ class Tracker:
         database look-up, and when it is poor in absolute terms, a search like the first frame's."""
         s, st = self.settings, self.state
         pred = self._predict(data)
+        data = self.side_on_labels(pred, data)
         # the extremum anchors share the database's depth features: the local-only tracker
         # (no database, the benchmark's baseline) is frame-to-frame fitting alone
         anchors = search.anchors(self, pred, data) if s.anchor_weight > 0 and self.posedb is not None \
@@ -561,6 +575,7 @@ class Tracker:
         the best pose when that is not the frame's own, else None."""
         data = self.frame_data(seg)
         pred = self.place(self.extrapolate(later, before), data)
+        data = self.side_on_labels(pred, data)
         pose, _ = self.icp(pred, data, self.revisit_schedule, ref=pred, stiff=self.hidden_arms(pred, data))
         score, name = self.evaluate(pose, data)[0], "backward"
         forward = self.evaluate(frame.pose, data)[0]

@@ -138,7 +138,9 @@ class TrackerSettings:
     the DOFs of an arm of which fewer than hidden_share of its fitted vertices are seen from the
     prediction (behind the trunk, seen side-on) are pulled towards the prediction by this much
     more (per rad^2; 0: off). free_space_arms: the free-space term (`free_space` > 0) acts on
-    the arms' vertices only. arm_swap: the arm check (`core.track.limbs.arm_swap`) first tries
+    the arms' vertices only. parts_hidden_off: a frame whose prediction has an arm hidden (as
+    for hidden_prior: a person seen side-on, whose sides the forest labels alike) is fitted
+    without the part labels (`Tracker.side_on_labels`). arm_swap: the arm check (`core.track.limbs.arm_swap`) first tries
     both arms swapped for each other's mirror images when both arms are seen and the part labels
     near the arms say the other side by arm_swap_votes (a share of the voting points) or more;
     the swap is kept when it scores below arm_swap_margin times the current pose and the labels
@@ -219,6 +221,7 @@ class TrackerSettings:
     arm_swap: bool = False
     arm_swap_votes: float = 0.2
     arm_swap_margin: float = 1.0
+    parts_hidden_off: bool = False
 
     def __post_init__(self):
         if self.backend not in BACKENDS:
