@@ -19,7 +19,6 @@ from dataclasses import replace
 from typing import TYPE_CHECKING
 
 import numpy as np
-
 from scipy.spatial import cKDTree
 
 from ..body.poses import root_yaw
@@ -100,15 +99,10 @@ def arm_swap(tracker: "Tracker", pose: np.ndarray, data: "FrameData", score: flo
     arms exceed the current arms' by `arm_swap_votes` of the voting points) and the refit scores
     below arm_swap_margin times `score`. Returns (score, pose) of the swap, or None."""
     from ..body.motions import mirror_poses
-    from .frame_tracker import ARM_ROWS
 
     s = tracker.settings
-    V, N = tracker.kernel.skin(tracker.kernel.fk(pose))
-    seen = tracker.visible(V, N, data)[0]
-    for row in ARM_ROWS:
-        mask = tracker.limb_masks[row]
-        if np.count_nonzero(seen & mask) < s.hidden_share * np.count_nonzero(mask):
-            return None
+    if tracker.hidden_limbs(pose, data):
+        return None
     agree, disagree = side_votes(tracker, pose, data)
     if _DEBUG:
         print(f"     arm votes {agree}/{disagree}")

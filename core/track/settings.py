@@ -134,17 +134,18 @@ class TrackerSettings:
     or point without a compatible pair within the gate takes its unrestricted nearest one.
     (docs/parts.md.)
 
-    Hidden arms (`Tracker.hidden_arms`). hidden_prior: in the local fits (forward and backward),
-    the DOFs of an arm of which fewer than hidden_share of its fitted vertices are seen from the
-    prediction (behind the trunk, seen side-on) are pulled towards the prediction by this much
-    more (per rad^2; 0: off). free_space_arms: the free-space term (`free_space` > 0) acts on
-    the arms' vertices only. parts_hidden_off: a frame whose prediction has an arm hidden (as
-    for hidden_prior: a person seen side-on, whose sides the forest labels alike) is fitted
-    without the part labels (`Tracker.side_on_labels`). arm_swap: the arm check (`core.track.limbs.arm_swap`) first tries
-    both arms swapped for each other's mirror images when both arms are seen and the part labels
-    near the arms say the other side by arm_swap_votes (a share of the voting points) or more;
-    the swap is kept when it scores below arm_swap_margin times the current pose and the labels
-    agree with it better.
+    Hidden arms (`Tracker.hidden_limbs`). An arm is hidden in a pose when fewer than hidden_share
+    of its fitted vertices are seen against the frame's depth (behind the trunk, seen side-on).
+    hidden_prior: in the local fits (forward and backward) a hidden arm's DOFs are pulled towards
+    the prediction by this much more (per rad^2; 0: off; `Tracker.hidden_arms`).
+    parts_hidden_off: a frame whose prediction has an arm hidden is fitted without the part
+    labels (the forest labels a side-on person's sides alike; `Tracker.side_on_labels`).
+    free_space_arms: the free-space term (`free_space` > 0) acts on the arms' vertices only.
+    arm_swap: the arm check first tries both arms swapped for each other's mirror images
+    (`core.track.limbs.arm_swap`) when neither arm is hidden and the part labels near the arms
+    say the other side by arm_swap_votes (a share of the voting points) or more; the swap is
+    kept when it scores below arm_swap_margin times the current pose and the labels agree with
+    it better.
 
     database_only: no local tracking, every frame from the database alone (the benchmark's
     second baseline). backend: the kernels, "numba" (compiled), "numpy" (the reference, the same
