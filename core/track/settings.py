@@ -145,7 +145,9 @@ class TrackerSettings:
     (`core.track.limbs.arm_swap`) when neither arm is hidden and the part labels near the arms
     say the other side by arm_swap_votes (a share of the voting points) or more; the swap is
     kept when it scores below arm_swap_margin times the current pose and the labels agree with
-    it better.
+    it better. All off: none was better on the training clips' hands (the hidden-arm prior
+    keeps an arm the fit put behind the trunk wrongly there, and leaves a hidden arm that moves
+    behind; the swap never fired; docs/experiments.md, "Hands and hidden arms (session 17)").
 
     database_only: no local tracking, every frame from the database alone (the benchmark's
     second baseline). backend: the kernels, "numba" (compiled), "numpy" (the reference, the same
