@@ -43,7 +43,7 @@ WEAK_BONES = ("LeftHand", "RightHand", "LeftToeBase", "RightToeBase")
 BEHIND = 0.06             # m: a vertex this far behind the person's depth at its pixel is hidden
 HOLD_PRIOR = 100.0        # per rad^2 (m^2): the data terms are ~0.01-1 per rad^2 (normalised by the pairs)
 HISTORY = 30              # poses kept for the arm check's past arms (`TrackerSettings.arm_history`)
-ARM_ROWS = [list(LIMBS).index(limb) for limb in limbs.ARMS]   # the arms' rows of the limb masks
+ARM_ROWS = limbs.ARM_ROWS  # the arms' rows of the limb masks
 NEAR_MARGIN = 40          # px round the person's box where the free-space term knows the silhouette
 
 

@@ -23,7 +23,7 @@ from scipy.spatial import cKDTree
 
 from ..body.poses import root_yaw
 from .parts import PART_NAMES
-from .search import database_poses, ik_hypotheses
+from .search import LIMBS, database_poses, ik_hypotheses
 from .settings import RESET_SCHEDULE
 
 if TYPE_CHECKING:        # annotations only: frame_tracker imports this module
@@ -31,6 +31,7 @@ if TYPE_CHECKING:        # annotations only: frame_tracker imports this module
 
 _DEBUG = bool(os.environ.get("SCAN_TO_RIG_TRACK_DEBUG"))
 ARMS = ("left arm", "right arm")
+ARM_ROWS = [list(LIMBS).index(limb) for limb in ARMS]      # the arms' rows of the tracker's limb masks
 # the limb-only fit: a reset's coarse gates (an arm starts up to its length off), three iterations
 ARM_SCHEDULE = RESET_SCHEDULE[:3]
 
@@ -70,8 +71,6 @@ def side_votes(tracker: "Tracker", pose: np.ndarray, data: "FrameData") -> tuple
     """(agree, disagree): of the frame's sampled points labelled as an arm part (left or right)
     whose nearest fitted arm vertex of `pose` is within VOTE_M, those labelled as the side of
     that vertex's arm, and those labelled as the other side."""
-    from .frame_tracker import ARM_ROWS
-
     if data.labels is None:
         return 0, 0
     V = tracker.kernel.skin(tracker.kernel.fk(pose))[0]
