@@ -16,11 +16,9 @@ INIT_SCHEDULE = ((0.35, 0.12),) * 3 + ((0.2, 0.07),) * 3 + ((0.12, 0.04),) * 3 +
 
 BACKENDS = ("auto", "numpy", "numba")
 
-
 def local_schedule(n: int) -> tuple:
     """n ICP iterations of the local fit: TRACK_SCHEDULE, its finest gate repeated beyond it."""
     return TRACK_SCHEDULE[:n] + TRACK_SCHEDULE[-1:] * max(0, n - len(TRACK_SCHEDULE))
-
 
 @dataclass(frozen=True)
 class TrackerSettings:
@@ -134,6 +132,21 @@ class TrackerSettings:
     or point without a compatible pair within the gate takes its unrestricted nearest one.
     (docs/parts.md.)
 
+    Hidden arms (`Tracker.hidden_limbs`). An arm is hidden in a pose when fewer than hidden_share
+    of its fitted vertices are seen against the frame's depth (behind the trunk, seen side-on).
+    hidden_prior: in the local fits (forward and backward) a hidden arm's DOFs are pulled towards
+    the prediction by this much more (per rad^2; 0: off; `Tracker.hidden_arms`).
+    parts_hidden_off: a frame whose prediction has an arm hidden is fitted without the part
+    labels (the forest labels a side-on person's sides alike; `Tracker.side_on_labels`).
+    free_space_arms: the free-space term (`free_space` > 0) acts on the arms' vertices only.
+    arm_swap: the arm check first tries both arms swapped for each other's mirror images
+    (`core.track.limbs.arm_swap`) when neither arm is hidden and the part labels near the arms
+    say the other side by arm_swap_votes (a share of the voting points) or more; the swap is
+    kept when it scores below arm_swap_margin times the current pose and the labels agree with
+    it better. All off: none was better on the training clips' hands (the hidden-arm prior
+    keeps an arm the fit put behind the trunk wrongly there, and leaves a hidden arm that moves
+    behind; the swap never fired; docs/experiments.md, "Hands and hidden arms (session 17)").
+
     database_only: no local tracking, every frame from the database alone (the benchmark's
     second baseline). backend: the kernels, "numba" (compiled), "numpy" (the reference, the same
     results to rounding) or "auto" (numba when it can be imported).
@@ -213,6 +226,13 @@ class TrackerSettings:
     search_headings: int | None = None
     search_parts_pixels: int = 1500
     search_abort: float | None = None
+    hidden_prior: float = 0.0
+    hidden_share: float = 0.15
+    free_space_arms: bool = False
+    arm_swap: bool = False
+    arm_swap_votes: float = 0.2
+    arm_swap_margin: float = 1.0
+    parts_hidden_off: bool = False
 
     def __post_init__(self):
         if self.backend not in BACKENDS:
