@@ -5,12 +5,16 @@ variant of each sequence): mean joint error (mm, 21 body joints), frames with al
 mm) and of the two forearms (mm), and with `--drop`, drops back within 5 frames (back / drops).
 
     PYTHONPATH=. .venv/bin/python bench/agg_heldout.py run_s0.json run_s1.json run_s2.json
+
+With ``--base OLD_s0.json OLD_s1.json ...`` (one per run, same seeds) the baseline is the tracked
+variant of those earlier runs instead (e.g. runs made with ``--baseline none`` against an earlier
+session's runs).
 """
 from __future__ import annotations
 
+import argparse
 import json
 import statistics
-import sys
 
 HANDS = ("LeftHand", "RightHand")
 FOREARMS = ("LeftForeArm", "RightForeArm")
@@ -26,19 +30,35 @@ def _numbers(sequence: dict, variant: str) -> list[float]:
             sum(back), len(back)]
 
 
-def table(paths: list[str]) -> str:
-    """The markdown table of the runs saved in `paths`."""
+def _load(path: str) -> list[dict]:
+    with open(path) as f:
+        return json.load(f)
+
+
+def table(paths: list[str], base_paths: list[str] | None = None) -> str:
+    """The markdown table of the runs saved in `paths`; the baseline is each sequence's second
+    variant, or with `base_paths` (one per path) the tracked variant of the same clip and sensor
+    there."""
+    if base_paths is not None and len(base_paths) != len(paths):
+        raise SystemExit(f"--base needs one file per run: {len(paths)} runs, {len(base_paths)} bases")
     rows: dict[tuple, list] = {}
-    for path in paths:
-        with open(path) as f:
-            runs = json.load(f)
-        for r in runs:
+    for i, path in enumerate(paths):
+        other = None if base_paths is None else {r["clip"]: r for r in _load(base_paths[i])}
+        for r in _load(path):
             for sensor in SENSORS:
                 if sensor not in r:
                     continue
                 seq = r[sensor]
-                base = [k for k in seq if k not in ("tracker", "window", "drops")][0]
-                rows.setdefault((r["clip"], sensor), []).append((_numbers(seq, "tracker"), _numbers(seq, base)))
+                if other is not None:
+                    if r["clip"] not in other or sensor not in other[r["clip"]]:
+                        raise SystemExit(f"{base_paths[i]}: no {r['clip']} {sensor} to compare with")
+                    base = _numbers(other[r["clip"]][sensor], "tracker")
+                else:
+                    names = [k for k in seq if k not in ("tracker", "window", "drops")]
+                    if not names:
+                        raise SystemExit(f"{path}: {r['clip']} {sensor} has no baseline run; give --base")
+                    base = _numbers(seq, names[0])
+                rows.setdefault((r["clip"], sensor), []).append((_numbers(seq, "tracker"), base))
 
     def cells(v: list) -> str:
         m = lambda i, a: statistics.mean(x[a][i] for x in v)     # noqa: E731
@@ -61,6 +81,8 @@ def table(paths: list[str]) -> str:
 
 
 if __name__ == "__main__":
-    if len(sys.argv) < 2:
-        sys.exit("usage: agg_heldout.py RUN.json [RUN.json ...]")
-    print(table(sys.argv[1:]))
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("runs", nargs="+", help="bench_heldout.py --json files, one per tracker seed")
+    ap.add_argument("--base", nargs="+", help="earlier runs to compare with, one per run")
+    a = ap.parse_args()
+    print(table(a.runs, a.base))

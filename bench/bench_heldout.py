@@ -312,7 +312,9 @@ def run_speed(model, posedb, clip: str, args) -> list[list]:
 # --- report ------------------------------------------------------------------------------------
 
 def _cells(r: dict | None) -> list[str]:
-    if not r or "error" in r:
+    if not r:
+        return ["-"] * 4                      # not run (`--baseline none`)
+    if "error" in r:
         return ["error"] * 4
     skipped = r["frames"] - r["tracked"]
     note = f" ({skipped} skipped)" if skipped else ""
