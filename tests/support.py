@@ -102,3 +102,22 @@ class PanelLayout:
 
     def label(self, text="", **kw):
         self.log.append(("label", text))
+
+
+def standing_frames(model, rest, cam, n: int, distance: float = 2.8):
+    """[(view, segmentation)] * n: the body `rest` (V, 3) standing in the named walk pose
+    `distance` m from `cam`, the same pose in every frame under fresh Kinect v1 noise (noise seed
+    = the frame's index)."""
+    from core.body.poses import named_pose
+    from core.fit.segment import segment_person
+    from core.io.depth import normals_from_depth
+    from core.synth.pair import synthesize
+
+    pose = named_pose(model, "walk")
+    out = []
+    for s in range(n):
+        view = synthesize(model, rest, pose, None, cam, distance, 1.0, "kinect1",
+                          np.random.default_rng(s))["views"]["front"]
+        points, valid = cam.unproject(view["depth"]), view["depth"] > 0
+        out.append((view, segment_person(points, valid, cam, normals=normals_from_depth(points, valid))))
+    return out

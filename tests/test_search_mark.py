@@ -9,15 +9,12 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from core.body.poses import named_pose
-from core.fit.segment import segment_person
 from core.io.camera import Camera
-from core.io.depth import normals_from_depth
-from core.synth.pair import synthesize
 from core.track.posedb import load_posedb
 from core.track.settings import TrackerSettings
 from core.track.state import TrackerState
 from core.track.tracker import Tracker
+from support import standing_frames
 
 CAM = Camera.preset("kinect1").resized(320, 240)
 
@@ -32,12 +29,7 @@ def scene(model, sampler):
         pytest.skip("numba is not installed: the numpy kernels' searches are too slow for this test")
     _, verts = sampler.heldout(3)
     rest = verts[: model.n_vertices]
-    pose = named_pose(model, "walk")
-    frames = []
-    for s in range(8):
-        view = synthesize(model, rest, pose, None, CAM, 2.8, 1.0, "kinect1", np.random.default_rng(s))["views"]["front"]
-        points, valid = CAM.unproject(view["depth"]), view["depth"] > 0
-        frames.append((view, segment_person(points, valid, CAM, normals=normals_from_depth(points, valid))))
+    frames = standing_frames(model, rest, CAM, 8)
     return rest, model.project(rest), frames
 
 

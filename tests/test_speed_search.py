@@ -8,15 +8,12 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from core.body.poses import named_pose
-from core.fit.segment import segment_person
 from core.io.camera import Camera
-from core.io.depth import normals_from_depth
-from core.synth.pair import synthesize
 from core.track import search
 from core.track.posedb import load_posedb
 from core.track.settings import INIT_SCHEDULE
 from core.track.tracker import Tracker
+from support import standing_frames
 
 CAM = Camera.preset("kinect1").resized(320, 240)
 
@@ -49,12 +46,7 @@ def frames(model, sampler):
         pytest.skip("numba is not installed: the numpy kernels' searches are too slow for this test")
     _, verts = sampler.heldout(3)
     rest = verts[: model.n_vertices]
-    pose = named_pose(model, "walk")
-    out = []
-    for s in range(7):
-        view = synthesize(model, rest, pose, None, CAM, 2.8, 1.0, "kinect1", np.random.default_rng(s))["views"]["front"]
-        points, valid = CAM.unproject(view["depth"]), view["depth"] > 0
-        out.append((view, segment_person(points, valid, CAM, normals=normals_from_depth(points, valid))))
+    out = standing_frames(model, rest, CAM, 7)
     return model.project(rest), out
 
 
