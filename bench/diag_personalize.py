@@ -28,7 +28,8 @@ from __future__ import annotations
 
 from common import f1, pin_one_cpu, table  # first: pins BLAS threads before numpy loads
 
-import argparse  # noqa: E402
+import argparse
+import contextlib  # noqa: E402
 import json  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
@@ -99,6 +100,38 @@ def truth_views(model, d: Path, camera):
     return views, poses, np.asarray(truth["shape"])
 
 
+@contextlib.contextmanager
+def held_at_truth(model, d: Path, bones: list[str]):
+    """Within: `personalize`'s stages hold the DOFs of `bones` at each view's true angles (the
+    pose prior's mean per view at the truth, sigma 0.01 rad); the other DOFs as shipped. Joint
+    angles are local, so the fit's frame does not matter, except for the root ("Hips"): hold it
+    in the true-pose mode only (the views in the true frame)."""
+    if not bones:
+        yield
+        return
+    unknown = set(bones) - set(model.bone_names)
+    if unknown:
+        raise SystemExit(f"unknown bones {sorted(unknown)}")
+    truth = json.loads((d / "truth.json").read_text())
+    true = np.array([np.asarray(truth["views"][n]["pose"])[3:] for n in ("front", "back")])
+    held = np.isin(np.asarray(model.bone_names)[model.dofs.bone], bones)
+    original = P._run_stages
+
+    def run(model_, views, poses0, stages, *a, pose_mean=None, pose_sigma=None, **k):
+        D = len(model.dofs.bone)
+        mean = np.tile(np.zeros(D) if pose_mean is None else pose_mean, (len(views), 1))
+        mean[:, held] = true[: len(views), held]
+        sigma = np.array(P.scan_pose_sigma(model) if pose_sigma is None else pose_sigma, float)
+        sigma[held] = 0.01
+        return original(model_, views, poses0, stages, *a, pose_mean=mean, pose_sigma=sigma, **k)
+
+    P._run_stages = run
+    try:
+        yield
+    finally:
+        P._run_stages = original
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser()
     ap.add_argument("--bodies", type=int, default=20)
@@ -108,6 +141,8 @@ def main(argv=None):
     ap.add_argument("--option", action="append", default=[], help="personalize kwarg NAME=VALUE (python literal)")
     ap.add_argument("--json", default=None)
     ap.add_argument("--noise", default="kinect1")
+    ap.add_argument("--hold", default="", help="fit and true-pose modes: comma-separated bones whose DOFs are held at each "
+                                               "view's true angles (a 0.01 rad prior), e.g. LowerBack,Spine,Spine1")
     args = ap.parse_args(argv)
     pin_one_cpu()
     model = load_model()
@@ -129,11 +164,13 @@ def main(argv=None):
         for mode in args.modes:
             t = time.process_time()
             if mode == "fit":
-                fit = P.personalize_depth(model, d / "front.png", d / "back.png", camera, **kw)
+                with held_at_truth(model, d, args.hold.split(",") if args.hold else []):
+                    fit = P.personalize_depth(model, d / "front.png", d / "back.png", camera, **kw)
             else:
                 views, poses, _ = truth_views(model, d, camera)
                 if mode == "true-pose":
-                    fit = P.personalize(model, views, poses, arm_candidates=None, **kw)
+                    with held_at_truth(model, d, args.hold.split(",") if args.hold else []):
+                        fit = P.personalize(model, views, poses, arm_candidates=None, **kw)
                 elif mode == "true-pose-fixed":
                     fit = _shape_only(model, views, poses, None, kw)
                 elif mode == "true-shape-fixed":
@@ -163,10 +200,26 @@ def main(argv=None):
                 ep = np.mean(ep, axis=0)
                 for i, r in enumerate(REGIONS):
                     row["p_" + r] = float(ep[reg == i].mean())
+                root = np.r_[0, 1, 2, 3 + np.flatnonzero(model.dofs.bone == 0)]   # translation, Hips DOFs
+                row["droot"] = [(np.asarray(fit.poses[k])[root]
+                                 - np.asarray(truth["views"][n]["pose"])[root]).tolist()
+                                for k, n in enumerate(("front", "back"))]
             out[mode].append(row)
             print(f"{key} {mode}: {row['mean']:.2f} (oracle {row['oracle']:.2f}) "
                   + " ".join(f"{r} {row[r]:.1f}" for r in REGIONS) + f" h {row['height_err']:+.1f} cpu {cpu:.2f}",
                   file=sys.stderr, flush=True)
+    sd = np.sqrt(model.variances)
+    for mode, rs in out.items():     # the shape's error in prior standard deviations: a shared bias?
+        z = np.array([np.asarray(r["dshape"]) / sd for r in rs])
+        print(f"{mode}: fit - oracle shape, mean (sd over bodies) in prior sd, components 0-7: "
+              + ", ".join(f"{m:+.2f} ({s_:.2f})" for m, s_ in zip(z.mean(0)[:8], z.std(0)[:8])))
+        if "droot" in rs[0]:
+            dr = np.array([r["droot"] for r in rs])     # (bodies, views, 3 + Hips DOFs)
+            for k, n in enumerate(("front", "back")):
+                print(f"{mode}: root fit - truth, {n}: translation (mm) "
+                      + ", ".join(f"{1000 * x:+.1f}" for x in dr[:, k, :3].mean(0))
+                      + "; Hips DOFs (deg) " + ", ".join(f"{np.degrees(x):+.2f}" for x in dr[:, k, 3:].mean(0))
+                      + " (sd " + ", ".join(f"{np.degrees(x):.2f}" for x in dr[:, k, 3:].std(0)) + ")")
     counts = [int((reg == i).sum()) for i in range(len(REGIONS))]
     print("vertices per region: " + ", ".join(f"{r} {c}" for r, c in zip(REGIONS, counts)) + "\n")
     hdr = ["mode", "mean (mm)", "oracle"] + [f"{r} (share)" for r in REGIONS] + ["|height err|", "median CPU s"]

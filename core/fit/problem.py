@@ -40,7 +40,7 @@ class View:
 
 @dataclass(frozen=True)
 class Priors:
-    """shape: lambda_s of the Mahalanobis shape prior (a number, or one per component (R,)); pose_mean / pose_sigma (D,) radians and
+    """shape: lambda_s of the Mahalanobis shape prior (a number, or one per component (R,)); pose_mean (D,) or (V, D) per view / pose_sigma (D,) radians and
     pose: lambda_p of an optional pose prior; limits: lambda_l of the joint-limit penalty;
     placement: lambda_c and placement_sigma (3,) metres: the root translations of views 2..V stay
     near view 1's (all views share one frame: the camera did not move, the person turned on the
@@ -294,7 +294,9 @@ class FitProblem:
             cols = off + v * self.np_ + 3 + np.arange(D)
             theta = pose[3:]
             if p.pose > 0 and p.pose_sigma is not None:
-                mean = np.zeros(D) if p.pose_mean is None else p.pose_mean
+                mean = np.zeros(D) if p.pose_mean is None else np.asarray(p.pose_mean)
+                if mean.ndim == 2:      # one mean per view
+                    mean = mean[v]
                 s = np.sqrt(p.pose) / p.pose_sigma
                 rows_r.append(s * (theta - mean))
                 if jacobian:
