@@ -100,20 +100,61 @@ def truth_views(model, d: Path, camera):
     return views, poses, np.asarray(truth["shape"])
 
 
+def filtered_pairs(pairs: str, min_ray_cos: float | None):
+    """A copy of `core.fit.personalize.correspondences` that keeps one direction of its surface
+    pairs (pairs "m2d": model -> data only, "d2m": data -> model only, "both") and, with
+    min_ray_cos, the model -> data pairs only of vertices whose normal makes a cosine above it
+    with the ray to the camera (the sensor loses pixels at grazing incidence)."""
+    from scipy.spatial import cKDTree
+    from core.fit.problem import Correspondences
+
+    def correspondences(vertices, normals, visible, view, samples, gate, rng, min_cos=0.2, floor_band=0.0):
+        src = visible
+        if floor_band > 0 and view.floor is not None:
+            src = visible[vertices[visible] @ view.floor[:3] + view.floor[3] >= floor_band]
+        if min_ray_cos is not None and view.camera is not None:
+            ray = view.camera_centre - vertices[src]
+            src = src[np.einsum("ij,ij->i", normals[src], ray) / np.linalg.norm(ray, axis=1) > min_ray_cos]
+        if pairs == "d2m":
+            src = src[:0]
+        vis = src if len(src) <= samples else rng.choice(src, samples, replace=False)
+        d1, j1 = view.tree.query(vertices[vis], distance_upper_bound=gate)
+        ok1 = np.isfinite(d1)
+        pv, pt = [vis[ok1]], [view.points[j1[ok1]]]
+        dn = [view.normals[j1[ok1]]] if view.normals is not None else None
+        n_data = len(view.points)
+        di = np.arange(n_data) if n_data <= samples else rng.choice(n_data, samples, replace=False)
+        if pairs == "m2d":
+            di = di[:0]
+        d2, j2 = cKDTree(vertices[visible]).query(view.points[di], distance_upper_bound=gate)
+        ok2 = np.isfinite(d2)
+        pv.append(visible[j2[ok2]])
+        pt.append(view.points[di[ok2]])
+        if dn is not None:
+            dn.append(view.normals[di[ok2]])
+        vertex, target = np.concatenate(pv), np.concatenate(pt)
+        normal = normals[vertex]
+        keep = np.ones(len(vertex), bool) if dn is None else np.einsum("ij,ij->i", normal, np.concatenate(dn)) > min_cos
+        return Correspondences(vertex=vertex[keep], target=target[keep], normal=normal[keep])
+    return correspondences
+
+
 @contextlib.contextmanager
 def held_at_truth(model, d: Path, bones: list[str]):
     """Within: `personalize`'s stages hold the DOFs of `bones` at each view's true angles (the
     pose prior's mean per view at the truth, sigma 0.01 rad); the other DOFs as shipped. Joint
-    angles are local, so the fit's frame does not matter, except for the root ("Hips"): hold it
-    in the true-pose mode only (the views in the true frame)."""
+    angles are local, so the fit's frame does not matter, except for the root ("Hips", and
+    "translation": the root translations, reset to the truth after every solve): hold those in
+    the true-pose mode only (the views in the true frame)."""
     if not bones:
         yield
         return
-    unknown = set(bones) - set(model.bone_names)
+    unknown = set(bones) - set(model.bone_names) - {"translation"}
     if unknown:
         raise SystemExit(f"unknown bones {sorted(unknown)}")
     truth = json.loads((d / "truth.json").read_text())
     true = np.array([np.asarray(truth["views"][n]["pose"])[3:] for n in ("front", "back")])
+    true_translation = np.array([np.asarray(truth["views"][n]["pose"])[:3] for n in ("front", "back")])
     held = np.isin(np.asarray(model.bone_names)[model.dofs.bone], bones)
     original = P._run_stages
 
@@ -126,10 +167,19 @@ def held_at_truth(model, d: Path, bones: list[str]):
         return original(model_, views, poses0, stages, *a, pose_mean=mean, pose_sigma=sigma, **k)
 
     P._run_stages = run
+    fit_original = P.fit
+    if "translation" in bones:       # the root translations too: reset to the truth after each solve
+        def fit_held(*a, **k):
+            shape, poses, res = fit_original(*a, **k)
+            for v, pose in enumerate(poses):
+                pose[:3] = true_translation[v]
+            return shape, poses, res
+        P.fit = fit_held
     try:
         yield
     finally:
         P._run_stages = original
+        P.fit = fit_original
 
 
 def main(argv=None):
@@ -139,6 +189,10 @@ def main(argv=None):
     ap.add_argument("--cache", default="/tmp/fitacc/pairs")
     ap.add_argument("--modes", nargs="+", default=["fit"])
     ap.add_argument("--option", action="append", default=[], help="personalize kwarg NAME=VALUE (python literal)")
+    ap.add_argument("--pairs", choices=("both", "m2d", "d2m"), default="both",
+                    help="keep only the model -> data (m2d) or the data -> model (d2m) surface pairs")
+    ap.add_argument("--m2d-min-ray-cos", type=float, default=None,
+                    help="model -> data pairs only for vertices whose normal faces the camera this much")
     ap.add_argument("--json", default=None)
     ap.add_argument("--noise", default="kinect1")
     ap.add_argument("--hold", default="", help="fit and true-pose modes: comma-separated bones whose DOFs are held at each "
@@ -155,6 +209,8 @@ def main(argv=None):
     for o in args.option:
         k, v = o.split("=", 1)
         kw[k] = eval(v, {"np": np, "P": P, "model": model})
+    if args.pairs != "both" or args.m2d_min_ray_cos is not None:
+        P.correspondences = filtered_pairs(args.pairs, args.m2d_min_ray_cos)
     reg = vertex_regions(model)
     out = {m: [] for m in args.modes}
     for key in keys:
@@ -176,8 +232,9 @@ def main(argv=None):
                 elif mode == "true-shape-fixed":
                     fit = _shape_only(model, views, poses, oracle_shape, kw)
                 elif mode == "true-shape":
+                    rest = {k: v for k, v in kw.items() if k != "stages"}
                     fit = P.personalize(model, views, poses, arm_candidates=None, shape0=oracle_shape,
-                                        stages=P.DEFAULT_STAGES[1:], **kw)
+                                        stages=tuple(kw.get("stages", P.DEFAULT_STAGES))[1:], **rest)
                 else:
                     raise SystemExit(f"unknown mode {mode}")
             cpu = time.process_time() - t
