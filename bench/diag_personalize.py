@@ -100,6 +100,16 @@ def truth_views(model, d: Path, camera):
     return views, poses, np.asarray(truth["shape"])
 
 
+def projection_with_translation(model, rest: np.ndarray) -> np.ndarray:
+    """The shape (R,) whose rest mesh plus a free translation is nearest (least squares over the
+    vertices) to `rest` (P, 3): `model.project` fixes the frame, and a few mm of vertical offset
+    in the true rest mesh go into components 0 and 2; the fit (a free root) and the bench's error
+    (centroid aligned) do not see that offset."""
+    R = model.n_components
+    A = np.hstack([model.basis[:R].reshape(R, -1).T, np.tile(np.eye(3), (model.n_vertices, 1))])
+    return np.linalg.lstsq(A, (np.asarray(rest) - model.mean).ravel(), rcond=None)[0][:R]
+
+
 def filtered_pairs(pairs: str, min_ray_cos: float | None):
     """A copy of `core.fit.personalize.correspondences` that keeps one direction of its surface
     pairs (pairs "m2d": model -> data only, "d2m": data -> model only, "both") and, with
@@ -217,6 +227,7 @@ def main(argv=None):
         d = cache / f"depth_{key}"
         true_rest, _ = read_mesh(d / "truth_rest.obj")
         oracle_shape = model.project(true_rest)
+        oracle_free = projection_with_translation(model, true_rest)
         for mode in args.modes:
             t = time.process_time()
             if mode == "fit":
@@ -242,7 +253,8 @@ def main(argv=None):
             o = aligned_errors(model.rest_vertices(oracle_shape), true_rest)
             row = {"key": key, "mean": float(e.mean()), "oracle": float(o.mean()), "cpu": cpu,
                    "height_err": 1000 * (model.height(fit.shape) - float(np.ptp(true_rest[:, 2]))),
-                   "dshape": (np.asarray(fit.shape) - oracle_shape).tolist()}
+                   "dshape": (np.asarray(fit.shape) - oracle_shape).tolist(),
+                   "dshape_free": (np.asarray(fit.shape) - oracle_free).tolist()}
             for i, r in enumerate(REGIONS):
                 row[r] = float(e[reg == i].mean())
                 row["o_" + r] = float(o[reg == i].mean())
@@ -267,9 +279,10 @@ def main(argv=None):
                   file=sys.stderr, flush=True)
     sd = np.sqrt(model.variances)
     for mode, rs in out.items():     # the shape's error in prior standard deviations: a shared bias?
-        z = np.array([np.asarray(r["dshape"]) / sd for r in rs])
-        print(f"{mode}: fit - oracle shape, mean (sd over bodies) in prior sd, components 0-7: "
-              + ", ".join(f"{m:+.2f} ({s_:.2f})" for m, s_ in zip(z.mean(0)[:8], z.std(0)[:8])))
+        for k, label in (("dshape", "oracle"), ("dshape_free", "oracle with a free translation")):
+            z = np.array([np.asarray(r[k]) / sd for r in rs])
+            print(f"{mode}: fit - {label}, shape, mean (sd over bodies) in prior sd, components 0-7: "
+                  + ", ".join(f"{m:+.2f} ({s_:.2f})" for m, s_ in zip(z.mean(0)[:8], z.std(0)[:8])))
         if "droot" in rs[0]:
             dr = np.array([r["droot"] for r in rs])     # (bodies, views, 3 + Hips DOFs)
             for k, n in enumerate(("front", "back")):
