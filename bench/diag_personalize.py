@@ -14,7 +14,13 @@ share of the mean, beside the oracle's (the true rest mesh projected onto the sh
   default schedule after its pose-only stage, everything free: where the energy's minimum is;
 - ``true-shape-fixed``: the same with the poses held at the truth (shape only).
 
-The true-* modes also print the posed error per region in the true frame ("POSED" rows).
+The true-* modes also print the posed error per region in the true frame ("POSED" rows) and the
+root's fitted translation and angles against the truth. Every mode prints the fitted shape minus
+the oracle in prior sd per component (a bias shared by the bodies shows as a mean far from 0), also
+against the oracle with a free translation (`projection_with_translation`).
+--hold BONES holds those bones at each view's true angles (fit and true-pose modes); --pairs
+m2d|d2m keeps one direction of surface pairs; --m2d-min-ray-cos drops the model -> data pairs of
+vertices seen at grazing angles.
 --option NAME=EXPR passes a keyword to `personalize` (EXPR a Python expression with np, P =
 core.fit.personalize and model in scope): a developer's tool, e.g.
 ``--option floor_band=0.0 --option "pose_sigma=P.scan_pose_sigma(model)"`` (the settings before
@@ -153,18 +159,17 @@ def filtered_pairs(pairs: str, min_ray_cos: float | None):
 def held_at_truth(model, d: Path, bones: list[str]):
     """Within: `personalize`'s stages hold the DOFs of `bones` at each view's true angles (the
     pose prior's mean per view at the truth, sigma 0.01 rad); the other DOFs as shipped. Joint
-    angles are local, so the fit's frame does not matter, except for the root ("Hips", and
-    "translation": the root translations, reset to the truth after every solve): hold those in
-    the true-pose mode only (the views in the true frame)."""
+    angles are local, so the fit's frame does not matter, except for the root ("Hips"): hold it
+    in the true-pose mode only (the views in the true frame). The root translation has no prior
+    to hold it by (the true-pose-fixed mode holds every pose, translation included)."""
     if not bones:
         yield
         return
-    unknown = set(bones) - set(model.bone_names) - {"translation"}
+    unknown = set(bones) - set(model.bone_names)
     if unknown:
         raise SystemExit(f"unknown bones {sorted(unknown)}")
     truth = json.loads((d / "truth.json").read_text())
     true = np.array([np.asarray(truth["views"][n]["pose"])[3:] for n in ("front", "back")])
-    true_translation = np.array([np.asarray(truth["views"][n]["pose"])[:3] for n in ("front", "back")])
     held = np.isin(np.asarray(model.bone_names)[model.dofs.bone], bones)
     original = P._run_stages
 
@@ -177,19 +182,10 @@ def held_at_truth(model, d: Path, bones: list[str]):
         return original(model_, views, poses0, stages, *a, pose_mean=mean, pose_sigma=sigma, **k)
 
     P._run_stages = run
-    fit_original = P.fit
-    if "translation" in bones:       # the root translations too: reset to the truth after each solve
-        def fit_held(*a, **k):
-            shape, poses, res = fit_original(*a, **k)
-            for v, pose in enumerate(poses):
-                pose[:3] = true_translation[v]
-            return shape, poses, res
-        P.fit = fit_held
     try:
         yield
     finally:
         P._run_stages = original
-        P.fit = fit_original
 
 
 def main(argv=None):
