@@ -343,7 +343,8 @@ def personalize(model: BodyModel, views: list[ViewData], poses0: list[np.ndarray
                 floor_weight: float = 5.0, arm_candidates=ARM_CANDIDATES, point_weight: float = 0.2,
                 one_sided_floor: bool = True, min_cos: float = 0.2,
                 pose_sigma: np.ndarray | None = None, arm_init: str = "data",
-                floor_band: float = FLOOR_BAND, hand_weight: float = HAND_WEIGHT) -> PersonFit:
+                floor_band: float = FLOOR_BAND, hand_weight: float = HAND_WEIGHT,
+                crotch_weight: float = 0.0) -> PersonFit:
     """Fit one shape and a pose per view. progress(fraction, message) may return True to cancel.
 
     stages: the coarse-to-fine schedule (None: `DEFAULT_STAGES`); point_weight, normal_weight:
@@ -353,7 +354,8 @@ def personalize(model: BodyModel, views: list[ViewData], poses0: list[np.ndarray
     `scan_pose_sigma(model, DEPTH_EXTRA_SIGMA)` when every view has a camera, else
     `scan_pose_sigma(model)`); floor_band (m): no model -> data pairs for vertices this close to a
     view's floor (`correspondences`); hand_weight: the weight of each hand's tip target per view
-    in the shape stages (`core.fit.landmarks.hand_tip_terms`; 0: none).
+    in the shape stages (`core.fit.landmarks.hand_tip_terms`; 0: none); crotch_weight: the
+    weight of the crotch's height target per view in the shape stages (`core.fit.crotch`; 0: none).
 
     People do not all hold their arms like the model's rest pose, and ICP alone does not swing an
     arm 40 degrees. arm_init "data": each view's arms start at the abduction read from its points
@@ -369,7 +371,7 @@ def personalize(model: BodyModel, views: list[ViewData], poses0: list[np.ndarray
     kw = dict(normal_weight=normal_weight, seed=seed, placement=placement, pose_prior=pose_prior, pose_sigma=pose_sigma,
               floor_weight=floor_weight, point_weight=point_weight,
               one_sided_floor=one_sided_floor, min_cos=min_cos, floor_band=floor_band,
-              hand_weight=hand_weight)
+              hand_weight=hand_weight, crotch_weight=crotch_weight)
     if (arm_init == "data" and arm_candidates and stages and not stages[0].fit_shape
             and all(v.camera is not None for v in views)):
         return _fit_from_data_arms(model, views, poses0, stages, shape0, progress, kw)
@@ -456,7 +458,7 @@ def _run_stages(model: BodyModel, views, poses0, stages, normal_weight, seed, pr
                 statistics: bool = True, point_weight: float = 0.2,
                 one_sided_floor: bool = True, min_cos: float = 0.2,
                 pose_sigma: np.ndarray | None = None, floor_band: float = 0.0,
-                hand_weight: float = 0.0) -> PersonFit:
+                hand_weight: float = 0.0, crotch_weight: float = 0.0) -> PersonFit:
     t0 = time.perf_counter()
     hand_caches = [{} for _ in views]
     if hand_weight > 0:
@@ -489,6 +491,13 @@ def _run_stages(model: BodyModel, views, poses0, stages, normal_weight, seed, pr
                         # its own robust weights (`hand_tip_terms`): quadratic rows, as the floor's
                         scale = hand_weight / (floor_weight if terms else 1.0)
                         terms.append(Correspondences(ht.vertex, ht.target, ht.normal, scale * ht.weights()))
+                if crotch_weight > 0 and stage.fit_shape and view.camera is not None:
+                    from .crotch import crotch_terms
+                    ct = crotch_terms(model, posed.vertices, view, scale=stage.robust)
+                    if ct is not None:
+                        has_floor = view.floor is not None and floor_weight > 0
+                        terms.append(Correspondences(ct.vertex, ct.target, ct.normal,
+                                                     crotch_weight / (floor_weight if has_floor else 1.0) * ct.weights()))
                 if terms:
                     floors.append(View(_join(terms), point_weight=0.0, pose_of=k, robust=False,
                                        normal_weight=floor_weight if view.floor is not None and floor_weight > 0
