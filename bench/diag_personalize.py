@@ -17,7 +17,8 @@ share of the mean, beside the oracle's (the true rest mesh projected onto the sh
 The true-* modes also print the posed error per region in the true frame ("POSED" rows) and the
 root's fitted translation and angles against the truth. Every mode prints the fitted shape minus
 the oracle in prior sd per component (a bias shared by the bodies shows as a mean far from 0), also
-against the oracle with a free translation (`projection_with_translation`).
+against the oracle with a free translation (`projection_with_translation`), and how far the data's
+crotch (the top of the gap between the legs, `core.fit.crotch`) lies above the fitted model's.
 --hold BONES holds those bones at each view's true angles (fit and true-pose modes); --pairs
 m2d|d2m keeps one direction of surface pairs; --m2d-min-ray-cos drops the model -> data pairs of
 vertices seen at grazing angles.
@@ -47,6 +48,7 @@ from core.body.model import load_model  # noqa: E402
 from core.io.camera import Camera  # noqa: E402
 from core.io.mesh import read_mesh  # noqa: E402
 from core.fit import personalize as P  # noqa: E402
+from core.fit.crotch import crotch_offset  # noqa: E402
 from core.synth.pair import synth_command  # noqa: E402
 
 REGIONS = ("head", "hands", "feet", "arms", "legs", "trunk")
@@ -251,6 +253,9 @@ def main(argv=None):
                    "height_err": 1000 * (model.height(fit.shape) - float(np.ptp(true_rest[:, 2]))),
                    "dshape": (np.asarray(fit.shape) - oracle_shape).tolist(),
                    "dshape_free": (np.asarray(fit.shape) - oracle_free).tolist()}
+            # the data's crotch (top of the gap between the legs) above the fitted model's, per view
+            offs = [crotch_offset(model, model.pose(fit.shape, q).vertices, v) for v, q in zip(fit.views, fit.poses)]
+            row["crotch"] = [None if o is None else 1000 * o[0] for o in offs]
             for i, r in enumerate(REGIONS):
                 row[r] = float(e[reg == i].mean())
                 row["o_" + r] = float(o[reg == i].mean())
@@ -279,6 +284,9 @@ def main(argv=None):
             z = np.array([np.asarray(r[k]) / sd for r in rs])
             print(f"{mode}: fit - {label}, shape, mean (sd over bodies) in prior sd, components 0-7: "
                   + ", ".join(f"{m:+.2f} ({s_:.2f})" for m, s_ in zip(z.mean(0)[:8], z.std(0)[:8])))
+        cr = [c for r in rs for c in r["crotch"] if c is not None]
+        print(f"{mode}: crotch, data above model (mm; one pixel is about 4 mm): mean {np.mean(cr):+.1f} "
+              f"(sd {np.std(cr):.1f}) over {len(cr)} of {2 * len(rs)} views" if cr else f"{mode}: crotch: no gap found")
         if "droot" in rs[0]:
             dr = np.array([r["droot"] for r in rs])     # (bodies, views, 3 + Hips DOFs)
             for k, n in enumerate(("front", "back")):
