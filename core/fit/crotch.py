@@ -15,8 +15,6 @@ along "up" (the floor's normal).
 """
 from __future__ import annotations
 
-import dataclasses
-
 import numpy as np
 
 from ..io.camera import transform
