@@ -307,9 +307,7 @@ class Tracker:
         `stats`; they describe the pose before that last, small, step)."""
         s, kern, st = self.settings, self.kernels, self.state
         schedule = TRACK_SCHEDULE if schedule is None else schedule
-        k, limbs = self.kernel, self.limb_masks
-        if coarse and s.n_coarse is not None:
-            k, limbs, data = self.coarse_kernel, self.coarse_limb_masks, data.head(s.n_coarse)
+        k, limbs, data = self.level(data, coarse)
         pose = np.array(pose, dtype=np.float64)
         ref = pose.copy() if ref is None else ref
         prior = s.temporal / self.sigma_t ** 2 + np.where(self.weak, s.weak_prior, 0.0)
@@ -402,15 +400,24 @@ class Tracker:
                                                             self.settings.lost_m, limbs)
         return score, dict(zip(LIMBS, shares.tolist())), unexplained
 
-    def evaluate(self, pose: np.ndarray, data: FrameData, cap: float = 0.15):
-        """(score, limb shares, unexplained share) of a pose (see `stats`)."""
-        V, N = self.kernel.skin(self.kernel.fk(pose))
+    def level(self, data: FrameData, coarse: bool = False):
+        """(kernel, limb masks, frame data) of the fitted level, or with coarse (and n_coarse set)
+        of the screening level: `coarse_kernel` and the first n_coarse of the frame's points."""
+        if coarse and self.settings.n_coarse is not None:
+            return self.coarse_kernel, self.coarse_limb_masks, data.head(self.settings.n_coarse)
+        return self.kernel, self.limb_masks, data
+
+    def evaluate(self, pose: np.ndarray, data: FrameData, cap: float = 0.15, coarse: bool = False):
+        """(score, limb shares, unexplained share) of a pose (see `stats`), without fitting; with
+        coarse on the screening level (`level`), what `search.screen`'s first iterations score."""
+        k, limbs, data = self.level(data, coarse)
+        V, N = k.skin(k.fk(pose))
         seen, facing, gap = self.visible(V, N, data)
         vis, fac = np.flatnonzero(seen), np.flatnonzero(facing)
         if len(vis) < 10:
             return np.inf, {}, 1.0
         d1, j1, d2, j2 = self.kernels.pairs(V, seen, fac, data, cap)
-        return self.stats(V, N, vis, fac, d1, j1, d2, j2, gap, data, cap)
+        return self.stats(V, N, vis, fac, d1, j1, d2, j2, gap, data, cap, limbs)
 
     def visible_centroid(self, pose: np.ndarray) -> np.ndarray:
         """Centroid (3,) of the subset vertices facing the camera in `pose` (model frame, m)."""

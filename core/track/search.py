@@ -190,23 +190,6 @@ def database_poses(tracker: "Tracker", data: FrameData, yaw: float, k: int) -> l
     return out
 
 
-def coarse_score(tracker: "Tracker", pose: np.ndarray, data: FrameData, cap: float = 0.15) -> float:
-    """The score (m, `Tracker.stats`) of a pose on the screening level (`coarse_kernel` and the
-    first n_coarse of the frame's points), without fitting: what `screen`'s first iterations
-    measure their hypotheses with."""
-    s = tracker.settings
-    k, limbs = tracker.kernel, tracker.limb_masks
-    if s.n_coarse is not None:
-        k, limbs, data = tracker.coarse_kernel, tracker.coarse_limb_masks, data.head(s.n_coarse)
-    V, N = k.skin(k.fk(pose))
-    seen, facing, gap = tracker.visible(V, N, data)
-    vis, fac = np.flatnonzero(seen), np.flatnonzero(facing)
-    if len(vis) < 10:
-        return np.inf
-    d1, j1, d2, j2 = tracker.kernels.pairs(V, seen, fac, data, cap)
-    return tracker.stats(V, N, vis, fac, d1, j1, d2, j2, gap, data, cap, limbs)[0]
-
-
 def screen(tracker: "Tracker", hyps: list[tuple[str, np.ndarray]], data: FrameData, schedule, keep: int = 1,
            split: int = 2, halve: int | None = None,
            abort: float | None = None) -> list[tuple[float, str, np.ndarray]]:
@@ -291,7 +274,7 @@ def first_frame(tracker: "Tracker", data: FrameData, low: bool = False,
     if low and current is not None and s.search_abort is not None:
         # the screening ranks the hypotheses on the coarse level; one that cannot beat the
         # current fit there has never won in the end on the training clips
-        abort = s.search_abort * coarse_score(tracker, current, data)
+        abort = s.search_abort * tracker.evaluate(current, data, coarse=True)[0]
     fitted = screen(tracker, hyps, data, INIT_SCHEDULE, keep=s.first_keep, split=s.first_coarse,
                     halve=s.search_halve if low else s.first_halve, abort=abort)
     if not fitted:

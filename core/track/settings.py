@@ -153,7 +153,7 @@ class TrackerSettings:
 
     search_abort: a later search (`search.first_frame` with low) stops after its screening when
     no screened hypothesis scores below search_abort times the current fit's score on the same
-    coarse level (`search.coarse_score`): a search whose hypotheses cannot beat the fit is not
+    coarse level (`Tracker.evaluate` with coarse): a search whose hypotheses cannot beat the fit is not
     fitted to the end (None: every search runs to the end). Off by default: 1.0 made the far
     Kinect v1 walk's forward pass 1.17x faster and left the training clips' accuracy as it was,
     but on the wide scene set fewer drops were recovered (14 against 16 of 18, seed 0) and the
