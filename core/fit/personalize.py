@@ -481,27 +481,27 @@ def _run_stages(model: BodyModel, views, poses0, stages, normal_weight, seed, pr
                 corr = correspondences(posed.vertices, normals, vis, view, stage.samples, stage.gate, rng,
                                        min_cos=min_cos, floor_band=floor_band)
                 fit_views.append(View(corr, point_weight=point_weight, normal_weight=normal_weight))
-                terms = []      # plane rows in this view's pose (weight: floor_weight times theirs)
-                if view.floor is not None and floor_weight > 0:
+                terms = []      # plane rows in this view's pose (weight: plane_w times theirs)
+                has_floor = view.floor is not None and floor_weight > 0
+                plane_w = floor_weight if has_floor else 1.0
+                if has_floor:
                     terms.append(floor_contacts(soles, posed.vertices[soles], view.floor, feet) if one_sided_floor
                                  else floor_terms(soles, posed.vertices[soles], view.floor))
                 if hand_weight > 0 and stage.fit_shape and view.camera is not None:
                     ht = hand_tip_terms(model, shape, posed, vis, view, hand_caches[k], scale=stage.robust)
                     if ht is not None:
                         # its own robust weights (`hand_tip_terms`): quadratic rows, as the floor's
-                        scale = hand_weight / (floor_weight if terms else 1.0)
-                        terms.append(Correspondences(ht.vertex, ht.target, ht.normal, scale * ht.weights()))
+                        terms.append(Correspondences(ht.vertex, ht.target, ht.normal,
+                                                     hand_weight / plane_w * ht.weights()))
                 if crotch_weight > 0 and stage.fit_shape and view.camera is not None:
                     from .crotch import crotch_terms
                     ct = crotch_terms(model, posed.vertices, view, scale=stage.robust)
                     if ct is not None:
-                        has_floor = view.floor is not None and floor_weight > 0
                         terms.append(Correspondences(ct.vertex, ct.target, ct.normal,
-                                                     crotch_weight / (floor_weight if has_floor else 1.0) * ct.weights()))
+                                                     crotch_weight / plane_w * ct.weights()))
                 if terms:
                     floors.append(View(_join(terms), point_weight=0.0, pose_of=k, robust=False,
-                                       normal_weight=floor_weight if view.floor is not None and floor_weight > 0
-                                       else 1.0))
+                                       normal_weight=plane_w))
             if min(len(v.corr.vertex) for v in fit_views) < 50:
                 raise RuntimeError("too few correspondences between the body model and the points: "
                                    "is the person in view and upright?")
