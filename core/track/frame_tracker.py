@@ -66,6 +66,7 @@ class FrameData:
     proposals: tuple | None = field(default=None, repr=False)
     _tree: cKDTree | None = field(default=None, repr=False)
     _nearest: tuple | None = field(default=None, repr=False)
+    _zorder: tuple | None = field(default=None, repr=False)    # the points' z order (the compiled pairs)
 
     @property
     def tree(self) -> cKDTree:

@@ -314,15 +314,32 @@ def nearest_pairs(A, P, bound):
     cKDTree.query with distance_upper_bound). Both directions in one sweep over the points
     sorted by z (only pairs less than bound apart in z can count): for the tracker's few hundred
     points about four times faster than building a k-d tree and querying both ways."""
-    na, npn = A.shape[0], P.shape[0]
-    b2 = bound * bound
-    oa = np.argsort(A[:, 2])
+    op, Z = z_order(P)
+    return _sweep(A, bound, op, Z)
+
+
+@_compiled
+def z_order(P):
+    """op (p,), the order of points P (p, 3) by z, and Z (3, p) their coordinates in that order
+    (coordinate by coordinate: the sweeps' inner loops read memory in sequence). The data points
+    stay the same through a frame's ICP iterations: the tracker computes this once per frame
+    (`NumbaKernels.z_order`)."""
+    npn = P.shape[0]
     op = np.argsort(P[:, 2])
-    # P copied in z order, coordinate by coordinate: the inner loop reads memory in sequence
-    px, py, pz = np.empty(npn), np.empty(npn), np.empty(npn)
+    Z = np.empty((3, npn))
     for j in range(npn):
         q = op[j]
-        px[j], py[j], pz[j] = P[q, 0], P[q, 1], P[q, 2]
+        Z[0, j], Z[1, j], Z[2, j] = P[q, 0], P[q, 1], P[q, 2]
+    return op, Z
+
+
+@_compiled
+def _sweep(A, bound, op, Z):
+    """`nearest_pairs` from the points' z order (op, Z: `z_order`)."""
+    na, npn = A.shape[0], Z.shape[1]
+    b2 = bound * bound
+    oa = np.argsort(A[:, 2])
+    px, py, pz = Z[0], Z[1], Z[2]
     dPs = np.full(npn, b2)          # squared, in z order; -1: no A within bound
     jPs = np.full(npn, -1)
     dA = np.full(na, np.inf)
@@ -437,6 +454,100 @@ def nearest_pairs_parts(A, P, bound, okA, labP, dA0, jA, dP0, jP):
 
 
 @_compiled
+def nearest_pairs_both(A, P, bound, okA, labP):
+    """`nearest_pairs` and `nearest_pairs_parts` in one sweep: (dA, jA, dP, jP) the unrestricted
+    nearest neighbours both ways within `bound` (m), then (gA, gjA, gP, gjP) the pairs of
+    `nearest_pairs_parts(A, P, bound, okA, labP, dA, jA, dP, jP)`; the same values and indices
+    (each candidate pair is met in the same order, ties go the same way)."""
+    op, Z = z_order(P)
+    return _sweep_both(A, bound, okA, labP, op, Z)
+
+
+@_compiled
+def _sweep_both(A, bound, okA, labP, op, Z):
+    """`nearest_pairs_both` from the points' z order (op, Z: `z_order`)."""
+    # one pass instead of two: the window of each A and the distance of each pair are computed
+    # once, and a compatible pair updates the compatible bests beside the unrestricted ones
+    na, npn = A.shape[0], Z.shape[1]
+    b2 = bound * bound
+    oa = np.argsort(A[:, 2])
+    px, py, pz = Z[0], Z[1], Z[2]
+    lz = np.empty(npn, np.int64)
+    for j in range(npn):
+        lz[j] = labP[op[j]]
+    dPs = np.full(npn, b2)          # squared, in z order; -1: no A within bound
+    jPs = np.full(npn, -1)
+    cPs = np.full(npn, b2)          # the same among compatible pairs
+    kPs = np.full(npn, -1)
+    dA = np.full(na, np.inf)
+    jA = np.full(na, npn)
+    cA = np.full(na, np.inf)
+    kA = np.full(na, npn)
+    lo = 0
+    for ii in range(na):
+        i = oa[ii]
+        ax, ay, az = A[i, 0], A[i, 1], A[i, 2]
+        while lo < npn and pz[lo] <= az - bound:
+            lo += 1
+        hi = lo
+        while hi < npn and pz[hi] < az + bound:
+            hi += 1
+        best = b2
+        bj = -1
+        bestc = b2
+        bjc = -1
+        for jj in range(lo, hi):
+            dx = px[jj] - ax
+            dy = py[jj] - ay
+            dz = pz[jj] - az
+            d2 = dx * dx + dy * dy + dz * dz
+            if d2 < best:
+                best = d2
+                bj = jj
+            if d2 < dPs[jj]:
+                dPs[jj] = d2
+                jPs[jj] = i
+            if okA[i, lz[jj]]:
+                if d2 < bestc:
+                    bestc = d2
+                    bjc = jj
+                if d2 < cPs[jj]:
+                    cPs[jj] = d2
+                    kPs[jj] = i
+        if bj >= 0:
+            dA[i] = np.sqrt(best)
+            jA[i] = op[bj]
+        if bjc >= 0:
+            cA[i] = np.sqrt(bestc)
+            kA[i] = op[bjc]
+    dP = np.full(npn, np.inf)
+    jP = np.full(npn, na)
+    gP = np.full(npn, np.inf)
+    gjP = np.full(npn, na)
+    for jj in range(npn):
+        q = op[jj]
+        if jPs[jj] >= 0:
+            dP[q] = np.sqrt(dPs[jj])
+            jP[q] = jPs[jj]
+        if jPs[jj] >= 0 and not okA[jPs[jj], lz[jj]]:
+            # the nearest A is incompatible: the nearest compatible one (none: inf)
+            if kPs[jj] >= 0:
+                gP[q] = np.sqrt(cPs[jj])
+                gjP[q] = kPs[jj]
+        else:
+            gP[q], gjP[q] = dP[q], jP[q]
+    gA = np.empty(na)
+    gjA = np.empty(na, np.int64)
+    for i in range(na):
+        if jA[i] < npn and not okA[i, labP[jA[i]]]:
+            gA[i], gjA[i] = cA[i], kA[i]
+        else:
+            gA[i], gjA[i] = dA[i], jA[i]
+    return dA, jA, dP, jP, gA, gjA, gP, gjP
+
+
+
+@_compiled
 def visibility(V, N, T, fx, fy, cx, cy, zimg, centre, behind):
     """seen, facing (n,) bool and gap (n,) m of posed vertices V (n, 3) with normals N against
     a depth image zimg (H, W) m, as `Kernels.visibility`: T (4, 4) camera from model, (fx, fy, cx,
@@ -469,7 +580,7 @@ def visibility(V, N, T, fx, fy, cx, cy, zimg, centre, behind):
 
 @_compiled
 def icp_terms(V, N, seen, fac, points, pnormals, gate, c, bound, J, cols, ncol, point_w, vok, plab, use_parts,
-              fallback):
+              fallback, op, Z):
     """One ICP iteration's Gauss-Newton terms, as `NumpyKernels.icp_terms` with
     `NumpyKernels.normal_equations`: correspondences both ways within `bound` (`nearest_pairs`:
     each seen vertex's nearest data point, each data point's nearest facing vertex fac (k,)),
@@ -478,20 +589,20 @@ def icp_terms(V, N, seen, fac, points, pnormals, gate, c, bound, J, cols, ncol, 
     (model normal) plus point_w point-to-point. Returns H (n, n), g (n,), the count, and for
     `Kernels.fit_stats` d1, j1 (per seen vertex, in index order), d2, j2 (per data point, j2 into fac).
     use_parts: the Gauss-Newton pairs are the nearest compatible ones instead (`nearest_pairs_parts`,
+    found in the same sweep as the unrestricted ones: `nearest_pairs_both`,
     vertex v may pair with a data point of label l when vok[v, l]; plab (p,) the points' labels),
     while the returned pairs stay the unrestricted ones (the fit statistics do not change);
-    fallback: a vertex or point without a compatible pair within `gate` takes its unrestricted one."""
+    fallback: a vertex or point without a compatible pair within `gate` takes its unrestricted one.
+    op, Z: the points' z order (`z_order(points)`)."""
     Nv = V.shape[0]
     A = np.empty((fac.shape[0], 3))
     for a in range(fac.shape[0]):
         A[a] = V[fac[a]]
-    dA, jA, d2, j2 = nearest_pairs(A, points, bound)
-    gA, gjA, g2, gj2 = dA, jA, d2, j2
     if use_parts:
         okA = np.empty((fac.shape[0], vok.shape[1]), np.bool_)
         for a in range(fac.shape[0]):
             okA[a] = vok[fac[a]]
-        gA, gjA, g2, gj2 = nearest_pairs_parts(A, points, bound, okA, plab, dA, jA, d2, j2)
+        dA, jA, d2, j2, gA, gjA, g2, gj2 = _sweep_both(A, bound, okA, plab, op, Z)
         if fallback:
             for a in range(fac.shape[0]):
                 if not gA[a] < gate:
@@ -499,6 +610,9 @@ def icp_terms(V, N, seen, fac, points, pnormals, gate, c, bound, J, cols, ncol, 
             for p in range(points.shape[0]):
                 if not g2[p] < gate:
                     g2[p], gj2[p] = d2[p], j2[p]
+    else:
+        dA, jA, d2, j2 = _sweep(A, bound, op, Z)
+        gA, gjA, g2, gj2 = dA, jA, d2, j2
     nvis = 0
     for a in range(fac.shape[0]):
         if seen[fac[a]]:
@@ -857,10 +971,12 @@ def _compile_all() -> None:
                            np.zeros(n), np.ones(n))
     nearest_pairs(X, X.copy(), 0.1)
     seen, facing, gap = visibility(V, N, np.eye(4), 1.0, 1.0, 1.0, 1.0, np.ones((3, 3)), np.zeros(3), 0.06)
+    order = z_order(X.copy())
     icp_terms(V, N, seen, np.flatnonzero(facing), X.copy(), N.copy(), 0.1, 0.05, 0.15, J, cols, ncol, 0.2,
-              *_NO_PARTS, False, False)
+              *_NO_PARTS, False, False, *order)
     icp_terms(V, N, seen, np.flatnonzero(facing), X.copy(), N.copy(), 0.1, 0.05, 0.15, J, cols, ncol, 0.2,
-              np.ones((n, 2), np.bool_), np.zeros(n, i8), True, True)
+              np.ones((n, 2), np.bool_), np.zeros(n, i8), True, True, *order)
+    _sweep(X, 0.1, *order)
     d = np.ones(n)
     fit_stats(V, N, np.arange(n, dtype=i8), np.arange(n, dtype=i8), d, np.arange(n, dtype=i8), d.copy(),
               np.arange(n, dtype=i8), d.copy(), X.copy(), 0.15, 0.06, np.ones((2, n), np.bool_))
@@ -925,8 +1041,21 @@ class NumbaKernels:
         return visibility(V, N, np.ascontiguousarray(cam_from_model, dtype=np.float64), float(camera.fx),
                           float(camera.fy), float(camera.cx), float(camera.cy), zimg, centre, behind)
 
+    @staticmethod
+    def z_order(data):
+        """`z_order(data.points)`, computed once per frame data (kept on it: its points do not
+        change) instead of in every ICP iteration (about 30 us of a 0.6 ms `icp_terms`)."""
+        cached = getattr(data, "_zorder", None)
+        if cached is None or cached[0] is not data.points:
+            cached = (data.points, *z_order(data.points))
+            try:
+                data._zorder = cached
+            except AttributeError:      # a frame object without the field: not kept
+                pass
+        return cached[1], cached[2]
+
     def pairs(self, V, seen, fac, data, bound):
-        dA, jA, d2, j2 = nearest_pairs(V[fac], data.points, bound)
+        dA, jA, d2, j2 = _sweep(V[fac], bound, *self.z_order(data))
         inner = seen[fac]              # the seen vertices are facing ones
         return dA[inner], jA[inner], d2, j2
 
@@ -938,7 +1067,7 @@ class NumbaKernels:
         if not use:
             vok, plab = _NO_PARTS
         return icp_terms(V, N, seen, fac, data.points, data.normals, gate, c, bound, J, k.cols, k.ncol, point_weight,
-                         vok, plab, use, bool(getattr(k, "part_fallback", False)))
+                         vok, plab, use, bool(getattr(k, "part_fallback", False)), *self.z_order(data))
 
     def fit_stats(self, V, N, vis, fac, d1, j1, d2, j2, gap, points, cap, lost_m, limbs):
         return fit_stats(V, N, vis, fac, d1, j1, d2, j2, gap, points, cap, lost_m, limbs)
