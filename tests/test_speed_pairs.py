@@ -66,3 +66,17 @@ def test_icp_terms_from_the_kept_z_order_equal_a_fresh_one(rng):
     assert first[2] > 20
     for x, y, z in zip(first, again, fresh):
         assert np.array_equal(x, y) and np.array_equal(x, z)
+
+
+def test_the_compiled_posedb_bounds_give_the_same_nearest_entries(rng):
+    """`PoseDB.query(compiled=True)` returns the same entries and distances as the numpy bounds,
+    on the shipped database, for features near its entries (relabelled) and far from them."""
+    from core.track.posedb import load_posedb
+
+    db = load_posedb()
+    for t in range(12):
+        e = db.features[rng.integers(len(db))][rng.permutation(5)]
+        q = e + rng.normal(0, 0.02 if t < 8 else 0.3, (5, 3))
+        (i0, d0), (i1, d1) = db.query(q, 5), db.query(q, 5, compiled=True)
+        assert np.array_equal(i0, i1) and np.array_equal(d0, d1)
+    assert d0[0] > 0.3                                 # the far features are far from every entry

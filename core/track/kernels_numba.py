@@ -726,6 +726,39 @@ def fit_stats(V, N, vis, fac, d1, j1, d2, j2, gap, points, cap, lost_m, limbs):
 
 
 @_compiled
+def posedb_bounds(F, q):
+    """`core.track.posedb.PoseDB.query`'s lower bound per entry (N,): for entry features F (N, 5, 3)
+    and an unlabelled query q (5, 3), the larger of the sum over effectors of each one's nearest
+    query point and the sum over query points of each one's nearest effector (a lower bound of
+    every assignment's summed distance, in the features' units)."""
+    # one pass over the entries: numpy's version makes a dozen (N, 5, 5)-sized temporaries; the
+    # minima are taken on the squares (the square root is monotone: the same minima), so 10
+    # square roots an entry instead of 25
+    n = F.shape[0]
+    out = np.empty(n)
+    D = np.empty((5, 5))
+    for e in range(n):
+        for i in range(5):
+            for j in range(5):
+                dx = F[e, i, 0] - q[j, 0]
+                dy = F[e, i, 1] - q[j, 1]
+                dz = F[e, i, 2] - q[j, 2]
+                D[i, j] = dx * dx + dy * dy + dz * dz
+        by_effector = 0.0
+        by_point = 0.0
+        for i in range(5):
+            m = D[i, 0]
+            c = D[0, i]
+            for j in range(1, 5):
+                m = min(m, D[i, j])
+                c = min(c, D[j, i])
+            by_effector += np.sqrt(m)
+            by_point += np.sqrt(c)
+        out[e] = max(by_effector, by_point)
+    return out
+
+
+@_compiled
 def facing_centroid(V, N, centre):
     """Centroid (3,) of the vertices V (n, 3) whose normals N face the point centre (3,) (all of
     them when none does): `Kernels.facing_centroid`."""
@@ -981,6 +1014,7 @@ def _compile_all() -> None:
     fit_stats(V, N, np.arange(n, dtype=i8), np.arange(n, dtype=i8), d, np.arange(n, dtype=i8), d.copy(),
               np.arange(n, dtype=i8), d.copy(), X.copy(), 0.15, 0.06, np.ones((2, n), np.bool_))
     facing_centroid(V, N, np.zeros(3))
+    posedb_bounds(np.zeros((2, 5, 3)), np.ones((5, 3)))
     px = np.ones((2, 2), i8)            # the tracker passes the columns of a pixel table (strided)
     pixel_normals(np.ones((3, 3)), 1.0, 1.0, 1.0, 1.0, px[:, 0], px[:, 1], 0.05)
     m = 3 + D

@@ -71,15 +71,25 @@ class PoseDB:
     def __len__(self) -> int:
         return len(self.poses)
 
-    def query(self, feature: np.ndarray, k: int = 3, shortlist: int = 64) -> tuple[np.ndarray, np.ndarray]:
+    def query(self, feature: np.ndarray, k: int = 3, shortlist: int = 64,
+              compiled: bool = False) -> tuple[np.ndarray, np.ndarray]:
         """Indices (k,) and distances (k,) of the entries nearest to an unlabelled feature (5, 3)
         (sum of point distances under the best of the 120 assignments).
 
         Exact, but fast: the sum over effectors of each effector's nearest extremum (and the
         same the other way round) is a lower bound of every assignment's cost, so the 120
         assignments are tried only on the entries whose bound beats the k-th best exact cost
-        found on a shortlist of the `shortlist` lowest bounds."""
+        found on a shortlist of the `shortlist` lowest bounds. compiled: the bounds from
+        `core.track.kernels_numba.posedb_bounds` when numba is there (the same entries and
+        distances: the bounds only choose which entries get the exact cost)."""
         q = np.asarray(feature, float)
+        if compiled:
+            from . import kernels_numba
+
+            if kernels_numba.AVAILABLE:
+                if getattr(self, "_f64", None) is None or len(self._f64) != len(self.features):
+                    self._f64 = np.ascontiguousarray(self.features, dtype=np.float64)
+                return self._top(q, kernels_numba.posedb_bounds(self._f64, np.ascontiguousarray(q)), k, shortlist)
         # distances between every entry's effector i and every extremum j, (N, 5, 5)
         F = self.features.reshape(-1, 3)
         if getattr(self, "_sq", None) is None or len(self._sq) != len(F):
@@ -93,7 +103,11 @@ class PoseDB:
             by_effector = np.minimum(by_effector, D[:, :, j])
             by_extremum = np.minimum(by_extremum, D[:, j, :])
         ones = np.ones(5)
-        bound = np.maximum(by_effector @ ones, by_extremum @ ones)                     # (N,)
+        return self._top(q, np.maximum(by_effector @ ones, by_extremum @ ones), k, shortlist)
+
+    def _top(self, q: np.ndarray, bound: np.ndarray, k: int, shortlist: int) -> tuple[np.ndarray, np.ndarray]:
+        """`query`'s result from the entries' lower bounds (N,): the exact costs of the entries
+        that can still be among the k nearest."""
         k = min(k, len(bound))
 
         # the expanded squares above lose digits near zero: the bound is loosened by that much

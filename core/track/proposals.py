@@ -132,7 +132,8 @@ def hypotheses(tracker: "Tracker", data: "FrameData", yaw: float | None,
     if tracker.posedb is not None and np.isfinite(eff).all() and len(pel):
         c, s = np.cos(-yaw), np.sin(-yaw)
         Rz = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
-        idx, _ = tracker.posedb.query((eff - pel.mean(axis=0)) @ Rz.T / tracker.height, k)
+        idx, _ = tracker.posedb.query((eff - pel.mean(axis=0)) @ Rz.T / tracker.height, k,
+                                      compiled=tracker.kernels.name == "numba")
         for i in idx:
             p = tracker.posedb.poses[i].astype(np.float64).copy()
             p[tracker.k_yaw] = yaw

@@ -181,7 +181,8 @@ def database_poses(tracker: "Tracker", data: FrameData, yaw: float, k: int) -> l
     pelvis = data.centroid + np.array([0.0, 0.05, 0.0])
     c, s = np.cos(-yaw), np.sin(-yaw)
     Rz = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
-    idx, _ = tracker.posedb.query((data.extrema - pelvis) @ Rz.T / tracker.height, k)
+    idx, _ = tracker.posedb.query((data.extrema - pelvis) @ Rz.T / tracker.height, k,
+                                  compiled=tracker.kernels.name == "numba")
     out = []
     for i in idx:
         p = tracker.posedb.poses[i].astype(np.float64).copy()
