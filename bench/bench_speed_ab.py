@@ -6,8 +6,10 @@ round (a fresh process each, one core, BLAS threads pinned), so both see the sam
 process tracks the Blender renders of one clip from the held-out cache forward only (no backward
 pass), each sensor and kernel backend once after an untimed run of its first few frames, with the same
 personalized shape (fitted once, by checkout B). Per sensor and backend it prints the median
-frames/s of CPU time of each checkout, the ratio B / A, and the largest difference between the
-two checkouts' poses (0 when the change keeps the results).
+frames/s of CPU time of each checkout, the ratio B / A, the largest difference between the
+two checkouts' poses (0 when the change keeps the results), and the split of each frame's CPU
+time between `Tracker.step` (the tracker alone) and the rest (reading and decoding the frames,
+following the person, the tracker's set-up).
 
 Usage (from the repository root; A is typically an extracted earlier commit,
 `git archive REV | tar -x -C /tmp/base`)::
@@ -57,9 +59,23 @@ def worker(root: Path, cache: Path, clip: str, frames: int, shape_file: Path, po
     from core.track.tracker import track_sequence
 
     import core
+    from core.track.frame_tracker import Tracker
 
     if not Path(core.__file__).resolve().is_relative_to(root.resolve()):
         raise SystemExit(f"core imported from {core.__file__}, not from {root}")
+    # CPU time inside Tracker.step (the tracker itself); the rest of a pass is reading and
+    # decoding the frames, following the person and the tracker's set-up
+    inside = [0.0]
+    step = Tracker.step
+
+    def timed_step(self, *a, **kw):
+        t0 = time.process_time()
+        try:
+            return step(self, *a, **kw)
+        finally:
+            inside[0] += time.process_time() - t0
+
+    Tracker.step = timed_step
     kernels_numba.warm_up()
     model, posedb = load_model(), load_posedb()
     shape = np.load(shape_file)
@@ -71,9 +87,13 @@ def worker(root: Path, cache: Path, clip: str, frames: int, shape_file: Path, po
         for backend in BACKENDS:
             run = dict(posedb=posedb, pixel=pixel, backward=False, backend=backend, **options)
             track_sequence(model, shape, warm, **run)                 # warm: imports, caches
+            inside[0] = 0.0
             t = time.process_time()
             tracked, _ = track_sequence(model, shape, seq, **run)
-            out[f"{sensor} {backend}"] = len(tracked) / (time.process_time() - t)
+            total = time.process_time() - t
+            out[f"{sensor} {backend}"] = len(tracked) / total
+            out[f"{sensor} {backend} step"] = inside[0] / len(tracked)
+            out[f"{sensor} {backend} rest"] = (total - inside[0]) / len(tracked)
             poses[f"{sensor}_{backend}"] = np.array([f.pose for f in tracked])
     np.savez(poses_file, **poses)
     print(json.dumps(out))
@@ -131,9 +151,16 @@ def main(argv=None) -> int:
             a, b = float(np.median(fps["A"][key])), float(np.median(fps["B"][key]))
             x, y = pa[f"{sensor}_{backend}"], pb[f"{sensor}_{backend}"]
             diff = f"{np.abs(x - y).max():.2g}" if x.shape == y.shape else "frames differ"
-            rows.append([args.clip, sensor, backend, f"{a:.1f}", f"{b:.1f}", f"{b / a:.2f}", diff])
+            ms = {f"{n} {part}": 1e3 * float(np.median(fps[n][f"{key} {part}"])) if f"{key} {part}" in fps[n] else np.nan
+                  for n in fps for part in ("step", "rest")}
+            rows.append([args.clip, sensor, backend, f"{a:.1f}", f"{b:.1f}", f"{b / a:.2f}", diff,
+                         f"{ms['A step']:.1f} / {ms['A rest']:.1f}", f"{ms['B step']:.1f} / {ms['B rest']:.1f}",
+                         f"{1e3 / ms['B step']:.1f}"])
     print(f"## Forward pass, {args.frames} frames: frames/s of CPU time, median of {args.rounds} rounds\n")
-    print(table(["clip", "sensor", "backend", "A", "B", "B / A", "max pose difference (last round)"], rows))
+    print(table(["clip", "sensor", "backend", "A", "B", "B / A", "max pose difference (last round)",
+                 "A ms/frame: step / rest", "B ms/frame: step / rest", "B frames/s inside step"], rows))
+    print("\nstep: CPU time inside Tracker.step (the tracker alone); rest: reading and decoding the frames, "
+          "following the person, the tracker's set-up")
     print(f"\nA = {roots['A']} {opts['A'] or ''}, B = {roots['B']} {opts['B'] or ''}")
     return 0
 
