@@ -185,11 +185,13 @@ def skin(R, t, X, N0, widx, ww, normals):
 
 
 @_compiled
-def _z(R, t, point, X, widx, ww, below, Wd, v, Z):
+def _z(R, t, point, X, widx, ww, below, Wd, v, Z, cols, ncol):
     """Z[:, k] = sum_b w_vb [b below k] (R_b x_v + t_b) - W_vk q'_k for every DOF k of vertex v
-    (the twist form of the pose Jacobian: d v / d theta_k = omega_k x Z[:, k]); Z (3, D)."""
+    with W_vk != 0 (its Jacobian columns cols[v, 3:ncol[v]], minus 3; Z is 0 at the others: the
+    twist form of the pose Jacobian: d v / d theta_k = omega_k x Z[:, k]); Z (3, D)."""
+    # only the vertex's own columns (about a third of the D): the others' sums go unused
     S = widx.shape[1]
-    D = point.shape[0]
+    nc = ncol[v]
     Z[:] = 0.0
     for s in range(S):
         w = ww[v, s]
@@ -199,35 +201,36 @@ def _z(R, t, point, X, widx, ww, below, Wd, v, Z):
         g0 = w * (R[b, 0, 0] * X[v, 0] + R[b, 0, 1] * X[v, 1] + R[b, 0, 2] * X[v, 2] + t[b, 0])
         g1 = w * (R[b, 1, 0] * X[v, 0] + R[b, 1, 1] * X[v, 1] + R[b, 1, 2] * X[v, 2] + t[b, 1])
         g2 = w * (R[b, 2, 0] * X[v, 0] + R[b, 2, 1] * X[v, 1] + R[b, 2, 2] * X[v, 2] + t[b, 2])
-        for k in range(D):
+        for a in range(3, nc):
+            k = cols[v, a] - 3
             if below[b, k]:
                 Z[0, k] += g0
                 Z[1, k] += g1
                 Z[2, k] += g2
-    for k in range(D):
+    for a in range(3, nc):
+        k = cols[v, a] - 3
         wk = Wd[v, k]
-        if wk != 0.0:
-            Z[0, k] -= wk * point[k, 0]
-            Z[1, k] -= wk * point[k, 1]
-            Z[2, k] -= wk * point[k, 2]
+        Z[0, k] -= wk * point[k, 0]
+        Z[1, k] -= wk * point[k, 1]
+        Z[2, k] -= wk * point[k, 2]
 
 
 @_compiled
-def jacobian(R, t, omega, point, X, widx, ww, below, Wd, rows):
+def jacobian(R, t, omega, point, X, widx, ww, below, Wd, rows, cols, ncol):
     """d v / d pose (len(rows), 3, 3 + D) of the vertices `rows` (indices into X): translation
-    columns the identity, DOF columns omega_k x Z (see `_z`)."""
+    columns the identity, DOF columns omega_k x Z (see `_z`) in each vertex's non-zero columns
+    cols (N, C), ncol (N,)."""
     D = point.shape[0]
     m = rows.shape[0]
     J = np.zeros((m, 3, 3 + D))
     Z = np.empty((3, D))
     for r in range(m):
         v = rows[r]
-        _z(R, t, point, X, widx, ww, below, Wd, v, Z)
+        _z(R, t, point, X, widx, ww, below, Wd, v, Z, cols, ncol)
         for i in range(3):
             J[r, i, i] = 1.0
-        for k in range(D):
-            if Wd[v, k] == 0.0:
-                continue
+        for a in range(3, ncol[v]):
+            k = cols[v, a] - 3
             ox, oy, oz = omega[k, 0], omega[k, 1], omega[k, 2]
             J[r, 0, 3 + k] = oy * Z[2, k] - oz * Z[1, k]
             J[r, 1, 3 + k] = oz * Z[0, k] - ox * Z[2, k]
@@ -283,7 +286,7 @@ def plane_normal_equations(R, t, omega, point, X, widx, ww, below, Wd, cols, nco
     a = np.zeros(n)
     for r in range(rows.shape[0]):
         v = rows[r]
-        _z(R, t, point, X, widx, ww, below, Wd, v, Z)
+        _z(R, t, point, X, widx, ww, below, Wd, v, Z, cols, ncol)
         nc = ncol[v]
         for e in range(nc):
             p = cols[v, e]
@@ -998,7 +1001,7 @@ def _compile_all() -> None:
     cols, ncol = np.tile(np.arange(3 + D, dtype=i8), (n, 1)), np.full(n, 3 + D, i8)
     V, N = skin(R, t, X, X.copy(), widx, ww, True)
     skin(R, t, X, X.copy(), widx, ww, False)
-    J = jacobian(R, t, omega, point, X, widx, ww, below, Wd, np.arange(n, dtype=i8))
+    J = jacobian(R, t, omega, point, X, widx, ww, below, Wd, np.arange(n, dtype=i8), cols, ncol)
     rows = np.arange(n, dtype=i8)
     plane_normal_equations(R, t, omega, point, X, widx, ww, below, Wd, cols, ncol, rows, np.array([0.0, 0.0, 1.0]),
                            np.zeros(n), np.ones(n))
@@ -1046,7 +1049,7 @@ class NumbaKernels:
     def jacobian(self, k, f, rows=None):
         R, t, omega, point = f
         rows = np.arange(len(k.X)) if rows is None else np.asarray(rows, dtype=np.int64)
-        return jacobian(R, t, omega, point, k.X, k.widx, k.ww, k.below_dof, k.Wd, rows)
+        return jacobian(R, t, omega, point, k.X, k.widx, k.ww, k.below_dof, k.Wd, rows, k.cols, k.ncol)
 
     def plane_normal_equations(self, k, f, rows, normal, offset, weight):
         R, t, omega, point = f
