@@ -348,12 +348,14 @@ def _sweep(A, bound, op, Z):
     dA = np.full(na, np.inf)
     jA = np.full(na, npn)
     lo = 0
+    hi = 0
     for ii in range(na):
         i = oa[ii]
         ax, ay, az = A[i, 0], A[i, 1], A[i, 2]
         while lo < npn and pz[lo] <= az - bound:
             lo += 1
-        hi = lo
+        # the A come in z order, so the window's end only moves on (not searched from lo again)
+        hi = max(hi, lo)
         while hi < npn and pz[hi] < az + bound:
             hi += 1
         best = b2
@@ -487,12 +489,14 @@ def _sweep_both(A, bound, okA, labP, op, Z):
     cA = np.full(na, np.inf)
     kA = np.full(na, npn)
     lo = 0
+    hi = 0
     for ii in range(na):
         i = oa[ii]
         ax, ay, az = A[i, 0], A[i, 1], A[i, 2]
         while lo < npn and pz[lo] <= az - bound:
             lo += 1
-        hi = lo
+        # the A come in z order, so the window's end only moves on (not searched from lo again)
+        hi = max(hi, lo)
         while hi < npn and pz[hi] < az + bound:
             hi += 1
         best = b2
