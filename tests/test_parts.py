@@ -100,6 +100,21 @@ def test_numba_and_numpy_paths_agree(forest, frames):
     assert np.array_equal(a.labels, b.labels)
 
 
+@pytest.mark.skipif(not parts_numba.AVAILABLE, reason="numba is not installed")
+def test_pixels_in_any_order_get_the_same_bits(forest, frames, rng):
+    """The tracker labels a random sample of the person's pixels (`predict_pixels`): in any
+    order, each pixel gets exactly the probabilities the whole-image prediction gives it, on
+    both paths (the compiled descent goes through them in image order, tree by tree)."""
+    cam, data = frames
+    depth, mask, _ = data[0]
+    whole = P.predict_parts(forest, depth, mask, cam, backend="numpy")
+    pick = rng.permutation(len(whole.rows))[:500]
+    dp = P.person_depth(depth, mask, forest.background)
+    for backend in ("numpy", "numba"):
+        probs = P.predict_pixels(forest, dp, whole.rows[pick], whole.cols[pick], cam, backend)
+        assert np.array_equal(probs, whole.probs[pick])
+
+
 def test_proposals_lie_on_the_person(forest, frames):
     cam, data = frames
     for depth, mask, labels in data:
