@@ -553,7 +553,6 @@ def _sweep_both(A, bound, okA, labP, op, Z):
     return dA, jA, dP, jP, gA, gjA, gP, gjP
 
 
-
 @_compiled
 def visibility(V, N, T, fx, fy, cx, cy, zimg, centre, behind):
     """seen, facing (n,) bool and gap (n,) m of posed vertices V (n, 3) with normals N against
