@@ -73,8 +73,13 @@ def vertex_regions(model) -> np.ndarray:
     return bone_region[np.asarray(model.weights.argmax(axis=1)).ravel()]
 
 
+def aligned_offsets(fit_rest, true_rest) -> np.ndarray:
+    """Fit minus truth per vertex (V, 3), mm, rest frame (x across, y depth, z up), centroids aligned."""
+    return 1000 * (fit_rest + (true_rest.mean(0) - fit_rest.mean(0)) - true_rest)
+
+
 def aligned_errors(fit_rest, true_rest) -> np.ndarray:
-    return 1000 * np.linalg.norm(fit_rest + (true_rest.mean(0) - fit_rest.mean(0)) - true_rest, axis=1)
+    return np.linalg.norm(aligned_offsets(fit_rest, true_rest), axis=1)
 
 
 def ensure_pairs(model, keys, distances, cache: Path, seed=0, noise="kinect1"):
@@ -247,7 +252,8 @@ def main(argv=None):
                 else:
                     raise SystemExit(f"unknown mode {mode}")
             cpu = time.process_time() - t
-            e = aligned_errors(model.rest_vertices(fit.shape), true_rest)
+            off = aligned_offsets(model.rest_vertices(fit.shape), true_rest)
+            e = np.linalg.norm(off, axis=1)
             o = aligned_errors(model.rest_vertices(oracle_shape), true_rest)
             row = {"key": key, "mean": float(e.mean()), "oracle": float(o.mean()), "cpu": cpu,
                    "height_err": 1000 * (model.height(fit.shape) - float(np.ptp(true_rest[:, 2]))),
@@ -260,6 +266,9 @@ def main(argv=None):
                 row[r] = float(e[reg == i].mean())
                 row["o_" + r] = float(o[reg == i].mean())
                 row["s_" + r] = float(e[reg == i].sum() / len(e))     # share of the mean
+                row["ax_" + r] = np.abs(off[reg == i]).mean(0).tolist()  # mean |across|, |depth|, |up|
+                row["sg_" + r] = off[reg == i].mean(0).tolist()          # signed mean per axis
+            row["ax_all"] = np.abs(off).mean(0).tolist()
             if mode != "fit":      # posed error in the true frame, per region, both views
                 truth = json.loads((d / "truth.json").read_text())
                 ep = []
@@ -306,6 +315,16 @@ def main(argv=None):
         if "p_head" in rs[0]:
             rows.append([mode + " POSED", "", ""] + [f"{np.mean([r['p_' + x] for r in rs]):.1f}" for x in REGIONS] + ["", ""])
     rows.append(["oracle", "", ""] + [f"{np.mean([r['o_' + x] for r in rs]):.1f}" for x in REGIONS] + ["", ""])
+    print(table(hdr, rows))
+    # by axis (rest frame: x across, y depth, z up): mean |offset| per region, signed mean beside
+    hdr = ["mode", "axis", "all"] + list(REGIONS)
+    rows = []
+    for mode, rs in out.items():
+        for a, name in enumerate(("across", "depth", "up")):
+            rows.append([mode, name, f1(np.mean([r["ax_all"][a] for r in rs]), 2)]
+                        + [f"{np.mean([r['ax_' + x][a] for r in rs]):.1f} ({np.mean([r['sg_' + x][a] for r in rs]):+.1f})"
+                           for x in REGIONS])
+    print("\nmean |fit - truth| per axis (mm), signed mean in brackets:\n")
     print(table(hdr, rows))
     if args.json:
         Path(args.json).write_text(json.dumps(out))
