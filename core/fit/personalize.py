@@ -64,6 +64,7 @@ class ViewData:
     cam_from_model: np.ndarray
     camera: Camera | None = None
     floor: np.ndarray | None = None       # (a, b, c, d) in this frame: a x + b y + c z + d = 0, (a, b, c) up
+    low: np.ndarray | None = None         # indices of the feet's points next to the floor (`core.fit.toes`)
     tree: cKDTree = field(init=False, repr=False)
 
     def __post_init__(self):
@@ -240,7 +241,7 @@ def visible_vertices(model: BodyModel, vertices: np.ndarray, normals: np.ndarray
 
 def correspondences(vertices: np.ndarray, normals: np.ndarray, visible: np.ndarray, view: ViewData,
                     samples: int, gate: float, rng, min_cos: float = 0.2,
-                    floor_band: float = 0.0) -> Correspondences:
+                    floor_band: float = 0.0, low_weight: float = 1.0) -> Correspondences:
     """Model -> data and data -> model pairs (vertex, target, model normal) within `gate` metres
     whose normals agree (cos > `min_cos` when the data has normals); at most `samples` of each,
     drawn at random. Model -> data pairs of vertices seen at grazing angles are kept, though depth
@@ -260,10 +261,17 @@ def correspondences(vertices: np.ndarray, normals: np.ndarray, visible: np.ndarr
     tree = cKDTree(vertices[visible])
     n_data = len(view.points)
     di = np.arange(n_data) if n_data <= samples else rng.choice(n_data, samples, replace=False)
+    if view.low is not None and n_data > samples:
+        # every point of the feet next to the floor: the only data on where the toes end
+        di = np.union1d(di, view.low)
     d2, j2 = tree.query(view.points[di], distance_upper_bound=gate)
     ok2 = np.isfinite(d2)
     pairs_v.append(visible[j2[ok2]])
     pairs_t.append(view.points[di[ok2]])
+    weight = None
+    if view.low is not None and low_weight != 1.0:
+        weight = np.ones(len(pairs_v[0]) + int(ok2.sum()))
+        weight[len(pairs_v[0]):][np.isin(di[ok2], view.low)] = low_weight
     if dn is not None:
         dn.append(view.normals[di[ok2]])
     vertex = np.concatenate(pairs_v)
@@ -272,7 +280,8 @@ def correspondences(vertices: np.ndarray, normals: np.ndarray, visible: np.ndarr
     keep = np.ones(len(vertex), bool)
     if dn is not None:
         keep = np.einsum("ij,ij->i", normal, np.concatenate(dn)) > min_cos
-    return Correspondences(vertex=vertex[keep], target=target[keep], normal=normal[keep])
+    return Correspondences(vertex=vertex[keep], target=target[keep], normal=normal[keep],
+                           weight=None if weight is None else weight[keep])
 
 
 # --- the fit -------------------------------------------------------------------------------
@@ -344,7 +353,7 @@ def personalize(model: BodyModel, views: list[ViewData], poses0: list[np.ndarray
                 one_sided_floor: bool = True, min_cos: float = 0.2,
                 pose_sigma: np.ndarray | None = None, arm_init: str = "data",
                 floor_band: float = FLOOR_BAND, hand_weight: float = HAND_WEIGHT,
-                crotch_weight: float = 0.0) -> PersonFit:
+                crotch_weight: float = 0.0, low_weight: float = 1.0) -> PersonFit:
     """Fit one shape and a pose per view. progress(fraction, message) may return True to cancel.
 
     stages: the coarse-to-fine schedule (None: `DEFAULT_STAGES`); point_weight, normal_weight:
@@ -371,7 +380,7 @@ def personalize(model: BodyModel, views: list[ViewData], poses0: list[np.ndarray
     kw = dict(normal_weight=normal_weight, seed=seed, placement=placement, pose_prior=pose_prior, pose_sigma=pose_sigma,
               floor_weight=floor_weight, point_weight=point_weight,
               one_sided_floor=one_sided_floor, min_cos=min_cos, floor_band=floor_band,
-              hand_weight=hand_weight, crotch_weight=crotch_weight)
+              hand_weight=hand_weight, crotch_weight=crotch_weight, low_weight=low_weight)
     if (arm_init == "data" and arm_candidates and stages and not stages[0].fit_shape
             and all(v.camera is not None for v in views)):
         return _fit_from_data_arms(model, views, poses0, stages, shape0, progress, kw)
@@ -458,7 +467,7 @@ def _run_stages(model: BodyModel, views, poses0, stages, normal_weight, seed, pr
                 statistics: bool = True, point_weight: float = 0.2,
                 one_sided_floor: bool = True, min_cos: float = 0.2,
                 pose_sigma: np.ndarray | None = None, floor_band: float = 0.0,
-                hand_weight: float = 0.0, crotch_weight: float = 0.0) -> PersonFit:
+                hand_weight: float = 0.0, crotch_weight: float = 0.0, low_weight: float = 1.0) -> PersonFit:
     t0 = time.perf_counter()
     hand_caches = [{} for _ in views]
     if hand_weight > 0:
@@ -479,7 +488,7 @@ def _run_stages(model: BodyModel, views, poses0, stages, normal_weight, seed, pr
                 normals = mesh_normals(model, posed.vertices)
                 vis = visible_vertices(model, posed.vertices, normals, view)
                 corr = correspondences(posed.vertices, normals, vis, view, stage.samples, stage.gate, rng,
-                                       min_cos=min_cos, floor_band=floor_band)
+                                       min_cos=min_cos, floor_band=floor_band, low_weight=low_weight)
                 fit_views.append(View(corr, point_weight=point_weight, normal_weight=normal_weight))
                 terms = []      # plane rows in this view's pose (weight: plane_w times theirs)
                 has_floor = view.floor is not None and floor_weight > 0
@@ -622,21 +631,22 @@ def segmentation_notes(model: BodyModel, shape, segs: dict) -> list[str]:
 
 def view_from_depth(model: BodyModel, path, camera: Camera, name: str, initial_pose: np.ndarray,
                     pixel=None, far: float = 6.0, frame: np.ndarray | None = None, shape=None,
-                    point=None, cloud_camera: Camera | None = None):
+                    point=None, cloud_camera: Camera | None = None, low_feet: bool = False):
     """Read a view (a depth image, or a point cloud: see `core.io.views.read_view`), segment the
     person, align it: (ViewData, Segmentation, own alignment).
 
     pixel (u, v) or point (x, y, z) (camera frame, m; used when pixel is None): on the person when
     several are in view. cloud_camera: the camera to render an unorganized cloud with (None: one
     chosen from the cloud). frame: a cam_from_model to express the points in (the first view's,
-    so that all views share one frame); by default the view's own alignment."""
+    so that all views share one frame); by default the view's own alignment. low_feet: give the
+    feet's points that the floor removal took back to the view (`core.fit.toes`)."""
     from ..io.views import read_view
 
     grid = read_view(path, camera, cloud_camera)
     if pixel is None and point is not None:
         pixel = _pixel_of_point(grid, point, path)
     return view_from_points(model, grid.points, grid.valid, grid.camera, name, initial_pose, pixel, far, frame,
-                            source=path, shape=shape)
+                            source=path, shape=shape, low_feet=low_feet)
 
 
 def _pixel_of_point(grid, point, path) -> tuple[int, int]:
@@ -656,13 +666,17 @@ def _pixel_of_point(grid, point, path) -> tuple[int, int]:
 
 def view_from_points(model: BodyModel, points: np.ndarray, valid: np.ndarray, camera: Camera, name: str,
                      initial_pose: np.ndarray, pixel=None, far: float = 6.0, frame: np.ndarray | None = None,
-                     source=None, shape=None):
+                     source=None, shape=None, low_feet: bool = False):
     """Like `view_from_depth` for an organized grid of camera-frame points (H, W, 3) (e.g. a PCD
     frame) with its valid mask (H, W)."""
     from .segment import segment_person
 
     # a grid's normals are found by the segmentation, on the person's pixel box only
     seg = segment_person(points, valid, camera, pixel=pixel, far=far, source=source)
+    if low_feet:
+        from .toes import with_low_foot_points
+
+        seg = with_low_foot_points(points, valid, seg)
     view, own = view_from_segmentation(model, seg, camera, name, initial_pose, frame, shape)
     return view, seg, own
 
@@ -676,14 +690,16 @@ def view_from_segmentation(model: BodyModel, seg, camera: Camera, name: str, ini
     cam_from_model = own if frame is None else frame
     model_from_cam = invert(cam_from_model)
     floor = None if seg.floor is None else plane_in_model(seg.floor, cam_from_model)
+    n_low = int(seg.stats.get("low_feet_points", 0))
     view = ViewData(name, transform(model_from_cam, seg.points), seg.normals @ model_from_cam[:3, :3].T,
-                    cam_from_model, camera, floor)
+                    cam_from_model, camera, floor,
+                    low=np.arange(len(seg.points) - n_low, len(seg.points)) if n_low else None)
     return view, own
 
 
 def personalize_depth(model: BodyModel, front, back, camera: Camera, pixels=(None, None),
                       progress=None, points=(None, None), cloud_camera: Camera | None = None,
-                      **kw) -> PersonFit:
+                      low_feet: bool = False, **kw) -> PersonFit:
     """Personalize from a front view and (optionally, None) a back one: depth images or point
     clouds (see `view_from_depth`); pixels / points: (u, v) / (x, y, z) on the person per view.
 
@@ -698,7 +714,8 @@ def personalize_depth(model: BodyModel, front, back, camera: Camera, pixels=(Non
             continue
         pose0 = turned_pose(model, turn)
         view, seg, own = view_from_depth(model, path, camera, name, pose0, pixel, frame=frame,
-                                         shape=shape0, point=point, cloud_camera=cloud_camera)
+                                         shape=shape0, point=point, cloud_camera=cloud_camera,
+                                         low_feet=low_feet)
         stature = seg.top_above_floor_m
         if shape0 is None and stature is not None and "top" not in seg.cut_sides and 1.2 < stature < 2.3:
             # the first view that shows the head and the floor gives the height: start there

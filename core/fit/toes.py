@@ -1,0 +1,93 @@
+"""The feet's lowest centimetres, given back to a segmented person: the toes' front.
+
+`segment_person` removes every point within its floor tolerance (2.5 cm) of the floor plane
+with the floor. The toes lie wholly in that band (on the bench's held-out bodies the front half of
+each foot's visible surface is below 3.1 cm), so in the front view nothing holds where the foot
+ends, and the fit lengthened the feet: toes up to 24 mm ahead of the truth while the heels, seen by
+the back view on surfaces facing the camera, stayed within 4 mm (docs/experiments.md, session 18).
+
+The floor itself is flat to a few millimetres (about 4.6 mm sd along the vertical on synthetic
+Kinect v1 views at 2-3 m), so the pixels next to the feet between `LOW` and the floor tolerance
+above the plane are mostly the feet's own: they are grown from the person's foot pixels over the
+image grid and handed back with their normals.
+"""
+from __future__ import annotations
+
+import numpy as np
+from scipy import ndimage
+from scipy.spatial import cKDTree
+
+from ..io.depth import normals_from_depth
+
+LOW = 0.012            # m above the floor plane: about 2.6 sd of the floor's own noise
+FLOOR_TOL = 0.025      # m: `segment_person`'s floor tolerance (what it removed)
+FEET_HEIGHT = 0.12     # m: the person's pixels below this height are the feet to grow from
+GROW_PX = 8            # rings of pixels grown from the feet (the toes' front is ~5 px tall at 2.5 m)
+REACH = 0.04           # m: a grown point farther than this from every foot point is not the foot's
+MAX_UP = 1.0           # points whose normal's upward component is above this are dropped (1: none)
+
+
+def low_foot_points(points: np.ndarray, valid: np.ndarray | None, seg, low: float | None = None,
+                    floor_tol: float = FLOOR_TOL) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The feet's points the floor removal took: (points (n, 3) camera frame m, normals (n, 3)
+    unit facing the camera, pixel indices (n,) row-major) of the pixels grown from the person's
+    foot pixels (`seg.mask` below FEET_HEIGHT) over pixels between `low` (None: LOW) and
+    `floor_tol` above `seg.floor`, within REACH of a foot point, with normals whose upward
+    component is at most MAX_UP. Empty without a floor or a pixel mask.
+
+    points (H, W, 3): the organized grid the person was segmented in; valid (H, W) or None."""
+    empty = (np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0, np.int64))
+    low = LOW if low is None else low
+    if seg.mask is None or seg.floor is None:
+        return empty
+    P = np.asarray(points, dtype=np.float64)
+    ok = np.isfinite(P).all(axis=2)
+    ok &= np.where(ok, P[..., 2], 0) > 0
+    if valid is not None:
+        ok &= np.asarray(valid, bool)
+    fl = np.asarray(seg.floor, float)
+    h = np.where(ok, np.where(ok[..., None], P, 0.0) @ fl[:3] + fl[3], np.inf)
+    feet = seg.mask & (h < FEET_HEIGHT)
+    if not feet.any():
+        return empty
+    cand = ok & ~seg.mask & (h >= low) & (h < floor_tol)
+    grown = feet.copy()
+    for _ in range(GROW_PX):
+        nxt = ndimage.binary_dilation(grown) & (cand | grown)
+        if np.array_equal(nxt, grown):
+            break
+        grown = nxt
+    new = grown & ~seg.mask
+    if not new.any():
+        return empty
+    d, _ = cKDTree(P[feet]).query(P[new], distance_upper_bound=REACH)
+    keep = np.flatnonzero(new.ravel())[np.isfinite(d)]
+    if len(keep) == 0:
+        return empty
+    v, u = np.divmod(keep, P.shape[1])
+    sv = slice(max(0, v.min() - 2), v.max() + 3)
+    su = slice(max(0, u.min() - 2), u.max() + 3)
+    area = np.zeros_like(seg.mask)
+    area.ravel()[keep] = True
+    N = np.zeros_like(P)
+    N[sv, su] = normals_from_depth(P[sv, su], (seg.mask | area)[sv, su])
+    nrm = N.reshape(-1, 3)[keep]
+    facing = nrm @ fl[:3] <= MAX_UP
+    keep = keep[facing]
+    return P.reshape(-1, 3)[keep].copy(), nrm[facing], keep.astype(np.int64)
+
+
+def with_low_foot_points(points: np.ndarray, valid: np.ndarray | None, seg, **kw):
+    """`seg` (a `Segmentation`) with `low_foot_points` appended to its points, normals, pixels and
+    indices, their count in stats["low_feet_points"] (the mask and the rest unchanged)."""
+    from dataclasses import replace
+
+    pts, nrm, idx = low_foot_points(points, valid, seg, **kw)
+    if len(pts) == 0:
+        return seg
+    W = np.asarray(points).shape[1]
+    v, u = np.divmod(idx, W)
+    pixels = None if seg.pixels is None else np.concatenate([seg.pixels, np.stack([u, v], axis=1)])
+    return replace(seg, points=np.concatenate([seg.points, pts]), normals=np.concatenate([seg.normals, nrm]),
+                   pixels=pixels, indices=np.concatenate([seg.indices, idx]),
+                   stats=dict(seg.stats, low_feet_points=int(len(pts))))
