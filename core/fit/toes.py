@@ -72,7 +72,8 @@ def low_foot_points(points: np.ndarray, valid: np.ndarray | None, seg, low: floa
     N = np.zeros_like(P)
     N[sv, su] = normals_from_depth(P[sv, su], (seg.mask | area)[sv, su])
     nrm = N.reshape(-1, 3)[keep]
-    facing = nrm @ fl[:3] <= MAX_UP
+    # no normal (no usable neighbours): the correspondences' normal test would drop them anyway
+    facing = (nrm @ fl[:3] <= MAX_UP) & (np.linalg.norm(nrm, axis=1) > 0.5)
     keep = keep[facing]
     return P.reshape(-1, 3)[keep].copy(), nrm[facing], keep.astype(np.int64)
 
