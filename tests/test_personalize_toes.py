@@ -33,8 +33,8 @@ def test_the_feet_get_back_their_lowest_points(model, sampler, tmp_path):
     grid, feet = _view(model, sampler, tmp_path)
     seg = segment_person(grid.points, grid.valid, grid.camera, source=tmp_path)
     pts, nrm, idx = low_foot_points(grid.points, grid.valid, seg)
-    # measured: 144 points, all within 22 mm of a true foot vertex (Kinect v1 noise)
-    assert len(pts) > 50
+    # measured: 83 points, all within 20 mm of a true foot vertex (Kinect v1 noise)
+    assert len(pts) > 30
     h = pts @ np.asarray(seg.floor[:3]) + seg.floor[3]
     assert np.all((h >= LOW) & (h < FLOOR_TOL))
     assert np.all(cKDTree(feet).query(pts)[0] < 0.03)       # the feet's, not the floor's

@@ -9,7 +9,12 @@ the back view on surfaces facing the camera, stayed within 4 mm (docs/experiment
 The floor itself is flat to a few millimetres (about 4.6 mm sd along the vertical on synthetic
 Kinect v1 views at 2-3 m), so the pixels next to the feet between `LOW` and the floor tolerance
 above the plane are mostly the feet's own: they are grown from the person's foot pixels over the
-image grid and handed back with their normals.
+image grid and handed back with their normals; those facing up (the toes' top, floor specks) are
+left out, the toes' front faces the camera.
+
+Off by default (`personalize_depth(..., low_feet=True)`, with `personalize`'s low_weight for
+their pairs): on the bench it pulls the seen toes back (24 -> 6 mm on the worst body) but the shape
+space ties the feet's length to the rest of the body, and the mean vertex error does not improve.
 """
 from __future__ import annotations
 
@@ -24,7 +29,7 @@ FLOOR_TOL = 0.025      # m: `segment_person`'s floor tolerance (what it removed)
 FEET_HEIGHT = 0.12     # m: the person's pixels below this height are the feet to grow from
 GROW_PX = 8            # rings of pixels grown from the feet (the toes' front is ~5 px tall at 2.5 m)
 REACH = 0.04           # m: a grown point farther than this from every foot point is not the foot's
-MAX_UP = 1.0           # points whose normal's upward component is above this are dropped (1: none)
+MAX_UP = 0.6           # points whose normal points up more than this (the toes' top, floor specks) are dropped
 
 
 def low_foot_points(points: np.ndarray, valid: np.ndarray | None, seg, low: float | None = None,
