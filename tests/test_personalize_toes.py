@@ -51,3 +51,34 @@ def test_the_feet_get_back_their_lowest_points(model, sampler, tmp_path):
     cut = segment_person(grid.points, valid, grid.camera, source=tmp_path)
     assert "bottom" in cut.cut_sides
     assert len(low_foot_points(grid.points, valid, cut)[0]) == 0
+
+
+def test_refine_feet_moves_the_feet_back_and_little_else(model, sampler, tmp_path):
+    from core.fit.personalize import view_from_segmentation
+    from core.fit.toes import foot_directions, foot_vertex_mask, refine_feet, with_feet_points
+
+    grid, _ = _view(model, sampler, tmp_path)
+    truth = json.loads((tmp_path / "truth.json").read_text())
+    t = truth["views"]["front"]
+    rest, _ = read_mesh(tmp_path / "truth_rest.obj")
+    seg = with_feet_points(grid.points, grid.valid, segment_person(grid.points, grid.valid, grid.camera))
+    assert seg.feet_points is not None
+    pose = np.asarray(t["pose"])
+    view, _ = view_from_segmentation(model, seg, grid.camera, "front", pose, frame=np.asarray(t["camera_from_model"]))
+    feet = foot_vertex_mask(model)
+    d = foot_directions(model)[:, 0]
+    d *= 0.02 / np.sqrt((np.tensordot(d, model.basis, axes=1)[feet] ** 2).sum(1).mean())   # feet 20 mm rms
+
+    def feet_err(s):
+        return 1000 * np.linalg.norm(model.rest_vertices(s)[feet] - rest[feet], axis=1).mean()
+
+    # measured: feet 19.0 -> 3.6 mm (start +d) and 6.4 mm (start -d); the rest moved 0.3-0.5 mm rms
+    for sign in (1, -1):
+        start = model.project(rest) + sign * d
+        out = refine_feet(model, start, [pose], [view])
+        assert feet_err(out) < 0.5 * feet_err(start)
+        moved = 1000 * np.linalg.norm(model.rest_vertices(out)[~feet] - model.rest_vertices(start)[~feet], axis=1)
+        assert np.sqrt((moved ** 2).mean()) < 1.5
+    # no feet points in any view: the shape comes back as it was
+    view.feet_points = None
+    np.testing.assert_array_equal(refine_feet(model, start, [pose], [view]), start)

@@ -65,6 +65,7 @@ class ViewData:
     camera: Camera | None = None
     floor: np.ndarray | None = None       # (a, b, c, d) in this frame: a x + b y + c z + d = 0, (a, b, c) up
     low: np.ndarray | None = None         # indices of the feet's points next to the floor (`core.fit.toes`)
+    feet_points: np.ndarray | None = None  # (n, 3) the same points kept apart, for `core.fit.toes.refine_feet`
     tree: cKDTree = field(init=False, repr=False)
 
     def __post_init__(self):
@@ -631,15 +632,16 @@ def segmentation_notes(model: BodyModel, shape, segs: dict) -> list[str]:
 
 def view_from_depth(model: BodyModel, path, camera: Camera, name: str, initial_pose: np.ndarray,
                     pixel=None, far: float = 6.0, frame: np.ndarray | None = None, shape=None,
-                    point=None, cloud_camera: Camera | None = None, low_feet: bool = False):
+                    point=None, cloud_camera: Camera | None = None, low_feet: bool | str = False):
     """Read a view (a depth image, or a point cloud: see `core.io.views.read_view`), segment the
     person, align it: (ViewData, Segmentation, own alignment).
 
     pixel (u, v) or point (x, y, z) (camera frame, m; used when pixel is None): on the person when
     several are in view. cloud_camera: the camera to render an unorganized cloud with (None: one
     chosen from the cloud). frame: a cam_from_model to express the points in (the first view's,
-    so that all views share one frame); by default the view's own alignment. low_feet: give the
-    feet's points that the floor removal took back to the view (`core.fit.toes`)."""
+    so that all views share one frame); by default the view's own alignment. low_feet: True gives
+    the feet's points that the floor removal took back to the view's points (`core.fit.toes`);
+    "refine" keeps them apart in its feet_points (for `core.fit.toes.refine_feet`)."""
     from ..io.views import read_view
 
     grid = read_view(path, camera, cloud_camera)
@@ -666,14 +668,18 @@ def _pixel_of_point(grid, point, path) -> tuple[int, int]:
 
 def view_from_points(model: BodyModel, points: np.ndarray, valid: np.ndarray, camera: Camera, name: str,
                      initial_pose: np.ndarray, pixel=None, far: float = 6.0, frame: np.ndarray | None = None,
-                     source=None, shape=None, low_feet: bool = False):
+                     source=None, shape=None, low_feet: bool | str = False):
     """Like `view_from_depth` for an organized grid of camera-frame points (H, W, 3) (e.g. a PCD
     frame) with its valid mask (H, W)."""
     from .segment import segment_person
 
     # a grid's normals are found by the segmentation, on the person's pixel box only
     seg = segment_person(points, valid, camera, pixel=pixel, far=far, source=source)
-    if low_feet:
+    if low_feet == "refine":
+        from .toes import with_feet_points
+
+        seg = with_feet_points(points, valid, seg)
+    elif low_feet:
         from .toes import with_low_foot_points
 
         seg = with_low_foot_points(points, valid, seg)
@@ -693,18 +699,22 @@ def view_from_segmentation(model: BodyModel, seg, camera: Camera, name: str, ini
     n_low = int(seg.stats.get("low_feet_points", 0))
     view = ViewData(name, transform(model_from_cam, seg.points), seg.normals @ model_from_cam[:3, :3].T,
                     cam_from_model, camera, floor,
-                    low=np.arange(len(seg.points) - n_low, len(seg.points)) if n_low else None)
+                    low=np.arange(len(seg.points) - n_low, len(seg.points)) if n_low else None,
+                    feet_points=None if seg.feet_points is None else transform(model_from_cam, seg.feet_points))
     return view, own
 
 
 def personalize_depth(model: BodyModel, front, back, camera: Camera, pixels=(None, None),
                       progress=None, points=(None, None), cloud_camera: Camera | None = None,
-                      low_feet: bool = False, **kw) -> PersonFit:
+                      low_feet: bool | str = False, refine_kw: dict | None = None, **kw) -> PersonFit:
     """Personalize from a front view and (optionally, None) a back one: depth images or point
     clouds (see `view_from_depth`); pixels / points: (u, v) / (x, y, z) on the person per view.
 
     The camera stays put between the two images, so both views share the front view's frame;
-    the back view starts turned around and placed by its own alignment."""
+    the back view starts turned around and placed by its own alignment. low_feet (off): True adds
+    the toes' points next to the floor to the data (`core.fit.toes.with_low_foot_points`, with
+    `personalize`'s low_weight); "refine" instead moves the fitted shape afterwards along the
+    feet's own shape direction to fit them (`core.fit.toes.refine_feet`, refine_kw its keywords)."""
     views, poses0, segs = [], [], []
     frame = None
     shape0 = None
@@ -732,6 +742,11 @@ def personalize_depth(model: BodyModel, front, back, camera: Camera, pixels=(Non
         poses0.append(pose0)
         segs.append(seg)
     result = personalize(model, views, poses0, progress=progress, shape0=shape0, **kw)
+    if low_feet == "refine":
+        from .toes import refine_feet
+
+        result.shape = refine_feet(model, result.shape, result.poses, result.views, **(refine_kw or {}))
+        result.stats.update(fit_statistics(model, result.shape, result.poses, result.views))
     result.stats["initial_height_m"] = None if shape0 is None else round(model.height(shape0), 4)
     result.stats["segmentation"] = {v.name: {"points": int(len(s.points)), "distance_m": round(s.distance_m, 3),
                                              "truncated": bool(s.truncated), "floor": s.floor is not None}

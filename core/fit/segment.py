@@ -75,7 +75,9 @@ class Segmentation:
     the image sides in cut_sides ('left', 'right', 'top', 'bottom'). top_above_floor_m: height of
     the top of the person above the floor (its stature when the head is in view), or None.
     depth: the whole frame's depth image (H, W) m the person was found in, when the caller keeps
-    it (a tracked sequence: what the camera sees past the person), else None.
+    it (a tracked sequence: what the camera sees past the person), else None. feet_points (n, 3):
+    the feet's points next to the floor (`core.fit.toes.low_foot_points`) when the caller asked
+    for them, else None.
     """
 
     points: np.ndarray
@@ -95,6 +97,7 @@ class Segmentation:
     top_above_floor_m: float | None = None
     stats: dict = field(default_factory=dict)
     depth: np.ndarray | None = None
+    feet_points: np.ndarray | None = None
 
 
 def segment_person(points: np.ndarray, valid: np.ndarray | None = None, camera: Camera | None = None,

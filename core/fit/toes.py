@@ -83,6 +83,15 @@ def low_foot_points(points: np.ndarray, valid: np.ndarray | None, seg, low: floa
     return P.reshape(-1, 3)[keep].copy(), nrm[facing], keep.astype(np.int64)
 
 
+def with_feet_points(points: np.ndarray, valid: np.ndarray | None, seg, **kw):
+    """`seg` with `low_foot_points` in its feet_points (camera frame; None when there are none),
+    its points unchanged: for `refine_feet`."""
+    from dataclasses import replace
+
+    pts = low_foot_points(points, valid, seg, **kw)[0]
+    return replace(seg, feet_points=pts if len(pts) else None)
+
+
 def with_low_foot_points(points: np.ndarray, valid: np.ndarray | None, seg, **kw):
     """`seg` (a `Segmentation`) with `low_foot_points` appended to its points, normals, pixels and
     indices, their count in stats["low_feet_points"] (the mask and the rest unchanged)."""
@@ -97,3 +106,91 @@ def with_low_foot_points(points: np.ndarray, valid: np.ndarray | None, seg, **kw
     return replace(seg, points=np.concatenate([seg.points, pts]), normals=np.concatenate([seg.normals, nrm]),
                    pixels=pixels, indices=np.concatenate([seg.indices, idx]),
                    stats=dict(seg.stats, low_feet_points=int(len(pts))))
+
+
+# --- the feet's length from the toes' points, along the shape's foot-only directions ---------
+
+FOOT_DIRECTIONS = 1        # how many foot-only shape directions the refinement moves
+REFINE_ITERATIONS = 3      # correspondences found again this many times
+REFINE_GATE = 0.03         # m: data -> foot vertex pairs within this
+REFINE_ROBUST = 0.02       # m: Geman-McClure scale of the pairs
+# m: how far behind the true surface (along its normal) the toes' points lie on average, point to
+# the nearest vertex's plane: measured at the truth on synthetic Kinect v1 pairs of bodies outside
+# the bench's (the sensor's noise near the floor; docs/experiments.md); subtracted from the residuals
+TOE_OFFSET = 0.003
+
+_FOOT_DIRS: dict = {}
+
+
+def foot_vertex_mask(model) -> np.ndarray:
+    """(V,) bool: the vertices whose dominant skin bone is a foot or its toes."""
+    from .landmarks import dominant_bones
+
+    names = np.asarray(model.bone_names)
+    feet = np.char.endswith(names, "Foot") | np.char.endswith(names, "ToeBase")
+    return feet[dominant_bones(model)]
+
+
+def foot_directions(model, k: int = FOOT_DIRECTIONS) -> np.ndarray:
+    """(R, k) shape directions that move the feet's rest vertices most against all other vertices
+    (generalized eigenvectors of the feet's and the rest's basis Gram matrices, largest first).
+    On the shipped model the first moves the feet 340x more (in summed squared displacement) than
+    the rest of the body: a foot-length coordinate inside the shape space."""
+    from scipy.linalg import eigh
+
+    hit = _FOOT_DIRS.get(id(model))
+    if hit is None or hit[0] is not model:
+        F = foot_vertex_mask(model)
+        B = model.basis
+        AF = np.einsum("rvi,svi->rs", B[:, F], B[:, F])
+        AN = np.einsum("rvi,svi->rs", B[:, ~F], B[:, ~F])
+        _, U = eigh(AF, AN + 1e-6 * np.eye(len(AF)))
+        hit = _FOOT_DIRS[id(model)] = (model, U[:, ::-1].copy())
+    return hit[1][:, :k]
+
+
+def refine_feet(model, shape: np.ndarray, poses, views, shape_prior: float = 1.5e-3,
+                normal_weight: float = 3.0, k: int = FOOT_DIRECTIONS, offset: float = TOE_OFFSET) -> np.ndarray:
+    """The fitted shape (R,) moved along `foot_directions` only so that the feet fit the toes'
+    points: each view's `feet_points` (`low_foot_points`, model frame m) paired with the nearest
+    visible vertex (kept when it is a foot's, within REFINE_GATE), point to plane less `offset` (m),
+    Geman-McClure, against the Mahalanobis shape prior (weight `shape_prior`, as the last stage's).
+    The poses stay. Views without feet points add nothing; with none at all the shape comes back
+    unchanged. The view's other points near the floor are not used: they pull the feet's length
+    the wrong way at the truth."""
+    from .energies import vertex_jacobian
+    from .personalize import mesh_normals, visible_vertices
+
+    D = foot_directions(model, k)
+    feet = foot_vertex_mask(model)
+    sigma2 = np.asarray(model.variances, float)
+    shape = np.asarray(shape, float).copy()
+    if not any(getattr(v, "feet_points", None) is not None and len(v.feet_points) for v in views):
+        return shape
+    for _ in range(REFINE_ITERATIONS):
+        H = shape_prior * (D.T / sigma2) @ D
+        g = shape_prior * D.T @ (shape / sigma2)
+        for view, pose in zip(views, poses):
+            data = getattr(view, "feet_points", None)
+            if data is None or len(data) < 10:
+                continue
+            V = model.pose(shape, pose).vertices
+            N = mesh_normals(model, V)
+            vis = visible_vertices(model, V, N, view)
+            # the nearest visible vertex of any part: a shin's point is not the foot's
+            dist, j = cKDTree(V[vis]).query(data, distance_upper_bound=REFINE_GATE)
+            ok = np.isfinite(dist)
+            ok[ok] = feet[vis[j[ok]]]
+            if ok.sum() < 10:
+                continue
+            vert, target = vis[j[ok]], data[ok]
+            uniq, inv = np.unique(vert, return_inverse=True)
+            vj = vertex_jacobian(model, shape, pose, uniq, want_shape=True, want_pose=False)
+            n = N[vert]
+            r = np.einsum("ij,ij->i", n, V[vert] - target) - offset
+            J = np.einsum("ij,ijr->ir", n, vj.shape[inv]) @ D                   # (m, k)
+            w = normal_weight * (REFINE_ROBUST ** 2 / (REFINE_ROBUST ** 2 + r ** 2)) ** 2
+            H += (J * w[:, None]).T @ J
+            g += (J * w[:, None]).T @ r
+        shape = shape - D @ np.linalg.solve(H, g)
+    return shape
