@@ -354,7 +354,7 @@ def personalize(model: BodyModel, views: list[ViewData], poses0: list[np.ndarray
                 one_sided_floor: bool = True, min_cos: float = 0.2,
                 pose_sigma: np.ndarray | None = None, arm_init: str = "data",
                 floor_band: float = FLOOR_BAND, hand_weight: float = HAND_WEIGHT,
-                crotch_weight: float = 0.0, low_weight: float = 1.0) -> PersonFit:
+                crotch_weight: float = 0.0, low_weight: float = 1.0, statistics: bool = True) -> PersonFit:
     """Fit one shape and a pose per view. progress(fraction, message) may return True to cancel.
 
     stages: the coarse-to-fine schedule (None: `DEFAULT_STAGES`); point_weight, normal_weight:
@@ -365,7 +365,8 @@ def personalize(model: BodyModel, views: list[ViewData], poses0: list[np.ndarray
     `scan_pose_sigma(model)`); floor_band (m): no model -> data pairs for vertices this close to a
     view's floor (`correspondences`); hand_weight: the weight of each hand's tip target per view
     in the shape stages (`core.fit.landmarks.hand_tip_terms`; 0: none); crotch_weight: the
-    weight of the crotch's height target per view in the shape stages (`core.fit.crotch`; 0: none).
+    weight of the crotch's height target per view in the shape stages (`core.fit.crotch`; 0: none);
+    statistics: False leaves `fit_statistics` out of the result's stats (a caller that changes the fit after).
 
     People do not all hold their arms like the model's rest pose, and ICP alone does not swing an
     arm 40 degrees. arm_init "data": each view's arms start at the abduction read from its points
@@ -384,7 +385,7 @@ def personalize(model: BodyModel, views: list[ViewData], poses0: list[np.ndarray
               hand_weight=hand_weight, crotch_weight=crotch_weight, low_weight=low_weight)
     if (arm_init == "data" and arm_candidates and stages and not stages[0].fit_shape
             and all(v.camera is not None for v in views)):
-        return _fit_from_data_arms(model, views, poses0, stages, shape0, progress, kw)
+        return _fit_from_data_arms(model, views, poses0, stages, shape0, progress, kw, statistics)
     if arm_candidates and len(arm_candidates) > 1 and stages and not stages[0].fit_shape:
         first, rest = (stages[0],), tuple(stages[1:])
         n = len(arm_candidates)
@@ -403,13 +404,14 @@ def personalize(model: BodyModel, views: list[ViewData], poses0: list[np.ndarray
         mean = with_arms(model, model.zero_pose(), arms)[3:]
         result = _run_stages(model, views, best.poses, rest, shape0=best.shape,
                              progress=sub_progress(progress, n * first[0].iterations * unit, 1.0, "refining"),
-                             pose_mean=mean, **kw)
+                             pose_mean=mean, statistics=statistics, **kw)
         result.stats["initial_arm_abduction_deg"] = arms
         return result
-    return _run_stages(model, views, poses0, stages, shape0=shape0, progress=progress, **kw)
+    return _run_stages(model, views, poses0, stages, shape0=shape0, progress=progress, statistics=statistics, **kw)
 
 
-def _fit_from_data_arms(model: BodyModel, views, poses0, stages, shape0, progress, kw) -> PersonFit:
+def _fit_from_data_arms(model: BodyModel, views, poses0, stages, shape0, progress, kw,
+                        statistics: bool = True) -> PersonFit:
     """`personalize` with each view's arms started where its points hold them
     (`core.fit.init_pose`), the pose prior centred on their mean over the views."""
     from .init_pose import arm_table, arms_pose, estimate_arms
@@ -436,7 +438,8 @@ def _fit_from_data_arms(model: BodyModel, views, poses0, stages, shape0, progres
                         progress=sub_progress(progress, 0.0, first[0].iterations * unit,
                                               f"initial arms from the data (left/right: {text})"), **kw)
     result = _run_stages(model, views, start.poses, rest_stages, shape0=start.shape, pose_mean=mean,
-                         progress=sub_progress(progress, first[0].iterations * unit, 1.0, "refining"), **kw)
+                         progress=sub_progress(progress, first[0].iterations * unit, 1.0, "refining"),
+                         statistics=statistics, **kw)
     result.stats["seconds"] = round(time.perf_counter() - t0, 3)
     result.stats["initial_arm_abduction_deg"] = {v.name: f for v, f in zip(views, found)}
     return result
@@ -741,8 +744,11 @@ def personalize_depth(model: BodyModel, front, back, camera: Camera, pixels=(Non
         views.append(view)
         poses0.append(pose0)
         segs.append(seg)
-    result = personalize(model, views, poses0, progress=progress, shape0=shape0, **kw)
-    if low_feet == "refine":
+    refine = low_feet == "refine"
+    # with the refinement the statistics are of the refined shape: computed once, after it
+    result = personalize(model, views, poses0, progress=progress, shape0=shape0,
+                         **({**kw, "statistics": False} if refine else kw))
+    if refine:
         from .toes import refine_feet
 
         result.shape = refine_feet(model, result.shape, result.poses, result.views, **(refine_kw or {}))
