@@ -15,6 +15,8 @@ left out, the toes' front faces the camera.
 Off by default (`personalize_depth(..., low_feet=True)`, with `personalize`'s low_weight for
 their pairs): on the bench it pulls the seen toes back (24 -> 6 mm on the worst body) but the shape
 space ties the feet's length to the rest of the body, and the mean vertex error does not improve.
+`refine_feet` (`low_feet="refine"`, also off) lets the same points set the feet's length alone:
+after the fit, along the one shape direction that moves the feet and little else.
 """
 from __future__ import annotations
 
