@@ -64,6 +64,8 @@ class ViewData:
     cam_from_model: np.ndarray
     camera: Camera | None = None
     floor: np.ndarray | None = None       # (a, b, c, d) in this frame: a x + b y + c z + d = 0, (a, b, c) up
+    low: np.ndarray | None = None         # indices of the feet's points next to the floor (`core.fit.toes`)
+    feet_points: np.ndarray | None = None  # (n, 3) the same points kept apart, for `core.fit.toes.refine_feet`
     tree: cKDTree = field(init=False, repr=False)
 
     def __post_init__(self):
@@ -240,7 +242,7 @@ def visible_vertices(model: BodyModel, vertices: np.ndarray, normals: np.ndarray
 
 def correspondences(vertices: np.ndarray, normals: np.ndarray, visible: np.ndarray, view: ViewData,
                     samples: int, gate: float, rng, min_cos: float = 0.2,
-                    floor_band: float = 0.0) -> Correspondences:
+                    floor_band: float = 0.0, low_weight: float = 1.0) -> Correspondences:
     """Model -> data and data -> model pairs (vertex, target, model normal) within `gate` metres
     whose normals agree (cos > `min_cos` when the data has normals); at most `samples` of each,
     drawn at random. Model -> data pairs of vertices seen at grazing angles are kept, though depth
@@ -260,10 +262,17 @@ def correspondences(vertices: np.ndarray, normals: np.ndarray, visible: np.ndarr
     tree = cKDTree(vertices[visible])
     n_data = len(view.points)
     di = np.arange(n_data) if n_data <= samples else rng.choice(n_data, samples, replace=False)
+    if view.low is not None and n_data > samples:
+        # every point of the feet next to the floor: the only data on where the toes end
+        di = np.union1d(di, view.low)
     d2, j2 = tree.query(view.points[di], distance_upper_bound=gate)
     ok2 = np.isfinite(d2)
     pairs_v.append(visible[j2[ok2]])
     pairs_t.append(view.points[di[ok2]])
+    weight = None
+    if view.low is not None and low_weight != 1.0:
+        weight = np.ones(len(pairs_v[0]) + int(ok2.sum()))
+        weight[len(pairs_v[0]):][np.isin(di[ok2], view.low)] = low_weight
     if dn is not None:
         dn.append(view.normals[di[ok2]])
     vertex = np.concatenate(pairs_v)
@@ -272,7 +281,8 @@ def correspondences(vertices: np.ndarray, normals: np.ndarray, visible: np.ndarr
     keep = np.ones(len(vertex), bool)
     if dn is not None:
         keep = np.einsum("ij,ij->i", normal, np.concatenate(dn)) > min_cos
-    return Correspondences(vertex=vertex[keep], target=target[keep], normal=normal[keep])
+    return Correspondences(vertex=vertex[keep], target=target[keep], normal=normal[keep],
+                           weight=None if weight is None else weight[keep])
 
 
 # --- the fit -------------------------------------------------------------------------------
@@ -344,7 +354,7 @@ def personalize(model: BodyModel, views: list[ViewData], poses0: list[np.ndarray
                 one_sided_floor: bool = True, min_cos: float = 0.2,
                 pose_sigma: np.ndarray | None = None, arm_init: str = "data",
                 floor_band: float = FLOOR_BAND, hand_weight: float = HAND_WEIGHT,
-                crotch_weight: float = 0.0) -> PersonFit:
+                crotch_weight: float = 0.0, low_weight: float = 1.0, statistics: bool = True) -> PersonFit:
     """Fit one shape and a pose per view. progress(fraction, message) may return True to cancel.
 
     stages: the coarse-to-fine schedule (None: `DEFAULT_STAGES`); point_weight, normal_weight:
@@ -355,7 +365,8 @@ def personalize(model: BodyModel, views: list[ViewData], poses0: list[np.ndarray
     `scan_pose_sigma(model)`); floor_band (m): no model -> data pairs for vertices this close to a
     view's floor (`correspondences`); hand_weight: the weight of each hand's tip target per view
     in the shape stages (`core.fit.landmarks.hand_tip_terms`; 0: none); crotch_weight: the
-    weight of the crotch's height target per view in the shape stages (`core.fit.crotch`; 0: none).
+    weight of the crotch's height target per view in the shape stages (`core.fit.crotch`; 0: none);
+    statistics: False leaves `fit_statistics` out of the result's stats (a caller that changes the fit after).
 
     People do not all hold their arms like the model's rest pose, and ICP alone does not swing an
     arm 40 degrees. arm_init "data": each view's arms start at the abduction read from its points
@@ -371,10 +382,10 @@ def personalize(model: BodyModel, views: list[ViewData], poses0: list[np.ndarray
     kw = dict(normal_weight=normal_weight, seed=seed, placement=placement, pose_prior=pose_prior, pose_sigma=pose_sigma,
               floor_weight=floor_weight, point_weight=point_weight,
               one_sided_floor=one_sided_floor, min_cos=min_cos, floor_band=floor_band,
-              hand_weight=hand_weight, crotch_weight=crotch_weight)
+              hand_weight=hand_weight, crotch_weight=crotch_weight, low_weight=low_weight)
     if (arm_init == "data" and arm_candidates and stages and not stages[0].fit_shape
             and all(v.camera is not None for v in views)):
-        return _fit_from_data_arms(model, views, poses0, stages, shape0, progress, kw)
+        return _fit_from_data_arms(model, views, poses0, stages, shape0, progress, kw, statistics)
     if arm_candidates and len(arm_candidates) > 1 and stages and not stages[0].fit_shape:
         first, rest = (stages[0],), tuple(stages[1:])
         n = len(arm_candidates)
@@ -393,13 +404,14 @@ def personalize(model: BodyModel, views: list[ViewData], poses0: list[np.ndarray
         mean = with_arms(model, model.zero_pose(), arms)[3:]
         result = _run_stages(model, views, best.poses, rest, shape0=best.shape,
                              progress=sub_progress(progress, n * first[0].iterations * unit, 1.0, "refining"),
-                             pose_mean=mean, **kw)
+                             pose_mean=mean, statistics=statistics, **kw)
         result.stats["initial_arm_abduction_deg"] = arms
         return result
-    return _run_stages(model, views, poses0, stages, shape0=shape0, progress=progress, **kw)
+    return _run_stages(model, views, poses0, stages, shape0=shape0, progress=progress, statistics=statistics, **kw)
 
 
-def _fit_from_data_arms(model: BodyModel, views, poses0, stages, shape0, progress, kw) -> PersonFit:
+def _fit_from_data_arms(model: BodyModel, views, poses0, stages, shape0, progress, kw,
+                        statistics: bool = True) -> PersonFit:
     """`personalize` with each view's arms started where its points hold them
     (`core.fit.init_pose`), the pose prior centred on their mean over the views."""
     from .init_pose import arm_table, arms_pose, estimate_arms
@@ -426,7 +438,8 @@ def _fit_from_data_arms(model: BodyModel, views, poses0, stages, shape0, progres
                         progress=sub_progress(progress, 0.0, first[0].iterations * unit,
                                               f"initial arms from the data (left/right: {text})"), **kw)
     result = _run_stages(model, views, start.poses, rest_stages, shape0=start.shape, pose_mean=mean,
-                         progress=sub_progress(progress, first[0].iterations * unit, 1.0, "refining"), **kw)
+                         progress=sub_progress(progress, first[0].iterations * unit, 1.0, "refining"),
+                         statistics=statistics, **kw)
     result.stats["seconds"] = round(time.perf_counter() - t0, 3)
     result.stats["initial_arm_abduction_deg"] = {v.name: f for v, f in zip(views, found)}
     return result
@@ -458,7 +471,7 @@ def _run_stages(model: BodyModel, views, poses0, stages, normal_weight, seed, pr
                 statistics: bool = True, point_weight: float = 0.2,
                 one_sided_floor: bool = True, min_cos: float = 0.2,
                 pose_sigma: np.ndarray | None = None, floor_band: float = 0.0,
-                hand_weight: float = 0.0, crotch_weight: float = 0.0) -> PersonFit:
+                hand_weight: float = 0.0, crotch_weight: float = 0.0, low_weight: float = 1.0) -> PersonFit:
     t0 = time.perf_counter()
     hand_caches = [{} for _ in views]
     if hand_weight > 0:
@@ -479,7 +492,7 @@ def _run_stages(model: BodyModel, views, poses0, stages, normal_weight, seed, pr
                 normals = mesh_normals(model, posed.vertices)
                 vis = visible_vertices(model, posed.vertices, normals, view)
                 corr = correspondences(posed.vertices, normals, vis, view, stage.samples, stage.gate, rng,
-                                       min_cos=min_cos, floor_band=floor_band)
+                                       min_cos=min_cos, floor_band=floor_band, low_weight=low_weight)
                 fit_views.append(View(corr, point_weight=point_weight, normal_weight=normal_weight))
                 terms = []      # plane rows in this view's pose (weight: plane_w times theirs)
                 has_floor = view.floor is not None and floor_weight > 0
@@ -622,21 +635,23 @@ def segmentation_notes(model: BodyModel, shape, segs: dict) -> list[str]:
 
 def view_from_depth(model: BodyModel, path, camera: Camera, name: str, initial_pose: np.ndarray,
                     pixel=None, far: float = 6.0, frame: np.ndarray | None = None, shape=None,
-                    point=None, cloud_camera: Camera | None = None):
+                    point=None, cloud_camera: Camera | None = None, low_feet: bool | str = False):
     """Read a view (a depth image, or a point cloud: see `core.io.views.read_view`), segment the
     person, align it: (ViewData, Segmentation, own alignment).
 
     pixel (u, v) or point (x, y, z) (camera frame, m; used when pixel is None): on the person when
     several are in view. cloud_camera: the camera to render an unorganized cloud with (None: one
     chosen from the cloud). frame: a cam_from_model to express the points in (the first view's,
-    so that all views share one frame); by default the view's own alignment."""
+    so that all views share one frame); by default the view's own alignment. low_feet: True gives
+    the feet's points that the floor removal took back to the view's points (`core.fit.toes`);
+    "refine" keeps them apart in its feet_points (for `core.fit.toes.refine_feet`)."""
     from ..io.views import read_view
 
     grid = read_view(path, camera, cloud_camera)
     if pixel is None and point is not None:
         pixel = _pixel_of_point(grid, point, path)
     return view_from_points(model, grid.points, grid.valid, grid.camera, name, initial_pose, pixel, far, frame,
-                            source=path, shape=shape)
+                            source=path, shape=shape, low_feet=low_feet)
 
 
 def _pixel_of_point(grid, point, path) -> tuple[int, int]:
@@ -656,13 +671,21 @@ def _pixel_of_point(grid, point, path) -> tuple[int, int]:
 
 def view_from_points(model: BodyModel, points: np.ndarray, valid: np.ndarray, camera: Camera, name: str,
                      initial_pose: np.ndarray, pixel=None, far: float = 6.0, frame: np.ndarray | None = None,
-                     source=None, shape=None):
+                     source=None, shape=None, low_feet: bool | str = False):
     """Like `view_from_depth` for an organized grid of camera-frame points (H, W, 3) (e.g. a PCD
     frame) with its valid mask (H, W)."""
     from .segment import segment_person
 
     # a grid's normals are found by the segmentation, on the person's pixel box only
     seg = segment_person(points, valid, camera, pixel=pixel, far=far, source=source)
+    if low_feet == "refine":
+        from .toes import with_feet_points
+
+        seg = with_feet_points(points, valid, seg)
+    elif low_feet:
+        from .toes import with_low_foot_points
+
+        seg = with_low_foot_points(points, valid, seg)
     view, own = view_from_segmentation(model, seg, camera, name, initial_pose, frame, shape)
     return view, seg, own
 
@@ -676,19 +699,25 @@ def view_from_segmentation(model: BodyModel, seg, camera: Camera, name: str, ini
     cam_from_model = own if frame is None else frame
     model_from_cam = invert(cam_from_model)
     floor = None if seg.floor is None else plane_in_model(seg.floor, cam_from_model)
+    n_low = int(seg.stats.get("low_feet_points", 0))
     view = ViewData(name, transform(model_from_cam, seg.points), seg.normals @ model_from_cam[:3, :3].T,
-                    cam_from_model, camera, floor)
+                    cam_from_model, camera, floor,
+                    low=np.arange(len(seg.points) - n_low, len(seg.points)) if n_low else None,
+                    feet_points=None if seg.feet_points is None else transform(model_from_cam, seg.feet_points))
     return view, own
 
 
 def personalize_depth(model: BodyModel, front, back, camera: Camera, pixels=(None, None),
                       progress=None, points=(None, None), cloud_camera: Camera | None = None,
-                      **kw) -> PersonFit:
+                      low_feet: bool | str = False, refine_kw: dict | None = None, **kw) -> PersonFit:
     """Personalize from a front view and (optionally, None) a back one: depth images or point
     clouds (see `view_from_depth`); pixels / points: (u, v) / (x, y, z) on the person per view.
 
     The camera stays put between the two images, so both views share the front view's frame;
-    the back view starts turned around and placed by its own alignment."""
+    the back view starts turned around and placed by its own alignment. low_feet (off): True adds
+    the toes' points next to the floor to the data (`core.fit.toes.with_low_foot_points`, with
+    `personalize`'s low_weight); "refine" instead moves the fitted shape afterwards along the
+    feet's own shape direction to fit them (`core.fit.toes.refine_feet`, refine_kw its keywords)."""
     views, poses0, segs = [], [], []
     frame = None
     shape0 = None
@@ -698,7 +727,8 @@ def personalize_depth(model: BodyModel, front, back, camera: Camera, pixels=(Non
             continue
         pose0 = turned_pose(model, turn)
         view, seg, own = view_from_depth(model, path, camera, name, pose0, pixel, frame=frame,
-                                         shape=shape0, point=point, cloud_camera=cloud_camera)
+                                         shape=shape0, point=point, cloud_camera=cloud_camera,
+                                         low_feet=low_feet)
         stature = seg.top_above_floor_m
         if shape0 is None and stature is not None and "top" not in seg.cut_sides and 1.2 < stature < 2.3:
             # the first view that shows the head and the floor gives the height: start there
@@ -714,7 +744,15 @@ def personalize_depth(model: BodyModel, front, back, camera: Camera, pixels=(Non
         views.append(view)
         poses0.append(pose0)
         segs.append(seg)
-    result = personalize(model, views, poses0, progress=progress, shape0=shape0, **kw)
+    refine = low_feet == "refine"
+    # with the refinement the statistics are of the refined shape: computed once, after it
+    result = personalize(model, views, poses0, progress=progress, shape0=shape0,
+                         **({**kw, "statistics": False} if refine else kw))
+    if refine:
+        from .toes import refine_feet
+
+        result.shape = refine_feet(model, result.shape, result.poses, result.views, **(refine_kw or {}))
+        result.stats.update(fit_statistics(model, result.shape, result.poses, result.views))
     result.stats["initial_height_m"] = None if shape0 is None else round(model.height(shape0), 4)
     result.stats["segmentation"] = {v.name: {"points": int(len(s.points)), "distance_m": round(s.distance_m, 3),
                                              "truncated": bool(s.truncated), "floor": s.floor is not None}
