@@ -173,6 +173,11 @@ class Tracker:
             masks.append(below[self.dominant[self.kernel.index]])
             coarse.append(below[self.dominant[self.coarse_kernel.index]])
         self.limb_masks, self.coarse_limb_masks = np.array(masks, bool), np.array(coarse, bool)
+        # the clavicles' DOFs (both sides), of `clavicle_prior` and `arm_keep_clavicle`
+        self.clavicle_dofs = 3 + np.flatnonzero(np.isin(m.dofs.bone, [m.bone_index("LeftShoulder"),
+                                                                       m.bone_index("RightShoulder")]))
+        self.clavicle = np.zeros(3 + len(m.dofs.bone), bool)
+        self.clavicle[self.clavicle_dofs] = True
         self.swap_dofs = {"arms swapped": np.concatenate([self.limb_dofs["left arm"], self.limb_dofs["right arm"]]),
                           "legs swapped": np.concatenate([self.limb_dofs["left leg"], self.limb_dofs["right leg"]])}
         # each limb's tip (the vertex nearest its last bone's tail) and reach from its root joint,
@@ -315,6 +320,9 @@ class Tracker:
             prior = prior + np.where(hold, HOLD_PRIOR, 0.0)
         if stiff is not None:
             prior = prior + stiff
+        if s.clavicle_prior > 0:
+            # people move their clavicles little: a fit that drops one lowers the whole arm
+            prior = prior + np.where(self.clavicle, s.clavicle_prior, 0.0)
         target = np.where(self.weak, 0.0, ref)         # the weak bones are pulled to neutral
         stats = (np.inf, {}, 1.0)
         J = None

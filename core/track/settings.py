@@ -233,6 +233,8 @@ class TrackerSettings:
     arm_swap_votes: float = 0.2
     arm_swap_margin: float = 1.0
     parts_hidden_off: bool = False
+    arm_keep_clavicle: bool = False
+    clavicle_prior: float = 0.0
 
     def __post_init__(self):
         if self.backend not in BACKENDS:
