@@ -122,6 +122,8 @@ class Tracker:
         self.schedule, self.revisit_schedule = s.schedule, s.revisit_schedule
         self._kernels_and_levels()
         self._limb_tables()
+        if s.clavicle_drop is not None:
+            self._clavicle_limits(np.radians(s.clavicle_drop))
         if s.parts:
             from .part_pairs import attach
 
@@ -197,6 +199,33 @@ class Tracker:
             mid = heads[m.bone_index(bones[2] if "arm" in limb else bones[1])]
             tips.append(int(np.argmin(np.linalg.norm(rest_v - mid, axis=1))))
         self.tip_kernel = self._kernel(np.array(tips))
+
+    def _clavicle_limits(self, drop: float) -> None:
+        """Each clavicle may turn down from the model's rest by at most `drop` (rad) in this
+        tracker's fits: its kernels' limit on the DOF that lowers the clavicle's tail most.
+
+        The model's clavicles are level at rest, a person's rise about 20 deg (core.body.retarget),
+        and people hardly lower theirs; the model's limit (30 deg either way) lets a lost arm's
+        fit drop the whole arm chain by 100 mm or more (docs/experiments.md, "Why arms are lost
+        (session 18)")."""
+        m = self.model
+        heads, tails = m.joints(self.shape)
+        up = heads[m.bone_index("Head")] - heads[m.bone_index("Hips")]
+        up /= np.linalg.norm(up)
+        kernels = {id(k): k for k in (self.kernel, self.coarse_kernel, self.sole_kernel, self.tip_kernel)}
+        for k in kernels.values():
+            k.lower, k.upper = k.lower.copy(), k.upper.copy()
+        for side in ("Left", "Right"):
+            b = m.bone_index(f"{side}Shoulder")
+            rows = np.flatnonzero(m.dofs.bone == b)
+            # how fast each DOF raises the tail (m/rad): the axis crossed with the bone
+            lift = np.cross(m.dofs.axes[rows], tails[b] - heads[b]) @ up
+            j = rows[np.argmax(np.abs(lift))]
+            for k in kernels.values():
+                if lift[np.argmax(np.abs(lift))] > 0:            # a positive angle raises it
+                    k.lower[j] = max(k.lower[j], -drop)
+                else:
+                    k.upper[j] = min(k.upper[j], drop)
 
     # the state's counters and camera frame, for the track file and the reports
     cam_from_model = property(lambda self: self.state.cam_from_model)

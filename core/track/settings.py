@@ -235,6 +235,7 @@ class TrackerSettings:
     parts_hidden_off: bool = False
     arm_keep_clavicle: bool = False
     clavicle_prior: float = 0.0
+    clavicle_drop: float | None = None
 
     def __post_init__(self):
         if self.backend not in BACKENDS:
