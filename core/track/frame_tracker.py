@@ -343,6 +343,10 @@ class Tracker:
         schedule = TRACK_SCHEDULE if schedule is None else schedule
         k, limbs, data = self.level(data, coarse)
         pose = np.array(pose, dtype=np.float64)
+        if s.clavicle_drop is not None:
+            # a start from outside the tracker's own clavicle limits (a database pose, the model's
+            # limits): put inside them first, so the first step does not bend the arm to make up
+            pose[3:] = np.clip(pose[3:], k.lower, k.upper)
         ref = pose.copy() if ref is None else ref
         prior = s.temporal / self.sigma_t ** 2 + np.where(self.weak, s.weak_prior, 0.0)
         if hold is not None:
