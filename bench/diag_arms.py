@@ -35,7 +35,7 @@ from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
 
-from bench_heldout import blender_sequence, personalize, tracked_window  # noqa: E402
+from bench_heldout import _option, blender_sequence, personalize, tracked_window  # noqa: E402
 from core.body.model import load_model  # noqa: E402
 from core.io.camera import load_intrinsics, transform  # noqa: E402
 from core.track import frame_tracker as ft  # noqa: E402
@@ -111,10 +111,13 @@ def angle(a, b) -> np.ndarray:
     return np.degrees(np.arccos(np.clip(c, -1, 1)))
 
 
-def diagnose(model, shape, seq, tj, posedb, pixel, seed: int) -> dict:
+def diagnose(model, shape, seq, tj, posedb, pixel, seed: int, options=None) -> dict:
+    """Per frame and arm of `seq` tracked with the shipped defaults and `options`
+    (TrackerSettings fields): the errors (mm), angles (deg) and cause of the module docstring."""
     rec = Recorder()
     try:
-        frames, tracker = track_sequence(model, shape, seq, posedb=posedb, pixel=pixel, seed=seed)
+        frames, tracker = track_sequence(model, shape, seq, posedb=posedb, pixel=pixel, seed=seed,
+                                         **(options or {}))
     finally:
         rec.close()
     cam = seq.camera
@@ -233,6 +236,8 @@ def main(argv=None) -> int:
     ap.add_argument("--track-seed", type=int, default=0)
     ap.add_argument("--track-frames", type=int, default=None)
     ap.add_argument("--json", help="per-frame rows to this file")
+    ap.add_argument("--option", action="append", type=_option, metavar="NAME=VALUE",
+                    help="a TrackerSettings field of the tracker (true/false, numbers, none), repeatable")
     args = ap.parse_args(argv)
     print(f"# diag_arms: {' '.join(sys.argv)}\n\n{pin_one_cpu()}\n")
     model, posedb = load_model(), load_posedb()
@@ -242,7 +247,7 @@ def main(argv=None) -> int:
         shape, _ = personalize(model, folder / "pair", load_intrinsics(folder / "pair" / "intrinsics.json"))
         for sensor in args.sensors:
             seq, tj, pixel, _ = tracked_window(model, *blender_sequence(model, folder / sensor), args)
-            d = diagnose(model, shape, seq, tj, posedb, pixel, args.track_seed)
+            d = diagnose(model, shape, seq, tj, posedb, pixel, args.track_seed, dict(args.option or []))
             rows += summarise(f"{clip} {sensor}", d)
             dump[f"{clip} {sensor}"] = d
             print(f"{clip} {sensor} done", file=sys.stderr, flush=True)
