@@ -13,7 +13,7 @@ from core.io.camera import Camera, transform
 from core.io.depth import normals_from_depth
 from core.synth.pair import synthesize
 from core.track.frame_tracker import Tracker
-from core.track.settings import TRACK_SCHEDULE
+from core.track.settings import TRACK_SCHEDULE, TrackerSettings
 
 CAM = Camera.preset("kinect1").resized(320, 240)
 
@@ -55,10 +55,10 @@ def test_the_clavicle_limit_caps_only_the_lowering_dof_of_the_tracker(model, fra
 def test_a_fit_from_a_lowered_clavicle_puts_the_shoulder_and_hand_back(model, frame):
     """The true pose with the left clavicle turned 30 deg down, one local fit: without the limit
     the clavicle stays down (measured: -24 deg) and the shoulder joint / hand end 45 / 159 mm from
-    the truth; with clavicle_drop=0, 20 / 76 mm."""
+    the truth; with clavicle_drop=0, 20 / 76 mm; with the shipped 10 deg, 7 / 28 mm."""
     shape, seg, view = frame
     out = {}
-    for drop in (None, 0.0):
+    for drop in (None, 0.0, TrackerSettings().clavicle_drop):
         tr = Tracker(model, shape, CAM, None, cam_from_model=view["camera_from_model"], clavicle_drop=drop)
         start = view["pose"].copy()
         start[3 + _rows(model, "Left")[1]] = np.radians(-30.0)
@@ -66,6 +66,7 @@ def test_a_fit_from_a_lowered_clavicle_puts_the_shoulder_and_hand_back(model, fr
         J = transform(tr.cam_from_model, tr.kernel.joints(pose))
         out[drop] = [1000 * np.linalg.norm(J[model.bone_index(b)] - view["joints"][model.bone_index(b)])
                      for b in ("LeftArm", "LeftHand")]
-    print(f"shoulder, hand mm: model limits {out[None]}, clavicle_drop=0 {out[0.0]}")
-    assert out[0.0][0] < 35.0 and out[0.0][1] < 110.0
-    assert out[None][0] > out[0.0][0] + 10.0 and out[None][1] > out[0.0][1] + 40.0
+    print(f"shoulder, hand mm: model limits {out[None]}, clavicle_drop=0 {out[0.0]}, shipped {out[TrackerSettings().clavicle_drop]}")
+    for drop in (0.0, TrackerSettings().clavicle_drop):
+        assert out[drop][0] < 35.0 and out[drop][1] < 110.0
+        assert out[None][0] > out[drop][0] + 10.0 and out[None][1] > out[drop][1] + 40.0

@@ -147,6 +147,14 @@ class TrackerSettings:
     keeps an arm the fit put behind the trunk wrongly there, and leaves a hidden arm that moves
     behind; the swap never fired; docs/experiments.md, "Hands and hidden arms (session 17)").
 
+    Clavicles (`Tracker._clavicle_limits`). clavicle_drop (deg): how far each clavicle may turn
+    down from the model's level rest in the tracker's fits (its kernels' limit on the lowering
+    DOF, the model's own limits unchanged; None: the model's 30 deg); people hardly lower theirs,
+    and a fit that does drops the whole arm chain (docs/experiments.md, "Why arms are lost
+    (session 18)"). clavicle_prior: an extra pull of the clavicles' DOFs towards the prediction
+    in every local fit (per rad^2; 0: off); arm_keep_clavicle: the arm check's database and
+    relaxed-arm hypotheses keep the current clavicles. Both off: worse on the training clips.
+
     database_only: no local tracking, every frame from the database alone (the benchmark's
     second baseline). backend: the kernels, "numba" (compiled), "numpy" (the reference, the same
     results to rounding) or "auto" (numba when it can be imported).
@@ -235,7 +243,7 @@ class TrackerSettings:
     parts_hidden_off: bool = False
     arm_keep_clavicle: bool = False
     clavicle_prior: float = 0.0
-    clavicle_drop: float | None = None
+    clavicle_drop: float | None = 10.0
 
     def __post_init__(self):
         if self.backend not in BACKENDS:
