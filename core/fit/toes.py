@@ -12,11 +12,11 @@ above the plane are mostly the feet's own: they are grown from the person's foot
 image grid and handed back with their normals; those facing up (the toes' top, floor specks) are
 left out, the toes' front faces the camera.
 
-Off by default (`personalize_depth(..., low_feet=True)`, with `personalize`'s low_weight for
-their pairs): on the bench it pulls the seen toes back (24 -> 6 mm on the worst body) but the shape
-space ties the feet's length to the rest of the body, and the mean vertex error does not improve.
-`refine_feet` (`low_feet="refine"`, also off) lets the same points set the feet's length alone:
-after the fit, along the one shape direction that moves the feet and little else.
+As the fit's own data (`personalize_depth(..., low_feet=True)`, with `personalize`'s low_weight
+for their pairs, not the default) they pull the seen toes back, but the shape space ties the
+feet's length to the rest of the body. `refine_feet` (`low_feet="refine"`, `personalize_depth`'s
+default) lets the same points set the feet's length alone: after the fit, along the one shape
+direction that moves the feet and little else (docs/experiments.md, sessions 18-19).
 """
 from __future__ import annotations
 
