@@ -77,6 +77,12 @@ def table(paths: list[str], base_paths: list[str] | None = None) -> str:
         c = cells(v).split(" | ", 1)
         out.append(f"| {clip} | {sensor} | {len(v)} | {c[0]} ({per}) | {c[1]}")
     out.append(f"| all | both | {len(every)} | {cells(every)}")
+    if len(every) > 1:
+        # the seeds' spread: is the difference larger than the tracker's own run-to-run noise?
+        d = [x[0][0] - x[1][0] for x in every]
+        sd = statistics.stdev(d)
+        out.append(f"\nPer run, new - base mean joint error: mean {statistics.mean(d):+.1f} mm, sd {sd:.1f} "
+                   f"(standard error {sd / len(d) ** 0.5:.1f}); {sum(x < 0 for x in d)} of {len(d)} runs better")
     return "\n".join(out)
 
 
