@@ -161,7 +161,7 @@ def refine_feet(model, shape: np.ndarray, poses, views, shape_prior: float = 1.5
     unchanged. The view's other points near the floor are not used: they pull the feet's length
     the wrong way at the truth."""
     from .energies import vertex_jacobian
-    from .personalize import mesh_normals, visible_vertices
+    from .visibility import mesh_normals, visible_vertices
 
     D = foot_directions(model, k)
     feet = foot_vertex_mask(model)
