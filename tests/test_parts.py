@@ -15,6 +15,7 @@ from core.io.camera import Camera
 from core.track import parts as P
 from core.track import parts_numba
 from core.track.parts_train import TINY, TrainConfig, pose_pool, render_frame, train_parts_command
+from core.track.settings import TrackerSettings
 
 # Measured with the shipped forest on these FRAMES frames of the project's renderer: per-pixel
 # accuracy 0.695 (frames 0.72, 0.80, 0.50, 0.68; always the commonest part, thigh_left at 11.9 % of
@@ -23,7 +24,8 @@ from core.track.parts_train import TINY, TrainConfig, pose_pool, render_frame, t
 PIXEL_ACCURACY = 0.62
 # The side-on jumping jacks of the tracker test, measured: mean joint error 78.8 mm without parts,
 # 26.7 mm with them (ratio 0.34); the worst frame with parts 44.3 mm (without: 246 mm). With the
-# arms alone restricted (the default): 26.8 mm, worst frame 40.2 mm.
+# arms alone restricted (the default): 26.8 mm, worst frame 40.2 mm. With the shipped clavicle
+# limit (10 deg): 43.5 mm without parts, 30.6 with (worst frame 62.7 mm).
 PARTS_RATIO = 0.6
 PARTS_MAX_MM = 80.0
 FRAMES = 4
@@ -319,12 +321,20 @@ def test_tracker_with_parts_beats_the_tracker_without_on_side_on_jumping_jacks(m
         frames.append((view, segment_person(points, valid, cam, normals=normals_from_depth(points, valid))))
     db = load_posedb(model=model)
     errors = {}
-    for parts in (False, True):
-        tracker = Tracker(model, shape, cam, db, parts=parts, cam_from_model=frames[0][0]["camera_from_model"])
-        errors[parts] = [1000 * np.linalg.norm(tracker.step(i, i / 15, seg).joints - view["joints"], axis=1).mean()
-                         for i, (view, seg) in enumerate(frames)]
+    shipped = TrackerSettings().clavicle_drop
+    # the parts' own effect is measured without the clavicle limit, which mends part of the same
+    # failure (the far arm dropped behind the trunk) and so narrows the gap; with the shipped
+    # limit the parts must still win
+    for drop in (None, shipped):
+        for parts in (False, True):
+            tracker = Tracker(model, shape, cam, db, parts=parts, clavicle_drop=drop,
+                              cam_from_model=frames[0][0]["camera_from_model"])
+            errors[drop, parts] = [1000 * np.linalg.norm(tracker.step(i, i / 15, seg).joints - view["joints"],
+                                                         axis=1).mean() for i, (view, seg) in enumerate(frames)]
     mean = {k: float(np.mean(v)) for k, v in errors.items()}
-    print("mean joint error (mm) without / with parts:", round(mean[False], 1), round(mean[True], 1),
-          "worst frame with parts:", round(max(errors[True]), 1))
-    assert mean[True] < PARTS_RATIO * mean[False]
-    assert max(errors[True]) < PARTS_MAX_MM
+    for drop in (None, shipped):
+        print(f"clavicle_drop {drop}: mean joint error (mm) without / with parts:", round(mean[drop, False], 1),
+              round(mean[drop, True], 1), "worst frame with parts:", round(max(errors[drop, True]), 1))
+    assert mean[None, True] < PARTS_RATIO * mean[None, False]
+    assert mean[shipped, True] < mean[shipped, False]
+    assert max(errors[None, True]) < PARTS_MAX_MM and max(errors[shipped, True]) < PARTS_MAX_MM

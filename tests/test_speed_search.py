@@ -56,8 +56,12 @@ def test_a_right_fit_searched_again_keeps_its_poses_with_fewer_fits(model, frame
     db = load_posedb(model=model)
     out = {}
     for abort in (None, 1.0):
-        # relocalize 0.02: a right fit (about 0.06 m here) is searched every 3 frames
-        tracker = Tracker(model, shape, CAM, db, relocalize=0.02, search_abort=abort, backend="numba")
+        # relocalize 0.02: a right fit (about 0.06 m here) is searched every 3 frames. The model's
+        # clavicle limits (clavicle_drop None): with the shipped tighter ones this person's
+        # screened hypotheses score below the fit on the coarse level, so no search is aborted
+        # (and none wins); the abort is an option that is off, measured with the model's limits
+        tracker = Tracker(model, shape, CAM, db, relocalize=0.02, search_abort=abort, backend="numba",
+                          clavicle_drop=None)
         runs = []
         fit = tracker.icp
         tracker.icp = lambda *a, **k: (runs.append(1), fit(*a, **k))[1]
