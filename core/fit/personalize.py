@@ -662,15 +662,15 @@ def view_from_segmentation(model: BodyModel, seg, camera: Camera, name: str, ini
 
 def personalize_depth(model: BodyModel, front, back, camera: Camera, pixels=(None, None),
                       progress=None, points=(None, None), cloud_camera: Camera | None = None,
-                      low_feet: bool | str = "refine", refine_kw: dict | None = None, **kw) -> PersonFit:
+                      low_feet: bool | str = False, refine_kw: dict | None = None, **kw) -> PersonFit:
     """Personalize from a front view and (optionally, None) a back one: depth images or point
     clouds (see `view_from_depth`); pixels / points: (u, v) / (x, y, z) on the person per view.
 
     The camera stays put between the two images, so both views share the front view's frame;
-    the back view starts turned around and placed by its own alignment. low_feet: "refine" (the
-    default) moves the fitted shape afterwards along the feet's own shape direction to fit the
-    toes' points next to the floor, which the segmentation leaves out (`core.fit.toes.refine_feet`,
-    refine_kw its keywords); True adds those points to the fit's data instead
+    the back view starts turned around and placed by its own alignment. low_feet (off): "refine"
+    moves the fitted shape afterwards along the feet's own shape direction to fit the toes' points
+    next to the floor, which the segmentation leaves out (`core.fit.toes.refine_feet`, refine_kw
+    its keywords); True adds those points to the fit's data instead
     (`core.fit.toes.with_low_foot_points`, with `personalize`'s low_weight); False: neither."""
     views, poses0, segs = [], [], []
     frame = None

@@ -13,10 +13,11 @@ image grid and handed back with their normals; those facing up (the toes' top, f
 left out, the toes' front faces the camera.
 
 As the fit's own data (`personalize_depth(..., low_feet=True)`, with `personalize`'s low_weight
-for their pairs, not the default) they pull the seen toes back, but the shape space ties the
-feet's length to the rest of the body. `refine_feet` (`low_feet="refine"`, `personalize_depth`'s
-default) lets the same points set the feet's length alone: after the fit, along the one shape
-direction that moves the feet and little else (docs/experiments.md, sessions 18-19).
+for their pairs) they pull the seen toes back, but the shape space ties the feet's length to the
+rest of the body. `refine_feet` (`low_feet="refine"`) lets the same points set the feet's length
+alone: after the fit, along the one shape direction that moves the feet and little else. Both are
+off: the refined shapes fit better but track the held-out clips' trunk worse (docs/experiments.md,
+"Personalization accuracy (session 18)", its session-19 part).
 """
 from __future__ import annotations
 
