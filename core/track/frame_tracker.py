@@ -221,9 +221,10 @@ class Tracker:
             rows = np.flatnonzero(m.dofs.bone == b)
             # how fast each DOF raises the tail (m/rad): the axis crossed with the bone
             lift = np.cross(m.dofs.axes[rows], tails[b] - heads[b]) @ up
-            j = rows[np.argmax(np.abs(lift))]
+            a = np.argmax(np.abs(lift))
+            j, raises = rows[a], lift[a] > 0              # raises: a positive angle raises the tail
             for k in kernels.values():
-                if lift[np.argmax(np.abs(lift))] > 0:            # a positive angle raises it
+                if raises:
                     k.lower[j] = max(k.lower[j], -drop)
                 else:
                     k.upper[j] = min(k.upper[j], drop)
