@@ -62,26 +62,25 @@ class TrackerSettings:
     relocalize (m): a later frame whose local fit scores above this is searched like the first,
     at most once every relocalize_every frames (None: never; needs a database), and after each
     such search that found nothing better twice as long, up to relocalize_max_every frames (back
-    to relocalize_every when one wins; off by default: equal on the training clips and 1.7x
-    faster on a far-away walker, but trackers lost on held-out clips then stayed lost,
-    docs/experiments.md "Search backoff"); search_low:
-    those searches also try a seated and a crouched pose. relocalize_ratio: the mark follows the
-    fit's own reference (None: the fixed `relocalize` alone): after a search that found nothing
-    better, the score it failed to beat is what a right fit scores at this distance and sensor
-    (a Kinect v1 person 3.8 m away scores about 0.10 m, a time-of-flight one 0.07 m), and the next
-    search waits for a score above relocalize_ratio times it (and above `relocalize`), though
-    never above relocalize_cap (m); a search that wins puts the fixed mark back. search_parts:
-    the first frame's and the searches' hypotheses also come from the part forest's
-    proposals (`core.track.proposals`: the named poses and the nearest database poses at the
-    heading the left and right parts give); with search_headings (1-4), a later search tries its
-    named and database poses only at that many headings from the parts' one (itself, then
-    +-90 deg, then the opposite) instead of the first frame's four. search_parts_pixels: person
-    pixels the forest labels per search (a deterministic stride over them). All three off by
-    default: with both, the training clips tracked better (33.7 against 35.8 mm) and the far
-    Kinect v1 walk's forward pass ran 1.4-1.9x faster, but the ToF walk's 0.63-0.87x; the mark
-    alone was faster and 37.0 mm; the project's bench went from 38.2 to 58.0 mm with both (a
-    side-on runner: the forest does not tell a side-on person's sides apart; docs/experiments.md,
-    "Searches and part proposals").
+    to relocalize_every when one wins; off by default, relocalize_max_every equal to
+    relocalize_every: with the backoff, trackers lost on held-out clips stayed lost;
+    docs/experiments.md, "Search backoff (session 15)"); search_low: those searches also try a
+    seated and a crouched pose. relocalize_ratio: the mark follows the fit's own reference (None:
+    the fixed `relocalize` alone): after a search that found nothing better, the score it failed
+    to beat is what a right fit scores at this distance and sensor (it grows with the distance
+    and the sensor's noise), and the next search waits for a score above relocalize_ratio times
+    it (and above `relocalize`), though never above relocalize_cap (m); a search that wins puts
+    the fixed mark back. search_parts: the first frame's and the searches' hypotheses also come
+    from the part forest's proposals (`core.track.proposals`: the named poses and the nearest
+    database poses at the heading the left and right parts give); with search_headings (1-4), a
+    later search tries its named and database poses only at that many headings from the parts'
+    one (itself, then +-90 deg, then the opposite) instead of the first frame's four.
+    search_parts_pixels: person pixels the forest labels per search (a deterministic stride over
+    them). All three off by default: search_parts with relocalize_ratio tracked the training
+    clips better and a far Kinect v1 person faster, but a time-of-flight one slower, and made the
+    project's bench worse (its side-on runner: the forest does not tell a side-on person's sides
+    apart); relocalize_ratio alone was faster but less accurate (docs/experiments.md, "Searches
+    and part proposals (session 16)").
 
     The backward pass (`core.track.backward`). revisit_iterations: ICP iterations of each of its
     local fits (None: local_iterations); revisit_refine: the frame's own forward pose is refined
@@ -91,15 +90,16 @@ class TrackerSettings:
     readings that agree with too few of their neighbours (`core.fit.segment.mixed_pixels`: a
     time-of-flight sensor's flying pixels between the person and the wall) are dropped before the
     person is found and followed; None (the default): only when those round the first person
-    found number over 5 % of its pixels (`core.track.tracker.MIXED_SHARE`), so a structured-light sequence is tracked
-    as before: there the rejection only changed which points were sampled, and the project's
-    synthetic walk of tests/test_track.py tracked worse (41 against 19 mm median). follow_join_depth: the person followed from frame to frame is
-    the regions whose neighbouring depths agree (`core.fit.segment.follow_person`'s join_depth),
-    not every pixel of the depth range that touches it: a wall within the depth range then
-    joins only through pixels that agree in depth with both, which flying pixels the rejection
-    missed rarely do. Off by default: on the training renders the rejection alone held the
-    person, and the joining lost hands held against the thighs in Kinect v1 frames (mean of 3
-    seeds on 75_17: 26 mm without it, 38 with it).
+    found number over 5 % of its pixels (`core.track.tracker.MIXED_SHARE`), so a
+    structured-light sequence is tracked as before: there the rejection only changes which points
+    are sampled, and always on it made the synthetic walk of tests/test_track.py worse
+    (docs/experiments.md, "Held-out tracking (session 14)"). follow_join_depth: the person
+    followed from frame to frame is the regions whose neighbouring depths agree
+    (`core.fit.segment.follow_person`'s join_depth), not every pixel of the depth range that
+    touches it: a wall within the depth range then joins only through pixels that agree in depth
+    with both, which flying pixels the rejection missed rarely do. Off by default: on the
+    training renders the rejection alone held the person, and the joining lost hands held
+    against the thighs in Kinect v1 frames (the same section).
 
     Free space (`Tracker.icp`). free_space: the weight of the pull on a visible vertex the
     camera sees through, relative to a data correspondence's (0: off): in front of the person's
@@ -115,7 +115,7 @@ class TrackerSettings:
     at least arm_gain (a share of the sampled points) less of the depth unexplained (an arm moved
     where the camera cannot see it drops its residuals from the score, so the score alone would
     hide arms). The best arm_keep after the screening are scored. It runs every arm_every frames
-    of the forward pass (0: never; each check costs about four local fits), on every suspect
+    of the forward pass (0: never; each check costs several local fits), on every suspect
     frame with arm_suspect (most frames of a far-away person: too slow), after the first frame's
     and a later search with arm_first, and on every arm_backward-th frame of the backward pass
     (0: never). The defaults keep the forward pass near its speed and put the per-frame checks in
@@ -143,9 +143,9 @@ class TrackerSettings:
     (`core.track.limbs.arm_swap`) when neither arm is hidden and the part labels near the arms
     say the other side by arm_swap_votes (a share of the voting points) or more; the swap is
     kept when it scores below arm_swap_margin times the current pose and the labels agree with
-    it better. All off: none was better on the training clips' hands (the hidden-arm prior
-    keeps an arm the fit put behind the trunk wrongly there, and leaves a hidden arm that moves
-    behind; the swap never fired; docs/experiments.md, "Hands and hidden arms (session 17)").
+    it better. All off: none made the training clips' hands better (whether an arm is hidden
+    depends on the tracker's own, possibly wrong, pose; docs/experiments.md, "Hands and hidden
+    arms (session 17)").
 
     Clavicles (`Tracker._clavicle_limits`). clavicle_drop (deg): how far each clavicle may turn
     down from the model's level rest in the tracker's fits (its kernels' limit on the lowering
@@ -153,7 +153,8 @@ class TrackerSettings:
     and a fit that does drops the whole arm chain (docs/experiments.md, "Why arms are lost
     (session 18)"). clavicle_prior: an extra pull of the clavicles' DOFs towards the prediction
     in every local fit (per rad^2; 0: off); arm_keep_clavicle: the arm check's database and
-    relaxed-arm hypotheses keep the current clavicles. Both off: worse on the training clips.
+    relaxed-arm hypotheses keep the current clavicles. Both off: clavicle_prior made the
+    training clips worse, arm_keep_clavicle changed little (the same section).
 
     database_only: no local tracking, every frame from the database alone (the benchmark's
     second baseline). backend: the kernels, "numba" (compiled), "numpy" (the reference, the same
@@ -162,11 +163,10 @@ class TrackerSettings:
     search_abort: a later search (`search.first_frame` with low) stops after its screening when
     no screened hypothesis scores below search_abort times the current fit's score on the same
     coarse level (`Tracker.evaluate` with coarse): a search whose hypotheses cannot beat the fit is not
-    fitted to the end (None: every search runs to the end). Off by default: 1.0 made the far
-    Kinect v1 walk's forward pass 1.17x faster and left the training clips' accuracy as it was,
-    but on the wide scene set fewer drops were recovered (14 against 16 of 18, seed 0) and the
-    project's side-on runner was lost (seeds 1-2 of bench_track.py: 48.4 against 37.8 mm;
-    docs/experiments.md, "Forward-pass speed (session 17)")."""
+    fitted to the end (None: every search runs to the end). Off by default: it makes a far
+    person's forward pass faster, but fewer dropped frames were recovered on the wide scene set
+    and the project's side-on runner was lost (docs/experiments.md, "Forward-pass speed (session
+    17)")."""
 
     n_vertices: int = 800
     n_points: int = 800
