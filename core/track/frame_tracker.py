@@ -207,8 +207,7 @@ class Tracker:
 
         The model's clavicles are level at rest, a person's rise about 20 deg (core.body.retarget),
         and people hardly lower theirs; the model's limit (30 deg either way) lets a lost arm's
-        fit drop the whole arm chain by 100 mm or more (docs/experiments.md, "Why arms are lost
-        (session 18)")."""
+        fit drop the whole arm chain (docs/experiments.md, "Why arms are lost (session 18)")."""
         m = self.model
         heads, tails = m.joints(self.shape)
         up = heads[m.bone_index("Head")] - heads[m.bone_index("Hips")]
