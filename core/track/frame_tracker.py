@@ -30,6 +30,7 @@ from ..fit.personalize import align_view
 from ..io.camera import Camera, invert, plane_in_model, transform
 from . import limbs, search
 from .kernels import PoseKernel, select_kernels
+from .noise import depth_noise
 from .posedb import PoseDB
 from .search import LIMBS, hypothesis_poses
 from .settings import TRACK_SCHEDULE, TrackerSettings
@@ -51,14 +52,16 @@ NEAR_MARGIN = 40          # px round the person's box where the free-space term 
 class FrameData:
     """A frame's person in the model frame: points (n, 3) sampled, normals (n, 3) (zero rows where
     the depth gives none), zimg (H, W) the person's camera depth (m, 0 off the person: for the
-    occlusion test), centroid (3,); `tree`, a k-d tree over the points, is built on first use
-    (the numpy kernels' correspondences)."""
+    occlusion test), centroid (3,), noise (m) the person's depth noise (`core.track.noise`, 0:
+    not measured); `tree`, a k-d tree over the points, is built on first use (the numpy
+    kernels' correspondences)."""
 
     points: np.ndarray
     normals: np.ndarray
     zimg: np.ndarray
     centroid: np.ndarray
     seg: object = None
+    noise: float = 0.0                     # the person's depth noise (m, `depth_noise`)
     extrema: np.ndarray | None = None      # geodesic extrema (5, 3), model frame, when computed
     coarse: "FrameData | None" = None      # the first n of the (random) sample, for `screen`
     labels: np.ndarray | None = None       # (n,) int64 part of each point (`core.track.part_pairs`)
@@ -98,7 +101,7 @@ class FrameData:
             return self
         if self.coarse is None or len(self.coarse.points) != n:
             self.coarse = FrameData(self.points[:n], self.normals[:n], self.zimg, self.centroid, self.seg,
-                                    labels=None if self.labels is None else self.labels[:n])
+                                    noise=self.noise, labels=None if self.labels is None else self.labels[:n])
             self.coarse._nearest = self._nearest
         return self.coarse
 
@@ -277,7 +280,8 @@ class Tracker:
             from .part_pairs import sample_labels
 
             labels = sample_labels(self, zimg, seg.pixels if pick is None else seg.pixels[pick])
-        return FrameData(P, normals_cam @ M[:3, :3].T, zimg, P.mean(axis=0), seg, labels=labels)
+        noise = depth_noise(zimg, getattr(seg, "person_pixel_bbox", None)) if self.settings.noise_scale > 0 else 0.0
+        return FrameData(P, normals_cam @ M[:3, :3].T, zimg, P.mean(axis=0), seg, labels=labels, noise=noise)
 
     def visible(self, V, N, data: FrameData):
         """Visibility of posed subset vertices V (n, 3) with normals N against the frame's depth:
@@ -361,6 +365,9 @@ class Tracker:
         stats = (np.inf, {}, 1.0)
         J = None
         for it, (gate, c) in enumerate(schedule):
+            # a robust scale below the sensor's noise weighs down every right pair (a far
+            # structured-light person's depth scatters by 2-3 cm): it is kept above the noise
+            c = max(c, s.noise_scale * data.noise)
             fk = k.fk(pose)
             if it % s.refresh == 0:
                 J = k.jacobian(fk)

@@ -39,6 +39,12 @@ class TrackerSettings:
     (0..1); damping: Levenberg-Marquardt's share of the diagonal; refresh: the pose Jacobian is
     recomputed every `refresh` iterations (in between the stale one still gives a descent
     direction); follow_centroid: the root's prediction follows the person's points.
+    noise_scale: every ICP iteration's robust (Geman-McClure) scale is at least this times the
+    frame's depth noise, measured on the person's pixels (`core.track.noise.depth_noise`; 0:
+    the schedule's scales alone). A scale below the noise weighs down right pairs as if they were
+    outliers; a time-of-flight sensor's few millimetres stay below the schedule's scales, a far
+    structured-light person's 1-3 cm do not (docs/experiments.md, "What Kinect v1 noise costs
+    the tracker (session 20)").
 
     Look-ups (`search.recover`). A limb is lost when more than lost_share of its visible
     vertices sit in free space or over background by more than lost_m (m), two frames running;
@@ -244,6 +250,7 @@ class TrackerSettings:
     arm_keep_clavicle: bool = False
     clavicle_prior: float = 0.0
     clavicle_drop: float | None = 10.0
+    noise_scale: float = 1.5
 
     def __post_init__(self):
         if self.backend not in BACKENDS:
