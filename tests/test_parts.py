@@ -15,7 +15,6 @@ from core.io.camera import Camera
 from core.track import parts as P
 from core.track import parts_numba
 from core.track.parts_train import TINY, TrainConfig, pose_pool, render_frame, train_parts_command
-from core.track.settings import TrackerSettings
 
 # Measured with the shipped forest on these FRAMES frames of the project's renderer: per-pixel
 # accuracy 0.695 (frames 0.72, 0.80, 0.50, 0.68; always the commonest part, thigh_left at 11.9 % of
@@ -321,20 +320,20 @@ def test_tracker_with_parts_beats_the_tracker_without_on_side_on_jumping_jacks(m
         frames.append((view, segment_person(points, valid, cam, normals=normals_from_depth(points, valid))))
     db = load_posedb(model=model)
     errors = {}
-    shipped = TrackerSettings().clavicle_drop
-    # the parts' own effect is measured without the clavicle limit, which mends part of the same
-    # failure (the far arm dropped behind the trunk) and so narrows the gap; with the shipped
-    # limit the parts must still win
-    for drop in (None, shipped):
+    # the parts' own effect is measured without the clavicle limit and the noise floor of the
+    # robust scale, which mend part of the same failure (the far arm dropped behind the trunk)
+    # and so narrow the gap; with the shipped settings the parts must still win
+    configs = {"parts alone": {"clavicle_drop": None, "noise_scale": 0.0}, "shipped": {}}
+    for name, options in configs.items():
         for parts in (False, True):
-            tracker = Tracker(model, shape, cam, db, parts=parts, clavicle_drop=drop,
-                              cam_from_model=frames[0][0]["camera_from_model"])
-            errors[drop, parts] = [1000 * np.linalg.norm(tracker.step(i, i / 15, seg).joints - view["joints"],
+            tracker = Tracker(model, shape, cam, db, parts=parts, cam_from_model=frames[0][0]["camera_from_model"],
+                              **options)
+            errors[name, parts] = [1000 * np.linalg.norm(tracker.step(i, i / 15, seg).joints - view["joints"],
                                                          axis=1).mean() for i, (view, seg) in enumerate(frames)]
     mean = {k: float(np.mean(v)) for k, v in errors.items()}
-    for drop in (None, shipped):
-        print(f"clavicle_drop {drop}: mean joint error (mm) without / with parts:", round(mean[drop, False], 1),
-              round(mean[drop, True], 1), "worst frame with parts:", round(max(errors[drop, True]), 1))
-    assert mean[None, True] < PARTS_RATIO * mean[None, False]
-    assert mean[shipped, True] < mean[shipped, False]
-    assert max(errors[None, True]) < PARTS_MAX_MM and max(errors[shipped, True]) < PARTS_MAX_MM
+    for name in configs:
+        print(f"{name}: mean joint error (mm) without / with parts:", round(mean[name, False], 1),
+              round(mean[name, True], 1), "worst frame with parts:", round(max(errors[name, True]), 1))
+    assert mean["parts alone", True] < PARTS_RATIO * mean["parts alone", False]
+    assert mean["shipped", True] < mean["shipped", False]
+    assert max(errors["parts alone", True]) < PARTS_MAX_MM and max(errors["shipped", True]) < PARTS_MAX_MM

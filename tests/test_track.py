@@ -888,14 +888,17 @@ def test_a_person_who_sat_down_during_dropped_frames_is_found_by_the_search(mode
         for e in err.values():
             assert np.median(e[:10]) < 50.0                   # all follow the standing frames (11-31 mm)
         full, local = err["full"], err["local"]
-        # measured (seeds 0, 1, 2): local only 209-298 mm in every frame after the jump; standing
-        # hypotheses only 146-260 mm; full by the fifth frame after the jump 120, 28 and 54 mm
+        # measured (seeds 0, 1, 2): local only 200-298 mm in every frame after the jump; full by
+        # the fifth frame after the jump 114, 36 and 22 mm
         lost = 150.0          # every frame after the jump farther than this: the person is lost
         assert local[10:].min() > lost
-        # without the low hypotheses the search never gets near (the bar the full tracker is
-        # held to below); with the coarse screening level one seed drifts to 146-152 mm by the
-        # end, still lost
-        assert err["full, standing hypotheses only"][10:].min() > NEAR_MM
+        # without the low hypotheses the search does not get near in the five frames after the
+        # jump (where the full tracker is held to NEAR_MM below: 142-293 mm), and stays farther
+        # than the full tracker (the local fit then drifts towards the sitter: at best 94 mm,
+        # 9 frames after the jump, seed 2)
+        standing = err["full, standing hypotheses only"]
+        assert standing[10:16].min() > NEAR_MM
+        assert standing[15:].mean() > full[15:].mean()
         assert full[15:].mean() < 0.8 * local[15:].mean()
         near.append(full[10:16].min())
     assert np.median(near) < NEAR_MM
