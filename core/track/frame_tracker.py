@@ -280,7 +280,8 @@ class Tracker:
             from .part_pairs import sample_labels
 
             labels = sample_labels(self, zimg, seg.pixels if pick is None else seg.pixels[pick])
-        noise = depth_noise(zimg, getattr(seg, "person_pixel_bbox", None)) if self.settings.noise_scale > 0 else 0.0
+        measure = self.settings.noise_scale > 0 or self.settings.relocalize_noise > 0
+        noise = depth_noise(zimg, getattr(seg, "person_pixel_bbox", None)) if measure else 0.0
         return FrameData(P, normals_cam @ M[:3, :3].T, zimg, P.mean(axis=0), seg, labels=labels, noise=noise)
 
     def visible(self, V, N, data: FrameData):
@@ -577,7 +578,7 @@ class Tracker:
             st.bad_in_vain = bad and name == "previous"
         score, name, pose = self._arm_check(score, name, pose, data, (s.arm_every and index % s.arm_every == 0)
                                             or (s.arm_suspect and st.suspect))
-        if self.posedb is not None and s.relocalize is not None and score > self._search_mark() \
+        if self.posedb is not None and s.relocalize is not None and score > self._search_mark(data.noise) \
                 and index - st.last_global >= max(s.relocalize_every, st.global_wait):
             # lost from the start (the first frame's search found nothing near), the fit is poor
             # in absolute terms while its own history calls it typical: search again
@@ -598,15 +599,17 @@ class Tracker:
                 st.global_wait = min(2 * max(st.global_wait, s.relocalize_every), s.relocalize_max_every)
         return score, name, pose
 
-    def _search_mark(self) -> float:
-        """The score (m) above which a later frame is searched from scratch: `relocalize`, or with
+    def _search_mark(self, noise: float = 0.0) -> float:
+        """The score (m) above which a later frame is searched from scratch: `relocalize`, at
+        least relocalize_noise times the frame's depth noise `noise` (m), or with
         relocalize_ratio that times the score the last search in vain failed to beat, capped at
         relocalize_cap (a right fit's score grows with the sensor's noise at the person's
         distance: a fixed mark searches a far-away person in most frames)."""
         s, ref = self.settings, self.state.search_reference
+        fixed = max(s.relocalize, s.relocalize_noise * noise)
         if s.relocalize_ratio is None or ref is None:
-            return s.relocalize
-        return max(s.relocalize, min(s.relocalize_ratio * ref, s.relocalize_cap))
+            return fixed
+        return max(fixed, min(s.relocalize_ratio * ref, s.relocalize_cap))
 
     def _arm_check(self, score: float, name: str, pose: np.ndarray, data: FrameData, due) -> tuple:
         """(score, name, pose) after `limbs.arm_check` when `due` (and a database is there), the

@@ -70,8 +70,13 @@ class TrackerSettings:
     such search that found nothing better twice as long, up to relocalize_max_every frames (back
     to relocalize_every when one wins; off by default, relocalize_max_every equal to
     relocalize_every: with the backoff, trackers lost on held-out clips stayed lost;
-    docs/experiments.md, "Search backoff (session 15)"); search_low: those searches also try a
-    seated and a crouched pose. relocalize_ratio: the mark follows the fit's own reference (None:
+    docs/experiments.md, "Search backoff (session 15)"); relocalize_noise: the mark is at least
+    this times the frame's measured depth noise (`core.track.noise.depth_noise`; 0: the fixed
+    mark): a right fit's score grows with the noise, so a far structured-light person would be
+    searched in most frames for nothing; below 2 cm of noise (time of flight, Kinect v1 within
+    3.5 m) the fixed mark decides (docs/experiments.md, "What Kinect v1 noise costs the tracker
+    (session 20)"); search_low: those searches also try a seated and a crouched pose.
+    relocalize_ratio: the mark follows the fit's own reference (None:
     the fixed `relocalize` alone): after a search that found nothing better, the score it failed
     to beat is what a right fit scores at this distance and sensor (it grows with the distance
     and the sensor's noise), and the next search waits for a score above relocalize_ratio times
@@ -251,6 +256,7 @@ class TrackerSettings:
     clavicle_prior: float = 0.0
     clavicle_drop: float | None = 10.0
     noise_scale: float = 1.5
+    relocalize_noise: float = 5.0
 
     def __post_init__(self):
         if self.backend not in BACKENDS:
