@@ -33,10 +33,11 @@ def scene(model, sampler):
     return rest, model.project(rest), frames
 
 
-def _mark(ratio, reference, relocalize=0.10, cap=0.15):
-    stub = SimpleNamespace(settings=TrackerSettings(relocalize=relocalize, relocalize_ratio=ratio, relocalize_cap=cap),
+def _mark(ratio, reference, relocalize=0.10, cap=0.15, noise=0.0, per_noise=5.0):
+    stub = SimpleNamespace(settings=TrackerSettings(relocalize=relocalize, relocalize_ratio=ratio, relocalize_cap=cap,
+                                                    relocalize_noise=per_noise),
                            state=TrackerState(rng=np.random.default_rng(0), wait=0, search_reference=reference))
-    return Tracker._search_mark(stub)
+    return Tracker._search_mark(stub, noise)
 
 
 def test_the_mark_follows_the_last_vain_search_within_the_fixed_mark_and_the_cap():
@@ -45,6 +46,16 @@ def test_the_mark_follows_the_last_vain_search_within_the_fixed_mark_and_the_cap
     assert _mark(1.1, 0.12) == pytest.approx(0.132)
     assert _mark(1.1, 0.05) == 0.10                        # never below the fixed mark
     assert _mark(1.1, 0.30) == 0.15                        # a lost fit's score cannot silence searches
+
+
+def test_the_mark_grows_with_the_measured_depth_noise():
+    """A far structured-light person (2.7 cm of noise) is searched only above 5 x that; a
+    time-of-flight one (4 mm) and a near one keep the fixed mark; the reference still counts."""
+    assert _mark(None, None, noise=0.027) == pytest.approx(0.135)
+    assert _mark(None, None, noise=0.004) == 0.10
+    assert _mark(None, None, noise=0.027, per_noise=0.0) == 0.10      # off
+    assert _mark(1.1, 0.13, noise=0.027) == pytest.approx(0.143)      # the reference above it
+    assert _mark(1.1, 0.30, noise=0.027) == 0.15
 
 
 def test_a_right_fit_above_the_fixed_mark_is_not_searched_again_every_few_frames(model, scene):
