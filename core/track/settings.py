@@ -74,8 +74,9 @@ class TrackerSettings:
     this times the frame's measured depth noise (`core.track.noise.depth_noise`; 0: the fixed
     mark): a right fit's score grows with the noise, so a far structured-light person would be
     searched in most frames for nothing; below 2 cm of noise (time of flight, Kinect v1 within
-    3.5 m) the fixed mark decides (docs/experiments.md, "What Kinect v1 noise costs the tracker
-    (session 20)"); search_low: those searches also try a seated and a crouched pose.
+    3.5 m) the fixed mark decides. Off by default: 1.5-1.8x faster on a far Kinect v1 person,
+    but a tracker lost there then stays lost longer (docs/experiments.md, "What Kinect v1 noise
+    costs the tracker (session 20)"); search_low: those searches also try a seated and a crouched pose.
     relocalize_ratio: the mark follows the fit's own reference (None:
     the fixed `relocalize` alone): after a search that found nothing better, the score it failed
     to beat is what a right fit scores at this distance and sensor (it grows with the distance
@@ -256,7 +257,7 @@ class TrackerSettings:
     clavicle_prior: float = 0.0
     clavicle_drop: float | None = 10.0
     noise_scale: float = 1.5
-    relocalize_noise: float = 5.0
+    relocalize_noise: float = 0.0
 
     def __post_init__(self):
         if self.backend not in BACKENDS:
