@@ -68,7 +68,7 @@ from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
 
-from bench.heldout.joints import BODY21, HELDOUT, TRAINING  # noqa: E402
+from bench.heldout.joints import BODY21, HELDOUT, TRAINING, TRAINING_EXTRA  # noqa: E402
 from core.body.model import load_model  # noqa: E402
 from core.fit.personalize import personalize_depth  # noqa: E402
 from core.io.camera import Camera, load_intrinsics  # noqa: E402
@@ -77,7 +77,7 @@ from core.track.posedb import load_posedb  # noqa: E402
 from core.track.tracker import track_sequence  # noqa: E402
 
 CLIP_LABEL = {"131_01": "walk", "09_01": "run", "75_17": "sit", "131_03": "hop", "23_15": "jumping jacks",
-              "74_06": "kick", "115_06": "pick-up"}
+              "74_06": "kick", "115_06": "pick-up", "22_16": "jumping jacks", "16_37": "run"}
 PROJECT_TURN = {"09_01": 90.0}
 # the tracker at the start of session 16 (2480355): no pairing by body part. (The session-15
 # start, c6be09b, was this and no per-arm re-initialization: arm_every=0, arm_first=False,
@@ -259,6 +259,7 @@ def run_heldout(model, posedb, clip: str, args, sampler) -> dict:
 
 def run_project(model, posedb, clip: str, args, sampler) -> dict:
     """The project's own renderer on the same clip (step 4 of the module docstring)."""
+    from bench.heldout.render import clip_path
     from core.synth.pair import synth_command
     from core.synth.sequence import synth_sequence_command
 
@@ -269,7 +270,7 @@ def run_project(model, posedb, clip: str, args, sampler) -> dict:
                   sampler=sampler)
     shape, secs = personalize(model, base / "pair", Camera.preset("kinect1"))
     seq_dir = base / "sequence"
-    synth_sequence_command(bvh=Path(args.cmu) / f"{clip}.bvh", shape_seed=key, fps=30, noise="kinect1",
+    synth_sequence_command(bvh=clip_path(clip, args.cmu), shape_seed=key, fps=30, noise="kinect1",
                            camera="kinect1", width=w, height=h, frames=args.frames, out_dir=seq_dir,
                            seed=args.seed, model=model, sampler=sampler, turn=PROJECT_TURN.get(clip, 0.0))
     seq = read_sequence(seq_dir)
@@ -506,7 +507,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     if args.cache is None:
         args.cache = str(DEFAULT_CACHE_WIDE if args.scenes == "wide" else DEFAULT_CACHE)
-    training = [c for c in args.clips if c in TRAINING]
+    training = [c for c in args.clips if c in TRAINING + TRAINING_EXTRA]
     if training:
         _log(f"note: {', '.join(training)} are training clips (bench/heldout/README.md): not for reported numbers")
     print(f"# bench_heldout: {' '.join(sys.argv)}\n\n{pin_one_cpu()}\n")

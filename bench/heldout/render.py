@@ -32,7 +32,8 @@ that lines up the two skeletons' left-right hip axes), so every bone points wher
 bone points; the pelvis's hip-joint bones (LHipJoint, RHipJoint) stay rigid in the pelvis (as in a
 body). The root follows the BVH root, scaled by the ratio of the leg lengths, with the clip's own
 heading and path; the clip is lifted once so that its first frame's lowest skin vertex is on the
-floor. Frames: the BVH at 120 fps is taken every `step` frames (4: 30 fps), the MotionBuilder
+floor. Frames: the BVH at 120 fps is taken every `step` frames (4: 30 fps; a clip at another rate
+keeps that output rate, `bvh_step`), the MotionBuilder
 conversion's added T-pose frame skipped, at most `max_frames`.
 
 The wide scene set (`scene_set="wide"`, `--scenes wide`; bench/heldout/README.md): the motion
@@ -66,6 +67,7 @@ from bench.heldout import noise as sensor_noise  # noqa: E402
 from bench.heldout import scene as scenes  # noqa: E402
 
 CMU = REPO.parent / "shared" / "data" / "cmu"
+CMU_EXTRA = Path(__file__).resolve().parent / "cmu_extra"     # extra training clips (30 fps copies)
 CMU_UNIT = 0.056444          # m per CMU skeleton unit ((1 / 0.45) inch)
 BVH_FPS = 120.0
 RIGID = ("LHipJoint", "RHipJoint")
@@ -572,10 +574,11 @@ def render_clip(clip: str, out_dir, seed: int = 0, size=(320, 240), sensors=sens
     arm, obj = build_person(sampler, verts)
     tgt = target_rest(arm)
     bone_names = list(tgt)
-    path = Path(cmu) / f"{clip}.bvh"
+    path = clip_path(clip, cmu)
     src, convention = import_bvh(path)
     n_lines = _bvh_frame_count(path)
-    frames = source_frames(src, convention, n_lines, step, max_frames)
+    lines_step, fps = bvh_step(path, step)
+    frames = source_frames(src, convention, n_lines, lines_step, max_frames)
     src_rest, src_posed, src_root = read_source(src, frames)
     world, scale = retarget_rotations(tgt, src_rest, src_posed, convention)
     root_rest = tgt[bone_names[0]][1]
@@ -635,7 +638,6 @@ def render_clip(clip: str, out_dir, seed: int = 0, size=(320, 240), sensors=sens
 
         np.savez_compressed(out / "parts.npz", parts=np.array(part_images, dtype=np.int8),
                             part_names=np.array(PART_NAMES))
-    fps = BVH_FPS / step
     meta = {"heldout": {"clip": clip, "body": body, "scene": sc.to_json(), "bvh_convention": convention,
                         "bvh_frames": frames, "leg_scale": scale}}
     wide = None
@@ -688,9 +690,9 @@ def add_other(other: dict, sampler, sc, T: np.ndarray, camera, points: np.ndarra
     _p, verts, body = make_body(sampler, np.random.default_rng(other["body_seed"]))
     arm, obj = build_person(sampler, verts, name="other")
     tgt = target_rest(arm)
-    path = Path(cmu) / f"{other['clip']}.bvh"
+    path = clip_path(other["clip"], cmu)
     src, convention = import_bvh(path)
-    frames = source_frames(src, convention, _bvh_frame_count(path), step, max_frames)
+    frames = source_frames(src, convention, _bvh_frame_count(path), bvh_step(path, step)[0], max_frames)
     k = min(int(other["frame_u"] * len(frames)), len(frames) - 1)
     rest, posed, _root = read_source(src, [frames[k]])
     src.hide_set(True)
@@ -710,11 +712,31 @@ def add_other(other: dict, sampler, sc, T: np.ndarray, camera, points: np.ndarra
             "heading_deg": heading, "sex": body["sex"], "height_m": body["height_m"], "pixels": int(seen.sum())}
 
 
+def clip_path(clip: str, cmu) -> Path:
+    """The BVH file of `clip`: in the folder `cmu` (../shared/data/cmu), else one of the extra
+    training clips kept in the repository (bench/heldout/cmu_extra, see its README)."""
+    path = Path(cmu) / f"{clip}.bvh"
+    extra = CMU_EXTRA / f"{clip}.bvh"
+    return extra if not path.is_file() and extra.is_file() else path
+
+
 def _bvh_frame_count(path: Path) -> int:
     for line in path.read_text().splitlines():
         if line.strip().startswith("Frames:"):
             return int(line.split(":")[1])
     raise ValueError(f"{path}: no 'Frames:' line")
+
+
+def bvh_step(path: Path, step: int) -> tuple[int, float]:
+    """(motion lines per output frame, output fps) for `step`, which is given for a 120 fps clip:
+    a clip with another 'Frame Time' (e.g. a 30 fps copy of a CMU trial) keeps the output rate
+    BVH_FPS / step."""
+    for line in path.read_text().splitlines():
+        if line.strip().startswith("Frame Time:"):
+            file_fps = 1.0 / float(line.split(":")[1])
+            lines = max(1, round(step * file_fps / BVH_FPS))
+            return lines, file_fps / lines
+    raise ValueError(f"{path}: no 'Frame Time:' line")
 
 
 def main(argv=None) -> int:
