@@ -32,6 +32,7 @@ from . import limbs, search
 from .kernels import PoseKernel, select_kernels
 from .noise import depth_noise
 from .posedb import PoseDB
+from .sampling import point_sample
 from .search import LIMBS, hypothesis_poses
 from .settings import TRACK_SCHEDULE, TrackerSettings
 from .state import TrackerState
@@ -267,8 +268,16 @@ class Tracker:
         if seg.pixels is not None:
             zimg[seg.pixels[:, 1], seg.pixels[:, 0]] = points_cam[:, 2]
         pick = None
+        centroid = None
         if len(points_cam) > self.settings.n_points:
-            pick = st.rng.choice(len(points_cam), self.settings.n_points, replace=False)
+            if self.settings.thin_weight > 0 and seg.pixels is not None:
+                # the weighted sample's mean leans towards the limbs: the centroid the root
+                # follows is all the person's points'
+                centroid = M[:3, :3] @ points_cam.mean(axis=0) + M[:3, 3]
+                pick = point_sample(seg.pixels, zimg.shape, self.settings.n_points, st.rng,
+                                    self.settings.thin_weight, self.settings.thin_radius)
+            else:
+                pick = st.rng.choice(len(points_cam), self.settings.n_points, replace=False)
             points_cam, normals_cam = points_cam[pick], normals_cam[pick]
             if seg.pixels is not None and not np.any(normals_cam):
                 # a followed frame comes without normals: compute them at the samples only
@@ -282,7 +291,8 @@ class Tracker:
             labels = sample_labels(self, zimg, seg.pixels if pick is None else seg.pixels[pick])
         measure = self.settings.noise_scale > 0 or self.settings.relocalize_noise > 0
         noise = depth_noise(zimg, getattr(seg, "person_pixel_bbox", None)) if measure else 0.0
-        return FrameData(P, normals_cam @ M[:3, :3].T, zimg, P.mean(axis=0), seg, labels=labels, noise=noise)
+        centroid = P.mean(axis=0) if centroid is None else centroid
+        return FrameData(P, normals_cam @ M[:3, :3].T, zimg, centroid, seg, labels=labels, noise=noise)
 
     def visible(self, V, N, data: FrameData):
         """Visibility of posed subset vertices V (n, 3) with normals N against the frame's depth:

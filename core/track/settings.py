@@ -44,7 +44,10 @@ class TrackerSettings:
     the schedule's scales alone). A scale below the noise weighs down right pairs as if they were
     outliers; a time-of-flight sensor's few millimetres stay below the schedule's scales, a far
     structured-light person's 1-3 cm do not (docs/experiments.md, "What Kinect v1 noise costs
-    the tracker (session 20)").
+    the tracker (session 20)"). thin_weight: the depth points are sampled with probabilities
+    proportional to (person pixels in the (2 thin_radius + 1)^2 window around each)^-thin_weight
+    (0: uniformly), so that a limb a few pixels wide (an arm raised at 4 m) gets more of the
+    n_points than its share of the pixels (`core.track.sampling.point_sample`).
 
     Look-ups (`search.recover`). A limb is lost when more than lost_share of its visible
     vertices sit in free space or over background by more than lost_m (m), two frames running;
@@ -258,6 +261,8 @@ class TrackerSettings:
     clavicle_drop: float | None = 10.0
     noise_scale: float = 1.5
     relocalize_noise: float = 0.0
+    thin_weight: float = 0.0
+    thin_radius: int = 3
 
     def __post_init__(self):
         if self.backend not in BACKENDS:
