@@ -40,9 +40,9 @@ from .trackfile import TrackFrame
 CHECKPOINT_NAME = "track-checkpoint.npz"
 CHECKPOINT_FORMAT = "scan_to_rig.track_checkpoint"
 CHECKPOINT_VERSION = 1
-# Frames between checkpoints. A checkpoint of a 10-minute run (18 000 frames) holds ~25 MB of
-# poses and joints and is written in well under a second: every 100 frames (10-20 s of tracking
-# here) costs little and a kill loses at most that much work
+# Frames between checkpoints. A checkpoint holds the poses and joints of every frame so far and
+# is rewritten whole; writing one every 100 frames costs little against tracking them, and a kill
+# loses at most 100 frames of work
 EVERY = 100
 
 

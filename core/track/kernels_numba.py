@@ -2,17 +2,16 @@
 
 The numpy kernels there are already batched, but one ICP iteration still makes a few hundred
 small numpy calls (the forward kinematics walks 31 bones, the normal equations gather and sum
-per vertex): at a few microseconds each, the call overhead, not the arithmetic, is most of the
-~3 ms an iteration costs. Here the same formulas are plain loops compiled by numba, and they use
-the sparsity the dense numpy products cannot: a vertex is weighted by at most a few bones, and its
-Jacobian row is non-zero only in the translation and the DOFs of the bones above it (about a
-third of the 60 columns).
+per vertex): the calls' overhead, not the arithmetic, is most of what an iteration costs. Here
+the same formulas are plain loops compiled by numba, and they use the sparsity the dense numpy
+products cannot: a vertex is weighted by at most a few bones, and its Jacobian row is non-zero
+only in the translation and the DOFs of the bones above it (about a third of the 60 columns).
 
 numba is optional. Without it (or with the environment variable SCAN_TO_RIG_JIT=0) `AVAILABLE` is
 False and the tracker uses `core.track.kernels_numpy`, which stays the reference: the tests check
 that both agree to rounding. The compiled code is cached on disk (numba's `cache=True`, in
 `core/__pycache__/numba-numpy<version>/`, or the temporary folder when that is read-only), so only
-the first run after a change pays the few seconds of compilation.
+the first run after a change compiles.
 
 Shapes, as in `core.track.kernels.PoseKernel`: B bones, D pose DOFs (n = 3 + D parameters), N subset
 vertices; sparse skin weights as padded tables widx (N, S) bone indices and ww (N, S) weights
@@ -316,7 +315,7 @@ def nearest_pairs(A, P, bound):
     nearest A; inf and the other set's size where none is nearer than bound (as scipy's
     cKDTree.query with distance_upper_bound). Both directions in one sweep over the points
     sorted by z (only pairs less than bound apart in z can count): for the tracker's few hundred
-    points about four times faster than building a k-d tree and querying both ways."""
+    points cheaper than building a k-d tree and querying both ways."""
     op, Z = z_order(P)
     return _sweep(A, bound, op, Z)
 
@@ -392,7 +391,7 @@ def nearest_pairs_parts(A, P, bound, okA, labP, dA0, jA, dP0, jP):
     unrestricted nearest is compatible (or that has none) keeps it, and only the pairs where one
     side is still searching are measured."""
     # nearest_pairs' loop again with the compatibility test, not one function for both: the test
-    # in the inner loop makes the unrestricted search (every frame's) about 15 % slower. Most
+    # in the inner loop would slow down the unrestricted search, which every frame runs. Most
     # rows' unrestricted nearest is compatible (with parts_arms_only every trunk and leg vertex's):
     # their pairs are skipped
     na, npn = A.shape[0], P.shape[0]
@@ -969,7 +968,7 @@ def warm_up() -> float:
     """Compile (or load from numba's cache) every kernel with the argument types the tracker
     passes, on tiny inputs, so that no compilation lands inside a timed or interactive run;
     seconds spent (0 when already done in this process, or without numba). The first run after
-    an install or an upgrade compiles for about 15 s; later ones load in under a second."""
+    an install or an upgrade compiles the kernels; later ones load them from numba's cache."""
     global _warm, AVAILABLE, UNAVAILABLE_REASON
     if _warm or not AVAILABLE:
         return 0.0
@@ -1084,7 +1083,7 @@ class NumbaKernels:
     @staticmethod
     def z_order(data):
         """`z_order(data.points)`, computed once per frame data (kept on it: its points do not
-        change) instead of in every ICP iteration (about 30 us of a 0.6 ms `icp_terms`)."""
+        change) instead of in every ICP iteration."""
         cached = getattr(data, "_zorder", None)
         if cached is None or cached[0] is not data.points:
             cached = (data.points, *z_order(data.points))

@@ -81,7 +81,7 @@ class NumpyKernels:
         Rl, tl = [None] * k.B + [eye], [None] * k.B + [t0]
         for b, p in k.order:
             Rpb, tpb = Rl[p], tl[p]
-            # ndarray.dot: on 3 x 3 operands about half the call cost of the matmul operator
+            # ndarray.dot: on 3 x 3 operands its call costs less than the matmul operator's
             Rl[b] = Rpb.dot(Ls[b])
             tl[b] = Rpb.dot(offs[b]) + tpb
         Re, te = np.array(Rl), np.array(tl)                 # (B + 1, 3, 3), (B + 1, 3)
@@ -148,7 +148,7 @@ class NumpyKernels:
         a = np.empty((m, 3 + k.D))
         a[:, :3] = normal
         # sum_i Z_i c_ki with Z = Y - W_nk q'_k: the q' part is W_nk (q'_k . c_k); the sum over i
-        # as three contiguous products (an einsum over the strided c.T is several times slower)
+        # as three contiguous products (cheaper than an einsum over the strided c.T)
         cc = np.ascontiguousarray(c.T)
         a[:, 3:] = Y[0] * cc[0] + Y[1] * cc[1] + Y[2] * cc[2] - Wd * np.einsum("ki,ki->k", point, c)[None]
         aw = a * weight[:, None]

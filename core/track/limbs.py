@@ -50,10 +50,10 @@ def arm_hypotheses(tracker: "Tracker", pose: np.ndarray, data: "FrameData", limb
              (f"relaxed:{tag}", tracker.named_poses["relaxed"][dofs])]
     cands += [(f"db:{i}:{tag}", p[dofs]) for i, p in db]
     if tracker.settings.arm_keep_clavicle:
-        # the database's and the relaxed arm's clavicles are the project's own rig's (level, about
-        # 0 deg); a person's own sits up to 30 deg from them, and a hypothesis that moves it drops
-        # the whole arm's start by 100 mm or more (docs/experiments.md, "Why arms are lost
-        # (session 18)"): those keep the current clavicle, the mirror its mirror image
+        # the database's and the relaxed arm's clavicles are the project's own rig's (level); a
+        # person's own may sit well above or below it, and a hypothesis that moves it moves the
+        # whole arm's start with it (docs/experiments.md, "Why arms are lost (session 18)"):
+        # those keep the current clavicle, the mirror its mirror image
         clav = np.isin(dofs, tracker.clavicle_dofs)
         cands[1:] = [(name, np.where(clav, pose[dofs], angles)) for name, angles in cands[1:]]
     cands += [(f"past:{k}:{tag}", p[dofs]) for k, p in history]

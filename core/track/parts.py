@@ -303,8 +303,9 @@ _SHIPPED: dict = {}
 
 def shipped_forest() -> Forest:
     """The shipped forest (`load_forest()`), read once per process while its file stays the same
-    (path, size and modification time): each tracker needs it, and reading it costs about 70 ms,
-    a tenth of a short clip's forward pass. The arrays are shared: read them, never write them."""
+    (path, size and modification time): each tracker needs it, and a process that makes many
+    trackers (the add-on, the benches) would otherwise read and check the whole file for each.
+    The arrays are shared: read them, never write them."""
     st = DEFAULT_FOREST.stat() if DEFAULT_FOREST.is_file() else None
     key = None if st is None else (st.st_size, st.st_mtime_ns)
     hit = _SHIPPED.get("forest")

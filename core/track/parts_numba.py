@@ -30,8 +30,7 @@ def _descend(offsets, thresholds, left, right, leaf, roots, dist, dp, rows, cols
         fyd[i] = np.float32(fy) / d
         key[i] = rows[i] * W + cols[i]
     # tree by tree, the pixels in image order: a tree's upper nodes and the probed depth stay in
-    # cache (17 % faster on the tracker's 800-pixel samples); each pixel still adds its trees'
-    # leaves in tree order, so the sums are the same
+    # cache; each pixel still adds its trees' leaves in tree order, so the sums are the same
     order = np.argsort(key)
     for t in range(T):
         for ii in range(n):

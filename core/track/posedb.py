@@ -97,7 +97,7 @@ class PoseDB:
         D2 = self._sq[:, None] + (q * q).sum(axis=1)[None] - 2.0 * (F @ q.T)
         D = np.sqrt(np.maximum(D2, 0.0)).reshape(len(self.features), 5, 5)
         # minima over the short axes by pairwise np.minimum of slices and sums by a product:
-        # numpy's reductions over a length-5 axis of a (N, 5, 5) array are several times slower
+        # cheaper than numpy's reductions over a length-5 axis of a (N, 5, 5) array
         by_effector, by_extremum = D[:, :, 0], D[:, 0, :]
         for j in range(1, 5):
             by_effector = np.minimum(by_effector, D[:, :, j])

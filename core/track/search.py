@@ -51,8 +51,8 @@ HEADINGS = (0.0, np.pi / 2, -np.pi / 2, np.pi)
 def hypothesis_poses(model: BodyModel) -> dict[str, np.ndarray]:
     """The first frame's and the searches' whole-body hypotheses (3 + D,) each, read-only: the
     named standing poses (rest, relaxed, walk) and the seated and crouched ones. They depend on
-    the model's skeleton alone, not on the person's shape, so they are made once per model: making
-    them costs about 40 ms."""
+    the model's skeleton alone, not on the person's shape, so they are made once per model and
+    shared by every tracker of it."""
     hit = _HYPOTHESIS_POSES.get(id(model))
     if hit is not None and hit[0]() is model:
         return hit[1]
@@ -258,8 +258,9 @@ def first_frame(tracker: "Tracker", data: FrameData, low: bool = False,
     yaw0 = proposals.frame_heading(tracker, data) if s.search_parts else None
     seeded = proposals.hypotheses(tracker, data, yaw0)
     if yaw0 is not None and low and s.search_headings is not None:
-        # the part labels give the heading (within 45 deg in 83-100 % of the training frames):
-        # a later search tries its named and database poses at search_headings headings from it
+        # the part labels give the heading, roughly (docs/experiments.md, "Searches and part
+        # proposals (session 16)"): a later search tries its named and database poses at
+        # search_headings headings from it
         grid = tuple(yaw0 + d for d in HEADINGS[:s.search_headings])
         seeded = [h for h in seeded if h[0].startswith("parts:db")]      # the grid has the rest
     else:

@@ -66,8 +66,8 @@ def track_sequence(model: BodyModel, shape, sequence, posedb: PoseDB | None = No
     same run goes on from it, to the same frames as a run never stopped.
     options: `TrackerSettings` fields (e.g. n_vertices, n_points, candidates, backend)."""
     if options.get("backend", "auto") != "numpy":
-        # the first run after an install compiles (~15 s), later ones load from numba's cache;
-        # should that fail, "auto" falls back on the numpy kernels (a warning says so)
+        # the first run after an install compiles the kernels, later ones load them from numba's
+        # cache; should that fail, "auto" falls back on the numpy kernels (a warning says so)
         kernels_numba.warm_up()
     tracker = Tracker(model, np.asarray(shape, float), sequence.camera, posedb, **options)
     backward = backward and not tracker.settings.database_only
@@ -100,8 +100,8 @@ class FrameProgress(str):
 
 # Mixed pixels (`core.fit.segment.mixed_pixels`) within 2 px of the first person found, per
 # pixel of that person, above which a sequence's flying pixels are dropped when `reject_mixed` is
-# None. Measured on the first frames of bench/heldout's training renders: 16-21 % with
-# time-of-flight noise, 0.7-1.5 % with Kinect v1
+# None: between a time-of-flight sensor's share and structured light's, which lies far below it
+# (docs/experiments.md, "Held-out tracking (session 14)")
 MIXED_SHARE = 0.05
 
 
@@ -145,9 +145,9 @@ class _People:
                     self.seg = None
                     raise error if self.pixel is not None else first_error
             if self.reject_mixed is None and seg.mask is not None:
-                # the sensor decides: a time-of-flight camera's flying pixels round a person
-                # number a fifth of its pixels, structured light's silhouette noise about 1 %
-                # (counted round the person: the segmentation leaves most of them out already)
+                # the sensor decides: a time-of-flight camera's flying pixels round a person far
+                # outnumber structured light's silhouette noise (`MIXED_SHARE` lies between them;
+                # counted round the person: the segmentation leaves most of them out already)
                 ring = binary_dilation(seg.mask, iterations=2)
                 self.reject_mixed = bool(mixed_pixels(depth)[ring].sum() > MIXED_SHARE * seg.mask.sum())
                 if self.reject_mixed:

@@ -120,7 +120,7 @@ def _write_document(path: Path, model: BodyModel, frames: list[TrackFrame], trac
                     inputs: dict) -> None:
     """track.json written one frame at a time: the same bytes as json.dumps(track_document(...))
     (default separators: ", " between items, ": " after keys), without the whole text in memory
-    (245 MB at 18 000 frames)."""
+    (it grows with the frame count)."""
     head = json.dumps({**_document_head(model, tracker, fps, inputs), "frames": []})     # ends '"frames": []}'
     with open(path, "w", encoding="utf-8") as f:
         f.write(head[:-len("[]}")] + "[")
