@@ -47,7 +47,9 @@ class TrackerSettings:
     the tracker (session 20)"). thin_weight: the depth points are sampled with probabilities
     proportional to (person pixels in the (2 thin_radius + 1)^2 window around each)^-thin_weight
     (0: uniformly), so that a limb a few pixels wide (an arm raised at 4 m) gets more of the
-    n_points than its share of the pixels (`core.track.sampling.point_sample`).
+    n_points than its share of the pixels and the trunk's inside fewer
+    (`core.track.sampling.point_sample`; docs/experiments.md, "Thin limbs in the point sample
+    (session 21)").
 
     Look-ups (`search.recover`). A limb is lost when more than lost_share of its visible
     vertices sit in free space or over background by more than lost_m (m), two frames running;
@@ -77,8 +79,8 @@ class TrackerSettings:
     this times the frame's measured depth noise (`core.track.noise.depth_noise`; 0: the fixed
     mark): a right fit's score grows with the noise, so a far structured-light person would be
     searched in most frames for nothing; below 2 cm of noise (time of flight, Kinect v1 within
-    3.5 m) the fixed mark decides. Off by default: 1.5-1.8x faster on a far Kinect v1 person,
-    but a tracker lost there then stays lost longer (docs/experiments.md, "What Kinect v1 noise
+    3.5 m) the fixed mark decides. Off by default: faster on a far Kinect v1 person, but a
+    tracker lost there then stays lost longer (docs/experiments.md, "What Kinect v1 noise
     costs the tracker (session 20)"); search_low: those searches also try a seated and a crouched pose.
     relocalize_ratio: the mark follows the fit's own reference (None:
     the fixed `relocalize` alone): after a search that found nothing better, the score it failed
@@ -261,7 +263,7 @@ class TrackerSettings:
     clavicle_drop: float | None = 10.0
     noise_scale: float = 1.5
     relocalize_noise: float = 0.0
-    thin_weight: float = 0.0
+    thin_weight: float = 2.5
     thin_radius: int = 3
 
     def __post_init__(self):
