@@ -53,20 +53,28 @@ def test_the_clavicle_limit_caps_only_the_lowering_dof_of_the_tracker(model, fra
 
 
 def test_a_fit_from_a_lowered_clavicle_puts_the_shoulder_and_hand_back(model, frame):
-    """The true pose with the left clavicle turned 30 deg down, one local fit: without the limit
-    the clavicle stays down (measured: -24 deg) and the shoulder joint / hand end 45 / 159 mm from
-    the truth; with clavicle_drop=0, 20 / 76 mm; with the shipped 10 deg, 7 / 28 mm."""
+    """The true pose with the left clavicle turned 30 deg down, one local fit. The limit's own
+    effect, with the uniform point sample it was measured with (thin_weight 0): without the limit
+    the clavicle stays down and the shoulder joint / hand end 43 / 153 mm from the truth
+    (measured); with clavicle_drop=0, 20 / 79 mm; with the shipped 10 deg, 7 / 24 mm. The shipped
+    tracker (the thin-limb sample too): 11 / 4 mm; the sample alone, without the limit, leaves
+    38 / 121 mm."""
     shape, seg, view = frame
-    out = {}
-    for drop in (None, 0.0, TrackerSettings().clavicle_drop):
-        tr = Tracker(model, shape, CAM, None, cam_from_model=view["camera_from_model"], clavicle_drop=drop)
+
+    def fit(**options):
+        tr = Tracker(model, shape, CAM, None, cam_from_model=view["camera_from_model"], **options)
         start = view["pose"].copy()
         start[3 + _rows(model, "Left")[1]] = np.radians(-30.0)
         pose, _ = tr.icp(start, tr.frame_data(seg), TRACK_SCHEDULE, ref=start)
         J = transform(tr.cam_from_model, tr.kernel.joints(pose))
-        out[drop] = [1000 * np.linalg.norm(J[model.bone_index(b)] - view["joints"][model.bone_index(b)])
-                     for b in ("LeftArm", "LeftHand")]
-    print(f"shoulder, hand mm: model limits {out[None]}, clavicle_drop=0 {out[0.0]}, shipped {out[TrackerSettings().clavicle_drop]}")
+        return [1000 * np.linalg.norm(J[model.bone_index(b)] - view["joints"][model.bone_index(b)])
+                for b in ("LeftArm", "LeftHand")]
+
+    out = {drop: fit(clavicle_drop=drop, thin_weight=0.0) for drop in (None, 0.0, TrackerSettings().clavicle_drop)}
+    shipped = fit()
+    print(f"shoulder, hand mm, uniform sample: model limits {out[None]}, clavicle_drop=0 {out[0.0]}, "
+          f"{TrackerSettings().clavicle_drop} deg {out[TrackerSettings().clavicle_drop]}; shipped {shipped}")
+    assert shipped[0] < 35.0 and shipped[1] < 110.0
     for drop in (0.0, TrackerSettings().clavicle_drop):
         assert out[drop][0] < 35.0 and out[drop][1] < 110.0
         assert out[None][0] > out[drop][0] + 10.0 and out[None][1] > out[drop][1] + 40.0

@@ -85,10 +85,12 @@ def side_on_jacks(model, sampler, tmp_path_factory):
 def test_the_far_arm_of_side_on_jumping_jacks_stays_near_the_truth(model, side_on_jacks):
     """Seen side-on, the far arm is behind the trunk when down and behind the near arm when up:
     the depth shows little of it, and a tracker that leaves it hanging is never told otherwise by
-    its fit. With the arm check (first frame, every arm_every frames forward, every frame of the
-    backward pass) the far hand's mean error is 117 mm with the body parts on the arms (the
-    defaults; 95 mm without parts), against 575 mm without the arm check (measured; its worst
-    frame is still over 600 mm, at the top of a jack). The near arm is tracked either way."""
+    its fit. Two things hold it: the arm check (first frame, every arm_every frames forward,
+    every frame of the backward pass) and the point sample that favours thin limbs
+    (`thin_weight`: the few pixels the far arm shows above the shoulders get points). Measured,
+    far hand mean: 52 mm with both (the defaults), 62 mm with the sample alone, 117 mm with the
+    arm check alone, 575 mm with neither (its worst frame over 600 mm, at the top of a jack).
+    The near arm is tracked either way."""
     from core.track.tracker import track_sequence
 
     seq, truth, shape = side_on_jacks
@@ -101,10 +103,11 @@ def test_the_far_arm_of_side_on_jumping_jacks_stays_near_the_truth(model, side_o
         assert len(frames) == len(seq)
         return np.array([1000 * np.linalg.norm(f.joints[idx] - truth[f.index][idx], axis=1) for f in frames])
 
-    new, old = errors(), errors(**NO_ARM_CHECK)
-    print("mean errors (mm) of", names, "with the arm check:", np.round(new.mean(axis=0)),
-          "without:", np.round(old.mean(axis=0)), "; frames with the far hand within 150 mm:",
+    new, old = errors(), errors(**NO_ARM_CHECK, thin_weight=0.0)
+    print("mean errors (mm) of", names, "shipped:", np.round(new.mean(axis=0)),
+          "without the arm check and the thin-limb sample:", np.round(old.mean(axis=0)),
+          "; frames with the far hand within 150 mm:",
           f"{np.mean(new[:, 0] < 150):.0%} against {np.mean(old[:, 0] < 150):.0%}")
-    assert old[:, 0].mean() > 300.0                  # without it the far arm is lost (575 mm)
-    assert new[:, 0].mean() < 150.0                  # 117 mm measured (95 mm without parts)
-    assert new[:, 2].mean() < 60.0                   # the near hand: 23 mm measured
+    assert old[:, 0].mean() > 300.0                  # without both the far arm is lost (575 mm)
+    assert new[:, 0].mean() < 150.0                  # 52 mm measured
+    assert new[:, 2].mean() < 60.0                   # the near hand: 19 mm measured
