@@ -720,23 +720,33 @@ def clip_path(clip: str, cmu) -> Path:
     return extra if not path.is_file() and extra.is_file() else path
 
 
+def _bvh_header(path: Path) -> tuple[int, float]:
+    """(motion lines, seconds per line) from the BVH file's MOTION header, read up to its
+    'Frame Time:' line only (the motion after it can be megabytes)."""
+    frames = None
+    with open(path) as f:
+        for line in f:
+            line = line.strip()
+            if line.startswith("Frames:"):
+                frames = int(line.split(":")[1])
+            elif line.startswith("Frame Time:"):
+                if frames is None:
+                    break
+                return frames, float(line.split(":")[1])
+    raise ValueError(f"{path}: no 'Frames:' and 'Frame Time:' lines")
+
+
 def _bvh_frame_count(path: Path) -> int:
-    for line in path.read_text().splitlines():
-        if line.strip().startswith("Frames:"):
-            return int(line.split(":")[1])
-    raise ValueError(f"{path}: no 'Frames:' line")
+    return _bvh_header(path)[0]
 
 
 def bvh_step(path: Path, step: int) -> tuple[int, float]:
     """(motion lines per output frame, output fps) for `step`, which is given for a 120 fps clip:
     a clip with another 'Frame Time' (e.g. a 30 fps copy of a CMU trial) keeps the output rate
     BVH_FPS / step."""
-    for line in path.read_text().splitlines():
-        if line.strip().startswith("Frame Time:"):
-            file_fps = 1.0 / float(line.split(":")[1])
-            lines = max(1, round(step * file_fps / BVH_FPS))
-            return lines, file_fps / lines
-    raise ValueError(f"{path}: no 'Frame Time:' line")
+    file_fps = 1.0 / _bvh_header(path)[1]
+    lines = max(1, round(step * file_fps / BVH_FPS))
+    return lines, file_fps / lines
 
 
 def main(argv=None) -> int:
