@@ -83,13 +83,13 @@ def own_frames(n: int, seed: int, clips=HELDOUT):
     from core.synth.pair import posed_heads
     from core.io.camera import transform
     from core.track.parts_train import render_frame
-    from bench.heldout.render import CMU
+    from bench.heldout.render import CMU, clip_path
 
     model = load_model()
     cam = Camera.preset("kinect1", 320, 240)
     rng = np.random.default_rng([seed, 77])
     tri_parts = P.model_triangle_parts(model)
-    poses = np.concatenate([_retarget_bvh(CMU / f"{c}.bvh", model, None, 3.0, None)[0] for c in clips])
+    poses = np.concatenate([_retarget_bvh(clip_path(c, CMU), model, None, 3.0, None)[0] for c in clips])
     sd = np.sqrt(model.variances) * 1.2
     for k in range(n):
         rest = model.rest_vertices(np.clip(rng.standard_normal(len(sd)), -2.5, 2.5) * sd)
