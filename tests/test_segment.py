@@ -559,3 +559,36 @@ def test_raised_hands_are_not_heads():
     Q = P[seg.mask]
     assert head_split(Q, np.asarray(seg.floor[:3])) is None
     assert len(head_split(Q, np.asarray(seg.floor[:3]), max_drop=np.inf)) == 2
+
+
+def test_follow_person_keeps_a_hand_parted_from_the_arm_only_with_attach():
+    """A hand a few pixels wide, parted from the body by a gap of 2 px (its edge readings
+    missing), that has moved further than its own width since the previous frame: it overlaps
+    nothing of the previous person. attach_px keeps it; a piece as near in the image but 0.4 m
+    behind (the wall side of the depth range) stays out, as does one as large as the body."""
+    from core.fit.segment import follow_person
+
+    z = 2.8
+    px = z / CAM.fx                                       # m per pixel at the person's depth
+    body = person_box(0.0, z, width=0.45, height=1.5)
+    depth0, _ = render([body], noise=0.002)
+    seg = segment_person(*grid(depth0), camera=CAM, pixel=(int(CAM.cx), int(CAM.cy)))
+    right = 0.225 + 2.5 * px                              # 2 px of wall between the body and the hand
+    hand = ("box", (right, CAM_HEIGHT - 1.3, z), (right + 0.06, CAM_HEIGHT - 1.15, z + 0.05))
+    zb = z + 0.4
+    left = -right * zb / z                                # the same 2 px gap in the image, 0.4 m behind
+    behind = ("box", (left - 0.06, CAM_HEIGHT - 1.3, zb), (left, CAM_HEIGHT - 1.15, zb + 0.05))
+    depth1, obj1 = render([body, hand, behind], noise=0.002)
+    assert (obj1 == 1).sum() > 15 and (obj1 == 2).sum() > 15
+    plain = follow_person(depth1, CAM, seg)
+    assert plain is not None and not plain.mask[obj1 == 1].any()
+    kept = follow_person(depth1, CAM, seg, attach_px=4)
+    assert kept.mask[obj1 == 1].all() and not kept.mask[obj1 == 2].any()
+    assert np.all(kept.mask >= plain.mask)                # it only adds pieces
+    # farther than attach_px from the body: left out
+    assert not follow_person(depth1, CAM, seg, attach_px=1).mask[obj1 == 1].any()
+    # a piece as large as the body beside it is another thing, not a hand
+    other = ("box", (right, CAM_HEIGHT - 1.5, z), (right + 0.45, CAM_HEIGHT - 0.3, z + 0.02))  # (its side unseen)
+    depth2, obj2 = render([body, other], noise=0.002)
+    assert not follow_person(depth2, CAM, seg).mask[obj2 == 1].any()
+    assert not follow_person(depth2, CAM, seg, attach_px=4).mask[obj2 == 1].any()

@@ -806,10 +806,42 @@ def _depth_labels(D: np.ndarray, keep: np.ndarray, join_abs: float = MIXED_ABS,
     return np.where(alone & (lab2 > 0), lab2 + out.max(), out)
 
 
+def attach_regions(D: np.ndarray, lab: np.ndarray, size: np.ndarray, keep: np.ndarray, px: int, dz: float,
+                   share: float, rounds: int = 2) -> np.ndarray:
+    """keep (n + 1,) bool over the regions `lab` (h, w) int (0: none) of depth D (h, w) m, with
+    the regions added that lie within px pixels of a kept one at a depth within dz m of the kept
+    depths in that window and hold at most `share` of the kept pixels (sizes `size` (n + 1,)); in
+    `rounds` rounds, each from the person grown by the round before. A hand or forearm a few
+    pixels wide parts from the arm where its edge readings are missing or were dropped as
+    flying pixels, and when it moves faster than its own width a frame apart, it does not overlap
+    the previous person at all: without this it is lost for good."""
+    from scipy import ndimage
+
+    keep = keep.copy()
+    win = 2 * px + 1
+    for _ in range(rounds):
+        person = np.take(keep, lab)
+        if not person.any():
+            break
+        near = ndimage.binary_dilation(person, np.ones((3, 3), bool), iterations=px) & ~person & (lab > 0)
+        if not near.any():
+            break
+        lo = ndimage.minimum_filter(np.where(person, D, np.inf), size=win)
+        hi = ndimage.maximum_filter(np.where(person, D, -np.inf), size=win)
+        ok = near & (D > lo - dz) & (D < hi + dz)
+        add = (np.bincount(lab[ok], minlength=len(keep)) > 0) & ~keep & (size <= share * size[keep].sum())
+        add[0] = False
+        if not add.any():
+            break
+        keep |= add
+    return keep
+
+
 def follow_person(depth: np.ndarray, camera: Camera, previous: Segmentation, *, margin_px: int = 12,
                   margin_frac: float = 0.25, depth_margin: float = 0.5, floor_tol: float = 0.025,
                   min_share: float = 0.3, min_overlap: float = 0.1, normals: bool = True,
-                  reject_mixed: bool = False, join_depth: bool = False) -> Segmentation | None:
+                  reject_mixed: bool = False, join_depth: bool = False, attach_px: int = 0,
+                  attach_dz: float = 0.15, attach_share: float = 0.1) -> Segmentation | None:
     """The person of `previous` (a grid segmentation of the frame before, same static camera) in
     the next depth image (H, W) metres, cheaply; None when it cannot be followed this way (the
     caller then segments the frame from scratch with `segment_person`).
@@ -828,7 +860,10 @@ def follow_person(depth: np.ndarray, camera: Camera, previous: Segmentation, *, 
     they bridge the person and the wall behind, and the depth range followed grows onto it.
     join_depth: neighbours join a region only when their depths agree as in `grid_components`
     (else any two neighbours in the depth range join): a wall turned towards the camera enters
-    the depth range beside the person, and touches it in the image."""
+    the depth range beside the person, and touches it in the image. attach_px > 0: a region that
+    does not overlap the previous person is kept too when it lies within attach_px pixels of the
+    kept person at a depth within attach_dz m of the person's depths there, and has at most
+    attach_share of the person's pixels (`attach_regions`)."""
     from scipy import ndimage
 
     if previous.mask is None or previous.person_pixel_bbox is None or not len(previous.points):
@@ -861,6 +896,8 @@ def follow_person(depth: np.ndarray, camera: Camera, previous: Segmentation, *, 
     over = np.bincount(lab[previous.mask[b0:b1, a0:a1]], minlength=n + 1)
     keep = over >= np.maximum(5, min_overlap * size)
     keep[0] = False
+    if attach_px > 0:
+        keep = attach_regions(D, lab, size, keep, attach_px, attach_dz, attach_share)
     person = np.take(keep, lab)
     # (flatnonzero and divmod: the same pixels, in the same order, 4x faster than a 2-D nonzero)
     vs, us = np.divmod(np.flatnonzero(person), person.shape[1])

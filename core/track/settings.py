@@ -116,7 +116,14 @@ class TrackerSettings:
     touches it: a wall within the depth range then joins only through pixels that agree in depth
     with both, which flying pixels the rejection missed rarely do. Off by default: on the
     training renders the rejection alone held the person, and the joining lost hands held
-    against the thighs in Kinect v1 frames (the same section).
+    against the thighs in Kinect v1 frames (the same section). follow_attach_px (0: off): a
+    region of the followed frame that does not overlap the previous person is kept when it lies
+    within this many pixels of the person at the person's depth there (`follow_person`'s
+    attach_px): a hand a few pixels wide, parted from its forearm by missing or rejected edge
+    readings, that has moved further than its width since the frame before. Off by default: it
+    keeps most of such a hand's readings, but did not change the error on the training clips
+    with the forest's labels (docs/experiments.md, "Segmentation and labels of thin arms
+    (session 22)").
 
     Free space (`Tracker.icp`). free_space: the weight of the pull on a visible vertex the
     camera sees through, relative to a data correspondence's (0: off): in front of the person's
@@ -230,6 +237,7 @@ class TrackerSettings:
     free_space_px: float = 2.0
     free_space_ahead: float = 0.05
     follow_join_depth: bool = False
+    follow_attach_px: int = 0
     arm_every: int = 10
     arm_suspect: bool = False
     arm_first: bool = True

@@ -72,7 +72,8 @@ def track_sequence(model: BodyModel, shape, sequence, posedb: PoseDB | None = No
     tracker = Tracker(model, np.asarray(shape, float), sequence.camera, posedb, **options)
     backward = backward and not tracker.settings.database_only
     share = 0.75 if backward else 1.0          # of the progress bar, the forward pass's
-    people = _People(sequence, far, pixel, tracker.settings.reject_mixed, tracker.settings.follow_join_depth)
+    people = _People(sequence, far, pixel, tracker.settings.reject_mixed, tracker.settings.follow_join_depth,
+                     tracker.settings.follow_attach_px)
     resume = checkpoint.start(tracker, people) if checkpoint is not None else None
     if resume is None or resume.phase == "forward":
         frames, stopped = _forward_pass(tracker, sequence, people, progress, share, checkpoint, resume)
@@ -109,12 +110,14 @@ class _People:
     """The person in each frame of `sequence`: followed from the previous segmentation, else
     segmented from scratch (at the previous person's centre pixel, then anywhere)."""
 
-    def __init__(self, sequence, far: float, pixel, reject_mixed: bool | None = False, join_depth: bool = False):
+    def __init__(self, sequence, far: float, pixel, reject_mixed: bool | None = False, join_depth: bool = False,
+                 attach_px: int = 0):
         self.sequence, self.far, self.pixel = sequence, far, pixel
         # drop flying pixels (`core.fit.segment.mixed_pixels`); None: decided on the first person
         # found (`MIXED_SHARE`)
         self.reject_mixed = reject_mixed
         self.join_depth = join_depth           # follow depth-joined regions only
+        self.attach_px = attach_px             # keep pieces this near the person (follow_person)
         self.seg = None                        # the last segmentation (None: start afresh)
 
     def find(self, i: int, depth: np.ndarray):
@@ -127,7 +130,7 @@ class _People:
         # after the first frame the person is followed cheaply inside its previous box (the
         # camera is static); from scratch only when that fails
         seg = follow_person(depth, cam, self.seg, normals=False, reject_mixed=self.reject_mixed,
-                            join_depth=self.join_depth) \
+                            join_depth=self.join_depth, attach_px=self.attach_px) \
             if self.seg is not None else None
         if seg is None:
             if self.reject_mixed:
