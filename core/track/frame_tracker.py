@@ -304,6 +304,54 @@ class Tracker:
         return self.kernels.visibility(V, N, self.state.cam_from_model, self.camera, data.zimg,
                                        self.state.camera_centre, BEHIND)
 
+    def over_holes(self, V, seen, gap, data: FrameData) -> np.ndarray | None:
+        """(n,) bool: the seen vertices of V (n, 3) whose pixel, off the person (gap inf, see
+        `visible`), is a hole of the frame's depth (`holes`); None when there are none or
+        hole_neutral is off. Such a vertex has no evidence for or against it."""
+        holes = self.holes(data.seg) if self.settings.hole_neutral > 0 else None
+        if holes is None:
+            return None
+        off = np.flatnonzero(seen & ~np.isfinite(gap))
+        if not len(off):
+            return None
+        T, cam = self.state.cam_from_model, self.camera
+        Vc = V[off] @ T[:3, :3].T + T[:3, 3]
+        z = np.maximum(Vc[:, 2], 1e-6)
+        u = np.clip(np.rint(cam.fx * Vc[:, 0] / z + cam.cx).astype(np.int64), 0, cam.width - 1)
+        v = np.clip(np.rint(cam.fy * Vc[:, 1] / z + cam.cy).astype(np.int64), 0, cam.height - 1)
+        hole = holes[v, u]
+        if not hole.any():
+            return None
+        out = np.zeros(len(V), bool)
+        out[off[hole]] = True
+        return out
+
+    def holes(self, seg) -> np.ndarray | None:
+        """(H, W) bool, cached on the segmentation `seg`: pixels without a reading in the frame's
+        whole depth (`seg.depth`) inside a 4-connected region of such pixels no larger than the
+        person (`seg.pixels`); none at all when the frame has more than hole_neutral times the
+        person's pixel count of them. None without the frame's depth."""
+        factor = self.settings.hole_neutral
+        cached = getattr(seg, "_holes", None)
+        holes = cached[1] if cached is not None and cached[0] == factor else None
+        if holes is None:
+            from scipy.ndimage import label
+
+            depth = getattr(seg, "depth", None) if seg is not None else None
+            if depth is None or seg.pixels is None:
+                return None
+            zero = depth <= 0
+            n_person = len(seg.pixels)
+            if np.count_nonzero(zero) > factor * n_person:
+                holes = np.zeros(zero.shape, bool)
+            else:
+                regions, n = label(zero)
+                small = np.bincount(regions.ravel(), minlength=n + 1) <= n_person
+                small[0] = False
+                holes = small[regions]
+            seg._holes = factor, holes
+        return holes
+
     def hidden_arms(self, pose: np.ndarray, data: FrameData) -> np.ndarray | None:
         """The hidden-arm prior of the local fit from `pose` (the prediction): (3 + D,) per-DOF
         pulls (per rad^2) of `hidden_prior` on the DOFs of each arm of which fewer than
@@ -395,7 +443,13 @@ class Tracker:
             H, g, n, d1, j1, d2, j2 = kern.icp_terms(k, fk, V, N, seen, vis, fac, data, gate, c, bound, J,
                                                      s.point_weight)
             if last:
-                stats = self.stats(V, N, vis, fac, d1, j1, d2, j2, gap, data, cap, limbs)
+                sv, sd1, sj1 = vis, d1, j1
+                holes = self.over_holes(V, seen, gap, data)
+                if holes is not None:
+                    # the statistics without the vertices over holes; the pairs keep them
+                    keep = ~holes[vis]
+                    sv, sd1, sj1 = vis[keep], d1[keep], j1[keep]
+                stats = self.stats(V, N, sv, fac, sd1, sj1, d2, j2, gap, data, cap, limbs)
             if n < 20:
                 break
             if s.free_space > 0 and data.seg is not None and data.seg.mask is not None \
@@ -473,6 +527,9 @@ class Tracker:
         k, limbs, data = self.level(data, coarse)
         V, N = k.skin(k.fk(pose))
         seen, facing, gap = self.visible(V, N, data)
+        holes = self.over_holes(V, seen, gap, data)
+        if holes is not None:
+            seen = seen & ~holes
         vis, fac = np.flatnonzero(seen), np.flatnonzero(facing)
         if len(vis) < 10:
             return np.inf, {}, 1.0

@@ -51,6 +51,16 @@ class TrackerSettings:
     (`core.track.sampling.point_sample`; docs/experiments.md, "Thin limbs in the point sample
     (session 21)").
 
+    Holes (`Tracker.over_holes`). hole_neutral: in the fit statistics (the scores every
+    hypothesis, arm check and search is judged by), a visible vertex over a hole in the depth
+    is left out instead of counted as over background: a pixel without a reading inside a
+    region of such pixels no larger than the person (a structured-light shadow, a thin forearm
+    or a hand the sensor lost at 4 m), in a frame with at most hole_neutral times the person's
+    pixel count of them (0: off). A frame with more (a time-of-flight sensor that reads nothing
+    beyond its range, the background included) has none: its zeros are free space. Without it
+    an arm raised over lost readings scores worse than the same arm lowered onto the trunk
+    (tests/test_holes.py; docs/experiments.md, "Holes in the score (session 23)").
+
     Look-ups (`search.recover`). A limb is lost when more than lost_share of its visible
     vertices sit in free space or over background by more than lost_m (m), two frames running;
     the fit is bad when its score exceeds bad_ratio times the median of the last 30 frames.
@@ -205,6 +215,7 @@ class TrackerSettings:
     velocity: float = 0.5
     lost_m: float = 0.06
     lost_share: float = 0.35
+    hole_neutral: float = 0.0
     damping: float = 0.0
     refresh: int = 4
     first_keep: int = 4
