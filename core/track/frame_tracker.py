@@ -288,7 +288,7 @@ class Tracker:
         if self.settings.parts and seg.pixels is not None:
             from .part_pairs import sample_labels
 
-            labels = sample_labels(self, zimg, seg.pixels if pick is None else seg.pixels[pick])
+            labels = sample_labels(self, zimg, seg.pixels if pick is None else seg.pixels[pick], seg.pixels)
         measure = self.settings.noise_scale > 0 or self.settings.relocalize_noise > 0
         noise = depth_noise(zimg, getattr(seg, "person_pixel_bbox", None)) if measure else 0.0
         centroid = P.mean(axis=0) if centroid is None else centroid

@@ -169,7 +169,9 @@ def arm_check(tracker: "Tracker", pose: np.ndarray, data: "FrameData") -> tuple[
             # the alternative must also explain more of the depth; one that explains much more
             # (an arm raised behind the near one) needs a smaller gain in the score
             if (sc < cur_score * s.arm_margin and un < cur_un - s.arm_gain) or \
-                    (sc < cur_score * s.arm_margin_explained and un < cur_un - s.arm_gain_explained):
+                    (sc < cur_score * s.arm_margin_explained and un < cur_un - s.arm_gain_explained) or \
+                    (s.arm_margin_tie is not None and sc < cur_score * s.arm_margin_tie
+                     and un < cur_un - s.arm_gain_tie):
                 cur, cur_score, cur_un = q, sc, un
                 names.append(name)
                 break

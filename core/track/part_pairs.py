@@ -188,8 +188,40 @@ def pixel_probs(tracker, forest, zimg: np.ndarray, pixels: np.ndarray) -> tuple[
     return predict_pixels(forest, dp, pixels[:, 1], pixels[:, 0], tracker.camera, backend), dp
 
 
-def sample_labels(tracker, zimg: np.ndarray, pixels: np.ndarray) -> np.ndarray:
+def sample_labels(tracker, zimg: np.ndarray, pixels: np.ndarray, person: np.ndarray | None = None) -> np.ndarray:
     """Labels (n,) int64 of the sampled person pixels (n, 2) (u, v) of a frame whose person depth
-    is zimg (H, W) m (0 off the person): the forest's most probable part, or `UNKNOWN`."""
-    probs, _ = pixel_probs(tracker, tracker.part_forest, zimg, pixels)
+    is zimg (H, W) m (0 off the person): the forest's most probable part, or `UNKNOWN`. With
+    `TrackerSettings.parts_smooth` r > 0 and `person` (m, 2) (u, v), every person pixel is
+    labelled and each sample takes the mean of the probabilities over the person pixels of its
+    (2r + 1)^2 window (`smooth_probs`)."""
+    r = tracker.settings.parts_smooth
+    if r > 0 and person is not None and len(person):
+        probs, _ = pixel_probs(tracker, tracker.part_forest, zimg, person)
+        probs = smooth_probs(probs, person, pixels, zimg.shape, r)
+    else:
+        probs, _ = pixel_probs(tracker, tracker.part_forest, zimg, pixels)
     return point_labels(probs, tracker.settings.parts_min_prob)
+
+
+def smooth_probs(probs: np.ndarray, person: np.ndarray, pixels: np.ndarray, shape: tuple, r: int) -> np.ndarray:
+    """(n, P) float32: per pixel of `pixels` (n, 2) (u, v), the mean of the part probabilities
+    `probs` (m, P) of the person pixels `person` (m, 2) (u, v) within its (2r + 1)^2 window of an
+    image of `shape` (H, W) (the pixel itself counts when it is a person pixel). A structured-light
+    person's depth noise scatters single wrong labels over the trunk (arm parts among them, which
+    the arm's vertices then pair with); the window's vote removes most of them
+    (docs/experiments.md, "A runner's far arm under Kinect v1 noise (session 23)")."""
+    from scipy.ndimage import uniform_filter
+
+    H, W = shape
+    u, v = person[:, 0], person[:, 1]
+    # only the person's box (grown by r) is filtered
+    u0, v0 = max(0, int(u.min()) - r), max(0, int(v.min()) - r)
+    u1, v1 = min(W, int(u.max()) + r + 1), min(H, int(v.max()) + r + 1)
+    k = probs.shape[1]
+    img = np.zeros((k + 1, v1 - v0, u1 - u0), np.float32)
+    img[:k, v - v0, u - u0] = probs.T
+    img[k, v - v0, u - u0] = 1.0
+    img = uniform_filter(img, size=(1, 2 * r + 1, 2 * r + 1), mode="constant")
+    pu, pv = pixels[:, 0] - u0, pixels[:, 1] - v0
+    out = img[:k, pv, pu] / np.maximum(img[k, pv, pu], 1e-12)
+    return np.ascontiguousarray(out.T, dtype=np.float32)

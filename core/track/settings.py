@@ -154,6 +154,11 @@ class TrackerSettings:
     and a later search with arm_first, and on every arm_backward-th frame of the backward pass
     (0: never). The defaults keep the forward pass near its speed and put the per-frame checks in
     the offline backward pass (docs/experiments.md, "Arms and hands (session 15)").
+    arm_margin_tie (None: off): an alternative also replaces the arm when it scores below
+    arm_margin_tie times the current one and leaves arm_gain_tie less of the depth unexplained:
+    a far Kinect v1 person's arm laid in front of the trunk and the arm swung back beside it
+    score within a few per cent of each other, and the one beside the trunk explains its outline
+    (docs/experiments.md, "A runner's far arm under Kinect v1 noise (session 23)").
 
     Body parts (`core.track.part_pairs`). parts: label the frame's sampled points with the part
     forest (`core.track.parts`) and pair each fitted vertex, in the Gauss-Newton terms, only with
@@ -163,8 +168,12 @@ class TrackerSettings:
     parts_arm_check: the arm check's limb refits (`core.track.limbs`) pair with the restriction
     too (False: without it; with it a far arm seen side-on, with few points of its own, is
     dragged onto the near arm's points the forest calls the far arm's); parts_fallback: a vertex
-    or point without a compatible pair within the gate takes its unrestricted nearest one.
-    (docs/parts.md.)
+    or point without a compatible pair within the gate takes its unrestricted nearest one;
+    parts_smooth (px, 0: off): every person pixel is labelled and each sampled point takes the
+    forest's probabilities averaged over the person pixels of its (2 parts_smooth + 1)^2 window
+    (`core.track.part_pairs.smooth_probs`): Kinect v1 noise on a far person scatters single
+    wrong labels, arm parts among them, over the trunk (docs/experiments.md, "A runner's far arm
+    under Kinect v1 noise (session 23)"). (docs/parts.md.)
 
     Hidden arms (`Tracker.hidden_limbs`). An arm is hidden in a pose when fewer than hidden_share
     of its fitted vertices are seen against the frame's depth (behind the trunk, seen side-on).
@@ -259,11 +268,14 @@ class TrackerSettings:
     arm_margin_explained: float = 0.99
     arm_gain_explained: float = 0.03
     arm_history: tuple = (5, 15)
+    arm_margin_tie: float | None = None
+    arm_gain_tie: float = 0.015
     parts: bool = True
     parts_min_prob: float = 0.0
     parts_arms_only: bool = True
     parts_arm_check: bool = False
     parts_fallback: bool = False
+    parts_smooth: int = 0
     relocalize_ratio: float | None = None
     relocalize_cap: float = 0.15
     search_parts: bool = False
