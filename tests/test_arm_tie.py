@@ -41,7 +41,7 @@ def one_alternative(monkeypatch):
 
 
 @pytest.mark.parametrize("tie, alt_unexplained, taken", [
-    (None, 0.035, False),          # shipped: 1 % worse in score is never taken
+    (None, 0.035, False),          # without the rule: 1 % worse in score is never taken
     (1.02, 0.035, True),           # the tie rule: within 2 %, 2.5 % more of the depth explained
     (1.02, 0.050, False),          # within 2 % but only 1 % more explained: below arm_gain_tie
 ])

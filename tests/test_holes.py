@@ -70,11 +70,11 @@ def _scores(model, body, seg, cam_from_model, pose, **options) -> tuple[float, f
 
 
 @pytest.mark.parametrize("yaw", [0.0, 90.0])
-def test_a_raised_arm_over_lost_readings_beats_the_arm_lowered_only_with_holes_neutral(model, body, yaw):
+def test_a_raised_arm_over_lost_readings_beats_the_arm_lowered_only_with_hole_neutral(model, body, yaw):
     """Measured: facing the camera the true pose scores 118 mm, arms down 110 mm without the
     option; with it 95 against 108 mm. Side-on: 169 / 150 without, 124 / 137 with."""
     seg, T, pose = _arms_up(model, body, yaw)
-    truth, down = _scores(model, body, seg, T, pose)
+    truth, down = _scores(model, body, seg, T, pose, hole_neutral=0.0)
     print(f"yaw {yaw}: without, truth {truth * 1000:.1f} mm, arms down {down * 1000:.1f} mm")
     assert down < truth                 # the failure: the lowered arm wins
     truth, down = _scores(model, body, seg, T, pose, hole_neutral=4.0)
@@ -82,15 +82,15 @@ def test_a_raised_arm_over_lost_readings_beats_the_arm_lowered_only_with_holes_n
     assert truth < 0.95 * down
 
 
-def test_holes_neutral_changes_nothing_without_holes_or_when_zeros_are_the_background(model, body):
+def test_hole_neutral_changes_nothing_without_holes_or_when_zeros_are_the_background(model, body):
     """The noise-free frame (no holes) scores the same with and without the option; with
     the background beyond 4.5 m read as 0 (the wall: a time-of-flight sensor's range) the frame
     has more zeros than hole_neutral allows, so none of them is a hole."""
     seg, T, pose = _arms_up(model, body, 0.0, lose=False, clean=True)
     assert not np.any(seg.depth == 0)
-    assert _scores(model, body, seg, T, pose) == _scores(model, body, seg, T, pose, hole_neutral=4.0)
+    assert _scores(model, body, seg, T, pose, hole_neutral=0.0) == _scores(model, body, seg, T, pose, hole_neutral=4.0)
     seg, T, pose = _arms_up(model, body, 0.0, far=4.5)
     tracker = Tracker(model, body[1], CAM, None, cam_from_model=T, hole_neutral=4.0)
     assert np.count_nonzero(seg.depth == 0) > 4.0 * len(seg.pixels)
     assert not tracker.holes(seg).any()
-    assert _scores(model, body, seg, T, pose) == _scores(model, body, seg, T, pose, hole_neutral=4.0)
+    assert _scores(model, body, seg, T, pose, hole_neutral=0.0) == _scores(model, body, seg, T, pose, hole_neutral=4.0)

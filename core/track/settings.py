@@ -59,7 +59,8 @@ class TrackerSettings:
     pixel count of them (0: off). A frame with more (a time-of-flight sensor that reads nothing
     beyond its range, the background included) has none: its zeros are free space. Without it
     an arm raised over lost readings scores worse than the same arm lowered onto the trunk
-    (tests/test_holes.py; docs/experiments.md, "Holes in the score (session 23)").
+    (tests/test_holes.py; docs/experiments.md, "Holes in the score (session 23)"). On since
+    session 23, with arm_margin_tie (the same section).
 
     Look-ups (`search.recover`). A limb is lost when more than lost_share of its visible
     vertices sit in free space or over background by more than lost_m (m), two frames running;
@@ -154,7 +155,7 @@ class TrackerSettings:
     and a later search with arm_first, and on every arm_backward-th frame of the backward pass
     (0: never). The defaults keep the forward pass near its speed and put the per-frame checks in
     the offline backward pass (docs/experiments.md, "Arms and hands (session 15)").
-    arm_margin_tie (None: off): an alternative also replaces the arm when it scores below
+    arm_margin_tie (None: off; on since session 23): an alternative also replaces the arm when it scores below
     arm_margin_tie times the current one and leaves arm_gain_tie less of the depth unexplained:
     a far Kinect v1 person's arm laid in front of the trunk and the arm swung back beside it
     score within a few per cent of each other, and the one beside the trunk explains its outline
@@ -224,7 +225,7 @@ class TrackerSettings:
     velocity: float = 0.5
     lost_m: float = 0.06
     lost_share: float = 0.35
-    hole_neutral: float = 0.0
+    hole_neutral: float = 4.0
     damping: float = 0.0
     refresh: int = 4
     first_keep: int = 4
@@ -268,7 +269,7 @@ class TrackerSettings:
     arm_margin_explained: float = 0.99
     arm_gain_explained: float = 0.03
     arm_history: tuple = (5, 15)
-    arm_margin_tie: float | None = None
+    arm_margin_tie: float | None = 1.02
     arm_gain_tie: float = 0.015
     parts: bool = True
     parts_min_prob: float = 0.0
