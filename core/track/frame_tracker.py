@@ -314,11 +314,11 @@ class Tracker:
         off = np.flatnonzero(seen & ~np.isfinite(gap))
         if not len(off):
             return None
-        T, cam = self.state.cam_from_model, self.camera
-        Vc = V[off] @ T[:3, :3].T + T[:3, 3]
-        z = np.maximum(Vc[:, 2], 1e-6)
-        u = np.clip(np.rint(cam.fx * Vc[:, 0] / z + cam.cx).astype(np.int64), 0, cam.width - 1)
-        v = np.clip(np.rint(cam.fy * Vc[:, 1] / z + cam.cy).astype(np.int64), 0, cam.height - 1)
+        # the pixel of each vertex as the visibility kernels take it (pinhole, rounded); those
+        # vertices are seen, so in front of the camera and inside the image
+        cam = self.camera
+        uv = np.rint(cam.pinhole().project(transform(self.state.cam_from_model, V[off]))).astype(np.int64)
+        u, v = np.clip(uv[:, 0], 0, cam.width - 1), np.clip(uv[:, 1], 0, cam.height - 1)
         hole = holes[v, u]
         if not hole.any():
             return None
