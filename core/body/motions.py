@@ -508,3 +508,14 @@ MOTIONS = {
 }
 # motions whose body leaves the floor on purpose (the others stand on it in every frame)
 AIRBORNE = ("jumping-jacks",)
+
+
+def arm_poses(model) -> dict[str, np.ndarray]:
+    """Whole poses (3 + D,) whose arms are the arm check's fixed alternatives
+    (`TrackerSettings.arm_canonical`): "raised" both arms over the head, "out" both held out
+    sideways at the shoulders, "forward" both swung forward to the horizontal."""
+    forward = _standing(model)
+    for side in ("Left", "Right"):
+        _arm(model, forward, side, 90.0)
+    return {"raised": _jack(model, 1.0), "out": _jack(model, 0.5), "forward": clip_to_limits(model, forward)}
+

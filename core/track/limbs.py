@@ -5,10 +5,14 @@ every limb at once. Here each arm in turn gets a few alternatives with the rest 
 (`Tracker.icp`'s `hold`): the other arm's angles mirrored (both arms of a jumping jack, a
 person carrying something), a relaxed hanging arm, the arm of the database poses nearest to the
 frame's geodesic extrema, the arm reset onto a free extremum, and the arm of a few frames ago
-(before it drifted). Each is fitted a few iterations on the screening level with only its own
-DOFs free; the best is scored on the full level against the current pose, and replaces it when
-its score is lower by `TrackerSettings.arm_margin` and it leaves arm_gain more of the depth
-explained (or by arm_margin_explained and arm_gain_explained).
+(before it drifted), and a fixed arm raised over the head. The raised arm and the mirrored one
+are first fitted, with wide gates, onto the arm's own points (`own_points`: those the rest of
+the body leaves unexplained, within the arm's reach): an arm folded at its joint limits while the
+real one is up is far from every alternative made from the current pose. Each is then fitted a
+few iterations on the screening level with only its own DOFs free; the best is scored on the
+full level against the current pose, and replaces it when its score is lower by
+`TrackerSettings.arm_margin` and it leaves arm_gain more of the depth explained (or by
+arm_margin_explained and arm_gain_explained, or arm_margin_tie and arm_gain_tie).
 
 Every function takes the `core.track.frame_tracker.Tracker` it works for and a frame's
 `FrameData`; poses are (3 + D,)."""
@@ -34,6 +38,8 @@ ARMS = ("left arm", "right arm")
 ARM_ROWS = [list(LIMBS).index(limb) for limb in ARMS]      # the arms' rows of the tracker's limb masks
 # the limb-only fit: a reset's coarse gates (an arm starts up to its length off), three iterations
 ARM_SCHEDULE = RESET_SCHEDULE[:3]
+# the fit on the arm's own points (`own_points`): wide gates first, an arm starts far off
+OWN_SCHEDULE = ((0.35, 0.12),) * 3 + ((0.2, 0.07),) * 2 + ((0.12, 0.04), (0.07, 0.02))
 
 
 def arm_hypotheses(tracker: "Tracker", pose: np.ndarray, data: "FrameData", limb: str, db: list,
@@ -57,6 +63,7 @@ def arm_hypotheses(tracker: "Tracker", pose: np.ndarray, data: "FrameData", limb
         clav = np.isin(dofs, tracker.clavicle_dofs)
         cands[1:] = [(name, np.where(clav, pose[dofs], angles)) for name, angles in cands[1:]]
     cands += [(f"past:{k}:{tag}", p[dofs]) for k, p in history]
+    cands += [(f"{name}:{tag}", tracker.arm_poses[name][dofs]) for name in tracker.settings.arm_canonical]
     out = [(name, q) for name, q in ik_hypotheses(tracker, pose, data, [limb])[:1]]
     for name, angles in cands:
         if np.abs(angles - pose[dofs]).max() < 0.1:
@@ -129,6 +136,32 @@ def arm_swap(tracker: "Tracker", pose: np.ndarray, data: "FrameData", score: flo
     return None
 
 
+def own_points(tracker: "Tracker", pose: np.ndarray, data: "FrameData", near: float) -> dict:
+    """Per arm ({limb: FrameData without labels, or None with fewer than 20 points}) the frame's
+    points that no seen vertex of `pose` outside the arms lies within `near` m of (the arms' own
+    points, and whatever else the trunk, legs and head leave unexplained) and that lie within
+    1.1 times the arm's reach of its root joint (a leg the fit has wrong leaves its points
+    unexplained too, out of the arm's reach but for the hands' zone)."""
+    from .frame_tracker import FrameData
+
+    fk = tracker.kernel.fk(pose)
+    V, N = tracker.kernel.skin(fk)
+    seen = tracker.visible(V, N, data)[0] & ~tracker.limb_masks[ARM_ROWS].any(axis=0)
+    out = dict.fromkeys(ARMS)
+    if not seen.any():
+        return out
+    free = cKDTree(V[seen]).query(data.points, distance_upper_bound=near)[0] > near
+    joints = tracker.kernel.joints(pose, fk)
+    for limb in ARMS:
+        reach = np.linalg.norm(data.points - joints[tracker.limb_root[limb]], axis=1) \
+            < 1.1 * tracker.limb_reach[limb]
+        own = free & reach
+        if np.count_nonzero(own) >= 20:
+            out[limb] = FrameData(data.points[own], data.normals[own], data.zimg, data.centroid, data.seg,
+                                  noise=data.noise)
+    return out
+
+
 def arm_check(tracker: "Tracker", pose: np.ndarray, data: "FrameData") -> tuple[float, str | None, np.ndarray]:
     """Each arm of `pose` re-initialized in turn (see the module docstring), the other arm's
     result kept. Returns (full-level score of the result (m), the winning alternatives' names
@@ -150,12 +183,22 @@ def arm_check(tracker: "Tracker", pose: np.ndarray, data: "FrameData") -> tuple[
         # few points of its own, and the near arm's points the forest calls the far arm's drag it
         # there (docs/experiments.md, "Body parts on, with the arm check (session 16)")
         data = replace(data, labels=None, coarse=None)
+    own = None                      # the arms' own points, made when an alternative first needs them
     for limb in ARMS:
         dofs = tracker.limb_dofs[limb]
         hold = np.ones(len(cur), bool)
         hold[dofs] = False
         ranked = []
         for name, h in arm_hypotheses(tracker, cur, data, limb, db, history):
+            if s.arm_own > 0 and name.split(":")[0] in s.arm_own_starts:
+                if own is None:
+                    own = own_points(tracker, cur, data, s.arm_own)
+                if own[limb] is not None:
+                    # first onto the points the rest of the body leaves unexplained, with wide
+                    # gates: from a fixed arm far off, the gated pairs on all points hold it on
+                    # the trunk
+                    h, _ = tracker.icp(h, own[limb], OWN_SCHEDULE, ref=h, hold=hold)
+                    name = f"own+{name}"
             q, (sc, _, _) = tracker.icp(h, data, ARM_SCHEDULE, ref=h, coarse=True, hold=hold)
             ranked.append((sc, name, q))
         if not ranked:

@@ -160,6 +160,16 @@ class TrackerSettings:
     a far Kinect v1 person's arm laid in front of the trunk and the arm swung back beside it
     score within a few per cent of each other, and the one beside the trunk explains its outline
     (docs/experiments.md, "A runner's far arm under Kinect v1 noise (session 23)").
+    arm_canonical: names of fixed arms the arm check also tries (`core.body.motions.arm_poses`:
+    "raised", "out", "forward"; () none). arm_own (m, 0: off): the alternatives named in
+    arm_own_starts (their names' first part: "raised", "mirror", "ik", ...) are first fitted,
+    with wide gates and the rest of the body held, onto the frame's points that no seen vertex
+    outside the arms lies within arm_own of and that lie within the arm's reach
+    (`core.track.limbs.own_points`). An arm the fit holds folded at its joint limits while the
+    real one is raised is far from every alternative made from the current pose (the mirror of
+    a folded arm is folded too), and from a fixed raised arm the gated pairs on all the points
+    hold it on the trunk. On since session 24 (docs/experiments.md, "Arms folded at the limits
+    (session 24)").
 
     Body parts (`core.track.part_pairs`). parts: label the frame's sampled points with the part
     forest (`core.track.parts`) and pair each fitted vertex, in the Gauss-Newton terms, only with
@@ -271,6 +281,9 @@ class TrackerSettings:
     arm_history: tuple = (5, 15)
     arm_margin_tie: float | None = 1.02
     arm_gain_tie: float = 0.015
+    arm_canonical: tuple = ("raised",)
+    arm_own: float = 0.05
+    arm_own_starts: tuple = ("raised", "mirror")
     parts: bool = True
     parts_min_prob: float = 0.0
     parts_arms_only: bool = True
@@ -301,6 +314,13 @@ class TrackerSettings:
     def __post_init__(self):
         if self.backend not in BACKENDS:
             raise ValueError(f"backend must be one of {', '.join(BACKENDS)}, got {self.backend!r}")
+        if isinstance(self.arm_canonical, str):          # "raised,out" from the command line
+            object.__setattr__(self, "arm_canonical", tuple(n for n in self.arm_canonical.split(",") if n))
+        if isinstance(self.arm_own_starts, str):
+            object.__setattr__(self, "arm_own_starts", tuple(n for n in self.arm_own_starts.split(",") if n))
+        unknown = set(self.arm_canonical) - {"raised", "out", "forward"}
+        if unknown:
+            raise ValueError(f"arm_canonical takes raised, out and forward, got {sorted(unknown)}")
 
     @property
     def schedule(self) -> tuple:
