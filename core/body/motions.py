@@ -518,4 +518,3 @@ def arm_poses(model) -> dict[str, np.ndarray]:
     for side in ("Left", "Right"):
         _arm(model, forward, side, 90.0)
     return {"raised": _jack(model, 1.0), "out": _jack(model, 0.5), "forward": clip_to_limits(model, forward)}
-
