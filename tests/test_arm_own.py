@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from core.body.motions import _jack
+from core.body.motions import _jack, arm_poses
 from core.body.poses import bend, named_pose, yaw_index
 from core.fit.segment import segment_person
 from core.io.camera import Camera, transform
@@ -95,8 +95,10 @@ def test_the_near_arm_of_a_person_turned_side_on_comes_back_with_the_own_points_
     assert left < 60
 
 
-def test_arm_canonical_poses_and_settings():
-    """The fixed arms exist for every name the setting takes, and a bad name is refused."""
+def test_arm_canonical_poses_and_settings(model):
+    """The fixed arms exist for every name the setting takes (a comma list from the command line
+    reads as the tuple), and a bad name is refused."""
+    assert set(arm_poses(model)) == {"raised", "out", "forward"}
     assert TrackerSettings(arm_canonical="raised,out").arm_canonical == ("raised", "out")
     with pytest.raises(ValueError, match="arm_canonical"):
         TrackerSettings(arm_canonical=("overhead",))
