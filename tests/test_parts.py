@@ -26,6 +26,9 @@ PIXEL_ACCURACY = 0.62
 # arms alone restricted (the default): 26.8 mm, worst frame 40.2 mm. With the shipped clavicle
 # limit (10 deg): 43.5 mm without parts, 30.6 with (worst frame 62.7 mm). With the shipped
 # thin-limb point sample (thin_weight 2.5) too: 25.5 mm without parts, 19.8 with (worst 39.0).
+# The arm check's own-points fit (session 24) mends the tracker without parts most: on, with
+# the test's other settings off, 39.4 mm without parts and 26.8 with; off, as the test runs
+# "parts alone" since, 78.8 and 30.6 (worst frame with parts 69.0).
 PARTS_RATIO = 0.6
 PARTS_MAX_MM = 80.0
 FRAMES = 4
@@ -322,10 +325,11 @@ def test_tracker_with_parts_beats_the_tracker_without_on_side_on_jumping_jacks(m
     db = load_posedb(model=model)
     errors = {}
     # the parts' own effect is measured without the clavicle limit, the noise floor of the
-    # robust scale and the thin-limb point sample, which mend part of the same failure (the far
-    # arm dropped behind the trunk) and so narrow the gap; with the shipped settings the parts
-    # must still win
-    configs = {"parts alone": {"clavicle_drop": None, "noise_scale": 0.0, "thin_weight": 0.0}, "shipped": {}}
+    # robust scale, the thin-limb point sample and the arm check's own-points fit, which mend
+    # part of the same failure (the far arm dropped behind the trunk) and so narrow the gap;
+    # with the shipped settings the parts must still win
+    configs = {"parts alone": {"clavicle_drop": None, "noise_scale": 0.0, "thin_weight": 0.0, "arm_own": 0.0,
+                               "arm_canonical": ()}, "shipped": {}}
     for name, options in configs.items():
         for parts in (False, True):
             tracker = Tracker(model, shape, cam, db, parts=parts, cam_from_model=frames[0][0]["camera_from_model"],

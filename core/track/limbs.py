@@ -142,8 +142,6 @@ def own_points(tracker: "Tracker", pose: np.ndarray, data: "FrameData", near: fl
     points, and whatever else the trunk, legs and head leave unexplained) and that lie within
     1.1 times the arm's reach of its root joint (a leg the fit has wrong leaves its points
     unexplained too, out of the arm's reach but for the hands' zone)."""
-    from .frame_tracker import FrameData
-
     fk = tracker.kernel.fk(pose)
     V, N = tracker.kernel.skin(fk)
     seen = tracker.visible(V, N, data)[0] & ~tracker.limb_masks[ARM_ROWS].any(axis=0)
@@ -157,8 +155,9 @@ def own_points(tracker: "Tracker", pose: np.ndarray, data: "FrameData", near: fl
             < 1.1 * tracker.limb_reach[limb]
         own = free & reach
         if np.count_nonzero(own) >= 20:
-            out[limb] = FrameData(data.points[own], data.normals[own], data.zimg, data.centroid, data.seg,
-                                  noise=data.noise)
+            # the frame's data with these points only (the silhouette table, the person's, kept)
+            out[limb] = replace(data, points=data.points[own], normals=data.normals[own], labels=None, coarse=None,
+                                extrema=None, proposals=None, _tree=None, _zorder=None)
     return out
 
 
