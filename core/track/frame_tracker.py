@@ -163,10 +163,7 @@ class Tracker:
         self.search_poses = {name: poses[name] for name in ("seated", "crouched")} \
             if s.search_low and self.posedb is not None else {}
         self.named_poses = {name: poses[name] for name in ("rest", "relaxed", "walk")} | self.search_poses
-        if s.arm_canonical:
-            from ..body.motions import arm_poses
-
-            self.arm_poses = arm_poses(m)
+        self.arm_poses = {name: poses[name] for name in s.arm_canonical}
 
     def _kernel(self, index) -> PoseKernel:
         return PoseKernel(self.model, self.shape, index, self.kernels, rest=self._rest)

@@ -50,17 +50,18 @@ HEADINGS = (0.0, np.pi / 2, -np.pi / 2, np.pi)
 
 def hypothesis_poses(model: BodyModel) -> dict[str, np.ndarray]:
     """The first frame's and the searches' whole-body hypotheses (3 + D,) each, read-only: the
-    named standing poses (rest, relaxed, walk) and the seated and crouched ones. They depend on
-    the model's skeleton alone, not on the person's shape, so they are made once per model and
-    shared by every tracker of it."""
+    named standing poses (rest, relaxed, walk) and the seated and crouched ones; and the poses
+    whose arms are the arm check's fixed alternatives (raised, out, forward:
+    `core.body.motions.arm_poses`). They depend on the model's skeleton alone, not on the
+    person's shape, so they are made once per model and shared by every tracker of it."""
     hit = _HYPOTHESIS_POSES.get(id(model))
     if hit is not None and hit[0]() is model:
         return hit[1]
-    from ..body.motions import crouched, seated
+    from ..body.motions import arm_poses, crouched, seated
     from ..body.poses import named_pose
 
     poses = {name: named_pose(model, name) for name in ("rest", "relaxed", "walk")}
-    poses |= {"seated": seated(model), "crouched": crouched(model)}
+    poses |= {"seated": seated(model), "crouched": crouched(model)} | arm_poses(model)
     for p in poses.values():
         p.setflags(write=False)
     _HYPOTHESIS_POSES[id(model)] = (weakref.ref(model), poses)

@@ -314,10 +314,10 @@ class TrackerSettings:
     def __post_init__(self):
         if self.backend not in BACKENDS:
             raise ValueError(f"backend must be one of {', '.join(BACKENDS)}, got {self.backend!r}")
-        if isinstance(self.arm_canonical, str):          # "raised,out" from the command line
-            object.__setattr__(self, "arm_canonical", tuple(n for n in self.arm_canonical.split(",") if n))
-        if isinstance(self.arm_own_starts, str):
-            object.__setattr__(self, "arm_own_starts", tuple(n for n in self.arm_own_starts.split(",") if n))
+        for name in ("arm_canonical", "arm_own_starts"):
+            value = getattr(self, name)
+            if isinstance(value, str):                    # "raised,out" from the command line
+                object.__setattr__(self, name, tuple(n for n in value.split(",") if n))
         unknown = set(self.arm_canonical) - {"raised", "out", "forward"}
         if unknown:
             raise ValueError(f"arm_canonical takes raised, out and forward, got {sorted(unknown)}")
